@@ -1,0 +1,69 @@
+"""The ``scenepolicy`` command. Sub-commands import their modules lazily, so the serving
+install (no torch) can run ``serve`` and ``replay`` while training commands need the
+``train`` extra."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from scenepolicy.errors import UserError
+
+CliError = UserError  # the name command modules raise
+
+# name -> (module, help). Each module provides add_arguments(parser) and run(args) -> int.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "sim": ("sim.cli", "simulated homes: generate, paths, contact sheets"),
+    "train": ("training.cli", "train the classifier or the policy"),
+    "eval": ("training.evaluate", "evaluate methods on homes (`eval classifier` scores a classifier on photos)"),
+    "import": ("training.import_cli", "import external checkpoints (places365)"),
+    "export": ("export.cli", "export trained models to an ONNX bundle"),
+    "serve": ("service.cli", "run the HTTP service"),
+    "replay": ("clients.replay", "replay paths of AVD-format homes through a live server"),
+}
+
+# `scenepolicy eval classifier ...` is its own command with its own arguments.
+SUBCOMMANDS: dict[tuple[str, str], str] = {("eval", "classifier"): "training.classifier_eval"}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = argparse.ArgumentParser(prog="scenepolicy", description=__doc__)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (_, help_) in COMMANDS.items():
+        sub.add_parser(name, help=help_, add_help=False)
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
+        if argv and argv[0] not in ("-h", "--help"):
+            parser.print_usage(sys.stderr)
+            print(f"scenepolicy: unknown command {argv[0]!r}; choose from {', '.join(COMMANDS)}", file=sys.stderr)
+            return 2
+        parser.print_help()
+        return 0
+    name = argv[0]
+    module_name = COMMANDS[name][0]
+    if len(argv) > 1 and (name, argv[1]) in SUBCOMMANDS:
+        module_name = SUBCOMMANDS[(name, argv[1])]
+        name = f"{name} {argv[1]}"
+        argv = argv[1:]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as e:
+        print(
+            f"scenepolicy {name}: needs the Python package {e.name!r}, which is not installed "
+            f"(install the extra: pip install 'scenepolicy[train]' for training, '[serve]' for serving)",
+            file=sys.stderr,
+        )
+        return 2
+    sp = argparse.ArgumentParser(prog=f"scenepolicy {name}", description=(module.__doc__ or "").strip())
+    module.add_arguments(sp)
+    args = sp.parse_args(argv[1:])
+    try:
+        return int(module.run(args) or 0)
+    except UserError as e:
+        print(f"scenepolicy {name}: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,22 @@
+"""``scenepolicy train classifier|policy``: dispatch to the trainer modules."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+TRAINERS = {
+    "classifier": "training.train_classifier",
+    "policy": "training.train_policy",
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="what", required=True, metavar="WHAT")
+    for name, module_name in TRAINERS.items():
+        module = importlib.import_module(module_name)
+        module.add_arguments(sub.add_parser(name, help=(module.__doc__ or "").strip().splitlines()[0]))
+
+
+def run(args: argparse.Namespace) -> int:
+    return importlib.import_module(TRAINERS[args.what]).run(args)
