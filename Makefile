@@ -26,7 +26,7 @@ data: $(STAMP)
 	$(BIN)/scenepolicy sim generate --split default --out $(DATA)
 
 demo: $(STAMP)
-	$(BIN)/python -m scenepolicy.demo
+	$(BIN)/python scripts/demo.py
 
 models: $(STAMP)
 	bash scripts/make_models.sh

@@ -126,6 +126,8 @@ def load_bundle(root: str | Path, verify_hashes: bool = True) -> Bundle:
     _require(isinstance(m["labels"], list) and len(m["labels"]) >= 2, mpath, "labels must list at least two labels")
     _require(len(set(m["labels"])) == len(m["labels"]), mpath, "labels must be unique")
     _require(tuple(m["actions"]) == ACTIONS, mpath, f"actions must be {list(ACTIONS)}, got {m['actions']}")
+    _require(isinstance(m["policy"], dict), mpath, "policy must be an object with a 'kind'")
+    _require(isinstance(m["graphs"], dict), mpath, "graphs must be an object: role -> {file, sha256, ...}")
     kind = m["policy"].get("kind")
     _require(kind in POLICY_KINDS, mpath, f"policy.kind {kind!r} unknown (expected one of {POLICY_KINDS})")
     try:
@@ -137,8 +139,14 @@ def load_bundle(root: str | Path, verify_hashes: bool = True) -> Bundle:
     for role in REQUIRED_GRAPHS[kind]:
         _require(role in graphs, mpath, f"graph {role!r} required for policy kind {kind!r}")
     for role, g in graphs.items():
+        _require(isinstance(g, dict), mpath, f"graph {role!r} must be an object with 'file' and 'sha256'")
         for key in ("file", "sha256"):
             _require(key in g, mpath, f"graph {role!r} lacks {key!r}")
+        _require(
+            isinstance(g["file"], str) and g["file"] not in ("", ".", "..") and Path(g["file"]).name == g["file"],
+            mpath,
+            f"graph {role!r}: file {g['file']!r} must be a plain file name inside the bundle folder",
+        )
         f = root / g["file"]
         _require(f.is_file(), f, f"file of graph {role!r} missing")
         if verify_hashes:

@@ -34,6 +34,7 @@ class Home:
     forward: dict[ViewRef, ViewRef]
     view_of: dict[str, ViewRef] = field(default_factory=dict)
     labels: tuple[str, ...] = ()  # label set the home was labelled with
+    notes: list[str] = field(default_factory=list)  # what the loader assumed (e.g. no poses)
 
     def __post_init__(self) -> None:
         if not self.view_of:

@@ -1,0 +1,88 @@
+"""`make demo`: the main job on the shipped model, end to end on this machine.
+
+1. Render one simulated home with a seed no test or training split uses.
+2. Start the service on models/default (a real uvicorn process on a free loopback port).
+3. Replay paths through it with two robots in parallel, through the client SDK, and print
+   accuracy, recognition rate, decisions and latency per stage.
+4. Save a contact sheet of one scan point and the home's path statistics beside the output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+DEMO_SEED = 90417  # not used by the default split or by any test
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def sh(*args: str) -> None:
+    print("$", " ".join(args), flush=True)
+    subprocess.run(args, check=True)
+
+
+def wait_ready(url: str, proc: subprocess.Popen, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise SystemExit(f"demo: the server exited with status {proc.returncode} before it was ready")
+        try:
+            if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.5)
+    raise SystemExit(f"demo: the server at {url} was not ready after {timeout:.0f} s")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--out", default="runs/demo", help="folder for the demo home and pictures")
+    ap.add_argument("--bundle", default="models/default")
+    ap.add_argument("--paths", type=int, default=30, help="paths to replay")
+    ap.add_argument("--robots", type=int, default=2)
+    args = ap.parse_args()
+
+    bundle = ROOT / args.bundle
+    if not (bundle / "manifest.json").is_file():
+        print(f"demo: no model bundle at {bundle}: run `make models` first (it trains and exports one)", file=sys.stderr)
+        return 2
+    out = ROOT / args.out
+    homes = out / "homes"
+    scenepolicy = str(BIN / "scenepolicy")
+    if not any(homes.glob("Home_*")):
+        sh(scenepolicy, "sim", "generate", "--homes", "1", "--seed", str(DEMO_SEED), "--first-scene", "901", "--out", str(homes))
+    home = sorted(homes.glob("Home_*"))[0]
+    sh(scenepolicy, "sim", "contact-sheet", str(home), "--point", "0", "--out", str(out / "contact_sheet.png"))
+    sh(scenepolicy, "sim", "paths", "--data", str(homes), "--paths", str(args.paths), "--out", str(out / "paths.png"))
+
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    env = dict(os.environ, SCENEPOLICY_LOG_LEVEL="warning")
+    server = subprocess.Popen([scenepolicy, "serve", "--bundle", str(bundle), "--port", str(port), "--threads", "1"], env=env)
+    try:
+        wait_ready(url, server)
+        sh(scenepolicy, "replay", "--server", url, "--data", str(homes), "--paths", str(args.paths), "--robots", str(args.robots))
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+    print(f"demo: pictures in {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

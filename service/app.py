@@ -1,0 +1,208 @@
+"""The HTTP API. Routes are thin: parse, authorise, then run the blocking work
+(decode, ONNX Runtime, store) in the thread pool, never on the event loop.
+
+Run with ``scenepolicy serve --bundle DIR`` or ``uvicorn --factory service.app:create_app``
+(settings from ``SCENEPOLICY_*`` environment variables)."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+
+from fastapi import Depends, FastAPI, Query, Request
+from fastapi.concurrency import run_in_threadpool
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, Response
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from scenepolicy.actions import ACTIONS, ANGLES
+from service import mapsvg
+from service.core import ServiceCore, check_id, parse_flag, parse_pose
+from service.deps import BodyLimitMiddleware, authenticated, read_image_request
+from service.metrics import MetricsMiddleware
+from service.runtime import Runtime
+from service.schemas import (COMMON_ERRORS, ApiError, DeleteResponse, LabelsResponse, MapResponse, NodeResponse,
+                             ReadyResponse, error_responses)
+from service.settings import Settings
+from service.store import BaseStore
+
+log = logging.getLogger("scenepolicy.service")
+
+IMAGE_ERRORS = ("missing_image", "image_corrupt", "unsupported_media_type", "unsupported_image_type", "body_too_large",
+                "image_too_large", "invalid_robot_id", "invalid_parameter")
+
+_form_schema = {
+    "type": "object",
+    "required": ["robot_id", "image"],
+    "properties": {
+        "robot_id": {"type": "string", "pattern": "^[A-Za-z0-9._-]{1,64}$", "example": "robot-1"},
+        "image": {"type": "string", "format": "binary", "description": "JPEG or PNG (type read from the content)"},
+        "node_id": {"type": "string", "pattern": "^[A-Za-z0-9._-]{1,64}$", "example": "n7",
+                    "description": "chosen by the robot; needed for idempotent retries (server picks n<k> otherwise)"},
+        "pose": {"type": "string", "example": "1.5,-0.4,90", "description": "x,y,yaw (yaw in degrees), kept in the map"},
+        "new_path": {"type": "boolean", "description": "this node starts a new path (never inherits); also restarts an expired session"},
+        "abandon_pending": {"type": "boolean", "description": "label a node still awaiting its view from its initial image and go on"},
+    },
+}
+_view_schema = {"type": "object", "required": ["robot_id", "image"],
+                "properties": {k: _form_schema["properties"][k] for k in ("robot_id", "image")}}
+_binary = {"schema": {"type": "string", "format": "binary"}}
+
+
+def _body(schema: dict) -> dict:
+    return {"requestBody": {"required": True, "content": {"multipart/form-data": {"schema": schema},
+                                                          "image/jpeg": _binary, "image/png": _binary}}}
+
+
+def _error_response(e: ApiError) -> JSONResponse:
+    return JSONResponse({"error": e.code, "detail": e.detail}, status_code=e.status, headers=e.headers)
+
+
+def create_app(settings: Settings | None = None, runtime: Runtime | None = None, store: BaseStore | None = None) -> FastAPI:
+    settings = settings or Settings()
+    core = ServiceCore(settings, runtime=runtime, store=store)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app):
+        yield
+        core.close()
+
+    app = FastAPI(
+        title="scenepolicy",
+        version=core.runtime.describe()["version"],
+        description=(
+            "Labels each node of a robot's topological map with its scene type. A DQN policy decides per node: "
+            "inherit the previous label, or rotate by -60/-30/0/+30/+60 degrees and classify. Angles: negative = "
+            "counter-clockwise, positive = clockwise, seen from above. Every error answers "
+            "`{\"error\": code, \"detail\": ...}` and leaves the robot's session unchanged."
+        ),
+        lifespan=lifespan,
+    )
+    app.state.core = core
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(MetricsMiddleware, metrics=core.metrics)
+
+    @app.exception_handler(ApiError)
+    async def _api_error(request: Request, e: ApiError):
+        core.metrics.errors.labels(e.code).inc()
+        return _error_response(e)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, e: RequestValidationError):
+        core.metrics.errors.labels("invalid_request").inc()
+        return JSONResponse({"error": "invalid_request", "detail": [
+            {"loc": list(err.get("loc", ())), "msg": err.get("msg")} for err in e.errors()]}, status_code=422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, e: StarletteHTTPException):
+        code = {404: "not_found", 405: "method_not_allowed"}.get(e.status_code, "invalid_request")
+        core.metrics.errors.labels(code).inc()
+        return JSONResponse({"error": code, "detail": e.detail}, status_code=e.status_code, headers=getattr(e, "headers", None))
+
+    @app.exception_handler(Exception)
+    async def _internal(request: Request, e: Exception):
+        log.exception("internal error on %s %s", request.method, request.url.path)
+        core.metrics.errors.labels("internal_error").inc()
+        return JSONResponse({"error": "internal_error", "detail": f"{type(e).__name__} (see the server log)"}, status_code=500)
+
+    def _answer(result: tuple[dict, bool]) -> JSONResponse:
+        answer, replayed = result
+        return JSONResponse(answer, headers={"Idempotent-Replay": "true" if replayed else "false"})
+
+    node_errors = error_responses(*COMMON_ERRORS, *IMAGE_ERRORS, "invalid_node_id", "invalid_pose", "view_pending",
+                                  "node_exists", "session_expired", "session_limit", "robot_busy")
+
+    @app.post("/v1/node", response_model=NodeResponse, responses=node_errors, openapi_extra=_body(_form_schema),
+              summary="Send the initial image of a new node", tags=["nodes"])
+    async def post_node(
+        request: Request,
+        allowed=Depends(authenticated),
+        robot_id: str | None = Query(None, description="robot id (raw body form; multipart sends it as a field)", examples=["robot-1"]),
+        node_id: str | None = Query(None, description="node id chosen by the robot"),
+        pose: str | None = Query(None, description="x,y,yaw (degrees)", examples=["1.5,-0.4,90"]),
+        new_path: str | None = Query(None, description="true: this node starts a new path"),
+        abandon_pending: str | None = Query(None, description="true: label a pending node from its initial image first"),
+    ):
+        """Runs the policy on (previous node's cached initial image, this image). Answers
+        `inherit` / `recognize` (done) or `rotate` with `status: awaiting_view`: turn by
+        `angle_deg` (negative = counter-clockwise) and POST the new image to
+        `/v1/node/{node_id}/view`. The same robot + node_id + image bytes again returns the
+        stored answer (header `Idempotent-Replay: true`) without advancing the session."""
+        fields, data = await read_image_request(request, dict(robot_id=robot_id, node_id=node_id, pose=pose,
+                                                              new_path=new_path, abandon_pending=abandon_pending))
+        rid = check_id(fields["robot_id"], "robot_id")
+        core.auth.authorise(allowed, rid)
+        nid = None if fields.get("node_id") in (None, "") else check_id(fields["node_id"], "node_id")
+        p = parse_pose(fields.get("pose"))
+        np_ = parse_flag(fields.get("new_path"), "new_path")
+        ab = parse_flag(fields.get("abandon_pending"), "abandon_pending")
+        return _answer(await run_in_threadpool(core.node, rid, data, nid, p, np_, ab))
+
+    view_errors = error_responses(*COMMON_ERRORS, *IMAGE_ERRORS, "invalid_node_id", "unknown_robot", "unknown_node",
+                                  "node_already_labelled", "session_expired", "robot_busy")
+
+    @app.post("/v1/node/{node_id}/view", response_model=NodeResponse, responses=view_errors,
+              openapi_extra=_body(_view_schema), summary="Send the post-rotation view of a pending node", tags=["nodes"])
+    async def post_view(
+        request: Request,
+        node_id: str,
+        allowed=Depends(authenticated),
+        robot_id: str | None = Query(None, description="robot id (raw body form)", examples=["robot-1"]),
+    ):
+        """The image after turning by the `angle_deg` of the `rotate` answer; classified, it gives
+        the node's label and score. Retrying with the same image returns the stored answer."""
+        fields, data = await read_image_request(request, dict(robot_id=robot_id))
+        for k in ("node_id", "pose", "new_path", "abandon_pending"):
+            if fields.get(k) not in (None, ""):
+                raise ApiError("invalid_parameter", f"{k!r} does not belong to a view request")
+        rid = check_id(fields["robot_id"], "robot_id")
+        core.auth.authorise(allowed, rid)
+        nid = check_id(node_id, "node_id")
+        return _answer(await run_in_threadpool(core.view, rid, nid, data))
+
+    robot_errors = error_responses(*COMMON_ERRORS, "invalid_robot_id", "unknown_robot", "session_expired")
+
+    def _robot(robot_id: str, allowed) -> str:
+        rid = check_id(robot_id, "robot_id")
+        core.auth.authorise(allowed, rid)
+        return rid
+
+    @app.get("/v1/robots/{robot_id}/map", response_model=MapResponse, responses=robot_errors, tags=["maps"],
+             summary="The robot's topological semantic map (JSON)")
+    def get_map(robot_id: str, allowed=Depends(authenticated)):
+        """Nodes with label, label distribution, score, decision, inherited/recognised, pose and
+        timestamps; edges between consecutive nodes of a path; the pending node if any. Reading
+        does not refresh the session's TTL."""
+        return core.map(_robot(robot_id, allowed))
+
+    @app.get("/v1/robots/{robot_id}/map.svg", responses={200: {"content": {"image/svg+xml": {}}, "description": "SVG picture"},
+                                                           **robot_errors}, tags=["maps"], summary="The map as an SVG picture",
+             response_class=Response)
+    def get_map_svg(robot_id: str, allowed=Depends(authenticated)):
+        return Response(mapsvg.render(core.map(_robot(robot_id, allowed))), media_type="image/svg+xml")
+
+    @app.delete("/v1/robots/{robot_id}", response_model=DeleteResponse, responses=error_responses(*COMMON_ERRORS,
+                "invalid_robot_id", "unknown_robot", "robot_busy"), tags=["maps"], summary="End the robot's session")
+    def delete_robot(robot_id: str, allowed=Depends(authenticated)):
+        return core.delete(_robot(robot_id, allowed))
+
+    @app.get("/v1/labels", response_model=LabelsResponse, responses=error_responses("unauthorized"), tags=["info"])
+    def labels(allowed=Depends(authenticated)):
+        return {"labels": list(core.runtime.labels), "actions": list(ACTIONS), "angles_deg": list(ANGLES),
+                "bundle": core.runtime.describe()}
+
+    @app.get("/healthz", tags=["ops"], summary="Liveness")
+    async def healthz():
+        return {"status": "ok"}
+
+    @app.get("/readyz", response_model=ReadyResponse, tags=["ops"], summary="Readiness: bundle loaded, warmed up, store reachable",
+             responses={503: {"model": ReadyResponse, "description": "not ready (see detail)"}})
+    def readyz():
+        info = core.readiness()
+        return JSONResponse(info, status_code=200 if info["ready"] else 503)
+
+    @app.get("/metrics", tags=["ops"], summary="Prometheus metrics", response_class=Response)
+    def metrics():
+        return Response(core.metrics.render(), media_type=core.metrics.content_type)
+
+    return app

@@ -1,0 +1,78 @@
+"""Prometheus metrics, one registry per app (so several apps in one test process do not clash).
+
+With ``--workers N`` each worker process keeps its own counters; scrape each replica, or run
+one worker per container.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+
+STAGE_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.02, 0.04, 0.08, 0.16, 0.32, 0.64, 1.28, 2.56, 5.0)
+
+
+class Metrics:
+    content_type = CONTENT_TYPE_LATEST
+
+    def __init__(self):
+        self.registry = r = CollectorRegistry()
+        self.requests = Counter("scenepolicy_requests", "HTTP requests by route template, method and status",
+                                ["route", "method", "status"], registry=r)
+        self.request_seconds = Histogram("scenepolicy_request_seconds", "HTTP request latency by route",
+                                         ["route"], buckets=STAGE_BUCKETS, registry=r)
+        self.decisions = Counter("scenepolicy_decisions", "node decisions by kind (inherit, recognize, rotate, abandoned)",
+                                 ["decision"], registry=r)
+        self.classifier_runs = Counter("scenepolicy_classifier_runs", "classifier runs", registry=r)
+        self.stage_seconds = Histogram("scenepolicy_stage_seconds", "latency of a stage (decode, policy, classifier, store)",
+                                       ["stage"], buckets=STAGE_BUCKETS, registry=r)
+        self.errors = Counter("scenepolicy_errors", "error answers by code", ["code"], registry=r)
+        self.evictions = Counter("scenepolicy_session_evictions", "sessions expired after the idle TTL", registry=r)
+        self.replays = Counter("scenepolicy_idempotent_replays", "repeated requests answered from the stored answer", registry=r)
+        self.active_sessions = Gauge("scenepolicy_active_sessions", "live sessions in the store", registry=r)
+        self.ready = Gauge("scenepolicy_ready", "1 when the bundle is loaded and warmed up", registry=r)
+        self._count_fn = None
+
+    def watch_sessions(self, count_fn) -> None:
+        def safe() -> float:
+            try:
+                return float(count_fn())
+            except Exception:
+                return math.nan
+        self.active_sessions.set_function(safe)
+
+    def observe_stages(self, timings_ms: dict) -> None:
+        for stage, ms in timings_ms.items():
+            if stage != "total" and ms:
+                self.stage_seconds.labels(stage).observe(ms / 1000.0)
+
+    def render(self) -> bytes:
+        return generate_latest(self.registry)
+
+
+class MetricsMiddleware:
+    """Counts every answer (including 413s from the body limit and 404s) by route template."""
+
+    def __init__(self, app, metrics: Metrics):
+        self.app, self.metrics = app, metrics
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        status = {"code": 500}
+        t0 = time.perf_counter()
+
+        async def send_wrapper(message):
+            if message["type"] == "http.response.start":
+                status["code"] = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_wrapper)
+        finally:
+            route = scope.get("route")
+            name = getattr(route, "path", None) or "unmatched"
+            self.metrics.requests.labels(name, scope.get("method", ""), str(status["code"])).inc()
+            self.metrics.request_seconds.labels(name).observe(time.perf_counter() - t0)

@@ -1,0 +1,224 @@
+"""Request/response models and the error catalogue of the HTTP API (shown in the OpenAPI schema).
+
+Angles: ``angle_deg`` is the yaw change the robot makes before sending the view;
+negative = counter-clockwise seen from above, positive = clockwise (one AVD ``rotate_cw`` hop
+is +30 degrees)."""
+
+from __future__ import annotations
+
+import re
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+ID_PATTERN = r"^[A-Za-z0-9._-]{1,64}$"
+ID_RE = re.compile(ID_PATTERN)
+
+# code -> (HTTP status, meaning). Every error answer is {"error": code, "detail": ...}.
+ERRORS: dict[str, tuple[int, str]] = {
+    "invalid_request": (422, "a parameter has the wrong type or is missing"),
+    "invalid_robot_id": (422, "robot_id must be 1-64 characters of [A-Za-z0-9._-]"),
+    "invalid_node_id": (422, "node_id must be 1-64 characters of [A-Za-z0-9._-]"),
+    "invalid_pose": (422, "pose must be 'x,y,yaw' (three finite numbers; yaw in degrees)"),
+    "invalid_parameter": (422, "a flag is not true/false, or a form field is repeated"),
+    "missing_image": (422, "no image in the request (multipart field `image` or a raw body)"),
+    "image_corrupt": (422, "the image is truncated or cannot be decoded"),
+    "unsupported_media_type": (415, "the request's Content-Type is not multipart/form-data, image/jpeg, image/png or application/octet-stream"),
+    "unsupported_image_type": (415, "the bytes are not a JPEG or PNG (the type is read from the content, not the name)"),
+    "body_too_large": (413, "the request body exceeds the limit (default 8 MB)"),
+    "image_too_large": (413, "the image exceeds the pixel limit (default 4096x4096) or is a decompression bomb"),
+    "unauthorized": (401, "no API key or an unknown one (send `Authorization: Bearer <key>` or `X-API-Key`)"),
+    "forbidden": (403, "the API key may not use this robot id"),
+    "unknown_robot": (404, "no session for this robot"),
+    "unknown_node": (404, "this node is not known to the robot's session"),
+    "not_found": (404, "no such route"),
+    "method_not_allowed": (405, "method not allowed on this route"),
+    "view_pending": (409, "a node awaits its post-rotation view; send it, or pass abandon_pending=true"),
+    "node_exists": (409, "this node_id was already used with another image"),
+    "node_already_labelled": (409, "this node was already labelled; its view cannot change"),
+    "session_expired": (410, "the robot's session expired (idle longer than the TTL); start again with new_path=true or DELETE the robot"),
+    "session_limit": (503, "too many live sessions; retry after Retry-After seconds"),
+    "robot_busy": (503, "another request of this robot held its lock too long; retry"),
+    "store_unavailable": (503, "the session store (Redis) cannot be reached; retry"),
+    "not_ready": (503, "the service is still loading or warming up its models"),
+    "internal_error": (500, "unexpected server error (logged)"),
+}
+
+
+class ApiError(Exception):
+    """Raised anywhere in the service; turned into ``{"error": code, "detail": detail}``."""
+
+    def __init__(self, code: str, detail=None, headers: dict[str, str] | None = None):
+        if code not in ERRORS:
+            raise ValueError(f"undocumented error code {code!r}")
+        super().__init__(f"{code}: {detail}")
+        self.code = code
+        self.status = ERRORS[code][0]
+        self.detail = detail if detail is not None else ERRORS[code][1]
+        self.headers = headers or {}
+
+
+class ErrorBody(BaseModel):
+    error: str = Field(description="machine-readable code, one of the documented ones")
+    detail: object = Field(None, description="human-readable message or validation details")
+    model_config = ConfigDict(json_schema_extra={"examples": [{"error": "view_pending", "detail": "node n3 awaits its view"}]})
+
+
+def error_responses(*codes: str) -> dict:
+    """OpenAPI ``responses`` entry documenting the given error codes, grouped by status."""
+    by_status: dict[int, list[str]] = {}
+    for c in codes:
+        by_status.setdefault(ERRORS[c][0], []).append(c)
+    out = {}
+    for status, cs in sorted(by_status.items()):
+        out[status] = {
+            "model": ErrorBody,
+            "description": "; ".join(f"`{c}`: {ERRORS[c][1]}" for c in cs),
+            "content": {"application/json": {"examples": {c: {"value": {"error": c, "detail": ERRORS[c][1]}} for c in cs}}},
+        }
+    return out
+
+
+COMMON_ERRORS = ("unauthorized", "forbidden", "store_unavailable", "not_ready", "internal_error", "invalid_request")
+
+
+class Timings(BaseModel):
+    decode: float = Field(0.0, description="image decode + preprocessing, ms")
+    policy: float = Field(0.0, description="policy features and Q values, ms")
+    classifier: float = Field(0.0, description="classifier runs, ms")
+    total: float = Field(0.0, description="whole request inside the service, ms")
+
+
+class BundleInfo(BaseModel):
+    name: str
+    version: str
+    policy_kind: str
+    precision: str
+
+
+class Pose(BaseModel):
+    x: float
+    y: float
+    yaw: float = Field(description="degrees")
+
+
+class AbandonedNode(BaseModel):
+    node_id: str
+    label: str
+    score: float
+
+
+NODE_EXAMPLES = [
+    {
+        "robot_id": "robot-1", "node_id": "n2", "index": 2, "path": 0, "decision": "inherit", "action": "inherit",
+        "angle_deg": None, "status": "done", "label": "kitchen", "score": 0.91, "recognized": False,
+        "first_node": False, "probs": {"kitchen": 0.91, "bedroom": 0.09}, "classifier_runs": 0,
+        "q": [0.1, 0.2, 0.3, 0.2, 0.1, 0.9],
+        "timings_ms": {"decode": 2.1, "policy": 6.0, "classifier": 0.0, "total": 8.9},
+        "bundle": {"name": "default", "version": "1", "policy_kind": "shared_backbone", "precision": "fp32"},
+    },
+    {
+        "robot_id": "robot-1", "node_id": "n3", "index": 3, "path": 0, "decision": "rotate", "action": "rotate_+30",
+        "angle_deg": 30, "status": "awaiting_view", "label": None, "score": None, "recognized": False,
+        "first_node": False, "probs": None, "classifier_runs": 0,
+        "q": [0.1, 0.2, 0.3, 0.8, 0.1, 0.4],
+        "timings_ms": {"decode": 2.0, "policy": 6.1, "classifier": 0.0, "total": 8.8},
+        "bundle": {"name": "default", "version": "1", "policy_kind": "shared_backbone", "precision": "fp32"},
+    },
+]
+
+
+class NodeResponse(BaseModel):
+    """The answer for a node. ``status`` is ``done`` (label and score set) or ``awaiting_view``
+    (decision ``rotate``: turn by ``angle_deg`` and POST the new image to
+    ``/v1/node/{node_id}/view``)."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": NODE_EXAMPLES})
+    robot_id: str
+    node_id: str
+    index: int = Field(description="1-based node number in this robot's session")
+    path: int = Field(description="0-based path number (new_path=true starts the next one)")
+    decision: Literal["inherit", "recognize", "rotate"]
+    action: str = Field(description="policy action name: rotate_-60 .. rotate_+60 or inherit")
+    angle_deg: int | None = Field(description="yaw change; negative = counter-clockwise, positive = clockwise; null for inherit")
+    status: Literal["done", "awaiting_view"]
+    label: str | None
+    score: float | None = Field(description="max of the node's label distribution")
+    recognized: bool = Field(description="true when the classifier ran for this node")
+    first_node: bool = Field(description="first node of a path (inherit is masked)")
+    probs: dict[str, float] | None = Field(description="the node's label distribution (belief)")
+    classifier_runs: int
+    abandoned: AbandonedNode | None = None
+    q: list[float] = Field(description="the policy's Q values in action order (rotate_-60 .. rotate_+60, inherit), before masking")
+    timings_ms: Timings
+    bundle: BundleInfo
+
+
+class MapNode(BaseModel):
+    node_id: str
+    index: int
+    path: int
+    label: str
+    score: float
+    probs: dict[str, float]
+    decision: Literal["inherit", "recognize", "rotate"]
+    angle_deg: int | None
+    inherited: bool
+    recognized: bool
+    view: Literal["initial", "rotated", "none", "initial_abandoned"] = Field(
+        description="which view was classified: initial (0 deg), rotated, none (inherited), initial_abandoned"
+    )
+    pose: Pose | None
+    seen_at: float = Field(description="unix time the initial image arrived")
+    labelled_at: float
+
+
+class MapEdge(BaseModel):
+    source: str
+    target: str
+    path: int
+
+
+class PendingInfo(BaseModel):
+    node_id: str
+    angle_deg: int
+    action: str
+    since: float
+
+
+class MapResponse(BaseModel):
+    robot_id: str
+    labels: list[str]
+    nodes: list[MapNode]
+    edges: list[MapEdge]
+    pending: PendingInfo | None
+    dropped_nodes: int = Field(0, description="oldest nodes dropped past max_map_nodes")
+    created_at: float
+    updated_at: float
+    bundle: BundleInfo
+
+
+class LabelsResponse(BaseModel):
+    labels: list[str]
+    actions: list[str]
+    angles_deg: list[int | None]
+    angle_convention: str = "negative = counter-clockwise, positive = clockwise, seen from above"
+    bundle: BundleInfo
+
+
+class DeleteResponse(BaseModel):
+    robot_id: str
+    deleted: bool
+    nodes: int
+
+
+class ReadyResponse(BaseModel):
+    ready: bool
+    bundle: BundleInfo | None = None
+    providers: dict[str, list[str]] = Field(default_factory=dict, description="active execution providers per graph")
+    provider: str | None = Field(None, description="the provider that runs the models (first of the policy graph)")
+    available_providers: list[str] = Field(default_factory=list)
+    warmup_ms: float | None = None
+    store: str
+    store_ok: bool
+    detail: str | None = None

@@ -1,0 +1,65 @@
+"""Service settings: command-line flags of ``scenepolicy serve`` and ``SCENEPOLICY_*`` environment
+variables (pydantic-settings), e.g. ``SCENEPOLICY_BUNDLE=models/default``,
+``SCENEPOLICY_STORE=redis://localhost:6379/0``, ``SCENEPOLICY_API_KEYS='["k1","k2"]'``."""
+
+from __future__ import annotations
+
+import ipaddress
+from pathlib import Path
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+MB = 1024 * 1024
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="SCENEPOLICY_", extra="ignore")
+
+    bundle: Path = Field(Path("models/default"), description="bundle folder written by `scenepolicy export`")
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    workers: int = Field(1, ge=1, description="uvicorn worker processes (more than one needs a redis store)")
+    store: str = Field("memory", description="'memory' (one process) or a redis:// / rediss:// / unix:// URL")
+    store_prefix: str = Field("scenepolicy:", description="prefix of every Redis key")
+    threads: int = Field(1, ge=1, le=256, description="ONNX Runtime intra-op threads per session (spinning off)")
+    max_concurrent_inference: int = Field(0, ge=0, description="inference calls at once per process; 0 = cores // threads")
+    providers: list[str] | None = Field(
+        None, description="execution providers in order of preference; default: TensorRT, CUDA, CPU, keeping those the machine has"
+    )
+    trt_cache_dir: Path | None = Field(None, description="TensorRT engine cache folder (default: <bundle>/trt_cache)")
+    api_keys: list[str] = Field(default_factory=list, description="API keys allowed to use every robot id")
+    keys_file: Path | None = Field(None, description="JSON file {key: [robot ids or fnmatch patterns] | '*'}")
+    ttl_s: float = Field(3600.0, gt=0, description="idle session lifetime in seconds (default 1 h)")
+    tombstone_s: float = Field(7 * 24 * 3600.0, ge=0, description="how long an expired session answers session_expired")
+    max_sessions: int = Field(10_000, ge=1, description="live sessions; past it a new robot gets 503 + Retry-After")
+    retry_after_s: int = Field(30, ge=1, description="Retry-After of a 503 for a full store")
+    max_body_bytes: int = Field(8 * MB, ge=1024, description="request body limit, enforced before reading")
+    max_width: int = Field(4096, ge=1)
+    max_height: int = Field(4096, ge=1)
+    max_map_nodes: int = Field(5000, ge=10, description="nodes kept in a robot's map (oldest dropped first)")
+    max_stored_answers: int = Field(64, ge=1, description="recent answers kept per robot for idempotent retries")
+    lock_timeout_s: float = Field(10.0, gt=0, description="how long a request waits for its robot's lock")
+    lock_lease_s: float = Field(30.0, gt=0, description="Redis lock lease (a crashed holder frees it after this)")
+    redis_socket_timeout_s: float = Field(0.5, gt=0)
+    redis_retries: int = Field(1, ge=0, le=5)
+    log_level: str = "info"
+
+    @field_validator("store")
+    @classmethod
+    def _store(cls, v: str) -> str:
+        if v != "memory" and not v.startswith(("redis://", "rediss://", "unix://")):
+            raise ValueError("store must be 'memory' or a redis://, rediss:// or unix:// URL")
+        return v
+
+    @property
+    def uses_redis(self) -> bool:
+        return self.store != "memory"
+
+    def host_is_loopback(self) -> bool:
+        if self.host in ("localhost",):
+            return True
+        try:
+            return ipaddress.ip_address(self.host).is_loopback
+        except ValueError:
+            return False

@@ -1,0 +1,134 @@
+"""`scenepolicy sim generate | contact-sheet | paths`: simulated homes in AVD layout."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import time
+from pathlib import Path
+
+from scenepolicy.errors import UserError
+
+
+def _rooms(text: str) -> tuple[int, int]:
+    try:
+        parts = [int(v) for v in text.split("-")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--rooms {text!r}: use N or MIN-MAX, e.g. 3-8") from None
+    lo, hi = (parts[0], parts[0]) if len(parts) == 1 else (parts[0], parts[1])
+    if len(parts) > 2 or not 2 <= lo <= hi <= 12:
+        raise argparse.ArgumentTypeError(f"--rooms {text!r}: use N or MIN-MAX with 2 <= MIN <= MAX <= 12")
+    return lo, hi
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
+    g = sub.add_parser("generate", help="write procedural homes in AVD layout")
+    g.add_argument("--out", required=True, type=Path, help="output folder (one Home_XXX_1 per home)")
+    g.add_argument("--homes", type=int, default=None, help="number of homes (not with --split)")
+    g.add_argument("--seed", type=int, default=0, help="seed; home i is drawn from (seed, i)")
+    g.add_argument("--split", choices=["default"], help="write the default train (5) / val (2) / test (5) split")
+    g.add_argument("--photos", type=Path, help="photo folder with one sub-folder per scene type (e.g. places5/train)")
+    g.add_argument("--photo-panels", type=float, default=0.0, help="fraction 0-1 of wall faces showing a photo (default 0)")
+    g.add_argument("--size", type=int, default=224, help="image width and height in pixels (default 224)")
+    g.add_argument("--workers", type=int, default=2, help="render processes (default 2)")
+    g.add_argument("--first-scene", type=int, default=1, help="scene number of the first home (Home_XXX_1)")
+    g.add_argument("--spacing", type=float, default=0.4, help="scan grid spacing in metres (default 0.4)")
+    g.add_argument("--rooms", type=_rooms, default=(3, 8), help="rooms per home: N or MIN-MAX (default 3-8)")
+    g.add_argument("--points", type=_rooms_points, default=None, help="wanted scan points per home MIN-MAX at 0.4 m spacing (default 150-300)")
+
+    c = sub.add_parser("contact-sheet", help="picture of one scan point's 12 views, or a showcase")
+    c.add_argument("home", type=Path, nargs="+", help="a generated home folder (Home_XXX_1); --showcase takes several")
+    c.add_argument("--point", type=int, default=0, help="scan point index (default 0)")
+    c.add_argument("--showcase", action="store_true", help="views of every room type, a near-wall and a doorway view")
+    c.add_argument("--tile", type=int, default=160, help="tile size in pixels (default 160)")
+    c.add_argument("--out", required=True, type=Path, help="PNG to write")
+
+    p = sub.add_parser("paths", help="path statistics of homes (training.paths)", add_help=True)
+    try:
+        paths = importlib.import_module("training.paths")
+        paths.paths_add_arguments(p)
+    except (ImportError, AttributeError):
+        p.add_argument("--data", type=Path, help="home folder(s)")
+        p.set_defaults(_paths_missing=True)
+
+
+def _rooms_points(text: str) -> tuple[int, int]:
+    try:
+        lo, hi = (int(v) for v in text.split("-"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--points {text!r}: use MIN-MAX, e.g. 150-300") from None
+    if not 1 <= lo <= hi:
+        raise argparse.ArgumentTypeError(f"--points {text!r}: need 1 <= MIN <= MAX")
+    return lo, hi
+
+
+def _gen_config(args: argparse.Namespace):
+    from sim.generate import GenConfig
+    from sim.home import HomeConfig, list_photos
+    from sim.plan import SCENE_TYPES
+    from sim.render import Camera
+
+    if not 0.0 <= args.photo_panels <= 1.0:
+        raise UserError(f"--photo-panels {args.photo_panels}: must be a fraction between 0 and 1")
+    if args.photos is not None:
+        if not args.photos.is_dir():
+            raise UserError(f"--photos {args.photos}: folder not found (give a folder with one sub-folder per scene type, "
+                            f"e.g. ../shared/data/places5/train)")
+        found = list_photos(args.photos, SCENE_TYPES)
+        empty = [k for k, v in found.items() if not v]
+        if empty:
+            raise UserError(f"--photos {args.photos}: no photos (jpg/png) in sub-folder(s) {', '.join(empty)}; "
+                            f"it needs one sub-folder per scene type: {', '.join(SCENE_TYPES)}")
+    elif args.photo_panels > 0:
+        raise UserError("--photo-panels needs --photos DIR (a folder with one sub-folder of photos per scene type)")
+    if not 32 <= args.size <= 1024:
+        raise UserError(f"--size {args.size}: use 32 to 1024 pixels")
+    if args.workers < 1:
+        raise UserError(f"--workers {args.workers}: need at least 1")
+    if not 0.2 <= args.spacing <= 1.0:
+        raise UserError(f"--spacing {args.spacing}: use 0.2 to 1.0 metres")
+    kw = {}
+    if args.points is not None:
+        kw["points"] = args.points
+    home = HomeConfig(spacing=args.spacing, rooms=args.rooms, photo_panels=args.photo_panels,
+                      photos=str(args.photos) if args.photos else None, **kw)
+    return GenConfig(home=home, camera=Camera(width=args.size, height=args.size), workers=args.workers)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.action == "generate":
+        from sim.generate import generate, generate_split
+
+        cfg = _gen_config(args)
+        t0 = time.perf_counter()
+        if args.split:
+            if args.homes is not None:
+                raise UserError("--split default writes a fixed number of homes: leave out --homes")
+            parts = generate_split(args.out, cfg)
+            n = sum(len(v) for v in parts.values())
+            print(f"wrote {n} homes to {args.out} ({', '.join(f'{k}: {len(v)}' for k, v in parts.items())}) "
+                  f"in {time.perf_counter() - t0:.0f} s")
+            return 0
+        if args.homes is None or args.homes < 1:
+            raise UserError("--homes N (N >= 1) is required unless --split default")
+        if not (0 <= args.first_scene and args.first_scene + args.homes - 1 <= 999):
+            raise UserError(f"--first-scene {args.first_scene}: scene numbers must stay within 0..999")
+        paths = generate(args.out, args.homes, args.seed, cfg, args.first_scene)
+        print(f"wrote {len(paths)} homes to {args.out} in {time.perf_counter() - t0:.0f} s")
+        return 0
+    if args.action == "contact-sheet":
+        from sim.contact_sheet import point_sheet, showcase
+
+        if args.tile < 32:
+            raise UserError(f"--tile {args.tile}: use at least 32 pixels")
+        if not args.showcase and len(args.home) != 1:
+            raise UserError("contact-sheet: give one HOME_DIR (several only with --showcase)")
+        out = showcase(args.home, args.out, args.tile) if args.showcase else point_sheet(args.home[0], args.point, args.out, args.tile)
+        print(f"wrote {out} ({out.stat().st_size // 1024} KB)")
+        return 0
+    if args.action == "paths":
+        if getattr(args, "_paths_missing", False):
+            raise UserError("`sim paths` needs training/paths.py with paths_add_arguments/paths_run, which is not installed yet")
+        return int(importlib.import_module("training.paths").paths_run(args) or 0)
+    raise UserError(f"unknown action {args.action!r}")

@@ -1,0 +1,135 @@
+"""Generate homes: build, render every view (on a pool of worker processes), write AVD folders.
+
+Views are pure functions of (home, point, view), rendered in chunks of whole scan points and
+collected in order, so the bytes do not depend on the number of workers. ``DEFAULT_SPLIT``
+fixes the seeds and scene numbers of the default train/val/test homes.
+"""
+
+from __future__ import annotations
+
+import io
+import multiprocessing as mp
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from PIL import Image
+
+from scenepolicy.errors import UserError
+from sim.avd_writer import write_home
+from sim.home import VIEWS, HomeConfig, HomeModel, build_home
+from sim.plan import SCENE_TYPES
+from sim.render import Camera, Renderer, bounding_boxes
+
+JPEG_QUALITY = 90
+
+
+@dataclass(frozen=True)
+class GenConfig:
+    home: HomeConfig = HomeConfig()
+    camera: Camera = Camera()
+    workers: int = 2
+
+
+@dataclass(frozen=True)
+class SplitPart:
+    name: str
+    seed: int
+    homes: int
+    first_scene: int
+
+
+# train 5, val 2 (checkpoint selection and tuning only), test 5; scene numbers unique across the split
+DEFAULT_SPLIT: tuple[SplitPart, ...] = (
+    SplitPart("train", 20261, 5, 1),
+    SplitPart("val", 20262, 2, 6),
+    SplitPart("test", 20263, 5, 8),
+)
+
+_R: Renderer | None = None
+_H: HomeModel | None = None
+
+
+def _init(home: HomeModel, cam: Camera) -> None:
+    global _R, _H
+    _H, _R = home, Renderer(home.scene, cam)
+
+
+def _render_point(p: int) -> list[tuple[bytes, list, dict]]:
+    assert _R is not None and _H is not None
+    x, z = _H.points[p]
+    own = _H.point_room[p]
+    out = []
+    for k in range(VIEWS):
+        r = _R.render(float(x), float(z), k * 30.0)
+        buf = io.BytesIO()
+        Image.fromarray(r.rgb).save(buf, "JPEG", quality=JPEG_QUALITY, optimize=False)
+        boxes = bounding_boxes(r.obj)
+        own_objs = sum(1 for b in boxes if _H.objs[b[4] - 1].room == own)
+        info = {"own_objects": own_objs, "center_depth": round(r.center_depth, 3), "center_room": r.center_room,
+                "through_door": bool(r.center_room >= 0 and r.center_room != own),
+                "wall_min": round(r.wall_depth_min, 3), "objects": len(boxes)}
+        out.append((buf.getvalue(), boxes, info))
+    return out
+
+
+def render_home(home: HomeModel, cam: Camera, workers: int, progress=None) -> list[tuple[bytes, list, dict]]:
+    """Every view of a home, point-major, rendered by ``workers`` processes (1: in this one)."""
+    results: list[tuple[bytes, list, dict]] = []
+    if workers <= 1:
+        _init(home, cam)
+        for p in range(home.n_points):
+            results.extend(_render_point(p))
+            if progress:
+                progress.update(VIEWS)
+        return results
+    ctx = mp.get_context("fork")
+    with ctx.Pool(workers, initializer=_init, initargs=(home, cam)) as pool:
+        for views in pool.imap(_render_point, range(home.n_points), chunksize=4):
+            results.extend(views)
+            if progress:
+                progress.update(VIEWS)
+    return results
+
+
+def generate(out: Path, n_homes: int, seed: int, cfg: GenConfig, first_scene: int = 1, desc: str = "homes",
+             homes: list[HomeModel] | None = None) -> list[Path]:
+    """Write ``n_homes`` homes (home i from ``(seed, i)``) under ``out``; returns their folders."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if homes is None:
+        homes = [build_home(seed, i, cfg.home) for i in range(n_homes)]
+    total = sum(h.n_points for h in homes) * VIEWS
+    paths = []
+    with tqdm(total=total, desc=f"rendering {desc}", unit="view", smoothing=0.1) as bar:
+        for i, h in enumerate(homes):
+            views = render_home(h, cfg.camera, cfg.workers, bar)
+            extra = {"generator": {"seed": seed, "home_index": i, "photo_panels": cfg.home.photo_panels,
+                                   "photos": Path(cfg.home.photos).name if cfg.home.photos else None}}
+            paths.append(write_home(out, first_scene + i, h, [v[0] for v in views], [v[1] for v in views],
+                                    [v[2] for v in views], cfg.camera, extra))
+    return paths
+
+
+def check_split_types(part_homes: dict[str, list[HomeModel]]) -> None:
+    """Every scene type must appear in the train and in the test homes."""
+    for name in ("train", "test"):
+        have = {r.type for h in part_homes.get(name, []) for r in h.plan.rooms}
+        missing = sorted(set(SCENE_TYPES) - have)
+        if missing:
+            raise UserError(f"default split: the {name} homes have no {', '.join(missing)}; change DEFAULT_SPLIT seeds in sim/generate.py")
+
+
+def generate_split(out: Path, cfg: GenConfig, split: tuple[SplitPart, ...] = DEFAULT_SPLIT) -> dict[str, list[Path]]:
+    scenes = [p.first_scene + i for p in split for i in range(p.homes)]
+    if len(set(scenes)) != len(scenes):
+        raise UserError("default split: scene numbers repeat across parts")
+    built = {p.name: [build_home(p.seed, i, cfg.home) for i in range(p.homes)] for p in split}
+    check_split_types(built)
+    return {p.name: generate(Path(out) / p.name, p.homes, p.seed, cfg, p.first_scene, desc=p.name, homes=built[p.name])
+            for p in split}
+
+
+def with_workers(cfg: GenConfig, workers: int) -> GenConfig:
+    return replace(cfg, workers=workers)

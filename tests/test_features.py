@@ -1,0 +1,34 @@
+"""Per-home feature/probability arrays and feature extraction with the one preprocessing."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from avd_fixture import write_avd_folder
+from scenepolicy.preprocess import load_array
+from training.avd import load_home
+from training.classifier import build_classifier
+from training.features import extract_features, home_arrays
+
+
+def test_home_arrays_rows_follow_flat_index_and_cache(tmp_path):
+    torch.set_num_threads(1)
+    home = load_home(write_avd_folder(tmp_path, n_points=3, image_size=16))
+    clf = build_classifier("resnet18", home.labels, pretrained=None, size=32).eval()
+    ha = home_arrays(home, clf, tmp_path / "cache")
+    assert ha.features.shape == (36, 512) and ha.probs.shape == (36, len(home.labels))
+    ref = (2, 7)
+    x = torch.from_numpy(load_array(home.image_path(ref), clf.input_spec))[None]
+    with torch.no_grad():
+        assert np.allclose(ha.features[home.flat_index(ref)], clf.backbone(x)[0].numpy(), atol=1e-4)
+        assert np.allclose(ha.probs[home.flat_index(ref)], clf.scores(x)[0].numpy(), atol=1e-5)
+    assert len(list((tmp_path / "cache").glob("*.npy"))) == 2
+    again = home_arrays(home, clf, tmp_path / "cache")
+    assert np.array_equal(again.features, ha.features)
+    with torch.no_grad():  # other weights -> another cache entry
+        clf.head.bias.add_(1.0)
+    home_arrays(home, clf, tmp_path / "cache")
+    assert len(list((tmp_path / "cache").glob("*.npy"))) == 4
+    feats = extract_features(clf.backbone, [home.image_path(ref)], clf.input_spec)
+    assert np.allclose(feats[0], ha.features[home.flat_index(ref)], atol=1e-5)

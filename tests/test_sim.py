@@ -1,0 +1,233 @@
+"""Tests of the simulated homes (sim/): determinism, the AVD layout written, links, furniture,
+the CLI's errors. Homes here are tiny (64x64 px, 0.8 m grid, 3 rooms) to stay fast."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io
+
+from scenepolicy.cli import main
+from sim.avd_writer import STRUCT_FIELDS, image_name
+from sim.furniture import REQUIRED
+from sim.generate import GenConfig, generate
+from sim.home import VIEWS, HomeConfig, build_home
+from sim.plan import SCENE_TYPES
+from sim.render import Camera, Renderer
+
+TINY = GenConfig(home=HomeConfig(spacing=0.8, rooms=(3, 3)), camera=Camera(width=64, height=64), workers=1)
+
+
+def _digest(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def tiny_home(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("sim")
+    (home,) = generate(out, 1, seed=123, cfg=TINY, first_scene=7)
+    return home
+
+
+def test_same_seed_same_bytes_any_workers(tiny_home, tmp_path):
+    from dataclasses import replace
+
+    (again,) = generate(tmp_path, 1, seed=123, cfg=replace(TINY, workers=2), first_scene=7)
+    assert _digest(tiny_home) == _digest(again)
+    (other,) = generate(tmp_path / "b", 1, seed=124, cfg=TINY, first_scene=7)
+    assert _digest(other) != _digest(tiny_home)
+
+
+def test_layout_and_rotation_cycles(tiny_home):
+    assert tiny_home.name == "Home_007_1"
+    ann = json.loads((tiny_home / "annotations.json").read_text())
+    plan = json.loads((tiny_home / "home.json").read_text())
+    n = len(plan["points"])
+    assert len(ann) == n * VIEWS == len(list((tiny_home / "jpg_rgb").glob("*.jpg")))
+    for p in range(n):
+        start = image_name(7, p, 0)
+        assert start == f"00071{p * 12 + 1:08d}01.jpg" and len(start) == 19
+        name, seen = start, []
+        for k in range(VIEWS):
+            assert name == image_name(7, p, k)
+            seen.append(name)
+            assert ann[ann[name]["rotate_cw"]]["rotate_ccw"] == name
+            name = ann[name]["rotate_cw"]
+        assert name == start and len(set(seen)) == VIEWS
+    for name, a in ann.items():
+        for box in a["bounding_boxes"]:
+            assert len(box) == 6 and 0 <= box[0] <= box[2] < 64 and 0 <= box[1] <= box[3] < 64
+
+
+def test_forward_links_geometry(tiny_home):
+    ann = json.loads((tiny_home / "annotations.json").read_text())
+    plan = json.loads((tiny_home / "home.json").read_text())
+    pos = {image_name(7, p["index"], k): (p["position"], k, p["room"]) for p in plan["points"] for k in range(VIEWS)}
+    spacing = plan["spacing"]
+    offsets = {"forward": 0, "backward": 180, "left": -90, "right": 90}
+    n_links, cross_room = 0, 0
+    for name, a in ann.items():
+        (x, z), k, room = pos[name]
+        for move, off in offsets.items():
+            tgt = a[move]
+            if not tgt:
+                continue
+            n_links += 1
+            (x2, z2), k2, room2 = pos[tgt]
+            assert k2 == k, "a move keeps the global heading"
+            d = math.hypot(x2 - x, z2 - z)
+            assert 0 < d <= 1.6 * spacing + 1e-6
+            bearing = math.degrees(math.atan2(z2 - z, x2 - x))
+            assert abs((bearing - (30 * k + off) + 180) % 360 - 180) <= 20 + 1e-6
+            cross_room += room2 != room
+        # forward then backward returns (same grid, symmetric rule) when both exist
+        f = a["forward"]
+        if f and ann[f]["backward"]:
+            assert ann[f]["backward"] == name
+    assert n_links > len(ann)  # most views can move somewhere
+    assert cross_room > 0, "forward moves must cross doorways"
+
+
+def test_links_never_cross_walls():
+    home = build_home(5, 0, HomeConfig())
+    faces = [((f.x0, f.z0), (f.x1, f.z1)) for f in home.plan.faces]
+    from sim.home import _seg_cross
+
+    crossings = 0
+    for move in ("forward", "left"):
+        for p, k in zip(*np.nonzero(home.links[move] >= 0)):
+            q = home.links[move][p, k]
+            a, b = tuple(home.points[p]), tuple(home.points[q])
+            assert not any(_seg_cross(a, b, f0, f1) for f0, f1 in faces)
+            if home.point_room[p] != home.point_room[q]:
+                crossings += 1
+                door_ok = False
+                for d in home.plan.doors:
+                    if set(d.rooms) == {home.point_room[p], home.point_room[q]}:
+                        door_ok = True
+                assert door_ok
+    assert crossings > 0
+    assert 150 <= home.n_points <= 300
+
+
+def test_scene_labels_and_mat(tiny_home):
+    labels = json.loads((tiny_home / "scene_labels.json").read_text())
+    plan = json.loads((tiny_home / "home.json").read_text())
+    assert labels["labels"] == sorted(SCENE_TYPES)
+    assert set(labels["points"]) == {str(p["index"] + 1) for p in plan["points"]}
+    assert all(labels["points"][str(p["index"] + 1)] == p["label"] for p in plan["points"])
+    mat = scipy.io.loadmat(tiny_home / "image_structs.mat")
+    s = mat["image_structs"]
+    assert s.shape == (1, len(plan["points"]) * VIEWS)
+    assert s.dtype.names == STRUCT_FIELDS
+    assert float(mat["scale"].reshape(-1)[0]) == 1.0
+    for i in (0, 5, s.shape[1] - 1):
+        rec = s[0, i]
+        p, k = divmod(i, VIEWS)
+        d = rec["direction"].reshape(-1)
+        assert abs(np.linalg.norm(d) - 1) < 1e-9 and abs(d[1]) < 1e-12
+        assert abs((math.degrees(math.atan2(d[2], d[0])) - 30 * k + 180) % 360 - 180) < 1e-6
+        wp = rec["world_pos"].reshape(-1)
+        assert np.allclose([wp[0], wp[2]], plan["points"][p]["position"]) and abs(wp[1] - 1.3) < 1e-9
+        R, t = rec["R"], rec["t"].reshape(-1)
+        assert np.allclose(-R.T @ t, wp) and np.allclose(R[2], d)
+        assert int(rec["cluster_id"].reshape(-1)[0]) == p + 1
+        assert str(rec["image_name"].reshape(-1)[0]) == image_name(7, p, k)
+    cam = (tiny_home / "cameras.txt").read_text().strip().splitlines()[-1].split()
+    assert cam[2:4] == ["64", "64"] and cam[-4:] == ["0", "0", "0", "0"]
+
+
+def test_every_type_gets_its_furniture():
+    seen = set()
+    for i in range(4):
+        home = build_home(77, i, HomeConfig())
+        for room in home.plan.rooms:
+            kinds = {o.kind for o in home.objs if o.room == room.index}
+            for alts in REQUIRED[room.type]:
+                assert kinds & set(alts), (room.type, alts, kinds)
+            seen.add(room.type)
+        # walls/floors are drawn per home: the same scene type need not share a wall texture
+    assert seen == set(SCENE_TYPES)
+
+
+def test_rotate_cw_turns_right():
+    """View k+1 continues to the right of view k: the right edge of view k matches the left
+    part of view k+1 (30 degrees overlap of a 60 degree field of view)."""
+    home = build_home(9, 0, HomeConfig())
+    r = Renderer(home.scene, Camera(width=96, height=96))
+    x, z = home.points[home.n_points // 2]
+    a, b = r.render(x, z, 0.0).rgb.astype(float), r.render(x, z, 30.0).rgb.astype(float)
+    same = np.abs(a[:, 48:] - b[:, :48]).mean()
+    other = np.abs(a[:, :48] - b[:, 48:]).mean()
+    assert same < 3 and same < other
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--homes", "1", "--photo-panels", "1.5"], "--photo-panels"),
+        (["--homes", "1", "--photo-panels", "0.3"], "--photos"),
+        (["--homes", "1", "--photos", "/nonexistent/photos"], "folder not found"),
+        (["--homes", "0"], "--homes"),
+        (["--homes", "1", "--size", "8"], "--size"),
+        (["--split", "default", "--homes", "3"], "--homes"),
+    ],
+)
+def test_cli_errors(argv, needle, tmp_path, capsys):
+    rc = main(["sim", "generate", "--out", str(tmp_path / "o"), *argv])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and needle in err and len(err.splitlines()) == 1
+
+
+def test_cli_photo_folder_without_classes(tmp_path, capsys):
+    (tmp_path / "photos" / "kitchen").mkdir(parents=True)
+    rc = main(["sim", "generate", "--out", str(tmp_path / "o"), "--homes", "1", "--photos", str(tmp_path / "photos"), "--photo-panels", "0.5"])
+    assert rc == 2 and "bathroom" in capsys.readouterr().err
+
+
+def test_photo_panels_show_photos(tmp_path):
+    from PIL import Image
+
+    for i, t in enumerate(SCENE_TYPES):
+        (tmp_path / "ph" / t).mkdir(parents=True)
+        Image.new("RGB", (40, 30), (255, 0, 40 * i)).save(tmp_path / "ph" / t / "a.jpg")
+    cfg = HomeConfig(spacing=0.8, rooms=(3, 3), photo_panels=1.0, photos=str(tmp_path / "ph"))
+    home = build_home(123, 0, cfg)
+    plain = build_home(123, 0, HomeConfig(spacing=0.8, rooms=(3, 3)))
+    assert home.panels and not plain.panels
+    assert np.array_equal(home.points, plain.points)  # panels do not change the layout
+    r = Renderer(home.scene, Camera(width=64, height=64))
+    red = 0
+    for p in range(home.n_points):
+        for k in range(VIEWS):
+            img = r.render(*home.points[p], 30.0 * k).rgb.astype(int)
+            red += int(((img[..., 0] > 150) & (img[..., 1] < 60)).sum())
+    assert red > 0
+
+
+def test_contact_sheets(tiny_home, tmp_path):
+    assert main(["sim", "contact-sheet", str(tiny_home), "--point", "1", "--out", str(tmp_path / "p.png")]) == 0
+    assert main(["sim", "contact-sheet", str(tiny_home), "--showcase", "--out", str(tmp_path / "s.png")]) == 0
+    from PIL import Image
+
+    assert Image.open(tmp_path / "p.png").size[0] > 6 * 160
+    assert main(["sim", "contact-sheet", str(tiny_home), "--point", "9999", "--out", str(tmp_path / "x.png")]) == 2
+
+
+def test_loader_reads_generated_home(tiny_home):
+    avd = pytest.importorskip("training.avd")
+    home = avd.load_home(tiny_home)
+    plan = json.loads((tiny_home / "home.json").read_text())
+    assert len(home.points) == len(plan["points"])
+    for p, sp in zip(plan["points"], home.points):
+        assert sp.label == p["label"]
+        assert np.allclose(sp.position, p["position"])
+        assert sp.views[0] == image_name(7, p["index"], 0)
+    ann = json.loads((tiny_home / "annotations.json").read_text())
+    n_fwd = sum(1 for a in ann.values() if a["forward"])
+    assert len(home.forward) == n_fwd

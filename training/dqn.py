@@ -1,0 +1,628 @@
+"""DQN training of the inherit-or-rotate policy: Algorithm 2 of the paper with Table I defaults.
+
+Read top to bottom: the typed config (``DQNConfig``, Table I + our variants), the replay memory,
+the per-home training data, the outcome of all six actions at one node (Algorithm 1 through
+``training.reward``), the epsilon schedule, the training loop of one seed, checkpoint selection.
+
+What the target network is for: with the default one-step episodes (every node is its own
+episode, ``gamma = 0``) the regression target is the reward itself, ``y = r``, and the target
+network is never read; it is still copied from the evaluation network every ``target_update``
+steps (Table I) so that the schedule is the paper's. Only the discounted variant (``gamma > 0``,
+next state = the next node of the path with the belief the action left) reads it:
+``y = r + gamma * max_a' Q_target(s', a')`` (0 after the last node); with all-six targets each
+action's own next state (its own belief) is used.
+
+Two input modes: ``features`` (``--freeze-backbone``: the backbone is the classifier's frozen
+one, features are cached per view, only the head trains: minutes) and ``images`` (full
+fine-tuning of the backbone(s) on decoded images, as in the paper: hours on this CPU).
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from scenepolicy.actions import INHERIT, N_ACTIONS, view_hops
+from scenepolicy.labelling import LabellingRule
+from training.homes import VIEWS_PER_POINT, Home, ViewRef
+from training.policy_model import HeadConfig, PolicyHead, SiamesePolicy, TwoInputPolicy, head_q_fn
+from training.reward import reward_vectors
+from training.walk import beliefs_next, truth_indices, walk_batch
+
+# --------------------------------------------------------------------------------------------
+# 1. Config: Table I of the paper, then what our variants change.
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class DQNConfig:
+    # Table I
+    random_steps: int = 200  # random actions for the first 200 steps ...
+    greedy_prob: float = 0.9  # ... then greedy with probability 0.9, random otherwise
+    replay_size: int = 200
+    train_start: int = 100  # gradient steps from step 100 on
+    batch_size: int = 16
+    lr: float = 2.5e-4  # Adam
+    target_update: int = 400  # copy the evaluation network into the target network
+    gamma: float = 0.0  # one-step episodes (target = r); > 0: discounted variant
+    checkpoint_every: int = 25
+    seeds: tuple[int, ...] = (5, 10, 15, 20, 25)
+    # data: generated paths on the training homes (Algorithm 2: for each epoch, path, node)
+    epochs: int = 3
+    paths_per_home: int = 200
+    min_nodes: int = 4
+    max_nodes: int = 12
+    path_seed: int = 1000
+    val_paths_per_home: int = 100
+    val_path_seed: int = 2000
+    # the variant
+    variant: str = "faithful"
+    method: str = "policy"  # "policy" (6 actions) | "vsm" (5 rotations, reward 2 if right)
+    model: str = "siamese"  # "siamese" (shared backbone) | "two_input" (2 x ResNet-18)
+    freeze_backbone: bool = True  # True: head on cached features; False: fine-tune on images
+    head_parts: tuple[str, ...] = ("prev", "cur")
+    hidden: int = 0  # 0: one linear layer (the paper's head)
+    proj: int = 0  # > 0: shared projection of each image's features before combining (speed, less overfitting)
+    dropout: float = 0.0
+    weight_decay: float = 0.0
+    labelling: str = "overwrite"  # node label rule (scenepolicy.labelling)
+    stay_prob: float | None = 0.9  # Bayes transition; None = tune on the training homes (SRM-Bayes acc)
+    targets: str = "taken"  # "taken": regress Q(s, a) on r; "all": regress all 6 Q on the reward vector
+    run_cost: float = 0.0  # subtracted from the reward of every classifier run (0 = the paper)
+    reward: str = "algorithm1"  # "algorithm1" (the paper) | "correct": 1 if the node's label is right, else 0
+    select_max_re: float | None = None  # checkpoint selection: best val acc among re <= this
+    image_size: int = 224  # images mode only
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        self.seeds = tuple(int(s) for s in self.seeds)
+        self.head_parts = tuple(self.head_parts)
+        if self.method not in ("policy", "vsm"):
+            raise ValueError(f"method must be 'policy' or 'vsm', got {self.method!r}")
+        if self.targets not in ("taken", "all"):
+            raise ValueError(f"targets must be 'taken' or 'all', got {self.targets!r}")
+        if self.reward not in ("algorithm1", "correct"):
+            raise ValueError(f"reward must be 'algorithm1' or 'correct', got {self.reward!r}")
+        if self.model not in ("siamese", "two_input"):
+            raise ValueError(f"model must be 'siamese' or 'two_input', got {self.model!r}")
+        if self.model == "two_input" and self.freeze_backbone:
+            raise ValueError("the two-input ResNet-18 policy trains its own backbones: use freeze_backbone=False")
+        if self.train_start > self.replay_size:
+            raise ValueError("train_start must not exceed replay_size")
+        LabellingRule(self.labelling, 0.9 if self.stay_prob is None else self.stay_prob)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["seeds"] = list(self.seeds)
+        d["head_parts"] = list(self.head_parts)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "DQNConfig":
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+    def rule(self) -> LabellingRule:
+        return LabellingRule(self.labelling, 0.9 if self.stay_prob is None else float(self.stay_prob))
+
+
+# Named variants; each changes the faithful config cumulatively like the prototype's table.
+VARIANTS: dict[str, dict] = {
+    # the paper: two ResNet-18 extractors fine-tuned on images, linear head, Algorithm 1
+    "paper": dict(model="two_input", freeze_backbone=False),
+    # the paper's state, reward and schedule on the frozen shared backbone (reference row)
+    "faithful": dict(),
+    # small MLP head with |f_prev - f_cur| and f_prev * f_cur
+    "siamese": dict(head_parts=("prev", "cur", "absdiff", "prod"), hidden=128, proj=128),
+    # + the previous node's label distribution in the state
+    "prevprobs": dict(head_parts=("prev", "cur", "absdiff", "prod", "prev_probs"), hidden=128, proj=128),
+    # + regress all six Q-values on the known reward vector
+    "allsix": dict(head_parts=("prev", "cur", "absdiff", "prod", "prev_probs"), hidden=128, proj=128, targets="all"),
+    # + Bayes belief labelling (stay_prob tuned on the training homes)
+    "bayes": dict(
+        head_parts=("prev", "cur", "absdiff", "prod", "prev_probs"), hidden=128, proj=128, targets="all", labelling="bayes", stay_prob=None
+    ),
+    # + a cost per classifier run, selected for re <= 0.40 on the validation homes
+    "bayes_cost": dict(
+        head_parts=("prev", "cur", "absdiff", "prod", "prev_probs"), hidden=128, proj=128, targets="all", labelling="bayes",
+        stay_prob=None, run_cost=0.5, select_max_re=0.40,
+    ),
+    # the same with a reward aligned to the metric: 1 if the node's label is right, minus the run cost
+    "bayes_correct_cost": dict(
+        head_parts=("prev", "cur", "absdiff", "prod", "prev_probs"), hidden=128, proj=128, targets="all", labelling="bayes",
+        stay_prob=None, reward="correct", run_cost=0.25, select_max_re=0.40,
+    ),
+    # the same, discounted: the value of classifying now for the next nodes' beliefs (reads the target network)
+    "bayes_correct_cost_g": dict(
+        head_parts=("prev", "cur", "absdiff", "prod", "prev_probs"), hidden=128, proj=128, targets="all", labelling="bayes",
+        stay_prob=None, reward="correct", run_cost=0.25, select_max_re=0.40, gamma=0.5,
+    ),
+    # the view-selection baseline (issue 5): 5 rotations, reward 2 if the new view is right
+    "vsm": dict(method="vsm", head_parts=("cur",), hidden=128, proj=128, labelling="bayes", stay_prob=None),
+}
+
+
+def variant_config(name: str, **overrides) -> DQNConfig:
+    if name not in VARIANTS:
+        raise ValueError(f"unknown variant {name!r}: choose from {', '.join(VARIANTS)}")
+    return DQNConfig(**{**VARIANTS[name], "variant": name, **{k: v for k, v in overrides.items() if v is not None}})
+
+
+# --------------------------------------------------------------------------------------------
+# 2. Replay memory: a ring buffer of (prev row, cur row, prev_probs, a, r, reward vector,
+#    rotated row, next state) -- rows index the per-view arrays, so images/features are looked
+#    up when a batch is drawn.
+# --------------------------------------------------------------------------------------------
+
+
+class ReplayMemory:
+    def __init__(self, size: int, n_labels: int):
+        self.size = size
+        self.prev = np.zeros(size, np.int64)
+        self.cur = np.zeros(size, np.int64)
+        self.prev_probs = np.zeros((size, n_labels), np.float32)
+        self.action = np.zeros(size, np.int64)
+        self.reward = np.zeros(size, np.float32)
+        self.reward_vec = np.zeros((size, N_ACTIONS), np.float32)
+        self.rotated = np.zeros(size, np.int64)  # i_rotated of the paper (-1 for inherit)
+        self.next_cur = np.zeros(size, np.int64)
+        self.next_prev_probs = np.zeros((size, n_labels), np.float32)
+        self.beliefs = np.zeros((size, N_ACTIONS, n_labels), np.float32)  # the node's belief after each action
+        self.done = np.ones(size, np.float32)
+        self.known = np.zeros(size, bool)  # next state known (always, for one-step episodes)
+        self.n = 0  # samples ever pushed
+
+    def __len__(self) -> int:
+        return min(self.n, self.size)
+
+    def push(self, prev, cur, prev_probs, action, reward, reward_vec, rotated, next_cur=-1, next_prev_probs=None, done=True, beliefs=None, known=True):
+        i = self.n % self.size
+        self.known[i] = known
+        if beliefs is not None:
+            self.beliefs[i] = beliefs
+        self.prev[i], self.cur[i], self.prev_probs[i] = prev, cur, prev_probs
+        self.action[i], self.reward[i], self.reward_vec[i], self.rotated[i] = action, reward, reward_vec, rotated
+        self.next_cur[i] = next_cur
+        if next_prev_probs is not None:
+            self.next_prev_probs[i] = next_prev_probs
+        self.done[i] = float(done)
+        self.n += 1
+
+    def set_next(self, i_abs: int, next_cur: int, next_prev_probs: np.ndarray) -> None:
+        """Fill in the next state of sample ``i_abs`` (for the discounted variant)."""
+        if self.n - i_abs > self.size:
+            return  # already overwritten
+        i = i_abs % self.size
+        self.next_cur[i], self.next_prev_probs[i], self.done[i], self.known[i] = next_cur, next_prev_probs, 0.0, True
+
+    def set_terminal(self, i_abs: int) -> None:
+        if self.n - i_abs <= self.size:
+            self.known[i_abs % self.size] = True
+
+    def sample(self, rng: np.random.Generator, batch: int) -> np.ndarray:
+        """Uniform without replacement over stored samples whose next state is known (the newest
+        sample of a discounted run waits for the next node)."""
+        ok = np.nonzero(self.known[: len(self)])[0]
+        return rng.choice(ok, size=min(batch, len(ok)), replace=False)
+
+
+# --------------------------------------------------------------------------------------------
+# 3. Training data: per-view arrays of all homes concatenated (global rows), truth per row.
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class HomeSet:
+    homes: list[Home]
+    arrays: list  # HomeArrays (features, probs)
+    labels: tuple[str, ...]
+    offsets: np.ndarray = field(init=False)
+    features: np.ndarray = field(init=False)
+    probs: np.ndarray = field(init=False)
+    truth_row: np.ndarray = field(init=False)  # ground truth of the row's scan point
+    truths: list[np.ndarray] = field(init=False)
+
+    def __post_init__(self) -> None:
+        if not self.homes:
+            raise ValueError("no homes")
+        self.truths = [truth_indices(h, self.labels) for h in self.homes]
+        self.offsets = np.cumsum([0] + [a.features.shape[0] for a in self.arrays])
+        self.features = np.concatenate([np.asarray(a.features, np.float32) for a in self.arrays])
+        self.probs = np.concatenate([np.asarray(a.probs, np.float32) for a in self.arrays])
+        self.truth_row = np.concatenate([np.repeat(t, VIEWS_PER_POINT) for t in self.truths])
+        for h, a in zip(self.homes, self.arrays):
+            if a.probs.shape[1] != len(self.labels):
+                raise ValueError(f"{h.name}: probs have {a.probs.shape[1]} columns, labels {len(self.labels)}")
+
+    def row(self, h: int, ref: ViewRef) -> int:
+        return int(self.offsets[h] + ref[0] * VIEWS_PER_POINT + ref[1])
+
+    def image_path(self, row: int) -> Path:
+        h = int(np.searchsorted(self.offsets, row, side="right") - 1)
+        local = row - self.offsets[h]
+        return self.homes[h].image_path((int(local // VIEWS_PER_POINT), int(local % VIEWS_PER_POINT)))
+
+
+def make_paths(homes: Sequence[Home], per_home: int, seed: int, min_nodes: int, max_nodes: int) -> list[tuple[int, list[ViewRef]]]:
+    from training.paths import generate_paths
+
+    out = []
+    for h, home in enumerate(homes):
+        for p in generate_paths(home, per_home, seed + h, min_nodes=min_nodes, max_nodes=max_nodes):
+            out.append((h, [(int(a), int(b)) for a, b in p]))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# 4. One node: the outcome of every action (Algorithm 1) given the previous belief.
+# --------------------------------------------------------------------------------------------
+
+ROT_HOPS = np.array([view_hops(a) for a in range(INHERIT)])
+
+
+@dataclass
+class NodeOutcome:
+    rotated_rows: np.ndarray  # (5,) row of each rotation's view
+    beliefs: np.ndarray  # (6, C) the node's belief after each action
+    reward_vec: np.ndarray  # (6,)
+
+
+def node_outcome(data: HomeSet, cfg: DQNConfig, rule: LabellingRule, h: int, ref: ViewRef, prev_belief: np.ndarray | None) -> NodeOutcome:
+    base = data.offsets[h] + ref[0] * VIEWS_PER_POINT
+    rot_rows = base + (ref[1] + ROT_HOPS) % VIEWS_PER_POINT
+    cur = base + ref[1]
+    truth = data.truth_row[cur]
+    rot_probs = data.probs[rot_rows]
+    if cfg.method == "vsm":
+        # VSM reward: 2 if the classifier is right on the new view, else 0 (inherit impossible)
+        right = rot_probs.argmax(axis=1) == truth
+        rv = np.concatenate([np.where(right, 2.0, 0.0), [0.0]]).astype(np.float32)
+        bel = np.concatenate([rot_probs, rot_probs[:1]]).astype(np.float64)
+        return NodeOutcome(rot_rows, bel, rv)
+    if prev_belief is None:
+        # Algorithm 2: at the first node the previous label/score are f_s on the current image
+        ref_belief = data.probs[cur].astype(np.float64)
+        b_rot = beliefs_next(rule, None, rot_probs)
+        b_inh = beliefs_next(rule, None, data.probs[cur][None])[0]
+    else:
+        ref_belief = prev_belief
+        b_rot = beliefs_next(rule, np.repeat(prev_belief[None], INHERIT, 0), rot_probs)
+        b_inh = beliefs_next(rule, prev_belief[None], None)[0]
+    beliefs = np.concatenate([b_rot, b_inh[None]])
+    if cfg.reward == "correct":
+        rv = (beliefs.argmax(axis=1) == truth).astype(np.float32)
+        rv[:INHERIT] -= cfg.run_cost
+        return NodeOutcome(rot_rows, beliefs, rv)
+    prev_label, prev_score = int(ref_belief.argmax()), float(ref_belief.max())
+    # the inherited node keeps the previous label/score (with the Bayes rule, the transitioned belief's)
+    rv = reward_vectors(
+        np.array([prev_label]), np.array([prev_score]), np.array([truth]), b_rot.argmax(axis=1)[None], cfg.run_cost
+    )[0]
+    return NodeOutcome(rot_rows, beliefs, rv)
+
+
+# --------------------------------------------------------------------------------------------
+# 5. Epsilon schedule (Table I).
+# --------------------------------------------------------------------------------------------
+
+
+def is_random_step(step: int, cfg: DQNConfig, rng: np.random.Generator) -> bool:
+    """Random for the first ``random_steps`` steps, then greedy with probability ``greedy_prob``."""
+    if step < cfg.random_steps:
+        return True
+    return bool(rng.random() >= cfg.greedy_prob)
+
+
+def should_train(step: int, cfg: DQNConfig) -> bool:
+    return step >= cfg.train_start
+
+
+def should_copy_target(step: int, cfg: DQNConfig) -> bool:
+    return step > 0 and step % cfg.target_update == 0
+
+
+def should_checkpoint(step: int, cfg: DQNConfig) -> bool:
+    return step > 0 and step % cfg.checkpoint_every == 0
+
+
+# --------------------------------------------------------------------------------------------
+# 6. The networks and how a batch of rows becomes their input.
+# --------------------------------------------------------------------------------------------
+
+
+class FeatureInput:
+    """Frozen backbone: rows -> cached features; the trained network is the head."""
+
+    def __init__(self, data: HomeSet):
+        self.data = data
+
+    def __call__(self, rows: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(self.data.features[rows])
+
+
+class ImageInput:
+    """Fine-tuning: rows -> preprocessed images (decoded once, kept in memory)."""
+
+    def __init__(self, data: HomeSet, spec):
+        from training.features import read_array
+
+        self.data, self.spec, self._read = data, spec, read_array
+        self.cache: dict[int, np.ndarray] = {}
+
+    def __call__(self, rows: np.ndarray) -> torch.Tensor:
+        out = []
+        for r in np.asarray(rows).reshape(-1):
+            r = int(r)
+            if r not in self.cache:
+                self.cache[r] = self._read(self.data.image_path(r), self.spec)
+            out.append(self.cache[r])
+        return torch.from_numpy(np.stack(out))
+
+
+def build_network(cfg: DQNConfig, feature_dim: int, n_labels: int, backbone: torch.nn.Module | None = None) -> torch.nn.Module:
+    if cfg.model == "two_input":
+        return TwoInputPolicy(n_labels, use_prev_probs="prev_probs" in cfg.head_parts)
+    head_cfg = HeadConfig(
+        feature_dim=feature_dim, n_labels=n_labels, parts=cfg.head_parts, hidden=cfg.hidden, proj=cfg.proj, dropout=cfg.dropout,
+        n_outputs=INHERIT if cfg.method == "vsm" else N_ACTIONS,
+    )
+    return SiamesePolicy(head_cfg, None if cfg.freeze_backbone else copy.deepcopy(backbone))
+
+
+def q_values(net: torch.nn.Module, cfg: DQNConfig, inp, prev_rows, cur_rows, prev_probs) -> torch.Tensor:
+    pp = torch.as_tensor(prev_probs, dtype=torch.float32)
+    if cfg.freeze_backbone:
+        return net.head(inp(prev_rows), inp(cur_rows), pp)
+    return net(inp(prev_rows), inp(cur_rows), pp)
+
+
+# --------------------------------------------------------------------------------------------
+# 7. Checkpoint selection on the validation homes.
+# --------------------------------------------------------------------------------------------
+
+
+def selection_key(m: dict, max_re: float | None) -> tuple:
+    """Larger is better: acc first (rounded to 0.001), then lower re; with ``max_re``, checkpoints
+    within the budget rank above all others."""
+    within = 1 if (max_re is None or m["re"] <= max_re) else 0
+    return (within, round(m["acc"], 3), -m["re"]) if within else (0, -m["re"], m["acc"])
+
+
+class Validator:
+    """Scores a head on fixed held-out paths of the validation homes (cached features)."""
+
+    def __init__(self, data: HomeSet, paths: list[tuple[int, list[ViewRef]]], rule: LabellingRule, method: str):
+        self.data, self.paths, self.rule, self.method = data, paths, rule, method
+
+    @torch.no_grad()
+    def __call__(self, head: torch.nn.Module) -> dict:
+        was = head.training
+        head.eval()
+        try:
+            fn = head_q_fn(head)
+            if self.method == "vsm":
+                return self._vsm(fn)
+            return walk_batch(self.paths, self.data.homes, self.data.arrays, self.data.truths, fn, self.rule).metrics()
+        finally:
+            head.train(was)
+
+    def _vsm(self, fn) -> dict:
+        # proxy for selection: accuracy of the classifier on the selected view (the VSM reward)
+        rows = np.array([self.data.row(h, ref) for h, p in self.paths for ref in p])
+        f = self.data.features[rows]
+        q = fn(f, f, np.full((len(rows), len(self.data.labels)), 1.0 / len(self.data.labels), np.float32))[:, :INHERIT]
+        a = q.argmax(axis=1)
+        sel = rows - (rows % VIEWS_PER_POINT) + (rows % VIEWS_PER_POINT + ROT_HOPS[a]) % VIEWS_PER_POINT
+        acc = float((self.data.probs[sel].argmax(axis=1) == self.data.truth_row[rows]).mean())
+        runs = 1.0 + float((a != 2).mean())
+        return {"nodes": len(rows), "acc": acc, "re": runs / max(acc, 1e-9), "runs_per_node": runs, "inherit_rate": 0.0}
+
+
+# --------------------------------------------------------------------------------------------
+# 8. The training loop of one seed (Algorithm 2).
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class SeedResult:
+    seed: int
+    best_state: dict
+    best_step: int
+    best_metrics: dict
+    rewards: np.ndarray  # reward of the executed action, per step
+    selection: list[dict]  # val metrics of every checkpoint
+    seconds: float
+    net: torch.nn.Module
+    target_copies: list[int] = field(default_factory=list)  # steps at which the target network was copied
+
+
+def train_seed(
+    cfg: DQNConfig,
+    seed: int,
+    train: HomeSet,
+    train_paths: list[tuple[int, list[ViewRef]]],
+    validator: Validator | None,
+    backbone: torch.nn.Module | None = None,
+    input_spec=None,
+    csv_path: Path | None = None,
+    progress: bool = True,
+    max_steps: int | None = None,
+    on_checkpoint: Callable[[int, torch.nn.Module, dict | None], None] | None = None,
+) -> SeedResult:
+    from tqdm import tqdm
+
+    t0 = time.time()
+    rng = np.random.default_rng(seed)
+    torch.manual_seed(seed)
+    rule = cfg.rule()
+    n_labels = len(train.labels)
+    n_act = INHERIT if cfg.method == "vsm" else N_ACTIONS
+    uniform = np.full(n_labels, 1.0 / n_labels)
+
+    # evaluation network (trained) and target network (read only when gamma > 0, see top)
+    net = build_network(cfg, train.features.shape[1], n_labels, backbone)
+    if isinstance(net, SiamesePolicy):
+        fin = np.isfinite(train.features).all(axis=1)
+        f64 = train.features[fin].astype(np.float64)
+        net.head.set_feature_stats(torch.from_numpy(f64.mean(0)), torch.from_numpy(f64.std(0)))
+    target = copy.deepcopy(net)
+    params = [p for p in net.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=True)
+    inp = FeatureInput(train) if cfg.freeze_backbone else ImageInput(train, input_spec)
+    memory = ReplayMemory(cfg.replay_size, n_labels)
+
+    total = cfg.epochs * sum(len(p) for _, p in train_paths)
+    if max_steps is not None:
+        total = min(total, max_steps)
+    rewards = np.zeros(total, np.float32)
+    selection: list[dict] = []
+    best = (None, -1, None, None)  # key, step, metrics, state
+    writer = None
+    fh = None
+    if csv_path is not None:
+        csv_path.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(csv_path, "w", newline="")
+        writer = csv.writer(fh)
+        writer.writerow(["step", "epoch", "home", "point", "view", "action", "random", "reward", "loss"])
+    step = 0
+    copies: list[int] = []
+    bar = tqdm(total=total, desc=f"{cfg.variant} seed {seed}", unit="step", disable=not progress, mininterval=2.0)
+    try:
+        for epoch in range(cfg.epochs):
+            for pi in rng.permutation(len(train_paths)):
+                h, path = train_paths[pi]
+                prev_belief = None  # None at the first node of a path
+                prev_row = None
+                last_sample = None
+                for t, ref in enumerate(path):
+                    if step >= total:
+                        raise StopIteration
+                    cur = train.row(h, ref)
+                    first = t == 0
+                    s_prev = cur if first else prev_row  # first node: previous image = current image
+                    s_probs = uniform if first else prev_belief  # policy input (walk: uniform at the first node)
+                    out = node_outcome(train, cfg, rule, h, ref, prev_belief)
+                    if cfg.gamma > 0 and last_sample is not None:
+                        memory.set_next(last_sample, cur, s_probs)
+                    # epsilon-greedy action
+                    rand = is_random_step(step, cfg, rng)
+                    if rand:
+                        a = int(rng.integers(n_act))
+                    else:
+                        net.eval()  # act with running BatchNorm statistics / no dropout
+                        with torch.no_grad():
+                            q = q_values(net, cfg, inp, np.array([s_prev]), np.array([cur]), s_probs[None]).numpy()[0]
+                        net.train()
+                        q = q[:n_act].astype(np.float64)
+                        if first and n_act == N_ACTIONS:
+                            q[INHERIT] = -np.inf  # the walk never inherits at a path's first node
+                        a = int(np.argmax(q))
+                    r = float(out.reward_vec[a])
+                    memory.push(s_prev, cur, s_probs, a, r, out.reward_vec, out.rotated_rows[a] if a < INHERIT else -1,
+                                beliefs=out.beliefs, known=cfg.gamma == 0)
+                    last_sample = memory.n - 1
+                    rewards[step] = r
+                    # learn from a replay batch
+                    loss_v = float("nan")
+                    if should_train(step, cfg):
+                        idx = memory.sample(rng, cfg.batch_size)
+                        q = q_values(net, cfg, inp, memory.prev[idx], memory.cur[idx], memory.prev_probs[idx])
+                        if cfg.targets == "all":
+                            y = torch.from_numpy(memory.reward_vec[idx, :n_act])
+                            if cfg.gamma > 0:
+                                # every action's next state: (this node, next node, the belief that action left)
+                                with torch.no_grad():
+                                    B = len(idx)
+                                    nd = torch.from_numpy(1.0 - memory.done[idx])[:, None]
+                                    nxt = np.where(memory.done[idx] > 0, memory.cur[idx], memory.next_cur[idx])
+                                    bel = memory.beliefs[idx, :n_act].reshape(B * n_act, -1)
+                                    qn = q_values(target, cfg, inp, np.repeat(memory.cur[idx], n_act), np.repeat(nxt, n_act), bel)
+                                    y = y + cfg.gamma * nd * qn[:, :n_act].max(dim=1).values.reshape(B, n_act)
+                            loss = F.mse_loss(q[:, :n_act], y)
+                        else:
+                            y = torch.from_numpy(memory.reward[idx])
+                            if cfg.gamma > 0:
+                                with torch.no_grad():
+                                    nd = torch.from_numpy(1.0 - memory.done[idx])
+                                    nxt = np.where(memory.done[idx] > 0, memory.cur[idx], memory.next_cur[idx])
+                                    qn = q_values(target, cfg, inp, memory.cur[idx], nxt, memory.next_prev_probs[idx])[:, :n_act]
+                                    y = y + cfg.gamma * nd * qn.max(dim=1).values
+                            qa = q.gather(1, torch.from_numpy(memory.action[idx])[:, None])[:, 0]
+                            loss = F.mse_loss(qa, y)
+                        opt.zero_grad()
+                        loss.backward()
+                        opt.step()
+                        loss_v = float(loss.item())
+                    step += 1
+                    if should_copy_target(step, cfg):
+                        target.load_state_dict(net.state_dict())
+                        copies.append(step)
+                    if writer is not None:
+                        writer.writerow([step, epoch, h, ref[0], ref[1], a, int(rand), r, f"{loss_v:.5f}"])
+                    # execute the action: this node's belief is what the next node sees
+                    prev_belief = out.beliefs[a]
+                    prev_row = cur
+                    if cfg.gamma > 0 and t == len(path) - 1:
+                        memory.set_terminal(last_sample)
+                    if should_checkpoint(step, cfg):
+                        m = None
+                        if validator is not None and cfg.freeze_backbone:
+                            m = validator(net.head)
+                            m["step"] = step
+                            selection.append(m)
+                            key = selection_key(m, cfg.select_max_re)
+                            if best[0] is None or key > best[0]:
+                                best = (key, step, m, {k: v.detach().clone() for k, v in net.state_dict().items()})
+                        if on_checkpoint is not None:
+                            on_checkpoint(step, net, m)
+                    bar.update(1)
+    except StopIteration:
+        pass
+    finally:
+        bar.close()
+        if fh is not None:
+            fh.close()
+    if best[3] is None:  # no validation: keep the last network
+        best = (None, step, {}, {k: v.detach().clone() for k, v in net.state_dict().items()})
+    return SeedResult(seed, best[3], best[1], best[2] or {}, rewards[:step], selection, time.time() - t0, net, copies)
+
+
+def reward_curve(rewards_per_seed: Sequence[np.ndarray], window: int = 100) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean reward per ``window`` steps: (window end steps, mean over seeds, std over seeds)."""
+    n = min(len(r) for r in rewards_per_seed) // window
+    if n == 0:
+        raise ValueError(f"fewer than {window} steps: no reward curve")
+    m = np.stack([np.asarray(r[: n * window]).reshape(n, window).mean(1) for r in rewards_per_seed])
+    return (np.arange(1, n + 1) * window, m.mean(0), m.std(0))
+
+
+def plot_reward_curve(rewards_per_seed: Sequence[np.ndarray], path: Path, title: str, window: int = 100) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x, mu, sd = reward_curve(rewards_per_seed, window)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(x, mu, color="C0", label=f"mean over {len(rewards_per_seed)} seeds")
+    ax.fill_between(x, mu - sd, mu + sd, color="C0", alpha=0.25, label="+-1 std")
+    ax.set_xlabel("training step")
+    ax.set_ylabel(f"mean reward per {window} steps")
+    ax.set_title(title)
+    ax.legend(loc="lower right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

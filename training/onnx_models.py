@@ -1,0 +1,429 @@
+"""Run a method's real models for the evaluation: ONNX Runtime on a bundle's graphs, or torch on
+checkpoints, behind one small interface, plus the timed replay that gives ``mct``.
+
+- ``OrtClassifier(bundle)`` / ``TorchClassifier(classifier)``: ``backbone(images) -> features``,
+  ``head(features) -> probs``.
+- ``OrtPolicy(bundle)`` / ``TorchPolicy(policy)``: ``q(f_prev, f_cur, prev_probs)`` (shared
+  backbone; with ``backbone(images)`` when the policy has its own) or ``q_images(image_prev,
+  image_cur, prev_probs)`` (two-input), ``policy_fn()`` for ``training.walk``.
+- ``home_arrays_for(home, classifier, policy, cache_dir)``: per-view arrays of a home computed with
+  these runners (the features row is what the policy reads: the policy's own backbone where it
+  has one; for a two-input policy, the row index, which its ``policy_fn`` turns back into images).
+- ``time_nodes(nodes, classifier, policy)``: replays sampled nodes exactly as the method computed
+  them (backbone on the initial view and policy when the method has a policy; backbone + classifier
+  head on each classified view, reusing the initial view's features where it was already computed;
+  the label update) and times compute apart from image decoding (``load_array``: JPEG decode,
+  resize, normalise).
+
+ORT sessions use ``intra_op_num_threads = threads``, one inter-op thread and
+``session.intra_op.allow_spinning = "0"`` (two spinning sessions starve each other on 2 cores).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from scenepolicy.bundle import Bundle
+from scenepolicy.errors import UserError
+from scenepolicy.labelling import LabellingRule, next_belief
+from scenepolicy.preprocess import InputSpec, load_array
+from training.homes import VIEWS_PER_POINT, Home
+from training.metrics import NodeResult, Timing
+
+
+def ort_session(path: str | Path, threads: int = 1):
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = int(threads)
+    so.inter_op_num_threads = 1
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    so.log_severity_level = 3
+    try:
+        return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    except Exception as e:  # noqa: BLE001 - a broken graph file is the user's to fix
+        raise UserError(f"{path}: ONNX Runtime cannot load this graph ({str(e)[:300]}); re-export the bundle") from None
+
+
+def _run(sess, feeds: dict[str, np.ndarray]) -> np.ndarray:
+    names = [i.name for i in sess.get_inputs()]
+    return sess.run(None, {n: np.ascontiguousarray(feeds[n], dtype=np.float32) for n in names})[0]
+
+
+def _rows(x: np.ndarray, d: int | None = None) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float32)
+    return x.reshape(1, -1) if x.ndim == 1 else x
+
+
+# --- classifiers -----------------------------------------------------------------------------
+
+
+class OrtClassifier:
+    def __init__(self, bundle: Bundle, threads: int = 1):
+        self.bundle = bundle
+        self.threads = threads
+        self.labels = bundle.labels
+        self.input_spec = bundle.input_spec
+        self.backend = f"onnxruntime {bundle.precision}"
+        self._bb = ort_session(bundle.graph_path("backbone"), threads)
+        self._head = ort_session(bundle.graph_path("classifier_head"), threads)
+        self.cache_tag = "ort-" + hashlib.sha256(
+            (bundle.graph("backbone").sha256 + bundle.graph("classifier_head").sha256).encode()
+        ).hexdigest()[:16]
+
+    def backbone(self, images: np.ndarray) -> np.ndarray:
+        return _run(self._bb, {"image": images})
+
+    def head(self, features: np.ndarray) -> np.ndarray:
+        return _run(self._head, {"features": _rows(features)})
+
+
+class TorchClassifier:
+    """A ``training.classifier.SceneClassifier`` (``.backbone``, ``.head`` logits, ``.labels``)."""
+
+    def __init__(self, classifier, threads: int = 1):
+        import torch
+
+        torch.set_num_threads(int(threads))
+        self.model = classifier.eval()
+        self.threads = threads
+        self.labels = tuple(classifier.labels)
+        self.input_spec = classifier.input_spec
+        self.backend = "torch fp32 (eager)"
+        from training.features import state_hash
+
+        self.cache_tag = "torch-" + state_hash(classifier)
+
+    def backbone(self, images: np.ndarray) -> np.ndarray:
+        import torch
+
+        with torch.no_grad():
+            bb = self.model.backbone
+            fn = getattr(bb, "forward_features", bb)
+            return fn(torch.from_numpy(np.ascontiguousarray(images, np.float32))).float().numpy()
+
+    def head(self, features: np.ndarray) -> np.ndarray:
+        import torch
+
+        with torch.no_grad():
+            return torch.softmax(self.model.head(torch.from_numpy(_rows(features))), dim=1).numpy()
+
+
+# --- policies --------------------------------------------------------------------------------
+
+
+class _PolicyBase:
+    policy_kind: str
+    uses_prev_probs: bool
+    labelling: LabellingRule
+    has_backbone: bool = False
+
+    def policy_fn(self, home: Home | None = None, spec: InputSpec | None = None):
+        """``policy_fn(f_prev, f_cur, prev_probs) -> q`` for ``training.walk`` (rows or batches).
+        For a two-input policy the "features" are view row indices of ``home``
+        (``home_arrays_for`` writes them) and the images are read from disk."""
+        if self.policy_kind == "shared_backbone":
+            def fn(f_prev, f_cur, prev_probs):
+                single = np.asarray(f_cur).ndim == 1
+                q = self.q(_rows(f_prev), _rows(f_cur), _rows(prev_probs))
+                return q[0] if single else q
+
+            return fn
+        if home is None or spec is None:
+            raise ValueError("a two-input policy needs the home and input spec to read images")
+        cache: dict[int, np.ndarray] = {}
+
+        def image(row: int) -> np.ndarray:
+            if row not in cache:
+                if len(cache) > 256:
+                    cache.clear()
+                cache[row] = load_array(home.image_path((row // VIEWS_PER_POINT, row % VIEWS_PER_POINT)), spec)
+            return cache[row]
+
+        def fn2(f_prev, f_cur, prev_probs):
+            single = np.asarray(f_cur).ndim == 1
+            rp = np.asarray(f_prev, np.float64).reshape(-1).astype(int)
+            rc = np.asarray(f_cur, np.float64).reshape(-1).astype(int)
+            xp = np.stack([image(int(r)) for r in rp])
+            xc = np.stack([image(int(r)) for r in rc])
+            q = self.q_images(xp, xc, _rows(prev_probs))
+            return q[0] if single else q
+
+        return fn2
+
+
+class OrtPolicy(_PolicyBase):
+    """The bundle's ``policy_head`` (+ optional ``policy_backbone``) or ``policy`` graph; or a
+    single ``policy_head``-style graph file (``head_path``), e.g. an exported VSM head."""
+
+    def __init__(self, bundle: Bundle | None = None, threads: int = 1, head_path: str | Path | None = None,
+                 labelling: LabellingRule | None = None, uses_prev_probs: bool | None = None):
+        self.threads = threads
+        if head_path is not None:
+            self.policy_kind = "shared_backbone"
+            self._head = ort_session(head_path, threads)
+            self.labelling = labelling or LabellingRule()
+        else:
+            assert bundle is not None
+            self.policy_kind = bundle.policy_kind
+            self.labelling = bundle.labelling
+            self.backend = f"onnxruntime {bundle.precision}"
+            if self.policy_kind == "shared_backbone":
+                self._head = ort_session(bundle.graph_path("policy_head"), threads)
+                if "policy_backbone" in bundle.manifest["graphs"]:
+                    self._bb = ort_session(bundle.graph_path("policy_backbone"), threads)
+                    self.has_backbone = True
+            else:
+                self._pol = ort_session(bundle.graph_path("policy"), threads)
+        sess = self._head if self.policy_kind == "shared_backbone" else self._pol
+        names = [i.name for i in sess.get_inputs()]
+        self.uses_prev_probs = "prev_probs" in names if uses_prev_probs is None else uses_prev_probs
+
+    def backbone(self, images: np.ndarray) -> np.ndarray:
+        return _run(self._bb, {"image": images})
+
+    def q(self, f_prev, f_cur, prev_probs) -> np.ndarray:
+        return _run(self._head, {"f_prev": f_prev, "f_cur": f_cur, "prev_probs": prev_probs})
+
+    def q_images(self, x_prev, x_cur, prev_probs) -> np.ndarray:
+        return _run(self._pol, {"image_prev": x_prev, "image_cur": x_cur, "prev_probs": prev_probs})
+
+
+class TorchPolicy(_PolicyBase):
+    """A module from ``training.policy_model.load_policy``."""
+
+    def __init__(self, policy, threads: int = 1):
+        import torch
+
+        torch.set_num_threads(int(threads))
+        self.model = policy.eval()
+        self.threads = threads
+        self.policy_kind = policy.policy_kind
+        self.uses_prev_probs = bool(policy.uses_prev_probs)
+        self.labelling = policy.labelling
+        self.has_backbone = self.policy_kind == "shared_backbone" and getattr(policy, "backbone", None) is not None
+
+    def _t(self, x):
+        import torch
+
+        return torch.from_numpy(np.ascontiguousarray(x, np.float32))
+
+    def backbone(self, images: np.ndarray) -> np.ndarray:
+        import torch
+
+        with torch.no_grad():
+            return self.model.features(self._t(images)).float().numpy()
+
+    def q(self, f_prev, f_cur, prev_probs) -> np.ndarray:
+        import torch
+
+        with torch.no_grad():
+            pp = self._t(prev_probs) if self.uses_prev_probs else None
+            return self.model.head(self._t(f_prev), self._t(f_cur), pp).numpy()
+
+    def q_images(self, x_prev, x_cur, prev_probs) -> np.ndarray:
+        import torch
+
+        with torch.no_grad():
+            pp = self._t(prev_probs) if self.uses_prev_probs else None
+            return self.model(self._t(x_prev), self._t(x_cur), pp).numpy()
+
+
+def export_vsm_head(policy, path: Path) -> Path:
+    """Export a torch shared-backbone policy's head (e.g. the VSM checkpoint) to one ONNX graph
+    with the bundle's ``policy_head`` tensor names, so it is timed on the same backend."""
+    import torch
+
+    from export.onnx_export import PolicyHeadGraph, PolicyHeadProbsGraph, export_graph
+
+    d = policy.head.cfg.feature_dim
+    c = policy.head.cfg.n_labels
+    if policy.uses_prev_probs:
+        mod, ins, names = PolicyHeadProbsGraph(policy), (torch.zeros(2, d), torch.zeros(2, d), torch.full((2, c), 1.0 / c)), ["f_prev", "f_cur", "prev_probs"]
+    else:
+        mod, ins, names = PolicyHeadGraph(policy), (torch.zeros(2, d), torch.zeros(2, d)), ["f_prev", "f_cur"]
+    export_graph(mod, ins, names, ["q"], path)
+    return path
+
+
+# --- per-view arrays -------------------------------------------------------------------------
+
+
+def _home_key(home: Home) -> str:
+    h = hashlib.sha256(str(Path(home.root).resolve()).encode())
+    for p in home.points:
+        for name in p.views:
+            path = home.image_path(name)
+            try:
+                st = os.stat(path)
+                h.update(f"{name}:{st.st_size}:{int(st.st_mtime)};".encode())
+            except OSError:
+                h.update(f"{name}:missing;".encode())
+    return h.hexdigest()[:16]
+
+
+def home_arrays_for(home: Home, classifier, policy=None, cache_dir: str | Path | None = None, batch: int = 16):
+    """``HomeArrays(features, probs)`` of every view of ``home``, computed with the runners above
+    (cached as ``.npy`` under ``cache_dir``, keyed by the models and the home's files)."""
+    from types import SimpleNamespace
+
+    n = len(home.points) * VIEWS_PER_POINT
+    tag = classifier.cache_tag
+    own = policy is not None and policy.has_backbone
+    two = policy is not None and policy.policy_kind == "two_input"
+    if own:
+        tag += "-own-policy-backbone"
+    key = f"{home.name}-{_home_key(home)}-{tag}"
+    f_path = p_path = None
+    feats = probs = None
+    if cache_dir is not None:
+        cache_dir = Path(cache_dir)
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        f_path, p_path = cache_dir / f"{key}.features.npy", cache_dir / f"{key}.probs.npy"
+        if f_path.is_file() and p_path.is_file() and not own:
+            feats, probs = np.load(f_path), np.load(p_path)
+            if feats.shape[0] != n or probs.shape[0] != n:
+                feats = probs = None
+    if feats is None:
+        refs = home.all_views()
+        feats_l, probs_l, pfeats_l = [], [], []
+        for i in range(0, len(refs), batch):
+            x = np.stack([_read(home, r, classifier.input_spec) for r in refs[i : i + batch]])
+            f = classifier.backbone(x)
+            feats_l.append(f)
+            probs_l.append(classifier.head(f))
+            if own:
+                pfeats_l.append(policy.backbone(x))
+        rows = np.array([home.flat_index(r) for r in refs])
+        feats = np.full((n, feats_l[0].shape[1]), np.nan, np.float32)
+        probs = np.full((n, probs_l[0].shape[1]), np.nan, np.float32)
+        feats[rows], probs[rows] = np.concatenate(feats_l), np.concatenate(probs_l)
+        if own:
+            pf = np.full((n, pfeats_l[0].shape[1]), np.nan, np.float32)
+            pf[rows] = np.concatenate(pfeats_l)
+            feats = pf
+        if f_path is not None and not own:
+            for path, arr in ((f_path, feats), (p_path, probs)):
+                tmp = path.with_suffix(".tmp.npy")
+                np.save(tmp, arr)
+                os.replace(tmp, path)
+    if two:
+        feats = np.arange(n, dtype=np.float32).reshape(-1, 1)
+    return SimpleNamespace(features=feats, probs=probs, labels=tuple(classifier.labels))
+
+
+def _read(home: Home, ref, spec: InputSpec) -> np.ndarray:
+    path = home.image_path(ref)
+    try:
+        return load_array(path, spec)
+    except FileNotFoundError:
+        raise UserError(f"{path}: image file not found (the home folder is incomplete)") from None
+    except OSError as e:
+        raise UserError(f"{path}: unreadable image ({e}); replace the file") from None
+
+
+# --- timed replay ----------------------------------------------------------------------------
+
+
+def time_nodes(
+    nodes: Sequence[tuple[Home, NodeResult]],
+    classifier,
+    policy=None,
+    rule: LabellingRule = LabellingRule("overwrite"),
+    warmup: int = 2,
+    repeats: int = 3,
+) -> Timing:
+    """Replay ``nodes`` with the real models; ms of compute and of decoding per node.
+
+    A node with ``policy_runs`` > 0 runs the policy as the walk does: a shared-backbone policy
+    needs the initial view's features (the classifier's backbone, or the policy's own) and the
+    cached previous features (the same-sized array stands in); a two-input policy runs on the
+    previous (cached) and the current image. Then every classified view runs backbone +
+    classifier head, except that a view whose features were computed already only runs the head.
+    Each node is replayed ``repeats`` times and its median compute time counts (other jobs on a
+    shared CPU otherwise add outliers); decoding is timed once per node.
+    """
+    if not nodes:
+        raise ValueError("no nodes to time")
+    spec = classifier.input_spec
+    n_labels = len(classifier.labels)
+    parts = {"backbone": 0.0, "classifier_head": 0.0, "policy": 0.0, "labelling": 0.0}
+
+    def replay(home: Home, r: NodeResult, record: bool) -> tuple[float, float]:
+        t0 = time.perf_counter()
+        images = {}
+        needed = list(dict.fromkeys(([r.initial] if r.policy_runs else []) + list(r.classified)))
+        for v in needed:
+            images[v] = _read(home, v, spec)
+        decode = time.perf_counter() - t0
+        runs = [compute_once(r, images) for _ in range(max(1, repeats))]
+        compute, local = sorted(runs, key=lambda x: x[0])[len(runs) // 2]
+        if record:
+            for k in parts:
+                parts[k] += local[k]
+        return compute, decode
+
+    def compute_once(r: NodeResult, images: dict) -> tuple[float, dict]:
+        local = dict.fromkeys(parts, 0.0)
+        feats = {}
+        c0 = time.perf_counter()
+        if r.policy_runs and policy is not None:
+            x = images[r.initial][None]
+            pp = np.full((1, n_labels), 1.0 / n_labels, np.float32)
+            if policy.policy_kind == "two_input":
+                a = time.perf_counter()
+                policy.q_images(x, x, pp)
+                local["policy"] += time.perf_counter() - a
+            else:
+                a = time.perf_counter()
+                f = classifier.backbone(x)
+                feats[r.initial] = f
+                pf = policy.backbone(x) if policy.has_backbone else f
+                local["backbone"] += time.perf_counter() - a
+                a = time.perf_counter()
+                policy.q(pf, pf, pp)
+                local["policy"] += time.perf_counter() - a
+        belief = None
+        for v in r.classified:
+            a = time.perf_counter()
+            f = feats.get(v)
+            if f is None:
+                f = classifier.backbone(images[v][None])
+                feats[v] = f
+            b = time.perf_counter()
+            p = classifier.head(f)[0]
+            c = time.perf_counter()
+            belief = next_belief(rule, belief, p)
+            d = time.perf_counter()
+            local["backbone"] += b - a
+            local["classifier_head"] += c - b
+            local["labelling"] += d - c
+        if not r.classified:
+            a = time.perf_counter()
+            next_belief(rule, np.full(n_labels, 1.0 / n_labels), None)
+            local["labelling"] += time.perf_counter() - a
+        return time.perf_counter() - c0, local
+
+    for home, r in list(nodes)[:warmup]:
+        replay(home, r, False)
+    total_c = total_d = 0.0
+    for home, r in nodes:
+        c, d = replay(home, r, True)
+        total_c += c
+        total_d += d
+    n = len(nodes)
+    backend = getattr(classifier, "backend", "unknown")
+    return Timing(
+        ms_per_node=1000.0 * total_c / n,
+        decode_ms_per_node=1000.0 * total_d / n,
+        backend=backend,
+        threads=int(classifier.threads),
+        nodes_timed=n,
+        parts_ms={k: 1000.0 * v / n for k, v in parts.items()},
+    )

@@ -1,0 +1,405 @@
+"""Train the scene classifier (backbone + linear head) on photos, optionally plus simulated homes.
+
+Defaults follow the paper's Table I where they apply: Adam, lr 3e-5 (backbone), batch 32,
+224x224, the best epoch chosen on a validation set. Modes (``--mode``):
+
+- ``partial`` (default, made for CPUs): the stem and blocks ``[0, --freeze-blocks)`` of the
+  EfficientNet-Lite backbone stay frozen; their output is computed once per image for one
+  plain copy and ``--aug-copies`` augmented copies (random resized crop, flip, colour jitter)
+  and cached on disk (fp16); the last blocks, the head conv and the linear head are then
+  fine-tuned on the cache (each epoch draws one copy per image).
+- ``head``: the same cache, the whole backbone frozen; only the linear head learns.
+- ``full``: end-to-end on images with on-the-fly augmentation (use on a GPU, or for ResNet-18
+  from scratch).
+
+Validation: ``--val-dir DIR`` (a class-folder tree) if given, else ``--holdout`` of each class
+of ``--data`` (deterministic) is held out for selection. Output in ``--out``: ``epoch_NNN.pt``
+per epoch, ``best.pt``, ``history.json``, ``curves.png``, ``confusion.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from scenepolicy.actions import DEFAULT_LABELS
+from scenepolicy.errors import UserError
+from training.backbones import BACKBONES, LITE
+from training.imagefolder import scan_image_folder
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", required=True, help="photos: DIR/<label>/*.jpg")
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--backbone", default="efficientnet_lite0", choices=BACKBONES)
+    parser.add_argument("--pretrained", help="weights file for the backbone (torchvision names for ResNets); Lite uses its package weights by default")
+    parser.add_argument("--labels", default=None, help="labels (comma separated, or a file with one per line); default the five AVD scene types")
+    parser.add_argument("--mode", choices=("partial", "head", "full"), default="partial")
+    parser.add_argument("--freeze-blocks", type=int, default=15, help="partial/head: blocks [0, N) are frozen and cached (Lite0 has 16)")
+    parser.add_argument("--aug-copies", type=int, default=2, help="partial/head: augmented cached copies per image besides the plain one")
+    parser.add_argument("--sim-homes", help="folder of simulated training homes (AVD layout) whose renders join the training set")
+    parser.add_argument("--sim-views-per-point", type=int, default=2, help="views per scan point taken from each sim home (evenly spaced)")
+    parser.add_argument("--sim-val-homes", help="homes for selection alongside the photo validation set")
+    parser.add_argument("--val-dir", help="selection set (class folders); default: --holdout of --data")
+    parser.add_argument("--holdout", type=float, default=0.1, help="fraction of each class held out for selection when --val-dir is not given")
+    parser.add_argument("--epochs", type=int, default=8)
+    parser.add_argument("--batch", type=int, default=32)
+    parser.add_argument("--lr", type=float, default=3e-5, help="Adam learning rate of the backbone layers that learn (Table I)")
+    parser.add_argument("--head-lr", type=float, default=1e-3, help="Adam learning rate of the new linear head")
+    parser.add_argument("--weight-decay", type=float, default=1e-4)
+    parser.add_argument("--label-smoothing", type=float, default=0.1)
+    parser.add_argument("--dropout", type=float, default=0.2, help="dropout on the pooled features while training (Lite's own rate)")
+    parser.add_argument("--report-dir", help="after training, score best.pt on this class-folder tree (not used for selection)")
+    parser.add_argument("--size", type=int, default=None, help="input size (default 224; Lite1 240, Lite2 260)")
+    parser.add_argument("--limit-per-class", type=int, default=None, help="use only the first N photos per class (quick runs)")
+    parser.add_argument("--max-steps", type=int, default=None, help="stop each epoch after N steps (quick runs)")
+    parser.add_argument("--cache-dir", default=None, help="activation cache folder (default OUT/../cache)")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-progress", action="store_true")
+
+
+# ------------------------------------------------------------------ data
+
+
+def _split(items, holdout: float, seed: int):
+    rng = np.random.default_rng(seed)
+    by = {}
+    for i, (_, y) in enumerate(items):
+        by.setdefault(y, []).append(i)
+    tr, va = [], []
+    for y, idx in sorted(by.items()):
+        idx = list(rng.permutation(idx))
+        k = max(1, int(round(len(idx) * holdout))) if holdout > 0 else 0
+        va += idx[:k]
+        tr += idx[k:]
+    return sorted(tr), sorted(va)
+
+
+def sim_items(root: str | Path, labels: tuple[str, ...], views_per_point: int) -> list[tuple[Path, int]]:
+    from training.avd import load_homes
+
+    homes = load_homes(root)
+    if not homes:
+        raise UserError(f"{root}: no home folders found (expected Home_XXX_1 folders in AVD layout)")
+    items = []
+    step = max(1, 12 // max(1, views_per_point))
+    for h in homes:
+        for p in h.points:
+            if p.label not in labels:
+                raise UserError(f"{h.root}: scan point {p.cluster_id} has label {p.label!r}, not among {list(labels)}; pass --labels")
+            y = labels.index(p.label)
+            for k in range(0, len(p.views), step)[:views_per_point]:
+                items.append((h.image_path(p.views[k]), y))
+    return items
+
+
+# ------------------------------------------------------------------ plots
+
+
+def plot_curves(history: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = [h["epoch"] for h in history]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
+    a.plot(ep, [h["train_loss"] for h in history], "o-", label="train")
+    a.plot(ep, [h["val_loss"] for h in history], "o-", label="validation")
+    a.set_xlabel("epoch")
+    a.set_ylabel("cross-entropy")
+    a.legend()
+    b.plot(ep, [h["train_acc"] for h in history], "o-", label="train")
+    b.plot(ep, [h["val_acc"] for h in history], "o-", label="validation")
+    for key in sorted({k for h in history for k in h if k.startswith("val_acc_")}):
+        b.plot(ep, [h.get(key) for h in history], "o--", label=key[4:])
+    b.set_xlabel("epoch")
+    b.set_ylabel("accuracy")
+    b.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------ training
+
+
+def _trainable_partial(model, upto: int, mode: str):
+    bb = model.backbone.net
+    for p in bb.parameters():
+        p.requires_grad_(False)
+    tail = []
+    if mode == "partial":
+        mods = list(bb._blocks[upto:]) + [bb._conv_head, bb._bn1]
+        for m in mods:
+            for p in m.parameters():
+                p.requires_grad_(True)
+                tail.append(p)
+    return tail
+
+
+def _set_train(model, mode: str, upto: int, train: bool) -> None:
+    model.eval()
+    if not train:
+        return
+    if mode == "full":
+        model.train()
+    elif mode == "partial":
+        bb = model.backbone.net
+        for m in list(bb._blocks[upto:]) + [bb._bn1]:
+            m.train()
+    model.head.train()
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+    import torch.nn.functional as F
+    from tqdm import tqdm
+
+    from training.classifier import build_classifier, read_labels_arg, save_classifier
+    from training.classifier_eval import plot_confusion, summary
+    from training.features import activation_cache, read_array, read_augmented
+
+    torch.set_num_threads(max(1, args.threads))
+    torch.manual_seed(args.seed)
+    labels = read_labels_arg(args.labels)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    progress = not args.no_progress
+    if args.mode in ("partial", "head") and args.backbone not in LITE:
+        raise UserError(f"--mode {args.mode} caches the frozen blocks of an EfficientNet-Lite backbone; use --mode full for {args.backbone}")
+    pretrained = args.pretrained if args.pretrained else (True if args.backbone in LITE else None)
+    if args.backbone not in LITE and not args.pretrained:
+        print(f"note: no --pretrained file given: {args.backbone} trains from scratch (random initialisation); "
+              f"pass --pretrained resnet18-*.pth (torchvision ImageNet weights) to fine-tune instead", file=sys.stderr)
+    model = build_classifier(args.backbone, labels, pretrained, args.size)
+    spec = model.input_spec
+
+    items = scan_image_folder(args.data, labels)
+    if args.limit_per_class:
+        seen: dict[int, int] = {}
+        items = [it for it in items if seen.setdefault(it[1], 0) < args.limit_per_class and not seen.__setitem__(it[1], seen[it[1]] + 1)]
+    if args.val_dir:
+        tr_idx, va_items = list(range(len(items))), scan_image_folder(args.val_dir, labels)
+        sel_src = str(args.val_dir)
+    else:
+        tr_idx, va_idx = _split(items, args.holdout, args.seed)
+        if not va_idx:
+            raise UserError("--holdout 0 needs --val-dir for the best-epoch selection")
+        va_items = [items[i] for i in va_idx]
+        sel_src = f"{args.holdout:.0%} of {args.data} held out per class (seed {args.seed})"
+    groups = {"photo": ([items[i] for i in tr_idx], va_items)}
+    if args.sim_homes:
+        groups["sim"] = (sim_items(args.sim_homes, labels, args.sim_views_per_point),
+                         sim_items(args.sim_val_homes, labels, args.sim_views_per_point) if args.sim_val_homes else [])
+    n_tr = sum(len(g[0]) for g in groups.values())
+    print(f"{args.backbone} {args.mode}: {n_tr} training images ({', '.join(f'{k} {len(v[0])}' for k, v in groups.items())}), "
+          f"selection on {sel_src}" + (f" + {len(groups['sim'][1])} sim views" if args.sim_homes and groups["sim"][1] else ""), file=sys.stderr)
+
+    upto = args.freeze_blocks
+    t0 = time.time()
+    if args.mode in ("partial", "head"):
+        nb = model.backbone.net.n_blocks
+        if not 0 <= upto <= nb:
+            raise UserError(f"--freeze-blocks {upto}: {args.backbone} has {nb} blocks")
+        cache_dir = Path(args.cache_dir) if args.cache_dir else out.parent / "cache"
+        # the cache is computed over the whole --data tree (all files, in scan order) so that
+        # runs with another split or holdout reuse it
+        all_paths = [p for p, _ in items]
+        data_tag = Path(args.data).resolve().parent.name + "-" + Path(args.data).name
+        train_sets, val_sets = [], {}
+        photo_copies = [activation_cache(model.backbone, upto, all_paths, spec, cache_dir, c, args.seed, 32, progress, data_tag)
+                        for c in range(args.aug_copies + 1)]
+        y_all = np.array([y for _, y in items])
+        train_sets.append((photo_copies, np.array(tr_idx), y_all))
+        if args.val_dir:
+            vp = [p for p, _ in va_items]
+            vtag = Path(args.val_dir).resolve().parent.name + "-" + Path(args.val_dir).name
+            val_sets["photo"] = (activation_cache(model.backbone, upto, vp, spec, cache_dir, 0, args.seed, 32, progress, vtag), np.arange(len(vp)), np.array([y for _, y in va_items]))
+        else:
+            val_sets["photo"] = (photo_copies[0], np.array(va_idx), y_all)
+        if "sim" in groups:
+            st, sv = groups["sim"]
+            sp = [p for p, _ in st]
+            sim_copies = [activation_cache(model.backbone, upto, sp, spec, cache_dir, c, args.seed, 32, progress, "sim-" + Path(args.sim_homes).name)
+                          for c in range(args.aug_copies + 1)]
+            train_sets.append((sim_copies, np.arange(len(sp)), np.array([y for _, y in st])))
+            if sv:
+                vp = [p for p, _ in sv]
+                val_sets["sim"] = (activation_cache(model.backbone, upto, vp, spec, cache_dir, 0, args.seed, 32, progress, "sim-" + Path(args.sim_val_homes).name),
+                                   np.arange(len(vp)), np.array([y for _, y in sv]))
+        print(f"activation cache ready in {time.time() - t0:.0f} s ({cache_dir})", file=sys.stderr)
+    cache_s = round(time.time() - t0, 1)
+    tail_params = _trainable_partial(model, upto, args.mode) if args.mode != "full" else [p for p in model.backbone.parameters()]
+    param_groups = [{"params": list(model.head.parameters()), "lr": args.head_lr}]
+    if tail_params:
+        param_groups.append({"params": tail_params, "lr": args.lr})
+    opt = torch.optim.Adam(param_groups, weight_decay=args.weight_decay)
+
+    def logits_of(batch_x):
+        if args.mode == "full":
+            f = model.backbone(batch_x)
+        elif args.mode == "head":
+            with torch.no_grad():
+                f = model.backbone.tail_features(batch_x, upto)
+        else:
+            f = model.backbone.tail_features(batch_x, upto)
+        return model.head(F.dropout(f, args.dropout, training=model.head.training))
+
+    # --- batches
+    rng = np.random.default_rng(args.seed + 1)
+
+    def train_batches():
+        if args.mode == "full":
+            allt = [it for g in groups.values() for it in g[0]]
+            order = rng.permutation(len(allt))
+            for a in range(0, len(order), args.batch):
+                sel = [allt[i] for i in order[a : a + args.batch]]
+                x = np.stack([read_augmented(p, spec, rng) for p, _ in sel])
+                yield torch.from_numpy(x), torch.tensor([y for _, y in sel])
+            return
+        pool = [(si, int(i)) for si, (_, idx, _) in enumerate(train_sets) for i in idx]
+        order = rng.permutation(len(pool))
+        for a in range(0, len(order), args.batch):
+            sel = [pool[i] for i in order[a : a + args.batch]]
+            xs, ys = [], []
+            for si, i in sel:
+                copies, _, yv = train_sets[si]
+                xs.append(np.asarray(copies[int(rng.integers(len(copies)))][i], np.float32))
+                ys.append(int(yv[i]))
+            yield torch.from_numpy(np.stack(xs)), torch.tensor(ys)
+
+    def val_batches(name):
+        if args.mode == "full":
+            vs = groups["photo"][1] if name == "photo" else groups["sim"][1]
+            for a in range(0, len(vs), 64):
+                x = np.stack([read_array(p, spec) for p, _ in vs[a : a + 64]])
+                yield torch.from_numpy(x), torch.tensor([y for _, y in vs[a : a + 64]])
+            return
+        arr, idx, yv = val_sets[name]
+        for a in range(0, len(idx), 64):
+            ii = idx[a : a + 64]
+            yield torch.from_numpy(np.asarray(arr[ii], np.float32)), torch.from_numpy(yv[ii]).long()
+
+    val_names = ["photo"] + (["sim"] if "sim" in groups and groups["sim"][1] else [])
+
+    def evaluate():
+        _set_train(model, args.mode, upto, False)
+        res = {}
+        with torch.no_grad():
+            for name in val_names:
+                loss, yt, yp = 0.0, [], []
+                for x, y in val_batches(name):
+                    lg = logits_of(x)
+                    loss += float(F.cross_entropy(lg, y, reduction="sum"))
+                    yt += y.tolist()
+                    yp += lg.argmax(1).tolist()
+                res[name] = (loss / max(1, len(yt)), summary(yt, yp, labels))
+        return res
+
+    steps_per_epoch = math.ceil(n_tr / args.batch)
+    if args.max_steps:
+        steps_per_epoch = min(steps_per_epoch, args.max_steps)
+    history, best = [], (-1.0, None)
+    for epoch in range(1, args.epochs + 1):
+        _set_train(model, args.mode, upto, True)
+        te = time.time()
+        tl, tc, tn = 0.0, 0, 0
+        bar = tqdm(total=steps_per_epoch, desc=f"epoch {epoch}/{args.epochs}", unit="step", disable=not progress, mininterval=5.0, file=sys.stderr)
+        for step, (x, y) in enumerate(train_batches()):
+            if step >= steps_per_epoch:
+                break
+            lg = logits_of(x)
+            loss = F.cross_entropy(lg, y, label_smoothing=args.label_smoothing)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            tl += float(loss.detach()) * len(y)
+            tc += int((lg.argmax(1) == y).sum())
+            tn += len(y)
+            bar.update(1)
+            bar.set_postfix(loss=f"{tl / tn:.3f}", acc=f"{tc / tn:.3f}", refresh=False)
+        bar.close()
+        res = evaluate()
+        vloss, vs = res["photo"]
+        sel = float(np.mean([r[1]["accuracy"] for r in res.values()]))
+        h = {"epoch": epoch, "train_loss": tl / max(1, tn), "train_acc": tc / max(1, tn), "val_loss": vloss,
+             "val_acc": vs["accuracy"], "selection": sel, "seconds": time.time() - te}
+        for name, (_, s) in res.items():
+            if name != "photo":
+                h[f"val_acc_{name}"] = s["accuracy"]
+        history.append(h)
+        cfg = {"mode": args.mode, "freeze_blocks": upto if args.mode != "full" else 0, "epoch": epoch, "lr": args.lr,
+               "head_lr": args.head_lr, "batch": args.batch, "data": str(args.data), "sim_homes": args.sim_homes,
+               "selection_set": sel_src, "val_acc": vs["accuracy"], "pretrained": str(args.pretrained) if args.pretrained else (
+                   "package" if args.backbone in LITE else None)}
+        save_classifier(out / f"epoch_{epoch:03d}.pt", model, cfg)
+        if sel > best[0]:
+            best = (sel, epoch)
+            save_classifier(out / "best.pt", model, cfg)
+            best_res = res
+        print(f"epoch {epoch}: train loss {h['train_loss']:.4f} acc {h['train_acc']:.4f} | val loss {vloss:.4f} acc {vs['accuracy']:.4f}"
+              + "".join(f" | {k} {v:.4f}" for k, v in h.items() if k.startswith("val_acc_")) + f" | {h['seconds']:.0f} s"
+              + (" *best" if best[1] == epoch else ""), file=sys.stderr, flush=True)
+        (out / "history.json").write_text(json.dumps({"history": history, "best_epoch": best[1], "cache_seconds": cache_s}, indent=1))
+        plot_curves(history, out / "curves.png")
+    for name, (_, s) in best_res.items():
+        plot_confusion(s["confusion"], labels, out / ("confusion.png" if name == "photo" else f"confusion_{name}.png"),
+                       f"{name} selection set, epoch {best[1]}: acc {s['accuracy']:.3f}")
+    report = None
+    if args.report_dir:
+        report = _report(args, out / "best.pt", upto, cache_dir if args.mode != "full" else None, progress)
+    print(f"best epoch {best[1]} (selection accuracy {best[0]:.4f}) -> {out / 'best.pt'}; total {time.time() - t0:.0f} s", file=sys.stderr)
+    if report is not None:
+        print(f"best.pt on {args.report_dir}: accuracy {report['accuracy']:.4f} (n {report['n']})", file=sys.stderr)
+    return 0
+
+
+def _report(args, ckpt: Path, upto: int, cache_dir: Path | None, progress: bool) -> dict:
+    """Score the best checkpoint on --report-dir; partial/head modes reuse (or fill) the
+    activation cache, which gives the same numbers as a full forward pass."""
+    import torch
+
+    from training.classifier import load_classifier
+    from training.classifier_eval import format_summary, plot_confusion, summary
+    from training.features import activation_cache, run_batched
+
+    model = load_classifier(ckpt)
+    items = scan_image_folder(args.report_dir, model.labels)
+    paths, y = [p for p, _ in items], [c for _, c in items]
+    if cache_dir is not None:
+        tag = Path(args.report_dir).resolve().parent.name + "-" + Path(args.report_dir).name
+        act = activation_cache(model.backbone, upto, paths, model.input_spec, cache_dir, 0, args.seed, 32, progress, tag)
+        preds = []
+        with torch.no_grad():
+            for a in range(0, len(paths), 64):
+                f = model.backbone.tail_features(torch.from_numpy(np.asarray(act[a : a + 64], np.float32)), upto)
+                preds += model.head(f).argmax(1).tolist()
+    else:
+        probs = run_batched(lambda x: model.head(model.backbone(x)), paths, model.input_spec, 32, "report", progress)
+        preds = probs.argmax(1).tolist()
+    s = summary(y, preds, model.labels)
+    out = Path(args.out)
+    (out / "report.json").write_text(json.dumps({"images": str(args.report_dir), "checkpoint": str(ckpt), **s}, indent=1))
+    plot_confusion(s["confusion"], model.labels, out / "confusion_report.png", f"{Path(args.report_dir).name}: acc {s['accuracy']:.3f}")
+    print(format_summary(s), file=sys.stderr)
+    return s
+
+
+if __name__ == "__main__":  # python -m training.train_classifier ... (same as `scenepolicy train classifier`)
+    from scenepolicy.errors import UserError as _UE
+
+    _p = argparse.ArgumentParser(prog="scenepolicy train classifier", description=__doc__)
+    add_arguments(_p)
+    try:
+        sys.exit(run(_p.parse_args()))
+    except _UE as e:
+        print(f"scenepolicy train classifier: {e}", file=sys.stderr)
+        sys.exit(2)

@@ -1,0 +1,218 @@
+"""Train the inherit-or-rotate DQN policy (Algorithm 2, Table I) on generated paths of homes.
+
+``scenepolicy train policy --data data/homes/train --val data/homes/val --classifier
+runs/classifier/best.pt --variant bayes_cost --out runs/policy/bayes_cost``
+
+Writes to ``--out``: ``config.json``; per seed ``seed_<s>/rewards.csv`` (reward of every step),
+``seed_<s>/selection.csv`` (validation figures of every checkpoint, one per 25 steps) and
+``seed_<s>/best.pt`` (the checkpoint selected on the validation homes: acc first, then re);
+``best.pt`` (the best seed's), ``reward_curve.png`` (mean reward per 100 steps, mean and std
+over seeds, like the paper's Figure 5) and ``summary.json``.
+
+With ``--freeze-backbone`` (the default for every variant but ``paper``) the policy head trains on
+the classifier's cached per-view features: minutes on a CPU. ``--no-freeze-backbone`` fine-tunes
+the backbone(s) on decoded images as the paper does: hours on a CPU (see ``--max-steps`` to time
+a few steps). The validation homes choose checkpoints and tune ``stay_prob``; never pass test homes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from scenepolicy.errors import UserError
+
+DEFAULT_CACHE = "cache/features"
+
+
+def _seeds(value: str) -> tuple[int, ...]:
+    try:
+        seeds = tuple(int(s) for s in value.split(",") if s.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"seeds must be comma-separated integers, got {value!r}") from None
+    if not seeds:
+        raise argparse.ArgumentTypeError("give at least one seed")
+    return seeds
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from training.dqn import VARIANTS
+
+    parser.add_argument("--data", required=True, help="training homes: a folder of home folders (AVD layout)")
+    parser.add_argument("--val", help="validation homes for checkpoint selection and tuning (default: DATA/../val when it exists)")
+    parser.add_argument("--classifier", required=True, help="classifier checkpoint (scenepolicy train classifier)")
+    parser.add_argument("--variant", default="bayes_cost", choices=sorted(VARIANTS), help="named configuration (default: %(default)s)")
+    parser.add_argument("--seeds", type=_seeds, default=None, help="comma-separated seeds (default: 5,10,15,20,25)")
+    parser.add_argument("--out", required=True, help="output folder")
+    fb = parser.add_mutually_exclusive_group()
+    fb.add_argument("--freeze-backbone", dest="freeze_backbone", action="store_true", default=None,
+                    help="train only the head on cached features (default except for --variant paper)")
+    fb.add_argument("--no-freeze-backbone", dest="freeze_backbone", action="store_false",
+                    help="fine-tune the backbone on images as in the paper (hours on a CPU)")
+    parser.add_argument("--run-cost", type=float, default=None, help="reward cost per classifier run (0 = the paper)")
+    parser.add_argument("--stay-prob", type=float, default=None, help="Bayes transition stay probability (default: tuned on the training homes)")
+    parser.add_argument("--epochs", type=int, default=None)
+    parser.add_argument("--paths-per-home", type=int, default=None)
+    parser.add_argument("--val-paths-per-home", type=int, default=None)
+    parser.add_argument("--gamma", type=float, default=None, help="discount to the next node (0 = one-step episodes, the default)")
+    parser.add_argument("--targets", choices=("taken", "all"), default=None, help="regress Q of the taken action or all six")
+    parser.add_argument("--select-max-re", type=float, default=None, help="select the best val acc among checkpoints with re <= this")
+    parser.add_argument("--head-parts", default=None, help="policy head inputs, comma-separated from prev,cur,absdiff,prod,prev_probs")
+    parser.add_argument("--hidden", type=int, default=None, help="hidden units of the policy head (0 = linear)")
+    parser.add_argument("--reward", choices=("algorithm1", "correct"), default=None, help="reward: the paper's Algorithm 1 or 1 per correct node")
+    parser.add_argument("--max-steps", type=int, default=None, help="stop each seed after this many steps (timing runs)")
+    parser.add_argument("--cache", default=DEFAULT_CACHE, help="per-view feature cache folder (default: %(default)s)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _load_homes(path: str, what: str):
+    from training.avd import load_homes
+
+    p = Path(path)
+    if not p.exists():
+        raise UserError(f"{p}: {what} folder not found (make homes with `make data` or pass an AVD folder)")
+    homes = load_homes(p)
+    if not homes:
+        raise UserError(f"{p}: no home folders in it (a home folder has jpg_rgb/ and annotations.json)")
+    return homes
+
+
+def build_homeset(homes, classifier, cache: str, progress: bool):
+    from training.dqn import HomeSet
+    from training.features import home_arrays
+
+    arrays = [home_arrays(h, classifier, cache, progress=progress) for h in homes]
+    return HomeSet(homes, arrays, tuple(classifier.labels))
+
+
+def tune_stay_prob(data, paths) -> dict:
+    """SRM-Bayes stay probability with the best accuracy on the given (training/validation) paths."""
+    from training.baselines import tune_stay_prob as tune
+
+    by_home = {}
+    for h, p in paths:
+        by_home.setdefault(h, []).append(p)
+    tune_set = [(by_home[h], data.arrays[h].probs, data.truths[h]) for h in sorted(by_home)]
+    return tune(tune_set)
+
+
+def save_selection(rows: list[dict], path: Path) -> None:
+    if not rows:
+        return
+    keys = list(rows[0].keys())
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _std(values) -> float:
+    """Std over seeds; inf when a seed had no correct node (re = inf)."""
+    v = np.asarray(values, np.float64)
+    return float(v.std()) if np.isfinite(v).all() else float("inf")
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from training.classifier import load_classifier
+    from training.dqn import SeedResult, Validator, make_paths, plot_reward_curve, selection_key, train_seed, variant_config
+    from training.policy_model import save_policy
+
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    progress = not args.no_progress
+    overrides = dict(
+        run_cost=args.run_cost, stay_prob=args.stay_prob, epochs=args.epochs, paths_per_home=args.paths_per_home,
+        val_paths_per_home=args.val_paths_per_home, gamma=args.gamma, targets=args.targets, select_max_re=args.select_max_re,
+        freeze_backbone=args.freeze_backbone, hidden=args.hidden, reward=args.reward,
+        head_parts=tuple(x.strip() for x in args.head_parts.split(",")) if args.head_parts else None,
+    )
+    if args.seeds:
+        overrides["seeds"] = args.seeds
+    try:
+        cfg = variant_config(args.variant, **overrides)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    val_dir = args.val
+    if val_dir is None:
+        cand = Path(args.data).resolve().parent / "val"
+        val_dir = str(cand) if cand.is_dir() and cand != Path(args.data).resolve() else None
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    classifier = load_classifier(args.classifier)
+    train_homes = _load_homes(args.data, "training homes")
+    val_homes = _load_homes(val_dir, "validation homes") if val_dir else []
+    overlap = {h.name for h in train_homes} & {h.name for h in val_homes}
+    if overlap:
+        raise UserError(f"{val_dir}: homes {sorted(overlap)} are also training homes; keep validation homes apart")
+    t0 = time.time()
+    train = build_homeset(train_homes, classifier, args.cache, progress)
+    val = build_homeset(val_homes, classifier, args.cache, progress) if val_homes else None
+    t_feat = time.time() - t0
+    train_paths = make_paths(train_homes, cfg.paths_per_home, cfg.path_seed, cfg.min_nodes, cfg.max_nodes)
+    val_paths = make_paths(val_homes, cfg.val_paths_per_home, cfg.val_path_seed, cfg.min_nodes, cfg.max_nodes) if val else []
+    tuning = None
+    if cfg.stay_prob is None:
+        tuning = tune_stay_prob(train, train_paths)
+        cfg.stay_prob = tuning["stay_prob"]
+    rule = cfg.rule()
+    print(f"scenepolicy train policy: variant {cfg.variant}; config:", file=sys.stderr)
+    print(json.dumps(cfg.to_dict(), indent=2), file=sys.stderr)
+    print(
+        f"{len(train_homes)} training homes, {len(train_paths)} paths, {sum(len(p) for _, p in train_paths)} nodes per epoch; "
+        f"{len(val_homes)} validation homes, {len(val_paths)} paths; labelling {rule.to_dict()}"
+        + (f" (stay_prob tuned on training homes: SRM-Bayes acc {tuning['acc']:.3f})" if tuning else ""),
+        file=sys.stderr,
+    )
+    (out / "config.json").write_text(json.dumps({"config": cfg.to_dict(), "stay_prob_tuning": tuning, "classifier": str(args.classifier)}, indent=2))
+    validator = Validator(val, val_paths, rule, cfg.method) if val else None
+    if validator is None:
+        print("no validation homes: each seed keeps its last checkpoint", file=sys.stderr)
+    backbone = classifier.backbone
+    results: list[SeedResult] = []
+    for seed in cfg.seeds:
+        sd = out / f"seed_{seed}"
+        res = train_seed(
+            cfg, seed, train, train_paths, validator, backbone=backbone, input_spec=classifier.input_spec,
+            csv_path=sd / "rewards.csv", progress=progress, max_steps=args.max_steps,
+        )
+        results.append(res)
+        save_selection(res.selection, sd / "selection.csv")
+        res.net.load_state_dict(res.best_state)
+        meta = {"seed": seed, "step": res.best_step, "val": res.best_metrics, "train_seconds": res.seconds}
+        save_policy(sd / "best.pt", res.net, variant=cfg.variant, config={**cfg.to_dict(), **meta}, labels=train.labels,
+                    labelling=rule, classifier=str(Path(args.classifier).resolve()), metrics=res.best_metrics)
+        bm = res.best_metrics
+        print(
+            f"seed {seed}: {len(res.rewards)} steps in {res.seconds:.0f}s; best step {res.best_step}"
+            + (f": val acc {bm['acc']:.3f} re {bm['re']:.3f} runs/node {bm['runs_per_node']:.3f}" if bm else ""),
+            file=sys.stderr,
+        )
+    best = max(results, key=lambda r: selection_key(r.best_metrics, cfg.select_max_re) if r.best_metrics else (0,))
+    (out / "best.pt").write_bytes((out / f"seed_{best.seed}" / "best.pt").read_bytes())
+    curve = None
+    if min(len(r.rewards) for r in results) >= 100:
+        curve = str(plot_reward_curve([r.rewards for r in results], out / "reward_curve.png", f"{cfg.variant}: reward per step"))
+    vals = [r.best_metrics for r in results if r.best_metrics]
+    summary = {
+        "variant": cfg.variant,
+        "config": cfg.to_dict(),
+        "feature_seconds": t_feat,
+        "seeds": {str(r.seed): {"best_step": r.best_step, "steps": len(r.rewards), "seconds": r.seconds, "val": r.best_metrics} for r in results},
+        "val_mean": {k: float(np.mean([v[k] for v in vals])) for k in ("acc", "re", "runs_per_node", "inherit_rate")} if vals else None,
+        "val_std": {k: _std([v[k] for v in vals]) for k in ("acc", "re", "runs_per_node", "inherit_rate")} if vals else None,
+        "best_seed": best.seed,
+        "reward_curve": curve,
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    if summary["val_mean"]:
+        m, s = summary["val_mean"], summary["val_std"]
+        print(f"{cfg.variant}: val acc {m['acc']:.3f} +- {s['acc']:.3f}, re {m['re']:.3f} +- {s['re']:.3f} over {len(vals)} seeds; best seed {best.seed} -> {out / 'best.pt'}", file=sys.stderr)
+    return 0
