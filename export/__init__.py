@@ -1,1 +1,1 @@
-"""export package."""
+"""Trained models -> verified ONNX bundles: ``scenepolicy export`` (see export/README.md)."""

@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-DEFAULT_IMAGES = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "places5" / "val"
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "places5"
+DEFAULT_CALIB, DEFAULT_IMAGES = SHARED / "train", SHARED / "val"
 
 
 def _time(sess, feeds: dict, repeats: int, warmup: int = 5) -> tuple[float, float]:
@@ -39,10 +40,29 @@ def _time(sess, feeds: dict, repeats: int, warmup: int = 5) -> tuple[float, floa
 
 
 def _export(args, work: Path, images) -> tuple[dict[str, Path], object]:
+    from export.quantize import calibration_feeds, quantize_graph
+
+    if args.reuse and (work / "backbone.onnx").is_file() and (work / "classifier_head.onnx").is_file():
+        from training.backbones import input_spec
+
+        spec = input_spec(args.backbone)
+        bb_path, head_path = work / "backbone.onnx", work / "classifier_head.onnx"
+        print(f"# reusing the fp32 graphs in {work}")
+    else:
+        bb_path, head_path, spec = _export_fp32(args, work)
+    calib = images(args.calib, args.n_calib, spec)
+    t = time.perf_counter()
+    feeds = calibration_feeds("backbone", calib.arrays, {}, False)
+    info = quantize_graph(bb_path, work / "backbone.int8.onnx", feeds, args.calibration)
+    print(f"# int8 ({args.calibration}) calibration on {len(calib)} frames from {calib.source}: "
+          f"{time.perf_counter() - t:.1f} s; {info['float_leading_convs']} leading convs kept float")
+    return {"backbone": bb_path, "backbone_int8": work / "backbone.int8.onnx", "classifier_head": head_path}, spec
+
+
+def _export_fp32(args, work: Path):
     import torch
 
     from export.onnx_export import BackboneGraph, ClassifierHeadGraph, export_graph
-    from export.quantize import calibration_feeds, quantize_graph
     from training.classifier import build_classifier
 
     torch.manual_seed(0)
@@ -60,25 +80,22 @@ def _export(args, work: Path, images) -> tuple[dict[str, Path], object]:
         f = cls.backbone(x)
     head = export_graph(ClassifierHeadGraph(cls.head), (f,), ["features"], ["probs"], work / "classifier_head.onnx")
     print(f"# export {time.perf_counter() - t:.1f} s")
-    calib = images(args.calib, args.n_calib, spec)
-    t = time.perf_counter()
-    feeds = calibration_feeds("backbone", calib.arrays, {}, False)
-    quantize_graph(bb.path, work / "backbone.int8.onnx", feeds)
-    print(f"# int8 calibration on {len(calib)} frames from {calib.source}: {time.perf_counter() - t:.1f} s")
-    return {"backbone": bb.path, "backbone_int8": work / "backbone.int8.onnx", "classifier_head": head.path}, spec
+    return bb.path, head.path, spec
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m export.bench", description=__doc__.strip().splitlines()[0])
     p.add_argument("--backbone", default="efficientnet_lite0", help="efficientnet_lite0 (default) or resnet18")
-    p.add_argument("--calib", default=str(DEFAULT_IMAGES), help="real frames to calibrate int8 on")
-    p.add_argument("--images", default=None, help="real frames to time and compare on (default: --calib)")
+    p.add_argument("--calib", default=str(DEFAULT_CALIB), help="real frames to calibrate int8 on (default places5/train)")
+    p.add_argument("--images", default=str(DEFAULT_IMAGES), help="held-out real frames to time and compare on (default places5/val)")
     p.add_argument("--n-calib", type=int, default=64)
     p.add_argument("--n-images", type=int, default=32, help="frames for the int8-vs-fp32 comparison")
     p.add_argument("--repeats", type=int, default=40)
     p.add_argument("--threads", default="1,2")
     p.add_argument("--bundle", default=None, help="time this bundle's backbone and classifier_head instead")
     p.add_argument("--keep", default=None, help="keep the exported graphs in this folder")
+    p.add_argument("--reuse", action="store_true", help="reuse fp32 graphs already in --keep (skip the export)")
+    p.add_argument("--calibration", choices=("minmax", "percentile", "entropy"), default="minmax")
     args = p.parse_args(argv)
 
     from export.parity import cosine, load_image_set, ort_session
@@ -99,7 +116,7 @@ def main(argv=None) -> int:
             spec = b.input_spec
         else:
             paths, spec = _export(args, work, images)
-        frames = images(args.images or args.calib, args.n_images, spec)
+        frames = images(args.images, args.n_images, spec)
         sizes = {k: v.stat().st_size / 1e6 for k, v in paths.items()}
         print(f"# graphs: " + ", ".join(f"{k} {s:.1f} MB" for k, s in sizes.items()))
         x1 = frames.arrays[:1]

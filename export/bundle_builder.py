@@ -22,6 +22,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +42,14 @@ from export.onnx_export import (
     export_graph,
 )
 from export.parity import ImageSet, check_parity, load_image_set
-from export.quantize import QUANTISED_ROLES, calibration_feeds, check_int8, compare_precisions, quantize_graph
+from export.quantize import (
+    FLOAT_FIRST_CONVS,
+    QUANTISED_ROLES,
+    calibration_feeds,
+    check_int8,
+    compare_precisions,
+    quantize_graph,
+)
 from scenepolicy.actions import N_ACTIONS
 from scenepolicy.bundle import MANIFEST, POLICY_KINDS, load_bundle, write_manifest
 from scenepolicy.errors import UserError
@@ -204,6 +212,7 @@ def build_bundle(
     tolerances: dict | None = None,
     int8_tolerances: dict | None = None,
     calibration_method: str = "minmax",
+    float_first_convs: int = FLOAT_FIRST_CONVS,
 ) -> Path:
     """Export, verify (and optionally quantise) ``classifier`` + ``policy`` into ``out_dir``.
 
@@ -232,10 +241,13 @@ def build_bundle(
         exported = {}
         for role, module in mods.items():
             in_names, args = examples[role]
+            t0 = time.perf_counter()
             exported[role] = export_graph(module, args, in_names, _TENSORS[role][1], fp32_dir / f"{role}.onnx")
+            log.info("exported %s (%s, %.1f s)", role, exported[role].exporter, time.perf_counter() - t0)
         paths = {role: e.path for role, e in exported.items()}
         parity = check_parity(mods, paths, parity_set, uses_prev_probs, tolerances)
-        log.info("parity vs torch on %d frames: %s", len(parity_set), parity["outputs"])
+        log.info("parity vs torch on %d frames: %s", len(parity_set),
+                 ", ".join(f"{k} max|d| {v['max_abs_diff']:.2g}" for k, v in parity["outputs"].items()))
 
         graphs = {}
         for role, e in exported.items():
@@ -268,7 +280,7 @@ def build_bundle(
         write_manifest(fp32_dir, manifest)
         load_bundle(fp32_dir)
         if int8:
-            _quantize_into(fp32_dir, tmp, calib_set, parity_set, int8_tolerances, calibration_method)
+            _quantize_into(fp32_dir, tmp, calib_set, parity_set, int8_tolerances, calibration_method, float_first_convs)
             shutil.rmtree(fp32_dir)
         load_bundle(tmp)  # the reader's own checks, before anything replaces the old bundle
         _swap_in(tmp, out_dir)
@@ -283,7 +295,8 @@ def build_bundle(
     return out_dir
 
 
-def _quantize_into(src: Path, dst: Path, calib_set: ImageSet, held_out: ImageSet, int8_tolerances, method: str) -> None:
+def _quantize_into(src: Path, dst: Path, calib_set: ImageSet, held_out: ImageSet, int8_tolerances, method: str,
+                   float_first_convs: int = FLOAT_FIRST_CONVS) -> None:
     """Write into ``dst`` the int8 bundle made from the fp32 bundle ``src`` (a different folder)."""
     b = load_bundle(src)
     if b.precision != "fp32":
@@ -296,11 +309,14 @@ def _quantize_into(src: Path, dst: Path, calib_set: ImageSet, held_out: ImageSet
     for role in [r for r in QUANTISED_ROLES if r in fp32_paths]:
         feeds = calibration_feeds(role, calib_set.arrays, fp32_paths, uses_prev_probs)
         final_paths[role] = dst / f"{role}.int8.onnx"
-        quant["graphs"][role] = quantize_graph(fp32_paths[role], final_paths[role], feeds, method)
+        quant["graphs"][role] = quantize_graph(fp32_paths[role], final_paths[role], feeds, method, float_first_convs)
     quant["calibration_frames"] = calib_set.describe()
     quant["agreement"] = compare_precisions(fp32_paths, final_paths, held_out, uses_prev_probs, b.labels)
+    if held_out.files and calib_set.files:
+        quant["agreement"]["frames_disjoint_from_calibration"] = not (set(held_out.files) & set(calib_set.files))
     check_int8(quant["agreement"], int8_tolerances)
-    log.info("int8 vs fp32: %s", quant["agreement"])
+    log.info("int8 vs fp32 on %d frames: %s", quant["agreement"]["n_images"],
+             ", ".join(f"{k} {v:.4f}" for k, v in quant["agreement"].items() if isinstance(v, float)))
     for role, g in m["graphs"].items():
         if role in quant["graphs"]:
             g.update(file=final_paths[role].name, precision="int8")
@@ -308,6 +324,8 @@ def _quantize_into(src: Path, dst: Path, calib_set: ImageSet, held_out: ImageSet
             shutil.copy2(fp32_paths[role], dst / g["file"])
     m["precision"] = "int8"
     m["quantization"] = quant
+    if "parity" in m:
+        m["parity"]["graphs"] = "fp32, before int8 quantisation (int8 vs fp32: quantization.agreement)"
     write_manifest(dst, m)
 
 
@@ -321,6 +339,7 @@ def quantize_bundle(
     n_held_out: int = 64,
     int8_tolerances: dict | None = None,
     calibration_method: str = "minmax",
+    float_first_convs: int = FLOAT_FIRST_CONVS,
     version: str | None = None,
 ) -> Path:
     """An int8 bundle from an exported fp32 bundle (no torch needed): quantise its image graphs on
@@ -337,7 +356,7 @@ def quantize_bundle(
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
     try:
-        _quantize_into(src, tmp, calib, held, int8_tolerances, calibration_method)
+        _quantize_into(src, tmp, calib, held, int8_tolerances, calibration_method, float_first_convs)
         if version is not None:
             m = json.loads((tmp / MANIFEST).read_text())
             m["version"] = str(version)

@@ -27,7 +27,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calib", nargs="+", metavar="DIR", default=None, help="real frames for int8 calibration")
     parser.add_argument("--n-parity", type=int, default=64, help="frames used for the parity check (default 64)")
     parser.add_argument("--n-calib", type=int, default=128, help="frames used for calibration (default 128)")
-    parser.add_argument("--calibration-method", choices=("minmax", "percentile", "entropy"), default="minmax")
+    parser.add_argument("--calibration-method", choices=("minmax", "percentile", "entropy"), default="minmax",
+                        help="int8 activation ranges: minmax (default; streams, little memory) or percentile "
+                             "(99.999%%: a little closer to fp32, but holds every activation of every calibration "
+                             "frame: ~70 MB per 224-px Lite0 frame) or entropy")
+    parser.add_argument("--float-convs", type=int, default=None, metavar="K",
+                        help="int8: keep the first K convolutions from each image input in float (default 9)")
     parser.add_argument("--atol", type=float, default=None, help="parity tolerance on features/probs/q (default 1e-3)")
     parser.add_argument("--name", default=None, help="bundle name (default: the --out folder name)")
     parser.add_argument("--version", default="0.1.0", help="bundle version (default 0.1.0)")
@@ -84,8 +89,13 @@ def _training_info(policy_ckpt: dict, classifier_ckpt: dict, args) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    logging.getLogger("scenepolicy.export").setLevel(logging.INFO)
+    log = logging.getLogger("scenepolicy.export")  # our progress lines only, not ORT's INFO chatter
+    if not log.handlers:
+        handler = logging.StreamHandler()
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        log.addHandler(handler)
+        log.propagate = False
+    log.setLevel(logging.INFO)
     how_c = "train one with `scenepolicy train classifier` or import one with `scenepolicy import places365`"
     how_p = "train one with `scenepolicy train policy`"
     cls_ckpt = _peek_checkpoint(args.classifier, "classifier", how_c)
@@ -122,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
         n_calib=args.n_calib,
         tolerances=tol,
         calibration_method=args.calibration_method,
+        **({} if args.float_convs is None else {"float_first_convs": args.float_convs}),
     )
     from scenepolicy.bundle import load_bundle
 

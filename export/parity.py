@@ -29,14 +29,6 @@ FP32_TOLERANCES = {
     "q": {"atol": 1e-3, "rtol": 1e-4},  # rtol for large constant Q (a head's masked action)
 }
 
-GRAPH_INPUTS = {
-    "backbone": ("image",),
-    "policy_backbone": ("image",),
-    "classifier_head": ("features",),
-    "policy_head": ("f_prev", "f_cur", "prev_probs"),
-    "policy": ("image_prev", "image_cur", "prev_probs"),
-}
-
 
 class ParityError(UserError):
     """The exported graphs disagree with the torch modules beyond tolerance."""
@@ -233,7 +225,7 @@ def cosine(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return num / np.maximum(den, 1e-12)
 
 
-def compare_chains(ref: dict, got: dict, tolerances: Mapping[str, float]) -> tuple[dict, list[str]]:
+def compare_chains(ref: dict, got: dict, tolerances: Mapping[str, Mapping[str, float]]) -> tuple[dict, list[str]]:
     """Differences ``got`` vs ``ref`` per output; ``failures`` lists what passed its tolerance."""
     report: dict = {}
     failures: list[str] = []

@@ -37,6 +37,16 @@ REQUIRED_GRAPHS = {
 }
 
 
+# role -> (required inputs, optional inputs, outputs): the fixed tensor names above.
+ROLE_TENSORS = {
+    "backbone": (("image",), (), ("features",)),
+    "policy_backbone": (("image",), (), ("features",)),
+    "classifier_head": (("features",), (), ("probs",)),
+    "policy_head": (("f_prev", "f_cur"), ("prev_probs",), ("q",)),
+    "policy": (("image_prev", "image_cur"), ("prev_probs",), ("q",)),
+}
+
+
 class BundleError(UserError, ValueError):
     """A bundle folder that cannot be served; the message says what is wrong and where."""
 
@@ -147,6 +157,15 @@ def load_bundle(root: str | Path, verify_hashes: bool = True) -> Bundle:
             mpath,
             f"graph {role!r}: file {g['file']!r} must be a plain file name inside the bundle folder",
         )
+        if role in ROLE_TENSORS and ("inputs" in g or "outputs" in g):
+            need, optional, outs = ROLE_TENSORS[role]
+            ins, got_outs = list(g.get("inputs") or {}), list(g.get("outputs") or {})
+            _require(
+                set(need) <= set(ins) <= set(need) | set(optional) and set(outs) <= set(got_outs),
+                mpath,
+                f"graph {role!r} declares inputs {ins} and outputs {got_outs}; expected inputs {list(need)}"
+                f"{' (+ optional ' + ', '.join(optional) + ')' if optional else ''} and outputs {list(outs)}",
+            )
         f = root / g["file"]
         _require(f.is_file(), f, f"file of graph {role!r} missing")
         if verify_hashes:

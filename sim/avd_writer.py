@@ -15,7 +15,7 @@ import numpy as np
 import scipy.io
 
 from scenepolicy.actions import DEFAULT_LABELS
-from sim.home import MOVES, VIEWS, HomeModel
+from sim.home import VIEWS, HomeModel
 from sim.render import Camera
 
 STRUCT_FIELDS = (
@@ -151,5 +151,3 @@ def write_home(out_root: Path, scene: int, home: HomeModel, jpegs: list[bytes], 
     _dump(root / "home.json", floor_plan)
     return root
 
-
-MOVE_NAMES = tuple(MOVES)

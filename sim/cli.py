@@ -27,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--out", required=True, type=Path, help="output folder (one Home_XXX_1 per home)")
     g.add_argument("--homes", type=int, default=None, help="number of homes (not with --split)")
     g.add_argument("--seed", type=int, default=0, help="seed; home i is drawn from (seed, i)")
-    g.add_argument("--split", choices=["default"], help="write the default train (5) / val (2) / test (5) split")
+    g.add_argument("--split", choices=["default"], help="write the default train (5) / val (2) / test (5) split (fixed seeds: --seed, --homes and --first-scene do not apply)")
     g.add_argument("--photos", type=Path, help="photo folder with one sub-folder per scene type (e.g. places5/train)")
     g.add_argument("--photo-panels", type=float, default=0.0, help="fraction 0-1 of wall faces showing a photo (default 0)")
     g.add_argument("--size", type=int, default=224, help="image width and height in pixels (default 224)")
@@ -45,12 +45,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument("--out", required=True, type=Path, help="PNG to write")
 
     p = sub.add_parser("paths", help="path statistics of homes (training.paths)", add_help=True)
-    try:
+    try:  # training/paths.py owns the arguments; imported only when the sim command runs
         paths = importlib.import_module("training.paths")
-        paths.paths_add_arguments(p)
-    except (ImportError, AttributeError):
+        add = paths.paths_add_arguments
+    except ModuleNotFoundError as e:
+        if e.name not in ("training", "training.paths"):
+            raise
+        add = None
+    except AttributeError:
+        add = None
+    if add is None:
         p.add_argument("--data", type=Path, help="home folder(s)")
         p.set_defaults(_paths_missing=True)
+    else:
+        add(p)
 
 
 def _rooms_points(text: str) -> tuple[int, int]:

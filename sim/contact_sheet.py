@@ -92,10 +92,24 @@ def showcase(home_dirs: list[Path], out: Path, size: int = 160, max_kb: int = 50
     picks: list[tuple[Path, str, str]] = []
     done: set[str] = set()
     for root, plan, names in homes:
+        ann = json.loads((root / "annotations.json").read_text())
+        room_of = {f["id"]: f["room"] for f in plan["furniture"]}
+
+        n_px = plan["camera"]["width"] * plan["camera"]["height"]
+
+        def coverage(p: dict, k: int) -> float:
+            """Several objects of the camera's own room, covering a fair part of the image
+            without one of them filling it."""
+            boxes = [b for b in ann[names[p["index"]][k]]["bounding_boxes"] if room_of.get(b[4]) == p["room"]]
+            frac = sum((b[2] - b[0] + 1) * (b[3] - b[1] + 1) for b in boxes) / n_px
+            big = max(((b[2] - b[0] + 1) * (b[3] - b[1] + 1) / n_px for b in boxes), default=0.0)
+            return len(boxes) + 3.0 * min(frac, 0.35) - 3.0 * (big > 0.45)
+
         for t in sorted({r["type"] for r in plan["rooms"]} - done):
-            best = max(((v.get("own_objects", v["objects"]), -abs(v["center_depth"] - 2.5), p["index"], k)
-                        for p in plan["points"] if p["label"] == t for k, v in enumerate(p["views"]) if not v["through_door"]),
-                       default=None)
+            best = max(((coverage(p, k), p["index"], k) for p in plan["points"] if p["label"] == t
+                        for k, v in enumerate(p["views"]) if not v["through_door"]), default=None)
+            if best:
+                best = (None, -0.0, best[1], best[2])
             if best:
                 done.add(t)
                 picks.append((root, names[best[2]][best[3]], f"{t}\n{root.name} point {best[2]} view {best[3]}"))

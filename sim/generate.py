@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import io
 import multiprocessing as mp
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 from PIL import Image
@@ -72,6 +72,19 @@ def _render_point(p: int) -> list[tuple[bytes, list, dict]]:
     return out
 
 
+def _build(job: tuple[int, int, HomeConfig]) -> HomeModel:
+    return build_home(*job)
+
+
+def build_homes(jobs: list[tuple[int, int]], cfg: GenConfig) -> list[HomeModel]:
+    """``build_home(seed, index)`` for each job, on the worker pool (results in job order)."""
+    full = [(seed, index, cfg.home) for seed, index in jobs]
+    if cfg.workers <= 1 or len(full) <= 1:
+        return [_build(j) for j in full]
+    with mp.get_context("fork").Pool(min(cfg.workers, len(full))) as pool:
+        return pool.map(_build, full, chunksize=1)
+
+
 def render_home(home: HomeModel, cam: Camera, workers: int, progress=None) -> list[tuple[bytes, list, dict]]:
     """Every view of a home, point-major, rendered by ``workers`` processes (1: in this one)."""
     results: list[tuple[bytes, list, dict]] = []
@@ -99,7 +112,7 @@ def generate(out: Path, n_homes: int, seed: int, cfg: GenConfig, first_scene: in
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if homes is None:
-        homes = [build_home(seed, i, cfg.home) for i in range(n_homes)]
+        homes = build_homes([(seed, i) for i in range(n_homes)], cfg)
     total = sum(h.n_points for h in homes) * VIEWS
     paths = []
     with tqdm(total=total, desc=f"rendering {desc}", unit="view", smoothing=0.1) as bar:
@@ -125,11 +138,10 @@ def generate_split(out: Path, cfg: GenConfig, split: tuple[SplitPart, ...] = DEF
     scenes = [p.first_scene + i for p in split for i in range(p.homes)]
     if len(set(scenes)) != len(scenes):
         raise UserError("default split: scene numbers repeat across parts")
-    built = {p.name: [build_home(p.seed, i, cfg.home) for i in range(p.homes)] for p in split}
+    jobs = [(p.seed, i) for p in split for i in range(p.homes)]
+    homes = iter(build_homes(jobs, cfg))
+    built = {p.name: [next(homes) for _ in range(p.homes)] for p in split}
     check_split_types(built)
     return {p.name: generate(Path(out) / p.name, p.homes, p.seed, cfg, p.first_scene, desc=p.name, homes=built[p.name])
             for p in split}
 
-
-def with_workers(cfg: GenConfig, workers: int) -> GenConfig:
-    return replace(cfg, workers=workers)

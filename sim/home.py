@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from scenepolicy.errors import UserError
 from sim import textures as tx
 from sim.furniture import Box, Mats, Obj, PlacementError, furnish
 from sim.materials import Palette, make_palette
@@ -22,6 +23,11 @@ from sim.plan import DOOR_MARGIN, Plan, make_plan
 from sim.scene import Panel, Scene, compile_scene
 
 VIEWS = 12
+
+
+class NoHomeError(UserError, RuntimeError):
+    """The constraints (rooms, scan points, spacing) admit no home."""
+
 MOVES = {"forward": 0.0, "backward": 180.0, "left": -90.0, "right": 90.0}
 PHOTO_EXTS = (".jpg", ".jpeg", ".png")
 
@@ -163,14 +169,37 @@ def _seg_rect(p, q, r) -> bool:
     return True
 
 
+def _segs_crossed(a, b, f0: np.ndarray, f1: np.ndarray) -> np.ndarray:
+    """Vectorised ``_seg_cross`` of segment a-b against segments f0[i]-f1[i]."""
+    eps = 1e-9
+
+    def cross(o, u, v):
+        return (u[..., 0] - o[..., 0]) * (v[..., 1] - o[..., 1]) - (u[..., 1] - o[..., 1]) * (v[..., 0] - o[..., 0])
+
+    A, B = np.asarray(a, float), np.asarray(b, float)
+    d1, d2 = cross(f0, f1, A), cross(f0, f1, B)
+    d3, d4 = cross(A, B, f0), cross(A, B, f1)
+    proper = (((d1 > eps) & (d2 < -eps)) | ((d1 < -eps) & (d2 > eps))) & (((d3 > eps) & (d4 < -eps)) | ((d3 < -eps) & (d4 > eps)))
+
+    def on(o, u, v, c):
+        lo, hi = np.minimum(o, u) - eps, np.maximum(o, u) + eps
+        return (np.abs(c) <= eps) & (lo[..., 0] <= v[..., 0]) & (v[..., 0] <= hi[..., 0]) & (lo[..., 1] <= v[..., 1]) & (v[..., 1] <= hi[..., 1])
+
+    Ab, Bb = np.broadcast_to(A, f0.shape), np.broadcast_to(B, f0.shape)
+    touch = on(f0, f1, Ab, d1) | on(f0, f1, Bb, d2) | on(Ab, Bb, f0, d3) | on(Ab, Bb, f1, d4)
+    return proper | touch
+
+
 def move_links(plan: Plan, objs: list[Obj], points: np.ndarray, cfg: HomeConfig) -> dict[str, np.ndarray]:
     """For each move and view k: the nearest other point whose bearing is within
     ``link_angle`` of the move's heading (yaw 30k + offset) and within ``link_radius * spacing``,
     reached without crossing a wall (doorways are gaps in the walls) or furniture; -1 if none."""
     n = len(points)
     radius = cfg.link_radius * plan.spacing + 1e-6
-    faces = [((f.x0, f.z0), (f.x1, f.z1)) for f in plan.faces]
+    f0 = np.asarray([(f.x0, f.z0) for f in plan.faces], float)
+    f1 = np.asarray([(f.x1, f.z1) for f in plan.faces], float)
     rects = _blocking_rects(objs, cfg.camera_height)
+    ra = np.asarray(rects, float).reshape(-1, 4)
     out = {m: np.full((n, VIEWS), -1, np.int64) for m in MOVES}
     for p in range(n):
         d = points - points[p]
@@ -179,7 +208,9 @@ def move_links(plan: Plan, objs: list[Obj], points: np.ndarray, cfg: HomeConfig)
         cands = []
         for q in near:
             a, b = tuple(points[p]), tuple(points[q])
-            if any(_seg_cross(a, b, f0, f1) for f0, f1 in faces) or any(_seg_rect(a, b, r) for r in rects):
+            near_r = np.nonzero((ra[:, 0] <= max(a[0], b[0])) & (ra[:, 2] >= min(a[0], b[0]))
+                                & (ra[:, 1] <= max(a[1], b[1])) & (ra[:, 3] >= min(a[1], b[1])))[0]
+            if _segs_crossed(a, b, f0, f1).any() or any(_seg_rect(a, b, rects[i]) for i in near_r):
                 continue
             cands.append((float(dist[q]), int(q), math.degrees(math.atan2(d[q, 1], d[q, 0]))))
         cands.sort()
@@ -274,6 +305,7 @@ def build_home(seed: int, index: int, cfg: HomeConfig = HomeConfig(), max_attemp
         home = HomeModel(seed, index, attempt, plan, palette, objs, panels, scene, points, rooms)
         home.links = move_links(plan, objs, points, cfg)
         return home
-    raise RuntimeError(f"no acceptable home for seed {seed}, index {index} in {max_attempts} attempts "
-                       f"(wanted {lo:.0f}-{hi:.0f} scan points with rooms {cfg.rooms})")
+    raise NoHomeError(f"no acceptable home for seed {seed}, index {index} in {max_attempts} attempts "
+                      f"(wanted {lo:.0f}-{hi:.0f} scan points with {n_rooms} rooms at spacing {cfg.spacing} m): "
+                      f"widen --points or narrow --rooms")
 

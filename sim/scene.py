@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.furniture import Box, Cyl, Obj
+from sim.furniture import Box, Obj
 from sim.materials import Palette, Surface
 from sim.plan import WALL_T, Plan
 

@@ -116,6 +116,8 @@ def test_wrong_actions_are_refused(bundle):
         (lambda m: m.update(labelling={"kind": "vote"}), "bad input/labelling section"),
         (lambda m: m["graphs"]["backbone"].update(file="../backbone.onnx"), "must be a plain file name"),
         (lambda m: m["graphs"]["backbone"].pop("sha256"), "graph 'backbone' lacks 'sha256'"),
+        (lambda m: m["graphs"]["policy_head"]["inputs"].pop("f_prev"), r"graph 'policy_head' declares inputs \['f_cur'"),
+        (lambda m: m["graphs"]["classifier_head"].update(outputs={"logits": ["N", 5]}), "expected inputs"),
     ],
 )
 def test_inconsistent_manifest_is_refused(bundle, edit, message):

@@ -93,8 +93,9 @@ def test_eval_bundle_end_to_end(world, bundle, capsys, tmp_path):
     for r in m.values():
         assert r["mct"]["backend"] == "onnxruntime fp32" and r["mct"]["threads"] == 1 and r["mct"]["nodes_timed"] == 12
         assert r["mct"]["ms_per_node"] > 0
-    # 12 backbone runs per node cost more than one
-    assert m["oracle-confident"]["mct"]["ms_per_node"] > m["srm"]["mct"]["ms_per_node"]
+    # the replay runs exactly the method's graphs: no policy for the baselines, the policy head for ours
+    assert m["srm"]["mct"]["parts_ms"]["policy"] == 0.0 and m["oracle-best"]["mct"]["parts_ms"]["policy"] == 0.0
+    assert m["ours"]["mct"]["parts_ms"]["policy"] > 0 and m["ours"]["mct"]["parts_ms"]["backbone"] > 0
     # Ours is the bundle's policy with the bundle's labelling rule, walked as training.walk does
     from training.paths import generate_paths, home_seed
     from training.avd import load_home
@@ -208,3 +209,16 @@ def test_eval_two_input_bundle(world, capsys, tmp_path):
     ours = json.loads(cap.out)["methods"]["ours"]
     assert ours["mct"]["parts_ms"]["policy"] > 0 and ours["params"]["labelling"]["kind"] == "overwrite"
     assert ours["per_home"]["Home_011_1"]["nodes"] >= 5 * 4
+
+
+def test_eval_policy_trained_on_another_classifier_is_a_user_error(world, bundle, capsys, tmp_path):
+    import torch
+
+    from training.policy_model import HeadConfig, SiamesePolicy, save_policy
+
+    torch.manual_seed(0)
+    p = save_policy(tmp_path / "p1280.pt", SiamesePolicy(HeadConfig(feature_dim=1280, n_labels=5)), variant="siamese",
+                    config={}, labels=LABELS, labelling=LabellingRule("overwrite"), classifier=None)
+    rc, cap = _eval(capsys, "--data", world / "test" / "Home_011_1", "--bundle", bundle, "--policy", p,
+                    "--methods", "ours", "--out", tmp_path / "o", "--paths", 3)
+    assert rc == 2 and "1280-d features but the classifier gives 16-d" in cap.err, cap.err

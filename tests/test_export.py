@@ -3,8 +3,6 @@ kinds, fp32 and int8), the checks that must refuse a bad export, and the CLI."""
 
 from __future__ import annotations
 
-import json
-import shutil
 from pathlib import Path
 
 import numpy as np

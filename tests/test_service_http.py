@@ -273,7 +273,13 @@ def test_body_limit_before_reading(shared_bundle):
         with socket.create_connection(("127.0.0.1", server.port), timeout=5) as s:
             s.sendall(b"POST /v1/node?robot_id=big HTTP/1.1\r\nHost: x\r\nContent-Type: image/jpeg\r\n"
                       b"Content-Length: 900000000\r\n\r\n\xff\xd8\xff")
-            head = s.recv(4096).decode()
+            head = b""
+            while b"body_too_large" not in head:  # headers and body may arrive in separate packets
+                chunk = s.recv(4096)
+                if not chunk:
+                    break
+                head += chunk
+            head = head.decode()
         assert head.startswith("HTTP/1.1 413") and "body_too_large" in head
         r = server.client.post("/v1/node", params={"robot_id": "big"}, content=b"\xff\xd8\xff" + bytes(200_000),
                                headers={"content-type": "image/jpeg"})

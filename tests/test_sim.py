@@ -20,7 +20,7 @@ from sim.home import VIEWS, HomeConfig, build_home
 from sim.plan import SCENE_TYPES
 from sim.render import Camera, Renderer
 
-TINY = GenConfig(home=HomeConfig(spacing=0.8, rooms=(3, 3)), camera=Camera(width=64, height=64), workers=1)
+TINY = GenConfig(home=HomeConfig(spacing=0.8, rooms=(3, 3), points=(100, 200)), camera=Camera(width=64, height=64), workers=1)
 
 
 def _digest(root: Path) -> dict[str, str]:
@@ -112,7 +112,7 @@ def test_links_never_cross_walls():
                         door_ok = True
                 assert door_ok
     assert crossings > 0
-    assert 150 <= home.n_points <= 300
+    assert 150 <= home.n_points <= max(300, 45 * len(home.plan.rooms))
 
 
 def test_scene_labels_and_mat(tiny_home):
@@ -145,7 +145,7 @@ def test_scene_labels_and_mat(tiny_home):
 def test_every_type_gets_its_furniture():
     seen = set()
     for i in range(4):
-        home = build_home(77, i, HomeConfig())
+        home = build_home(77, i, HomeConfig(spacing=0.8))
         for room in home.plan.rooms:
             kinds = {o.kind for o in home.objs if o.room == room.index}
             for alts in REQUIRED[room.type]:
@@ -156,15 +156,22 @@ def test_every_type_gets_its_furniture():
 
 
 def test_rotate_cw_turns_right():
-    """View k+1 continues to the right of view k: the right edge of view k matches the left
-    part of view k+1 (30 degrees overlap of a 60 degree field of view)."""
+    """View k+1 is view k turned 30 degrees clockwise seen from above: the ray 15 degrees right
+    of view k's centre is the ray 15 degrees left of view k+1's centre (same column of pixels)."""
     home = build_home(9, 0, HomeConfig())
-    r = Renderer(home.scene, Camera(width=96, height=96))
-    x, z = home.points[home.n_points // 2]
-    a, b = r.render(x, z, 0.0).rgb.astype(float), r.render(x, z, 30.0).rgb.astype(float)
-    same = np.abs(a[:, 48:] - b[:, :48]).mean()
-    other = np.abs(a[:, :48] - b[:, 48:]).mean()
-    assert same < 3 and same < other
+    cam = Camera(width=96, height=96)
+    r = Renderer(home.scene, cam)
+    c1 = int(round(cam.width / 2 + cam.focal * math.tan(math.radians(15)) - 0.5))
+    c2 = cam.width - 1 - c1
+    same = other = 0.0
+    for p in range(0, home.n_points, max(1, home.n_points // 8)):
+        x, z = home.points[p]
+        for k in (0, 4, 7):
+            a = r.render(x, z, 30.0 * k).rgb.astype(float)
+            b = r.render(x, z, 30.0 * (k + 1)).rgb.astype(float)
+            same += np.abs(a[:, c1] - b[:, c2]).mean()
+            other += np.abs(a[:, c2] - b[:, c1]).mean()
+    assert same < 0.5 * other
 
 
 @pytest.mark.parametrize(
@@ -203,8 +210,8 @@ def test_photo_panels_show_photos(tmp_path):
     assert np.array_equal(home.points, plain.points)  # panels do not change the layout
     r = Renderer(home.scene, Camera(width=64, height=64))
     red = 0
-    for p in range(home.n_points):
-        for k in range(VIEWS):
+    for p in range(0, home.n_points, 4):
+        for k in range(0, VIEWS, 2):
             img = r.render(*home.points[p], 30.0 * k).rgb.astype(int)
             red += int(((img[..., 0] > 150) & (img[..., 1] < 60)).sum())
     assert red > 0

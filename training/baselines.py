@@ -37,8 +37,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from scenepolicy.actions import INHERIT, N_ACTIONS, ROTATE_0, view_hops
-from scenepolicy.errors import UserError
-from scenepolicy.labelling import LabellingRule, label_and_score, next_belief, transition
+from scenepolicy.labelling import LabellingRule, label_and_score, next_belief
 from training.homes import VIEWS_PER_POINT, Home, ViewRef
 from training.metrics import NodeResult, count
 from training.walk import truth_indices  # noqa: F401  (re-exported for callers)

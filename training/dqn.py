@@ -58,7 +58,7 @@ class DQNConfig:
     checkpoint_every: int = 25
     seeds: tuple[int, ...] = (5, 10, 15, 20, 25)
     # data: generated paths on the training homes (Algorithm 2: for each epoch, path, node)
-    epochs: int = 3
+    epochs: int = 2
     paths_per_home: int = 200
     min_nodes: int = 4
     max_nodes: int = 12

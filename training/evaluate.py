@@ -38,7 +38,7 @@ from scenepolicy.actions import ROTATE_0
 from scenepolicy.errors import UserError
 from scenepolicy.labelling import LabellingRule
 from training import baselines as B
-from training.metrics import Counts, NodeResult, as_result, average, count, mean_std
+from training.metrics import NodeResult, as_result, average, count, mean_std, pooled
 
 METHODS = ("srm", "srm-bayes", "srm-bayes-k2", "srm-bayes-k3", "threshold", "vsm", "none", "random", "ours", "oracle")
 ORACLES = ("oracle-confident", "oracle-best", "oracle-any")
@@ -239,10 +239,7 @@ def _figures_of(results: list[list[list[NodeResult]]], homes) -> dict:
 
 
 def _pooled(results) -> dict:
-    total = Counts()
-    for r in results:
-        total += count(r)
-    return total.figures()
+    return pooled(count(r) for r in results)
 
 
 def _clean(x: Any) -> Any:
@@ -420,6 +417,10 @@ def policy_method(m, models: Models, homes, paths, arrays, stay, timed, cache) -
         arr = arrays
         if pol.policy_kind == "two_input" or pol.has_backbone:
             arr = [O.home_arrays_for(h, models.bulk, pol, cache) for h in homes]
+        cfg = getattr(getattr(getattr(pol, "model", None), "head", None), "cfg", None)
+        if cfg is not None and pol.policy_kind == "shared_backbone" and not pol.has_backbone and cfg.feature_dim != arr[0].features.shape[1]:
+            raise UserError(f"{e['name']}: the policy head takes {cfg.feature_dim}-d features but the classifier gives "
+                            f"{arr[0].features.shape[1]}-d ones: pass the classifier (or bundle) this policy was trained with")
         res = []
         for h, home in enumerate(homes):
             fn = pol.policy_fn(home, models.classifier.input_spec)

@@ -12,7 +12,6 @@ arrays for the policy and evaluation, and the activation cache of cached fine-tu
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import os
 from dataclasses import dataclass

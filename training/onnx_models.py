@@ -56,7 +56,7 @@ def _run(sess, feeds: dict[str, np.ndarray]) -> np.ndarray:
     return sess.run(None, {n: np.ascontiguousarray(feeds[n], dtype=np.float32) for n in names})[0]
 
 
-def _rows(x: np.ndarray, d: int | None = None) -> np.ndarray:
+def _rows(x: np.ndarray) -> np.ndarray:
     x = np.asarray(x, dtype=np.float32)
     return x.reshape(1, -1) if x.ndim == 1 else x
 
@@ -347,7 +347,8 @@ def time_nodes(
     previous (cached) and the current image. Then every classified view runs backbone +
     classifier head, except that a view whose features were computed already only runs the head.
     Each node is replayed ``repeats`` times and its median compute time counts (other jobs on a
-    shared CPU otherwise add outliers); decoding is timed once per node.
+    shared CPU otherwise add outliers; nodes that classify more than two views, which run batched,
+    once); decoding is timed once per node.
     """
     if not nodes:
         raise ValueError("no nodes to time")
@@ -362,7 +363,8 @@ def time_nodes(
         for v in needed:
             images[v] = _read(home, v, spec)
         decode = time.perf_counter() - t0
-        runs = [compute_once(r, images) for _ in range(max(1, repeats))]
+        reps = 1 if len(r.classified) > 2 else max(1, repeats)  # long batched nodes: one run is steady enough
+        runs = [compute_once(r, images) for _ in range(reps)]
         compute, local = sorted(runs, key=lambda x: x[0])[len(runs) // 2]
         if record:
             for k in parts:
@@ -390,6 +392,19 @@ def time_nodes(
                 policy.q(pf, pf, pp)
                 local["policy"] += time.perf_counter() - a
         belief = None
+        todo = [v for v in r.classified if v not in feats]
+        if len(todo) > 2:  # views chosen up front (the oracles' 12): one batched backbone + head call
+            a = time.perf_counter()
+            fs = classifier.backbone(np.stack([images[v] for v in todo]))
+            b = time.perf_counter()
+            ps = classifier.head(fs)
+            c = time.perf_counter()
+            for p in ps:
+                belief = next_belief(rule, belief, p)
+            local["backbone"] += b - a
+            local["classifier_head"] += c - b
+            local["labelling"] += time.perf_counter() - c
+            return time.perf_counter() - c0, local
         for v in r.classified:
             a = time.perf_counter()
             f = feats.get(v)

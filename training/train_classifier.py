@@ -28,7 +28,6 @@ from pathlib import Path
 
 import numpy as np
 
-from scenepolicy.actions import DEFAULT_LABELS
 from scenepolicy.errors import UserError
 from training.backbones import BACKBONES, LITE
 from training.imagefolder import scan_image_folder
