@@ -157,6 +157,24 @@ def test_eval_checkpoints_seeds_and_vsm(world, capsys, tmp_path):
     assert "(2 seeds)" in (out / "results.md").read_text()
 
 
+def test_eval_faithful_reference_row(world, capsys, tmp_path):
+    cpath, pols, _ = _checkpoints(tmp_path)
+    out = tmp_path / "out"
+    rc, cap = _eval(capsys, "--data", world / "test" / "Home_012_1", "--seeds-policies", str(pols[0]),
+                    "--faithful", ",".join(map(str, pols)), "--out", out, "--paths", 8, "--timed-nodes", 4,
+                    "--methods", "faithful,ours")
+    assert rc == 0, cap.err
+    rep = json.loads(cap.out)
+    faithful, ours = rep["methods"]["faithful"], rep["methods"]["ours"]
+    assert faithful["n_seeds"] == 2 and ours["n_seeds"] == 1
+    # the same first checkpoint walks the same paths: identical figures for that seed
+    assert faithful["seeds"][0]["avg"] == ours["seeds"][0]["avg"]
+    assert "Paper-faithful policy (reference)" in (out / "results.md").read_text()
+    rc, cap = _eval(capsys, "--data", world / "test" / "Home_012_1", "--seeds-policies", str(pols[0]),
+                    "--methods", "faithful", "--out", tmp_path / "o2")
+    assert rc == 2 and "--faithful" in cap.err
+
+
 def test_eval_vsm_checkpoint_next_to_bundle_is_timed_on_ort(world, bundle, capsys, tmp_path):
     import torch
 

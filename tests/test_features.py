@@ -23,12 +23,17 @@ def test_home_arrays_rows_follow_flat_index_and_cache(tmp_path):
     with torch.no_grad():
         assert np.allclose(ha.features[home.flat_index(ref)], clf.backbone(x)[0].numpy(), atol=1e-4)
         assert np.allclose(ha.probs[home.flat_index(ref)], clf.scores(x)[0].numpy(), atol=1e-5)
-    assert len(list((tmp_path / "cache").glob("*.npy"))) == 2
+    assert len(list((tmp_path / "cache").glob("*.features.npy"))) == 1  # probs are recomputed from the head
     again = home_arrays(home, clf, tmp_path / "cache")
     assert np.array_equal(again.features, ha.features)
-    with torch.no_grad():  # other weights -> another cache entry
-        clf.head.bias.add_(1.0)
-    home_arrays(home, clf, tmp_path / "cache")
-    assert len(list((tmp_path / "cache").glob("*.npy"))) == 4
+    with torch.no_grad():  # a new head reuses the backbone's cached features, with its own probs
+        clf.head.bias[0] += 5.0
+    moved = home_arrays(home, clf, tmp_path / "cache")
+    assert len(list((tmp_path / "cache").glob("*.features.npy"))) == 1
+    assert not np.allclose(moved.probs, ha.probs)
     feats = extract_features(clf.backbone, [home.image_path(ref)], clf.input_spec)
-    assert np.allclose(feats[0], ha.features[home.flat_index(ref)], atol=1e-5)
+    assert np.allclose(feats[0], ha.features[home.flat_index(ref)], atol=1e-4)  # torch eager vs the ORT cache
+    with torch.no_grad():  # other backbone weights -> another cache entry
+        next(clf.backbone.parameters()).add_(0.01)
+    home_arrays(home, clf, tmp_path / "cache")
+    assert len(list((tmp_path / "cache").glob("*.features.npy"))) == 2

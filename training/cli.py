@@ -8,6 +8,7 @@ import importlib
 TRAINERS = {
     "classifier": "training.train_classifier",
     "policy": "training.train_policy",
+    "head": "training.refit_head",
 }
 
 

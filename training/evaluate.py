@@ -40,7 +40,7 @@ from scenepolicy.labelling import LabellingRule
 from training import baselines as B
 from training.metrics import NodeResult, as_result, average, count, mean_std, pooled
 
-METHODS = ("srm", "srm-bayes", "srm-bayes-k2", "srm-bayes-k3", "threshold", "vsm", "none", "random", "ours", "oracle")
+METHODS = ("srm", "srm-bayes", "srm-bayes-k2", "srm-bayes-k3", "threshold", "vsm", "none", "random", "faithful", "ours", "oracle")
 ORACLES = ("oracle-confident", "oracle-best", "oracle-any")
 ALIASES = {"oracle": ("oracle-confident", "oracle-best")}
 DISPLAY = {
@@ -52,12 +52,13 @@ DISPLAY = {
     "vsm": "VSM (view selection + Bayes fusion)",
     "none": "No action + SRM",
     "random": "Random action + SRM",
+    "faithful": "Paper-faithful policy (reference)",
     "ours": "Ours (policy + classifier)",
     "oracle-confident": "oracle: most confident of 12 views",
     "oracle-best": "oracle: best possible actions",
     "oracle-any": "oracle: any of 12 views right (INFLATED)",
 }
-TABLE2 = ("srm", "srm-bayes", "srm-bayes-k2", "srm-bayes-k3", "threshold", "vsm", "ours", "oracle-confident", "oracle-best", "oracle-any")
+TABLE2 = ("srm", "srm-bayes", "srm-bayes-k2", "srm-bayes-k3", "threshold", "vsm", "faithful", "ours", "oracle-confident", "oracle-best", "oracle-any")
 TABLE3 = ("none", "random", "ours")
 DEFAULT_STAY, DEFAULT_TAU = 0.9, 0.5
 
@@ -67,7 +68,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bundle", help="model bundle folder (ONNX Runtime): classifier + policy")
     p.add_argument("--policy", help="policy checkpoint (.pt) when not using --bundle")
     p.add_argument("--classifier", help="classifier checkpoint (.pt); default: the one the policy checkpoint names")
-    p.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated, from {', '.join(METHODS + ORACLES)}")
+    p.add_argument("--methods", default=None,
+                   help=f"comma-separated, from {', '.join(METHODS + ORACLES)} (default: all; 'faithful' when --faithful is given)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--json", action="store_true", help="print results.json on stdout")
     p.add_argument("--paths", type=int, default=300, help="paths per home (default 300)")
@@ -79,6 +81,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--budget", type=float, default=0.40, help="classifier runs per node allowed to the threshold baseline when tuning tau")
     p.add_argument("--vsm", help="VSM policy checkpoint(s) (variant 'vsm'), comma-separated for several seeds")
     p.add_argument("--seeds-policies", help="several policy checkpoints (training seeds) for 'ours': mean and std")
+    p.add_argument("--faithful", help="paper-faithful policy checkpoint(s), comma-separated seeds: the reference row 'faithful'")
     p.add_argument("--threads", type=int, default=1, help="intra-op threads for the timed replay (default 1)")
     p.add_argument("--bulk-threads", type=int, default=2, help="threads for computing per-view arrays")
     p.add_argument("--timed-nodes", type=int, default=60, help="node positions replayed for mct (default 60)")
@@ -174,6 +177,12 @@ class Models:
         if need_policy:
             for c in ckpts:
                 self.ours.append(self._policy_ckpt(c, out, "policy"))
+        self.faithful: list[dict] = []
+        if "faithful" in methods:
+            if not _split(getattr(args, "faithful", None)):
+                raise UserError("method 'faithful' needs its checkpoints: --faithful CKPT[,CKPT...] (variant 'faithful'), or leave it out of --methods")
+            for c in _split(getattr(args, "faithful", None)):
+                self.faithful.append(self._policy_ckpt(c, out, "faithful"))
         if "vsm" in methods:
             if not _split(args.vsm):
                 raise UserError("method 'vsm' needs the VSM checkpoint: --vsm CKPT (a policy trained with variant 'vsm'), or leave vsm out of --methods")
@@ -293,7 +302,8 @@ def tune(args, models: Models, data_dir: Path, cache: Path) -> dict:
 
 def evaluate(args: argparse.Namespace) -> dict:
     t_start = time.perf_counter()
-    methods = parse_methods(args.methods)
+    default = ",".join(m for m in METHODS if m != "faithful" or getattr(args, "faithful", None))
+    methods = parse_methods(args.methods or default)
     data_dir = Path(args.data)
     if not data_dir.exists():
         raise UserError(f"{data_dir}: --data folder not found (make data writes data/homes/test)")
@@ -369,7 +379,7 @@ def evaluate(args: argparse.Namespace) -> dict:
         elif m == "oracle-any":
             r = simple(B.oracle_any_view)
             r["note"] = "INFLATED: a node counts as right when any of its 12 views is classified right; near-random guessing passes it"
-        elif m in ("ours", "vsm"):
+        elif m in ("ours", "vsm", "faithful"):
             r = policy_method(m, models, homes, paths, arrays, stay, timed, cache)
         else:  # pragma: no cover - parse_methods guards
             raise UserError(f"unknown method {m}")
@@ -409,7 +419,7 @@ def policy_method(m, models: Models, homes, paths, arrays, stay, timed, cache) -
     from training import onnx_models as O
     from training.walk import walk_path, walk_vsm
 
-    entries = models.ours if m == "ours" else models.vsm
+    entries = {"ours": models.ours, "vsm": models.vsm, "faithful": models.faithful}[m]
     seeds = []
     for e in entries:
         pol = e["walk"]

@@ -143,43 +143,105 @@ def _home_key(home: Home) -> str:
     return h.hexdigest()[:16]
 
 
-def home_arrays(home: Home, classifier, cache_dir: str | Path | None, batch: int = 32, progress: bool = False) -> HomeArrays:
-    """Features and softmax of every view of a home, row ``home.flat_index((p, k))``.
+def ort_backbone(backbone, spec: InputSpec, cache_dir: str | Path, threads: int = 2) -> Callable[[np.ndarray], np.ndarray]:
+    """The backbone as an ONNX Runtime function (about 3x faster than torch eager on this CPU).
 
-    Points with fewer than 12 views leave their missing rows as NaN. Cached under
-    ``cache_dir/<home name>-<home hash>-<classifier hash>.npz`` when ``cache_dir`` is given.
+    Exported once per weights hash into ``cache_dir`` and checked against torch on two inputs;
+    a mismatch above 1e-3 raises instead of silently caching wrong features.
     """
+    import onnxruntime as ort
+
+    cache_dir = Path(cache_dir)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    path = cache_dir / f"backbone-{state_hash(backbone)}.onnx"
+    was = backbone.training
+    backbone.eval()
+    try:
+        x = torch.from_numpy(np.random.default_rng(0).standard_normal((2, 3, spec.height, spec.width)).astype(np.float32))
+        if not path.is_file():
+            tmp = path.with_suffix(".tmp.onnx")
+            torch.onnx.export(
+                backbone, (x[:1],), str(tmp), input_names=["image"], output_names=["features"],
+                dynamic_axes={"image": {0: "N"}, "features": {0: "N"}}, opset_version=17, dynamo=False,
+            )
+            os.replace(tmp, path)
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = threads
+        so.inter_op_num_threads = 1
+        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+        with torch.no_grad():
+            ref = _features_fn(backbone)(x).numpy()
+    finally:
+        backbone.train(was)
+    got = sess.run(None, {"image": x.numpy()})[0]
+    if float(np.abs(got - ref).max()) > 1e-3:
+        raise RuntimeError(f"ONNX Runtime backbone differs from torch by {np.abs(got - ref).max():.2e}: {path}")
+    return lambda images: sess.run(None, {"image": images})[0]
+
+
+def home_features(home: Home, backbone, spec: InputSpec, cache_dir: str | Path | None, batch: int = 32,
+                  progress: bool = False, backend: str = "ort") -> np.ndarray:
+    """Backbone features of every view of a home, row ``home.flat_index((p, k))`` (NaN rows for
+    points with fewer than 12 views). Cached per home folder and backbone weights, so refitting
+    a classifier head reuses them."""
     n_rows = len(home.points) * VIEWS_PER_POINT
-    key = f"{home.name}-{_home_key(home)}-{state_hash(classifier)}"
-    fpath = ppath = None
+    fpath = None
     if cache_dir is not None:
         cache_dir = Path(cache_dir)
         cache_dir.mkdir(parents=True, exist_ok=True)
-        fpath, ppath = cache_dir / f"{key}.features.npy", cache_dir / f"{key}.probs.npy"
-        if fpath.is_file() and ppath.is_file():
-            f, p = np.load(fpath), np.load(ppath)
-            if f.shape[0] == n_rows and p.shape[0] == n_rows:
-                return HomeArrays(f, p)
+        fpath = cache_dir / f"{home.name}-{_home_key(home)}-bb{state_hash(backbone)}.features.npy"
+        if fpath.is_file():
+            f = np.load(fpath)
+            if f.shape[0] == n_rows:
+                return f
     refs = home.all_views()
     paths = [home.image_path(r) for r in refs]
+    if backend == "ort" and cache_dir is not None:
+        run = ort_backbone(backbone, spec, cache_dir)
+        fn = lambda x: torch.from_numpy(run(x.numpy()))  # noqa: E731
+    else:
+        backbone.eval()
+        fn = _features_fn(backbone)
+    feats = run_batched(fn, paths, spec, batch, home.name, progress)
+    out = np.full((n_rows, feats.shape[1]), np.nan, np.float32)
+    out[np.array([home.flat_index(r) for r in refs])] = feats
+    if fpath is not None:
+        tmp = fpath.with_suffix(".tmp.npy")
+        np.save(tmp, out)
+        os.replace(tmp, fpath)
+    return out
+
+
+def out_of_fold_path(cache_dir: str | Path, home: Home, classifier_hash: str) -> Path:
+    return Path(cache_dir) / f"{home.name}-{_home_key(home)}-oof{classifier_hash}.probs.npy"
+
+
+def home_arrays(home: Home, classifier, cache_dir: str | Path | None, batch: int = 32, progress: bool = False,
+                out_of_fold: bool = False) -> HomeArrays:
+    """Features and softmax of every view of a home, row ``home.flat_index((p, k))``.
+
+    Features come from ``home_features`` (cached by backbone weights); the head's softmax is
+    recomputed, which costs nothing next to the backbone. With ``out_of_fold``, a home the head
+    was fitted on gets the probabilities of a head fitted without it (``train head`` writes
+    them), when they exist.
+    """
+    feats = home_features(home, classifier.backbone, classifier.input_spec, cache_dir, batch, progress)
+    if out_of_fold and cache_dir is not None:
+        oof = out_of_fold_path(cache_dir, home, state_hash(classifier))
+        if oof.is_file():
+            probs = np.load(oof)
+            if probs.shape[0] == feats.shape[0]:
+                return HomeArrays(feats, probs)
     was = classifier.training
     classifier.eval()
     try:
-        feats = run_batched(classifier.backbone, paths, classifier.input_spec, batch, home.name, progress)
         with torch.no_grad():
-            probs = torch.softmax(classifier.head(torch.from_numpy(feats)), dim=1).numpy()
+            probs = torch.softmax(classifier.head(torch.from_numpy(np.nan_to_num(feats))), dim=1).numpy()
     finally:
         classifier.train(was)
-    F_ = np.full((n_rows, feats.shape[1]), np.nan, np.float32)
-    P_ = np.full((n_rows, probs.shape[1]), np.nan, np.float32)
-    rows = np.array([home.flat_index(r) for r in refs])
-    F_[rows], P_[rows] = feats, probs
-    if fpath is not None:
-        for path, arr in ((fpath, F_), (ppath, P_)):
-            tmp = path.with_suffix(".tmp.npy")
-            np.save(tmp, arr)
-            os.replace(tmp, path)
-    return HomeArrays(F_, P_)
+    probs[np.isnan(feats[:, 0])] = np.nan
+    return HomeArrays(feats, probs.astype(np.float32))
 
 
 # ---------------------------------------------------------------- activation cache

@@ -83,11 +83,13 @@ def _load_homes(path: str, what: str):
     return homes
 
 
-def build_homeset(homes, classifier, cache: str, progress: bool):
+def build_homeset(homes, classifier, cache: str, progress: bool, out_of_fold: bool = False):
+    """Per-view arrays of homes; training homes take out-of-fold probabilities when the
+    classifier's head was fitted on them (see training/refit_head.py)."""
     from training.dqn import HomeSet
     from training.features import home_arrays
 
-    arrays = [home_arrays(h, classifier, cache, progress=progress) for h in homes]
+    arrays = [home_arrays(h, classifier, cache, progress=progress, out_of_fold=out_of_fold) for h in homes]
     return HomeSet(homes, arrays, tuple(classifier.labels))
 
 
@@ -153,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
     if overlap:
         raise UserError(f"{val_dir}: homes {sorted(overlap)} are also training homes; keep validation homes apart")
     t0 = time.time()
-    train = build_homeset(train_homes, classifier, args.cache, progress)
+    train = build_homeset(train_homes, classifier, args.cache, progress, out_of_fold=True)
     val = build_homeset(val_homes, classifier, args.cache, progress) if val_homes else None
     t_feat = time.time() - t0
     train_paths = make_paths(train_homes, cfg.paths_per_home, cfg.path_seed, cfg.min_nodes, cfg.max_nodes)

@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# `make models`: rebuild models/default from nothing on this CPU (about 75-90 minutes on 2 cores;
+# see RESULTS.md for the timings of each step). Every step's output lands in runs/ (git-ignored)
+# except the bundle (models/default) and the figures/tables (docs/).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+SP=.venv/bin/scenepolicy
+PY=.venv/bin/python
+PLACES=${PLACES:-../shared/data/places5}
+DATA=${DATA:-data/homes}
+SEEDS=${SEEDS:-5,10,15,20,25}
+VARIANT=${VARIANT:-bayes_correct_cost}
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+
+[ -d "$PLACES/train" ] || { echo "make models: $PLACES/train not found (set PLACES=/path/to/places5)" >&2; exit 2; }
+
+# 1. the default simulated split (5 train, 2 val, 5 test homes)
+[ -d "$DATA/test" ] || $SP sim generate --split default --out "$DATA"
+
+# 2. classifier: Lite0, last block + head fine-tuned on places5 train + 2 renders per training point
+[ -f runs/classifier_sim/best.pt ] || $SP train classifier --data "$PLACES/train" --out runs/classifier_sim \
+  --sim-homes "$DATA/train" --sim-val-homes "$DATA/val" --sim-views-per-point 2 \
+  --backbone efficientnet_lite0 --mode partial --freeze-blocks 15 --aug-copies 0 --epochs 4 \
+  --lr 1e-4 --head-lr 1e-3 --report-dir "$PLACES/val" --no-progress
+
+# 3. features of every view of every home (ONNX Runtime), then the head refit on photos + all
+#    training views, with out-of-fold probabilities for the policy's training homes
+$PY scripts/cache_features.py runs/classifier_sim/best.pt "$DATA/train" "$DATA/val" "$DATA/test"
+$SP train head --classifier runs/classifier_sim/best.pt --photos "$PLACES/train" \
+  --sim-homes "$DATA/train" --val-homes "$DATA/val" --out runs/classifier/final.pt
+
+# 4. policies: the faithful reference, the default variant and the VSM baseline, 5 seeds each
+for v in faithful "$VARIANT" vsm; do
+  $SP train policy --data "$DATA/train" --val "$DATA/val" --classifier runs/classifier/final.pt \
+    --variant "$v" --seeds "$SEEDS" --out "runs/policy/$v" --no-progress
+done
+
+# 5. export: int8 backbone calibrated on real frames, parity on test frames and photos
+$SP export --policy "runs/policy/$VARIANT/best.pt" --classifier runs/classifier/final.pt \
+  --out models/default --int8 --calib "$DATA/train" "$PLACES/train" --parity "$DATA/test" "$PLACES/val"
+
+# 6. evaluation on the test homes (tuning on val only), and the classifier on places5/val
+seeds() { ls runs/policy/"$1"/seed_*/best.pt | paste -sd, -; }
+$SP eval --data "$DATA/test" --tune-on "$DATA/val" --bundle models/default \
+  --seeds-policies "$(seeds "$VARIANT")" --faithful "$(seeds faithful)" --vsm "$(seeds vsm)" --out docs/results
+$SP eval classifier --images "$PLACES/val" --bundle models/default --json > docs/results/classifier_places5_val.json

@@ -1,0 +1,174 @@
+"""Refit a classifier's linear head on its frozen backbone features of photos and of every
+view of simulated training homes.
+
+Why: a head fitted on photos (plus a few renders) reads renders poorly, yet the backbone's
+features of all 12 views of every scan point are cached for the policy anyway, so fitting the
+head on them is nearly free. The weight decay is chosen on the selection set (held-out photos
+and validation homes: never test homes); the standardisation is folded into the saved linear
+layer, so the checkpoint is an ordinary SceneClassifier.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from scenepolicy.errors import UserError
+from training.avd import load_homes
+from training.classifier import load_classifier, save_classifier
+from training.features import ort_backbone, run_batched, state_hash
+from training.imagefolder import scan_image_folder
+
+WEIGHT_DECAYS = (1e-3, 1e-2, 3e-2, 1e-1, 3e-1, 1.0)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--classifier", required=True, help="classifier checkpoint whose backbone is kept")
+    parser.add_argument("--photos", help="photo folder DIR/<label>/*.jpg (e.g. ../shared/data/places5/train)")
+    parser.add_argument("--sim-homes", help="simulated training homes (all 12 views of every point are used)")
+    parser.add_argument("--val-homes", help="homes for selection (e.g. data/homes/val)")
+    parser.add_argument("--holdout", type=float, default=0.1, help="fraction of photos per class held out for selection")
+    parser.add_argument("--photo-weight", type=float, default=1.0, help="weight of the photo set against the renders in the loss (1 = equal total weight)")
+    parser.add_argument("--out", required=True, help="output checkpoint")
+    parser.add_argument("--cache", default="cache/features", help="feature cache folder")
+    parser.add_argument("--steps", type=int, default=400, help="full-batch Adam steps per fit")
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def _photo_features(clf, folder: str, cache: Path) -> tuple[np.ndarray, np.ndarray]:
+    items = scan_image_folder(folder, clf.labels)
+    key = hashlib.sha256("".join(f"{p}:{y};" for p, y in items).encode()).hexdigest()[:16]
+    path = cache / f"photos-{key}-bb{state_hash(clf.backbone)}.npy"
+    y = np.array([lab for _, lab in items])
+    if path.is_file():
+        return np.load(path), y
+    run = ort_backbone(clf.backbone, clf.input_spec, cache)
+    feats = run_batched(lambda x: torch.from_numpy(run(x.numpy())), [p for p, _ in items], clf.input_spec, 32, "photos", True)
+    np.save(path, feats)
+    return feats, y
+
+
+def _home_features(clf, folder: str, cache: Path) -> list[tuple]:
+    """Per home: (home, all rows' features, labels per row (-1 = no image), rows to use)."""
+    from training.features import home_features
+
+    out = []
+    for home in load_homes(folder):
+        f = home_features(home, clf.backbone, clf.input_spec, cache, progress=True)
+        y = np.repeat([clf.labels.index(p.label) if p.label in clf.labels else -1 for p in home.points], 12)
+        out.append((home, f, y, ~np.isnan(f[:, 0]) & (y >= 0)))
+    return out
+
+
+def _stack(per_home: list[tuple]) -> tuple[np.ndarray, np.ndarray]:
+    return np.concatenate([f[k] for _, f, _, k in per_home]), np.concatenate([y[k] for _, _, y, k in per_home])
+
+
+def _fit(x, y, w, n_classes, wd, steps, seed):
+    torch.manual_seed(seed)
+    lin = torch.nn.Linear(x.shape[1], n_classes)
+    opt = torch.optim.Adam(lin.parameters(), lr=1e-2, weight_decay=wd)
+    xt, yt, wt = torch.from_numpy(x), torch.from_numpy(y), torch.from_numpy(w)
+    for _ in range(steps):
+        opt.zero_grad()
+        loss = (torch.nn.functional.cross_entropy(lin(xt), yt, reduction="none") * wt).sum() / wt.sum()
+        loss.backward()
+        opt.step()
+    return lin
+
+
+def _acc(lin, x, y) -> float:
+    with torch.no_grad():
+        return float((lin(torch.from_numpy(x)).argmax(1).numpy() == y).mean()) if len(y) else float("nan")
+
+
+def run(args: argparse.Namespace) -> int:
+    torch.set_num_threads(1)
+    if not args.photos and not args.sim_homes:
+        raise UserError("give --photos and/or --sim-homes: there is nothing to fit the head on")
+    clf = load_classifier(args.classifier)
+    cache = Path(args.cache)
+    cache.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(args.seed)
+    parts = {}
+    if args.photos:
+        x, y = _photo_features(clf, args.photos, cache)
+        held = np.zeros(len(y), bool)
+        for c in np.unique(y):
+            idx = np.flatnonzero(y == c)
+            held[rng.choice(idx, int(round(args.holdout * len(idx))), replace=False)] = True
+        parts["photos"] = (x[~held], y[~held])
+        parts["photos_holdout"] = (x[held], y[held])
+    sim_homes = _home_features(clf, args.sim_homes, cache) if args.sim_homes else []
+    if sim_homes:
+        parts["sim"] = _stack(sim_homes)
+    if args.val_homes:
+        parts["sim_val"] = _stack(_home_features(clf, args.val_homes, cache))
+    train_keys = [k for k in ("photos", "sim") if k in parts]
+    x = np.concatenate([parts[k][0] for k in train_keys]).astype(np.float32)
+    y = np.concatenate([parts[k][1] for k in train_keys])
+    weight = {"photos": args.photo_weight, "sim": 1.0}
+    w = np.concatenate([np.full(len(parts[k][1]), weight[k] / len(parts[k][1]), np.float32) for k in train_keys])
+    mu, sd = x.mean(0), x.std(0) + 1e-6
+    norm = lambda a: ((a - mu) / sd).astype(np.float32)  # noqa: E731
+    sel = [k for k in ("photos_holdout", "sim_val") if k in parts]
+    if not sel:
+        raise UserError("no selection set: give --holdout > 0 with --photos, or --val-homes")
+    table = []
+    for wd in WEIGHT_DECAYS:
+        lin = _fit(norm(x), y, w, len(clf.labels), wd, args.steps, args.seed)
+        accs = {k: _acc(lin, norm(parts[k][0]), parts[k][1]) for k in sel}
+        table.append((float(np.mean(list(accs.values()))), wd, accs, lin))
+        print(f"weight decay {wd:g}: " + ", ".join(f"{k} {v:.3f}" for k, v in accs.items()), flush=True)
+    best_score, best_wd, best_accs, lin = max(table, key=lambda t: t[0])
+    with torch.no_grad():  # fold the standardisation into the layer: W' = W / sd, b' = b - W' mu
+        W = lin.weight / torch.from_numpy(sd)
+        b = lin.bias - W @ torch.from_numpy(mu)
+        head = clf.head
+        if not isinstance(head, torch.nn.Linear) or head.weight.shape != W.shape:
+            raise UserError(f"{args.classifier}: head is not a {W.shape[1]}->{W.shape[0]} linear layer; cannot refit it")
+        head.weight.copy_(W)
+        head.bias.copy_(b)
+    info = {"refit_head": {"from": str(args.classifier), "photos": args.photos, "sim_homes": args.sim_homes,
+                           "val_homes": args.val_homes, "weight_decay": best_wd, "selection": best_accs,
+                           "n_train": {k: int(len(parts[k][1])) for k in train_keys}}}
+    save_classifier(args.out, clf, info)
+    _write_out_of_fold(args, clf, parts, sim_homes, weight, norm, best_wd, cache)
+    print(json.dumps({"out": args.out, **info["refit_head"]}, indent=1))
+    return 0
+
+
+def _write_out_of_fold(args, clf, parts, sim_homes, weight, norm, wd, cache: Path) -> None:
+    """Probabilities of each training home from a head fitted without that home.
+
+    The policy trains on these: with in-sample probabilities the classifier looks far more
+    reliable on its own training homes than on new ones, and the policy learns to inherit too
+    much (seen in development: 0.96 in-sample vs about 0.5 on other homes).
+    """
+    if len(sim_homes) < 2:
+        return
+    from training.features import _home_key, out_of_fold_path
+
+    final_hash = state_hash(load_classifier(args.out))
+    for i, (home, f, _, _) in enumerate(sim_homes):
+        rest = [h for j, h in enumerate(sim_homes) if j != i]
+        xs, ys = _stack(rest)
+        keys, xl, yl, wl = [], [xs], [ys], []
+        if "photos" in parts:
+            xl.insert(0, parts["photos"][0])
+            yl.insert(0, parts["photos"][1])
+            wl.append(np.full(len(parts["photos"][1]), weight["photos"] / len(parts["photos"][1]), np.float32))
+        wl.append(np.full(len(ys), 1.0 / len(ys), np.float32))
+        lin = _fit(norm(np.concatenate(xl)), np.concatenate(yl), np.concatenate(wl), len(clf.labels), wd, args.steps, args.seed)
+        with torch.no_grad():
+            probs = torch.softmax(lin(torch.from_numpy(norm(np.nan_to_num(f)))), 1).numpy().astype(np.float32)
+        probs[np.isnan(f[:, 0])] = np.nan
+        path = out_of_fold_path(cache, home, final_hash)
+        np.save(path, probs)
+        own = probs[~np.isnan(f[:, 0])].argmax(1) == np.repeat([clf.labels.index(p.label) for p in home.points], 12)[~np.isnan(f[:, 0])]
+        print(f"out-of-fold probabilities of {home.name}: single-view accuracy {own.mean():.3f} -> {path}", flush=True)
