@@ -58,15 +58,10 @@ def _read_json(path: str | None, what: str) -> dict:
 
 def _peek_checkpoint(path: str, expected_kind: str, how: str) -> dict:
     """Read a checkpoint dict and check its kind, with a message that says what to pass instead."""
-    import torch
+    from training.checkpoints import read_torch_file
 
     p = Path(path)
-    if not p.is_file():
-        raise UserError(f"{p}: {expected_kind} checkpoint not found ({how})")
-    try:
-        ckpt = torch.load(p, map_location="cpu", weights_only=False)
-    except Exception as e:  # noqa: BLE001 - any unreadable file is the user's to fix
-        raise UserError(f"{p}: not a readable torch checkpoint ({type(e).__name__}: {str(e)[:200]}); {how}") from None
+    ckpt = read_torch_file(p, f"{expected_kind} checkpoint", how)
     kind = ckpt.get("kind") if isinstance(ckpt, dict) else None
     if kind != expected_kind:
         hint = " (did you swap --policy and --classifier?)" if kind in ("policy", "classifier") else ""

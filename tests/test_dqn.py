@@ -229,5 +229,5 @@ def test_load_policy_errors(tmp_path):
     with pytest.raises(UserError, match="not a policy checkpoint"):
         load_policy(tmp_path / "c.pt")
     (tmp_path / "junk.pt").write_bytes(b"junk")
-    with pytest.raises(UserError, match="not a readable"):
+    with pytest.raises(UserError, match="cannot read policy checkpoint"):
         load_policy(tmp_path / "junk.pt")

@@ -288,7 +288,7 @@ def test_cli_refuses_missing_and_wrong_checkpoints(tmp_path, capsys):
     assert "p.pt: is a 'policy' checkpoint, not a classifier one (did you swap --policy and --classifier?)" in err
     (tmp_path / "junk.pt").write_bytes(b"\x00garbage")
     assert _cli("--policy", tmp_path / "junk.pt", "--classifier", tmp_path / "c.pt", "--out", out) == 2
-    assert "junk.pt: not a readable torch checkpoint" in capsys.readouterr().err
+    assert "junk.pt: cannot read policy checkpoint" in capsys.readouterr().err
     assert _cli("--policy", tmp_path / "p.pt", "--classifier", tmp_path / "c.pt", "--out", out, "--int8") == 2
     assert "--int8 needs --calib" in capsys.readouterr().err
     assert _cli("--policy", tmp_path / "p.pt", "--classifier", tmp_path / "c.pt", "--out", out) == 2

@@ -18,6 +18,7 @@ from scenepolicy.errors import UserError
 from scenepolicy.preprocess import InputSpec
 from training.backbones import BACKBONES, build_backbone
 from training.backbones import input_spec as backbone_input_spec
+from training.checkpoints import read_torch_file
 
 
 class FeatureBackbone(nn.Module):
@@ -129,12 +130,7 @@ def save_classifier(path: str | Path, model: SceneClassifier, config: dict[str, 
 
 def load_classifier(path: str | Path) -> SceneClassifier:
     path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{path}: classifier checkpoint not found (train one with `scenepolicy train classifier`)")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # noqa: BLE001
-        raise UserError(f"{path}: cannot read checkpoint ({e})") from None
+    ckpt = read_torch_file(path, "classifier checkpoint", "train one with `scenepolicy train classifier`")
     if not isinstance(ckpt, dict) or ckpt.get("kind") != "classifier":
         kind = ckpt.get("kind") if isinstance(ckpt, dict) else type(ckpt).__name__
         raise UserError(f"{path}: not a classifier checkpoint (kind {kind!r}); pass a file written by `scenepolicy train classifier` or `scenepolicy import places365`")

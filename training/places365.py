@@ -25,6 +25,7 @@ from scenepolicy.errors import UserError
 from scenepolicy.preprocess import IMAGENET_MEAN, IMAGENET_STD, InputSpec
 from training.backbones.resnet import ResNet
 from training.classifier import FeatureBackbone, GroupedHead, SceneClassifier
+from training.checkpoints import read_torch_file
 
 N_CLASSES = 365
 DEFAULT_MAPPING: dict[str, list[int]] = {
@@ -97,12 +98,7 @@ def read_mapping(path: str | Path, categories: list[str] | None) -> dict[str, li
 
 def load_places365_state(path: str | Path) -> dict[str, torch.Tensor]:
     path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{path}: Places365 checkpoint not found (resnet50_places365.pth.tar from the Places365 project)")
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # noqa: BLE001
-        raise UserError(f"{path}: cannot read checkpoint ({e})") from None
+    obj = read_torch_file(path, "Places365 checkpoint", "resnet50_places365.pth.tar from the Places365 project")
     sd = obj.get("state_dict", obj) if isinstance(obj, dict) else None
     if not isinstance(sd, dict) or not sd:
         raise UserError(f"{path}: expected a dict with 'state_dict' (the official Places365 layout)")

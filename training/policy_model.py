@@ -27,6 +27,7 @@ from torch import nn
 from scenepolicy.actions import INHERIT, N_ACTIONS
 from scenepolicy.errors import UserError
 from scenepolicy.labelling import LabellingRule
+from training.checkpoints import read_torch_file
 
 HEAD_PARTS = ("prev", "cur", "absdiff", "prod", "prev_probs")
 MASKED_Q = -1.0e4  # constant Q of an action a head cannot take (VSM: inherit)
@@ -281,12 +282,7 @@ def load_policy(path: str | Path) -> nn.Module:
     """Read a policy checkpoint; returns the module with ``.policy_kind``, ``.uses_prev_probs``,
     ``.labelling``, ``.variant``, ``.labels``, ``.config``, ``.classifier_ref``, ``.metrics``."""
     path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{path}: policy checkpoint not found (train one with `scenepolicy train policy`)")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # noqa: BLE001 - any unreadable file is the user's to fix
-        raise UserError(f"{path}: not a readable torch checkpoint ({e}); retrain or re-download it") from None
+    ckpt = read_torch_file(path, "policy checkpoint", "train one with `scenepolicy train policy`")
     if not isinstance(ckpt, dict) or ckpt.get("kind") != "policy":
         raise UserError(f"{path}: not a policy checkpoint (kind={ckpt.get('kind') if isinstance(ckpt, dict) else type(ckpt).__name__!r})")
     arch = ckpt.get("architecture") or {}

@@ -22,6 +22,7 @@ import torch.nn.functional as F
 
 from scenepolicy.errors import UserError
 from scenepolicy.preprocess import LITE_MEAN, LITE_STD, InputSpec
+from training.checkpoints import read_torch_file
 
 BN_EPS = 1e-3
 BN_MOMENTUM = 0.01
@@ -184,13 +185,7 @@ def package_weights_path(name: str = "efficientnet_lite0") -> Path:
 
 
 def load_state(model: nn.Module, path: str | Path) -> None:
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{path}: weights file not found")
-    try:
-        sd = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001 - any unreadable file is the user's to fix
-        raise UserError(f"{path}: cannot read weights ({e})") from None
+    sd = read_torch_file(path, "weights file", "pass an EfficientNet-Lite .pth state_dict", weights_only=True)
     if isinstance(sd, dict) and "state_dict" in sd:
         sd = sd["state_dict"]
     try:

@@ -12,6 +12,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from scenepolicy.errors import UserError
+from training.checkpoints import read_torch_file
 
 
 class BasicBlock(nn.Module):
@@ -93,13 +94,7 @@ class ResNet(nn.Module):
 
 def read_state_dict(path: str | Path) -> dict:
     """A state_dict from a ``.pth`` (plain, or a dict with ``state_dict``; ``module.`` prefixes dropped)."""
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{path}: weights file not found (pass the path of a torchvision-style ResNet .pth)")
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001
-        raise UserError(f"{path}: cannot read weights ({e})") from None
+    obj = read_torch_file(path, "weights file", "pass the path of a torchvision-style ResNet .pth", weights_only=True)
     if isinstance(obj, dict) and "state_dict" in obj and isinstance(obj["state_dict"], dict):
         obj = obj["state_dict"]
     if not isinstance(obj, dict):
