@@ -10,6 +10,9 @@ PLACES=${PLACES:-../shared/data/places5}
 DATA=${DATA:-data/homes}
 SEEDS=${SEEDS:-5,10,15,20,25}
 VARIANT=${VARIANT:-bayes_correct_cost}
+BUNDLE=${BUNDLE:-models/default}      # where the bundle goes
+RESULTS=${RESULTS:-docs/results}      # where the evaluation tables and figures go
+POLICIES=${POLICIES:-runs/policy}     # where the policy runs go
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 
 [ -d "$PLACES/train" ] || { echo "make models: $PLACES/train not found (set PLACES=/path/to/places5)" >&2; exit 2; }
@@ -32,15 +35,18 @@ $SP train head --classifier runs/classifier_sim/best.pt --photos "$PLACES/train"
 # 4. policies: the faithful reference, the default variant and the VSM baseline, 5 seeds each
 for v in faithful "$VARIANT" vsm; do
   $SP train policy --data "$DATA/train" --val "$DATA/val" --classifier runs/classifier/final.pt \
-    --variant "$v" --seeds "$SEEDS" --out "runs/policy/$v" --no-progress
+    --variant "$v" --seeds "$SEEDS" --out "$POLICIES/$v" --no-progress
 done
 
 # 5. export: int8 backbone calibrated on real frames, parity on test frames and photos
-$SP export --policy "runs/policy/$VARIANT/best.pt" --classifier runs/classifier/final.pt \
-  --out models/default --int8 --calib "$DATA/train" "$PLACES/train" --parity "$DATA/test" "$PLACES/val"
+$SP export --policy "$POLICIES/$VARIANT/best.pt" --classifier runs/classifier/final.pt \
+  --out "$BUNDLE" --name default --version 1.0.0 --int8 --calib "$DATA/train" "$PLACES/train" --parity "$DATA/test" "$PLACES/val"
 
 # 6. evaluation on the test homes (tuning on val only), and the classifier on places5/val
-seeds() { ls runs/policy/"$1"/seed_*/best.pt | paste -sd, -; }
-$SP eval --data "$DATA/test" --tune-on "$DATA/val" --bundle models/default \
-  --seeds-policies "$(seeds "$VARIANT")" --faithful "$(seeds faithful)" --vsm "$(seeds vsm)" --out docs/results
-$SP eval classifier --images "$PLACES/val" --bundle models/default --json > docs/results/classifier_places5_val.json
+seeds() { ls "$POLICIES/$1"/seed_*/best.pt | paste -sd, -; }
+$SP eval --data "$DATA/test" --tune-on "$DATA/val" --bundle "$BUNDLE" \
+  --seeds-policies "$(seeds "$VARIANT")" --faithful "$(seeds faithful)" --vsm "$(seeds vsm)" --out "$RESULTS" --cache runs/eval_cache/int8
+$SP eval classifier --images "$PLACES/val" --bundle "$BUNDLE" --json \
+  --confusion-png "$RESULTS/classifier_confusion_places5_val.png" > "$RESULTS/classifier_places5_val.json"
+$SP eval classifier --homes "$DATA/test" --bundle "$BUNDLE" --json > "$RESULTS/classifier_test_homes.json"
+cp export/bundle_NOTICE.txt "$BUNDLE/NOTICE"   # the data terms travel with the weights
