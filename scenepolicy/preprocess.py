@@ -75,3 +75,17 @@ def to_array(img: Image.Image, spec: InputSpec = InputSpec()) -> np.ndarray:
 def load_array(path, spec: InputSpec = InputSpec()) -> np.ndarray:
     with Image.open(path) as img:
         return to_array(img, spec)
+
+
+def read_array(path, spec: InputSpec = InputSpec()) -> np.ndarray:
+    """``load_array`` with a UserError naming the file when it is missing or not a readable image."""
+    from PIL import UnidentifiedImageError
+
+    from scenepolicy.errors import UserError
+
+    try:
+        return load_array(path, spec)
+    except FileNotFoundError:
+        raise UserError(f"{path}: image file not found") from None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
+        raise UserError(f"{path}: unreadable image ({e}); replace or delete the file") from None

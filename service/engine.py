@@ -120,8 +120,8 @@ class Engine:
                       "label": node["label"], "score": score}
 
     def _classifier_features(self, pending: dict) -> np.ndarray:
-        if pending.get("cls") is not None:
-            return dec(pending["cls"])
+        if "crop" not in pending:  # shared backbone: the node's memory is the backbone's features
+            return dec(pending["memory"])
         return self.rt.features(self.rt.normalise(dec(pending["crop"])))
 
     # ---- the two requests ------------------------------------------------------------------------
@@ -212,9 +212,7 @@ class Engine:
                        "prev_belief": None if prev_belief is None else [float(v) for v in prev_belief],
                        "first_node": first, "seen_at": now, "initial_sha": sha, "q": qs,
                        "node": dict(node, decision="rotate", angle_deg=angle, inherited=False)}
-            if rt.kind == "shared_backbone" and f_bb is not None:
-                pending["cls"] = enc(f_bb)
-            else:
+            if f_bb is None:  # two-input policy or a separate policy backbone: keep the image
                 pending["crop"] = enc(crop)
             state.pending = pending
             answer = self._answer(state, node, decision="rotate", angle_deg=angle, status="awaiting_view", **common)

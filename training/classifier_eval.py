@@ -73,7 +73,7 @@ def plot_confusion(cm: np.ndarray | list, labels: Sequence[str], path: str | Pat
 def _batched_probs(fn: Callable[[np.ndarray], np.ndarray], paths: list[Path], spec: InputSpec, batch: int) -> np.ndarray:
     from tqdm import tqdm
 
-    from training.features import read_array
+    from scenepolicy.preprocess import read_array
 
     out = []
     for i in tqdm(range(0, len(paths), batch), desc="eval", unit="batch", file=sys.stderr, mininterval=5.0):

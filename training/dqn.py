@@ -21,10 +21,8 @@ from __future__ import annotations
 
 import copy
 import csv
-import json
-import math
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -35,7 +33,7 @@ import torch.nn.functional as F
 from scenepolicy.actions import INHERIT, N_ACTIONS, view_hops
 from scenepolicy.labelling import LabellingRule
 from training.homes import VIEWS_PER_POINT, Home, ViewRef
-from training.policy_model import HeadConfig, PolicyHead, SiamesePolicy, TwoInputPolicy, head_q_fn
+from training.policy_model import HeadConfig, SiamesePolicy, TwoInputPolicy, head_q_fn
 from training.reward import reward_vectors
 from training.walk import beliefs_next, truth_indices, walk_batch
 
@@ -354,7 +352,7 @@ class ImageInput:
     """Fine-tuning: rows -> preprocessed images (decoded once, kept in memory)."""
 
     def __init__(self, data: HomeSet, spec):
-        from training.features import read_array
+        from scenepolicy.preprocess import read_array
 
         self.data, self.spec, self._read = data, spec, read_array
         self.cache: dict[int, np.ndarray] = {}

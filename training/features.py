@@ -23,18 +23,8 @@ import torch
 from PIL import Image, ImageEnhance, UnidentifiedImageError
 
 from scenepolicy.errors import UserError
-from scenepolicy.preprocess import InputSpec, load_array, to_array
+from scenepolicy.preprocess import InputSpec, read_array, to_array
 from training.homes import VIEWS_PER_POINT, Home
-
-
-def read_array(path: str | Path, spec: InputSpec) -> np.ndarray:
-    """``load_array`` with a UserError naming the file when it is not a readable image."""
-    try:
-        return load_array(path, spec)
-    except FileNotFoundError:
-        raise UserError(f"{path}: image file not found") from None
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
-        raise UserError(f"{path}: unreadable image ({e}); replace or delete the file") from None
 
 
 def augment(img: Image.Image, spec: InputSpec, rng: np.random.Generator) -> np.ndarray:
@@ -133,16 +123,6 @@ def state_hash(module: torch.nn.Module) -> str:
     return h.hexdigest()[:16]
 
 
-def _home_key(home: Home) -> str:
-    h = hashlib.sha256(str(Path(home.root).resolve()).encode())
-    for p in home.points:
-        for name in p.views:
-            path = home.image_path(name)
-            st = os.stat(path) if path.exists() else None
-            h.update(f"{name}:{st.st_size if st else -1}:{int(st.st_mtime) if st else -1};".encode())
-    return h.hexdigest()[:16]
-
-
 def ort_backbone(backbone, spec: InputSpec, cache_dir: str | Path, threads: int = 2) -> Callable[[np.ndarray], np.ndarray]:
     """The backbone as an ONNX Runtime function (about 3x faster than torch eager on this CPU).
 
@@ -190,7 +170,7 @@ def home_features(home: Home, backbone, spec: InputSpec, cache_dir: str | Path |
     if cache_dir is not None:
         cache_dir = Path(cache_dir)
         cache_dir.mkdir(parents=True, exist_ok=True)
-        fpath = cache_dir / f"{home.name}-{_home_key(home)}-bb{state_hash(backbone)}.features.npy"
+        fpath = cache_dir / f"{home.name}-{home.files_key()}-bb{state_hash(backbone)}.features.npy"
         if fpath.is_file():
             f = np.load(fpath)
             if f.shape[0] == n_rows:
@@ -214,7 +194,7 @@ def home_features(home: Home, backbone, spec: InputSpec, cache_dir: str | Path |
 
 
 def out_of_fold_path(cache_dir: str | Path, home: Home, classifier_hash: str) -> Path:
-    return Path(cache_dir) / f"{home.name}-{_home_key(home)}-oof{classifier_hash}.probs.npy"
+    return Path(cache_dir) / f"{home.name}-{home.files_key()}-oof{classifier_hash}.probs.npy"
 
 
 def home_arrays(home: Home, classifier, cache_dir: str | Path | None, batch: int = 32, progress: bool = False,

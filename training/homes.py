@@ -8,6 +8,8 @@ stands in; views through a doorway may show another room).
 
 from __future__ import annotations
 
+import hashlib
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -59,6 +61,19 @@ class Home:
 
     def all_views(self) -> list[ViewRef]:
         return [(p.index, k) for p in self.points for k in range(len(p.views))]
+
+    def files_key(self) -> str:
+        """Hash of the folder and of every view's name, size and mtime: the cache key of
+        anything computed from the images (per-view features and probabilities)."""
+        h = hashlib.sha256(str(Path(self.root).resolve()).encode())
+        for p in self.points:
+            for name in p.views:
+                try:
+                    st = os.stat(self.image_path(name))
+                    h.update(f"{name}:{st.st_size}:{int(st.st_mtime)};".encode())
+                except OSError:
+                    h.update(f"{name}:missing;".encode())
+        return h.hexdigest()[:16]
 
     def flat_index(self, ref: ViewRef) -> int:
         """Row of a view in per-home arrays (features, probabilities): point-major."""

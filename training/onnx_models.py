@@ -32,7 +32,7 @@ import numpy as np
 from scenepolicy.bundle import Bundle
 from scenepolicy.errors import UserError
 from scenepolicy.labelling import LabellingRule, next_belief
-from scenepolicy.preprocess import InputSpec, load_array
+from scenepolicy.preprocess import InputSpec, load_array, read_array
 from training.homes import VIEWS_PER_POINT, Home
 from training.metrics import NodeResult, Timing
 
@@ -255,19 +255,6 @@ def export_vsm_head(policy, path: Path) -> Path:
 # --- per-view arrays -------------------------------------------------------------------------
 
 
-def _home_key(home: Home) -> str:
-    h = hashlib.sha256(str(Path(home.root).resolve()).encode())
-    for p in home.points:
-        for name in p.views:
-            path = home.image_path(name)
-            try:
-                st = os.stat(path)
-                h.update(f"{name}:{st.st_size}:{int(st.st_mtime)};".encode())
-            except OSError:
-                h.update(f"{name}:missing;".encode())
-    return h.hexdigest()[:16]
-
-
 def home_arrays_for(home: Home, classifier, policy=None, cache_dir: str | Path | None = None, batch: int = 16):
     """``HomeArrays(features, probs)`` of every view of ``home``, computed with the runners above
     (cached as ``.npy`` under ``cache_dir``, keyed by the models and the home's files)."""
@@ -279,7 +266,7 @@ def home_arrays_for(home: Home, classifier, policy=None, cache_dir: str | Path |
     two = policy is not None and policy.policy_kind == "two_input"
     if own:
         tag += "-own-policy-backbone"
-    key = f"{home.name}-{_home_key(home)}-{tag}"
+    key = f"{home.name}-{home.files_key()}-{tag}"
     f_path = p_path = None
     feats = probs = None
     if cache_dir is not None:
@@ -294,7 +281,7 @@ def home_arrays_for(home: Home, classifier, policy=None, cache_dir: str | Path |
         refs = home.all_views()
         feats_l, probs_l, pfeats_l = [], [], []
         for i in range(0, len(refs), batch):
-            x = np.stack([_read(home, r, classifier.input_spec) for r in refs[i : i + batch]])
+            x = np.stack([read_array(home.image_path(r), classifier.input_spec) for r in refs[i : i + batch]])
             f = classifier.backbone(x)
             feats_l.append(f)
             probs_l.append(classifier.head(f))
@@ -316,16 +303,6 @@ def home_arrays_for(home: Home, classifier, policy=None, cache_dir: str | Path |
     if two:
         feats = np.arange(n, dtype=np.float32).reshape(-1, 1)
     return SimpleNamespace(features=feats, probs=probs, labels=tuple(classifier.labels))
-
-
-def _read(home: Home, ref, spec: InputSpec) -> np.ndarray:
-    path = home.image_path(ref)
-    try:
-        return load_array(path, spec)
-    except FileNotFoundError:
-        raise UserError(f"{path}: image file not found (the home folder is incomplete)") from None
-    except OSError as e:
-        raise UserError(f"{path}: unreadable image ({e}); replace the file") from None
 
 
 # --- timed replay ----------------------------------------------------------------------------
@@ -361,7 +338,7 @@ def time_nodes(
         images = {}
         needed = list(dict.fromkeys(([r.initial] if r.policy_runs else []) + list(r.classified)))
         for v in needed:
-            images[v] = _read(home, v, spec)
+            images[v] = read_array(home.image_path(v), spec)
         decode = time.perf_counter() - t0
         reps = 1 if len(r.classified) > 2 else max(1, repeats)  # long batched nodes: one run is steady enough
         runs = [compute_once(r, images) for _ in range(reps)]

@@ -19,7 +19,6 @@ import re
 from pathlib import Path
 
 import torch
-import torch.nn as nn
 
 from scenepolicy.errors import UserError
 from scenepolicy.preprocess import IMAGENET_MEAN, IMAGENET_STD, InputSpec

@@ -152,13 +152,13 @@ def _write_out_of_fold(args, clf, parts, sim_homes, weight, norm, wd, cache: Pat
     """
     if len(sim_homes) < 2:
         return
-    from training.features import _home_key, out_of_fold_path
+    from training.features import out_of_fold_path
 
     final_hash = state_hash(load_classifier(args.out))
     for i, (home, f, _, _) in enumerate(sim_homes):
         rest = [h for j, h in enumerate(sim_homes) if j != i]
         xs, ys = _stack(rest)
-        keys, xl, yl, wl = [], [xs], [ys], []
+        xl, yl, wl = [xs], [ys], []
         if "photos" in parts:
             xl.insert(0, parts["photos"][0])
             yl.insert(0, parts["photos"][1])

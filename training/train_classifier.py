@@ -164,7 +164,8 @@ def run(args: argparse.Namespace) -> int:
 
     from training.classifier import build_classifier, read_labels_arg, save_classifier
     from training.classifier_eval import plot_confusion, summary
-    from training.features import activation_cache, read_array, read_augmented
+    from scenepolicy.preprocess import read_array
+    from training.features import activation_cache, read_augmented
 
     torch.set_num_threads(max(1, args.threads))
     torch.manual_seed(args.seed)
