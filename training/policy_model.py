@@ -141,61 +141,16 @@ class SiamesePolicy(nn.Module):
         return self.head(both[:n], both[n:], prev_probs)
 
 
-# --- ResNet-18 trunk (torchvision names: conv1, bn1, layer1..4, no fc) -------------------------
-
-
-class _BasicBlock(nn.Module):
-    def __init__(self, cin: int, cout: int, stride: int):
-        super().__init__()
-        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
-        self.bn1 = nn.BatchNorm2d(cout)
-        self.relu = nn.ReLU(inplace=True)
-        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
-        self.bn2 = nn.BatchNorm2d(cout)
-        self.downsample = None
-        if stride != 1 or cin != cout:
-            self.downsample = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
-
-    def forward(self, x):
-        idt = x if self.downsample is None else self.downsample(x)
-        y = self.relu(self.bn1(self.conv1(x)))
-        return self.relu(self.bn2(self.conv2(y)) + idt)
-
-
-class ResNet18Features(nn.Module):
-    """ResNet-18 without fc: (N, 3, H, W) -> (N, 512); state_dict keys match torchvision's."""
-
-    feature_dim = 512
-
-    def __init__(self):
-        super().__init__()
-        self.conv1 = nn.Conv2d(3, 64, 7, 2, 3, bias=False)
-        self.bn1 = nn.BatchNorm2d(64)
-        self.relu = nn.ReLU(inplace=True)
-        self.maxpool = nn.MaxPool2d(3, 2, 1)
-        chans = [64, 64, 128, 256, 512]
-        for i in range(4):
-            s = 1 if i == 0 else 2
-            setattr(self, f"layer{i + 1}", nn.Sequential(_BasicBlock(chans[i], chans[i + 1], s), _BasicBlock(chans[i + 1], chans[i + 1], 1)))
-        self.avgpool = nn.AdaptiveAvgPool2d(1)
-
-    def forward(self, x):
-        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
-        x = self.layer4(self.layer3(self.layer2(self.layer1(x))))
-        return torch.flatten(self.avgpool(x), 1)
+# --- ResNet-18 trunk: training/backbones/resnet.py without its fc ---------------------------
 
 
 def resnet18_features(weights: str | Path | None = None) -> nn.Module:
-    """ResNet-18 trunk (torchvision key names); ``weights``: a torchvision ``resnet18-*.pth``
-    (fc keys are dropped). None trains from scratch (no ImageNet ResNet-18 ships offline)."""
-    model: nn.Module = ResNet18Features()
-    if weights:
-        p = Path(weights)
-        if not p.is_file():
-            raise UserError(f"{p}: ResNet-18 weights not found (give torchvision's resnet18-*.pth or omit it to train from scratch)")
-        sd = torch.load(p, map_location="cpu", weights_only=True)
-        sd = {k: v for k, v in sd.items() if not k.startswith("fc.")}
-        model.load_state_dict(sd)
+    """ResNet-18 trunk, (N, 3, H, W) -> (N, 512), torchvision key names; ``weights``: a
+    torchvision ``resnet18-*.pth``. None trains from scratch (no ImageNet ResNet-18 ships offline)."""
+    from training.backbones.resnet import resnet
+
+    model = resnet("resnet18", weights)
+    model.fc = nn.Identity()  # forward() = fc(forward_features(x)) = the pooled 512-d features
     return model
 
 
