@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# `make models`: rebuild models/default from nothing on this CPU (about 75-90 minutes on 2 cores;
+# `make models`: rebuild models/default from nothing on this CPU (its steps, timed separately: about 70 minutes on 2 cores;
 # see RESULTS.md for the timings of each step). Every step's output lands in runs/ (git-ignored)
 # except the bundle (models/default) and the figures/tables (docs/).
 set -euo pipefail
