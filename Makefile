@@ -4,6 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DATA ?= data/homes
+PLACES ?= ../shared/data/places5
 export OMP_NUM_THREADS ?= 2
 
 .PHONY: demo test venv data models serve clean
@@ -23,7 +24,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 data: $(STAMP)
-	$(BIN)/scenepolicy sim generate --split default --out $(DATA)
+	$(BIN)/scenepolicy sim generate --split default --photos $(PLACES) --out $(DATA)
 
 demo: $(STAMP)
 	$(BIN)/python scripts/demo.py

@@ -17,14 +17,15 @@ export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 
 [ -d "$PLACES/train" ] || { echo "make models: $PLACES/train not found (set PLACES=/path/to/places5)" >&2; exit 2; }
 
-# 1. the default simulated split (5 train, 2 val, 5 test homes)
-[ -d "$DATA/test" ] || $SP sim generate --split default --out "$DATA"
+# 1. the default simulated split (5 train, 2 val, 5 test homes; photo panels on 70% of the wall
+#    faces: places5/train photos in the training homes, places5/val photos in the val and test homes)
+[ -d "$DATA/test" ] || $SP sim generate --split default --photos "$PLACES" --out "$DATA"
 
 # 2. classifier: Lite0, last block + head fine-tuned on places5 train + 2 renders per training point
 [ -f runs/classifier_sim/best.pt ] || $SP train classifier --data "$PLACES/train" --out runs/classifier_sim \
   --sim-homes "$DATA/train" --sim-val-homes "$DATA/val" --sim-views-per-point 2 \
   --backbone efficientnet_lite0 --mode partial --freeze-blocks 15 --aug-copies 0 --epochs 4 \
-  --lr 1e-4 --head-lr 1e-3 --report-dir "$PLACES/val" --no-progress
+  --lr 1e-4 --head-lr 1e-3 --report-dir "$PLACES/val" --threads 2 --no-progress
 
 # 3. features of every view of every home (ONNX Runtime), then the head refit on photos + all
 #    training views, with out-of-fold probabilities for the policy's training homes

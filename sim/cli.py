@@ -28,8 +28,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--homes", type=int, default=None, help="number of homes (not with --split)")
     g.add_argument("--seed", type=int, default=0, help="seed; home i is drawn from (seed, i)")
     g.add_argument("--split", choices=["default"], help="write the default train (5) / val (2) / test (5) split (fixed seeds: --seed, --homes and --first-scene do not apply)")
-    g.add_argument("--photos", type=Path, help="photo folder with one sub-folder per scene type (e.g. places5/train)")
-    g.add_argument("--photo-panels", type=float, default=0.0, help="fraction 0-1 of wall faces showing a photo (default 0)")
+    g.add_argument("--photos", type=Path, help="photo folder with one sub-folder per scene type (e.g. places5/train); "
+                   "with --split, a folder holding train/ and val/ such trees (e.g. places5): training homes take "
+                   "photos from train/, validation and test homes from val/")
+    g.add_argument("--photo-panels", type=float, default=None,
+                   help="fraction 0-1 of wall faces showing a photo (default 0; with --split and --photos 0.7)")
     g.add_argument("--size", type=int, default=224, help="image width and height in pixels (default 224)")
     g.add_argument("--workers", type=int, default=2, help="render processes (default 2)")
     g.add_argument("--first-scene", type=int, default=1, help="scene number of the first home (Home_XXX_1)")
@@ -71,23 +74,32 @@ def _rooms_points(text: str) -> tuple[int, int]:
     return lo, hi
 
 
-def _gen_config(args: argparse.Namespace):
-    from sim.generate import GenConfig
-    from sim.home import HomeConfig, list_photos
+def _check_photo_tree(folder: Path) -> None:
+    from sim.home import list_photos
     from sim.plan import SCENE_TYPES
+
+    found = list_photos(folder, SCENE_TYPES)
+    empty = [k for k, v in found.items() if not v]
+    if empty:
+        raise UserError(f"--photos {folder}: no photos (jpg/png) in sub-folder(s) {', '.join(empty)}; "
+                        f"it needs one sub-folder per scene type: {', '.join(SCENE_TYPES)}")
+
+
+def _gen_config(args: argparse.Namespace):
+    from sim.generate import DEFAULT_SPLIT_PHOTO_PANELS, GenConfig, split_photo_dirs
+    from sim.home import HomeConfig
     from sim.render import Camera
 
+    if args.photo_panels is None:
+        args.photo_panels = DEFAULT_SPLIT_PHOTO_PANELS if args.split and args.photos is not None else 0.0
     if not 0.0 <= args.photo_panels <= 1.0:
         raise UserError(f"--photo-panels {args.photo_panels}: must be a fraction between 0 and 1")
     if args.photos is not None:
         if not args.photos.is_dir():
             raise UserError(f"--photos {args.photos}: folder not found (give a folder with one sub-folder per scene type, "
-                            f"e.g. ../shared/data/places5/train)")
-        found = list_photos(args.photos, SCENE_TYPES)
-        empty = [k for k, v in found.items() if not v]
-        if empty:
-            raise UserError(f"--photos {args.photos}: no photos (jpg/png) in sub-folder(s) {', '.join(empty)}; "
-                            f"it needs one sub-folder per scene type: {', '.join(SCENE_TYPES)}")
+                            f"e.g. ../shared/data/places5/train; with --split, one holding train/ and val/, e.g. ../shared/data/places5)")
+        for folder in (sorted(set(split_photo_dirs(args.photos).values())) if args.split else [args.photos]):
+            _check_photo_tree(folder)
     elif args.photo_panels > 0:
         raise UserError("--photo-panels needs --photos DIR (a folder with one sub-folder of photos per scene type)")
     if not 32 <= args.size <= 1024:
@@ -99,8 +111,9 @@ def _gen_config(args: argparse.Namespace):
     kw = {}
     if args.points is not None:
         kw["points"] = args.points
-    home = HomeConfig(spacing=args.spacing, rooms=args.rooms, photo_panels=args.photo_panels,
-                      photos=str(args.photos) if args.photos else None, **kw)
+    # with --split each part gets its own photo folder (generate_split); the root is not a class tree
+    photos = str(args.photos) if args.photos and not args.split else None
+    home = HomeConfig(spacing=args.spacing, rooms=args.rooms, photo_panels=args.photo_panels, photos=photos, **kw)
     return GenConfig(home=home, camera=Camera(width=args.size, height=args.size), workers=args.workers)
 
 
@@ -113,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
         if args.split:
             if args.homes is not None:
                 raise UserError("--split default writes a fixed number of homes: leave out --homes")
-            parts = generate_split(args.out, cfg)
+            parts = generate_split(args.out, cfg, photo_root=args.photos)
             n = sum(len(v) for v in parts.values())
             print(f"wrote {n} homes to {args.out} ({', '.join(f'{k}: {len(v)}' for k, v in parts.items())}) "
                   f"in {time.perf_counter() - t0:.0f} s")

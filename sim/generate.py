@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import io
 import multiprocessing as mp
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from PIL import Image
@@ -36,14 +36,19 @@ class SplitPart:
     seed: int
     homes: int
     first_scene: int
+    photo_pool: str  # sub-folder of the split's photo root whose photos hang in these homes
 
 
-# train 5, val 2 (checkpoint selection and tuning only), test 5; scene numbers unique across the split
+# train 5, val 2 (checkpoint selection and tuning only), test 5; scene numbers unique across the split.
+# Training homes hang photos from the classifier's training pool; validation and test homes only
+# photos it never trains on, so a panel cannot be recognised from memory.
 DEFAULT_SPLIT: tuple[SplitPart, ...] = (
-    SplitPart("train", 20261, 5, 1),
-    SplitPart("val", 20262, 2, 6),
-    SplitPart("test", 20263, 5, 8),
+    SplitPart("train", 20261, 5, 1, "train"),
+    SplitPart("val", 20262, 2, 6, "val"),
+    SplitPart("test", 20263, 5, 8, "val"),
 )
+# what `make data` passes: the share of wall faces with a photo in the default homes
+DEFAULT_SPLIT_PHOTO_PANELS = 0.7
 
 _R: Renderer | None = None
 _H: HomeModel | None = None
@@ -134,14 +139,33 @@ def check_split_types(part_homes: dict[str, list[HomeModel]]) -> None:
             raise UserError(f"default split: the {name} homes have no {', '.join(missing)}; change DEFAULT_SPLIT seeds in sim/generate.py")
 
 
-def generate_split(out: Path, cfg: GenConfig, split: tuple[SplitPart, ...] = DEFAULT_SPLIT) -> dict[str, list[Path]]:
+def split_photo_dirs(photo_root: str | Path, split: tuple[SplitPart, ...] = DEFAULT_SPLIT) -> dict[str, Path]:
+    """Each part's photo folder under ``photo_root`` (e.g. places5/train for the training homes)."""
+    root = Path(photo_root)
+    dirs = {p.name: root / p.photo_pool for p in split}
+    missing = sorted({str(d) for d in dirs.values() if not d.is_dir()})
+    if missing:
+        raise UserError(f"--photos {root}: with --split the folder needs the sub-folders "
+                        f"{', '.join(sorted({p.photo_pool for p in split}))} (each with one folder per scene type); "
+                        f"missing: {', '.join(missing)}")
+    return dirs
+
+
+def generate_split(out: Path, cfg: GenConfig, split: tuple[SplitPart, ...] = DEFAULT_SPLIT,
+                   photo_root: str | Path | None = None) -> dict[str, list[Path]]:
+    """Write the split's parts under ``out/<part>``; with ``photo_root``, each part's panels come from
+    its own photo pool (``cfg.home.photo_panels`` of the wall faces)."""
     scenes = [p.first_scene + i for p in split for i in range(p.homes)]
     if len(set(scenes)) != len(scenes):
         raise UserError("default split: scene numbers repeat across parts")
-    jobs = [(p.seed, i) for p in split for i in range(p.homes)]
-    homes = iter(build_homes(jobs, cfg))
-    built = {p.name: [next(homes) for _ in range(p.homes)] for p in split}
+    dirs = split_photo_dirs(photo_root, split) if photo_root is not None else {}
+    cfgs = {p.name: replace(cfg, home=replace(cfg.home, photos=str(dirs[p.name]))) if dirs else cfg for p in split}
+    homes = []
+    for p in split:  # one pool per part: parts differ in their photo folder
+        homes += build_homes([(p.seed, i) for i in range(p.homes)], cfgs[p.name])
+    it = iter(homes)
+    built = {p.name: [next(it) for _ in range(p.homes)] for p in split}
     check_split_types(built)
-    return {p.name: generate(Path(out) / p.name, p.homes, p.seed, cfg, p.first_scene, desc=p.name, homes=built[p.name])
+    return {p.name: generate(Path(out) / p.name, p.homes, p.seed, cfgs[p.name], p.first_scene, desc=p.name, homes=built[p.name])
             for p in split}
 

@@ -238,3 +238,41 @@ def test_loader_reads_generated_home(tiny_home):
     ann = json.loads((tiny_home / "annotations.json").read_text())
     n_fwd = sum(1 for a in ann.values() if a["forward"])
     assert len(home.forward) == n_fwd
+
+
+
+def _photo_tree(root: Path, name: str) -> Path:
+    from PIL import Image
+
+    for t in SCENE_TYPES:
+        (root / t).mkdir(parents=True)
+        Image.new("RGB", (40, 30), (200, 30, 30)).save(root / t / name)
+    return root
+
+
+def test_split_hangs_each_part_its_own_photo_pool(tmp_path):
+    from dataclasses import replace
+
+    from scenepolicy.errors import UserError
+    from sim.generate import SplitPart, generate_split
+
+    _photo_tree(tmp_path / "ph" / "train", "from_train.jpg")
+    _photo_tree(tmp_path / "ph" / "val", "from_val.jpg")
+    split = (SplitPart("train", 5, 1, 1, "train"), SplitPart("test", 15, 1, 2, "val"))  # seeds with all five types
+    cfg = replace(TINY, home=replace(TINY.home, rooms=(5, 5), photo_panels=1.0))
+    try:
+        parts = generate_split(tmp_path / "out", cfg, split, photo_root=tmp_path / "ph")
+    except UserError as e:  # these seeds drew homes without some scene type: the split check, not this test
+        pytest.fail(f"pick other seeds for this test: {e}")
+    for name, pool in (("train", "train"), ("test", "val")):
+        (home,) = parts[name]
+        meta = json.loads((home / "home.json").read_text())
+        sources = {pn["photo"].split("/")[-1] for pn in meta["photo_panels"]}
+        assert sources == {f"from_{pool}.jpg"}
+
+
+def test_split_photo_root_needs_train_and_val(tmp_path, capsys):
+    _photo_tree(tmp_path / "ph" / "train", "a.jpg")
+    rc = main(["sim", "generate", "--split", "default", "--out", str(tmp_path / "o"), "--photos", str(tmp_path / "ph")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "val" in err and "missing" in err
