@@ -16,33 +16,44 @@ POLICIES=${POLICIES:-runs/policy}     # where the policy runs go
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 
 [ -d "$PLACES/train" ] || { echo "make models: $PLACES/train not found (set PLACES=/path/to/places5)" >&2; exit 2; }
+T0=$(date +%s); TS=$T0
+step() {  # the wall time of each step, so a full run says where its time went
+  local now; now=$(date +%s)
+  echo "== make models: ${1} ($(( now - TS )) s for the previous step, $(( now - T0 )) s in all)"; TS=$now
+}
 
+step "1/6 simulated homes"
 # 1. the default simulated split (5 train, 2 val, 5 test homes; photo panels on 70% of the wall
 #    faces: places5/train photos in the training homes, places5/val photos in the val and test homes)
 [ -d "$DATA/test" ] || $SP sim generate --split default --photos "$PLACES" --out "$DATA"
 
+step "2/6 classifier fine-tune"
 # 2. classifier: Lite0, last block + head fine-tuned on places5 train + 2 renders per training point
 [ -f runs/classifier_sim/best.pt ] || $SP train classifier --data "$PLACES/train" --out runs/classifier_sim \
   --sim-homes "$DATA/train" --sim-val-homes "$DATA/val" --sim-views-per-point 2 \
   --backbone efficientnet_lite0 --mode partial --freeze-blocks 15 --aug-copies 0 --epochs 4 \
   --lr 1e-4 --head-lr 1e-3 --report-dir "$PLACES/val" --threads 2 --no-progress
 
+step "3/6 features and head refit"
 # 3. features of every view of every home (ONNX Runtime), then the head refit on photos + all
 #    training views, with out-of-fold probabilities for the policy's training homes
 $PY scripts/cache_features.py runs/classifier_sim/best.pt "$DATA/train" "$DATA/val" "$DATA/test"
 $SP train head --classifier runs/classifier_sim/best.pt --photos "$PLACES/train" \
   --sim-homes "$DATA/train" --val-homes "$DATA/val" --out runs/classifier/final.pt
 
+step "4/6 policies"
 # 4. policies: the faithful reference, the default variant and the VSM baseline, 5 seeds each
 for v in faithful "$VARIANT" vsm; do
   $SP train policy --data "$DATA/train" --val "$DATA/val" --classifier runs/classifier/final.pt \
     --variant "$v" --seeds "$SEEDS" --out "$POLICIES/$v" --no-progress
 done
 
+step "5/6 export"
 # 5. export: int8 backbone calibrated on real frames, parity on test frames and photos
 $SP export --policy "$POLICIES/$VARIANT/best.pt" --classifier runs/classifier/final.pt \
   --out "$BUNDLE" --name default --version 1.0.0 --int8 --calib "$DATA/train" "$PLACES/train" --parity "$DATA/test" "$PLACES/val"
 
+step "6/6 evaluation"
 # 6. evaluation on the test homes (tuning on val only), and the classifier on places5/val
 seeds() { ls "$POLICIES/$1"/seed_*/best.pt | paste -sd, -; }
 $SP eval --data "$DATA/test" --tune-on "$DATA/val" --bundle "$BUNDLE" \
@@ -51,3 +62,4 @@ $SP eval classifier --images "$PLACES/val" --bundle "$BUNDLE" --json \
   --confusion-png "$RESULTS/classifier_confusion_places5_val.png" > "$RESULTS/classifier_places5_val.json"
 $SP eval classifier --homes "$DATA/test" --bundle "$BUNDLE" --json > "$RESULTS/classifier_test_homes.json"
 cp export/bundle_NOTICE.txt "$BUNDLE/NOTICE"   # the data terms travel with the weights
+step "done"
