@@ -16,11 +16,7 @@ POLICIES=${POLICIES:-runs/policy}     # where the policy runs go
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 
 [ -d "$PLACES/train" ] || { echo "make models: $PLACES/train not found (set PLACES=/path/to/places5)" >&2; exit 2; }
-T0=$(date +%s); TS=$T0
-step() {  # the wall time of each step, so a full run says where its time went
-  local now; now=$(date +%s)
-  echo "== make models: ${1} ($(( now - TS )) s for the previous step, $(( now - T0 )) s in all)"; TS=$now
-}
+source scripts/step_timer.sh
 
 step "1/6 simulated homes"
 # 1. the default simulated split (5 train, 2 val, 5 test homes; photo panels on 70% of the wall
