@@ -4,18 +4,7 @@
 # val homes, the backbone benchmark of both bundles, and the pictures copied into docs/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-SP=.venv/bin/scenepolicy
-PY=.venv/bin/python
-PLACES=${PLACES:-../shared/data/places5}
-DATA=${DATA:-data/homes}
-SEEDS=${SEEDS:-5,10,15,20,25}
-VARIANT=${VARIANT:-bayes_correct_cost}
-BUNDLE=${BUNDLE:-models/default}
-RESULTS=${RESULTS:-docs/results}
-POLICIES=${POLICIES:-runs/policy}
-export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
-source scripts/step_timer.sh
-seeds() { ls "$POLICIES/$1"/seed_*/best.pt | paste -sd, -; }
+source scripts/pipeline_env.sh
 
 step "1/5 fp32 bundle and its evaluation"
 $SP export --policy "$POLICIES/$VARIANT/best.pt" --classifier runs/classifier/final.pt \

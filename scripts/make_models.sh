@@ -4,19 +4,7 @@
 # except the bundle (models/default) and the figures/tables (docs/).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-SP=.venv/bin/scenepolicy
-PY=.venv/bin/python
-PLACES=${PLACES:-../shared/data/places5}
-DATA=${DATA:-data/homes}
-SEEDS=${SEEDS:-5,10,15,20,25}
-VARIANT=${VARIANT:-bayes_correct_cost}
-BUNDLE=${BUNDLE:-models/default}      # where the bundle goes
-RESULTS=${RESULTS:-docs/results}      # where the evaluation tables and figures go
-POLICIES=${POLICIES:-runs/policy}     # where the policy runs go
-export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
-
-[ -d "$PLACES/train" ] || { echo "make models: $PLACES/train not found (set PLACES=/path/to/places5)" >&2; exit 2; }
-source scripts/step_timer.sh
+source scripts/pipeline_env.sh
 
 step "1/6 simulated homes"
 # 1. the default simulated split (5 train, 2 val, 5 test homes; photo panels on 70% of the wall
@@ -51,7 +39,6 @@ $SP export --policy "$POLICIES/$VARIANT/best.pt" --classifier runs/classifier/fi
 
 step "6/6 evaluation"
 # 6. evaluation on the test homes (tuning on val only), and the classifier on places5/val
-seeds() { ls "$POLICIES/$1"/seed_*/best.pt | paste -sd, -; }
 $SP eval --data "$DATA/test" --tune-on "$DATA/val" --bundle "$BUNDLE" \
   --seeds-policies "$(seeds "$VARIANT")" --faithful "$(seeds faithful)" --vsm "$(seeds vsm)" --out "$RESULTS" --cache runs/eval_cache/int8
 $SP eval classifier --images "$PLACES/val" --bundle "$BUNDLE" --json \
