@@ -207,3 +207,32 @@ def test_eval_on_homes_single_and_most_confident_view(tiny_run, tmp_path, capsys
     assert res["accuracy"] == pytest.approx(float((probs.argmax(2) == y[:, None]).mean()))
     best_view = probs.max(2).argmax(1)
     assert res["most_confident_view"] == pytest.approx(float((probs[np.arange(4), best_view].argmax(1) == y).mean()))
+
+
+def test_eval_on_simulated_homes_splits_single_view_by_what_a_view_shows(tiny_run, tmp_path, capsys):
+    from avd_fixture import write_avd_folder
+
+    from training.avd import load_home
+    from training.features import home_arrays
+
+    data, out = tiny_run
+    hdir = write_avd_folder(tmp_path / "homes", n_points=4, rooms=LABELS, image_size=24)
+    rng = np.random.default_rng(3)
+    views = [[{"own_objects": int(rng.integers(0, 3)), "through_door": bool(rng.random() < 0.3),
+               "center_depth": float(rng.uniform(0.3, 4.0))} for _ in range(12)] for _ in range(4)]
+    (hdir / "home.json").write_text(json.dumps({"points": [{"views": v} for v in views]}))
+    assert cli_main(["eval", "classifier", "--homes", str(tmp_path / "homes"), "--checkpoint", str(out / "best.pt"), "--json"]) == 0
+    kinds = json.loads(capsys.readouterr().out)["by_view_kind"]
+    home = load_home(hdir)
+    m = load_classifier(out / "best.pt")
+    ok = (home_arrays(home, m, None).probs.reshape(4, 12, -1).argmax(2)
+          == np.array([m.labels.index(p.label) for p in home.points])[:, None]).ravel()
+    flat = [v for pv in views for v in pv]
+    for name, shows in (("no_own_furniture", lambda v: v["own_objects"] == 0), ("through_doorway", lambda v: v["through_door"])):
+        mask = np.array([shows(v) for v in flat])
+        assert kinds[name]["share"] == pytest.approx(mask.mean())
+        assert kinds[name]["single_view"] == pytest.approx(ok[mask].mean())
+    # a real AVD folder (no home.json) has no such split
+    (hdir / "home.json").unlink()
+    assert cli_main(["eval", "classifier", "--homes", str(tmp_path / "homes"), "--checkpoint", str(out / "best.pt"), "--json"]) == 0
+    assert "by_view_kind" not in json.loads(capsys.readouterr().out)

@@ -138,9 +138,34 @@ def evaluate_folder(fn, labels: Sequence[str], spec: InputSpec, images: str | Pa
     return summary(y, probs.argmax(1).tolist(), labels)
 
 
+# what a simulated view shows (home.json's per-view record) -> a name for its single-view figure
+VIEW_KINDS = {
+    "own_furniture": lambda v: v["own_objects"] > 0,
+    "no_own_furniture": lambda v: v["own_objects"] == 0,
+    "through_doorway": lambda v: bool(v["through_door"]),
+    "wall_within_1m": lambda v: v["center_depth"] < 1.0,
+}
+
+
+def simulated_view_info(home) -> list[list[dict]] | None:
+    """Per point, per view, what the simulator recorded it shows (None for real AVD homes)."""
+    path = Path(home.root) / "home.json"
+    if not path.is_file():
+        return None
+    try:
+        pts = json.loads(path.read_text())["points"]
+        info = [p["views"] for p in pts]
+    except (ValueError, KeyError, TypeError):
+        return None
+    if len(info) != len(home.points) or any(len(v) != len(p.views) for v, p in zip(info, home.points)):
+        return None
+    return info
+
+
 def evaluate_homes(fn, labels: Sequence[str], spec: InputSpec, root: str | Path, batch: int = 32, points_per_home: int | None = None) -> dict:
     """Single-view accuracy (every view against its point's label), accuracy of the most
-    confident of the 12 views per point and of the mean of the 12 views' probabilities."""
+    confident of the 12 views per point and of the mean of the 12 views' probabilities; for
+    simulated homes also the single-view accuracy by what a view shows (``by_view_kind``)."""
     from training.avd import load_homes
 
     homes = load_homes(root)
@@ -148,23 +173,31 @@ def evaluate_homes(fn, labels: Sequence[str], spec: InputSpec, root: str | Path,
         raise UserError(f"{root}: no home folders (AVD layout) found")
     yt, yp, per_home = [], [], {}
     conf_ok = mean_ok = n_pts = 0
+    kind_ok = {k: 0 for k in VIEW_KINDS}
+    kind_n = {k: 0 for k in VIEW_KINDS}
     for home in homes:
         missing = sorted({p.label for p in home.points} - set(labels))
         if missing:
             raise UserError(f"{home.root}: labels {missing} are not among the classifier's {list(labels)}")
-        pts = home.points
-        if points_per_home and len(pts) > points_per_home:
-            idx = np.linspace(0, len(pts) - 1, points_per_home).round().astype(int)
-            pts = [pts[i] for i in sorted(set(idx.tolist()))]
+        keep = list(range(len(home.points)))
+        if points_per_home and len(keep) > points_per_home:
+            keep = sorted(set(np.linspace(0, len(keep) - 1, points_per_home).round().astype(int).tolist()))
+        pts = [home.points[i] for i in keep]
+        info = simulated_view_info(home)
         paths = [home.image_path(v) for p in pts for v in p.views]
         probs = _batched_probs(fn, paths, spec, batch)
         a = 0
         h_ok = h_n = h_conf = h_mean = 0
-        for p in pts:
+        for i, p in zip(keep, pts):
             pr = probs[a : a + len(p.views)]
             a += len(p.views)
             y = labels.index(p.label)
             pred = pr.argmax(1)
+            for k, shows in VIEW_KINDS.items():
+                for v, ok in zip(info[i] if info else [], pred == y):
+                    if shows(v):
+                        kind_n[k] += 1
+                        kind_ok[k] += int(ok)
             yt += [y] * len(pred)
             yp += pred.tolist()
             h_ok += int((pred == y).sum())
@@ -178,6 +211,9 @@ def evaluate_homes(fn, labels: Sequence[str], spec: InputSpec, root: str | Path,
         n_pts += len(pts)
     s = summary(yt, yp, labels)
     s.update({"most_confident_view": conf_ok / n_pts, "mean_of_views": mean_ok / n_pts, "points": n_pts, "homes": per_home})
+    if any(kind_n.values()):
+        s["by_view_kind"] = {k: {"share": kind_n[k] / s["n"], "single_view": kind_ok[k] / kind_n[k] if kind_n[k] else None}
+                             for k in VIEW_KINDS}
     return s
 
 
@@ -226,6 +262,9 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  {name}: points {h['points']}, single view {h['single_view']:.4f}, most confident view {h['most_confident_view']:.4f}, mean of 12 views {h['mean_of_views']:.4f}")
             print(f"all homes: single view {s['accuracy']:.4f} (n {s['n']} views), most confident of 12 views {s['most_confident_view']:.4f}, "
                   f"mean of 12 views {s['mean_of_views']:.4f} ({s['points']} points)")
+            for k, v in s.get("by_view_kind", {}).items():
+                acc = "-" if v["single_view"] is None else f"{v['single_view']:.4f}"
+                print(f"  views {k}: {v['share']:.1%} of views, single view {acc}")
             print(format_summary(s))
         return 0
     s = evaluate_folder(fn, labels, spec, args.images, args.batch, args.limit_per_class)
