@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# `make models`: rebuild models/default from nothing on this CPU (its steps, timed separately: about 70 minutes on 2 cores;
-# see RESULTS.md for the timings of each step). Every step's output lands in runs/ (git-ignored)
+# `make models`: rebuild models/default from nothing on this CPU (one run from a clean clone: 45 min 37 s
+# on 2 cores, .venv included; RESULTS.md lists each step's time, which this script prints). Every step's output lands in runs/ (git-ignored)
 # except the bundle (models/default) and the figures/tables (docs/).
 set -euo pipefail
 cd "$(dirname "$0")/.."
