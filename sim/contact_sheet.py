@@ -109,10 +109,9 @@ def showcase(home_dirs: list[Path], out: Path, size: int = 160, max_kb: int = 50
             best = max(((coverage(p, k), p["index"], k) for p in plan["points"] if p["label"] == t
                         for k, v in enumerate(p["views"]) if not v["through_door"]), default=None)
             if best:
-                best = (None, -0.0, best[1], best[2])
-            if best:
+                _, point, k = best
                 done.add(t)
-                picks.append((root, names[best[2]][best[3]], f"{t}\n{root.name} point {best[2]} view {best[3]}"))
+                picks.append((root, names[point][k], f"{t}\n{root.name} point {point} view {k}"))
     root, plan, names = homes[0]
     rooms = plan["rooms"]
     wall = min(((v["center_depth"], p["index"], k) for p in plan["points"] for k, v in enumerate(p["views"]) if v["objects"] == 0),

@@ -133,23 +133,6 @@ def scan_points(plan: Plan, objs: list[Obj], cfg: HomeConfig) -> tuple[np.ndarra
     return np.asarray(pts, np.float64).reshape(-1, 2), rooms
 
 
-def _seg_cross(p, q, a, b) -> bool:
-    """Do segments p-q and a-b intersect (touching counts)?"""
-    def cross(o, u, v):
-        return (u[0] - o[0]) * (v[1] - o[1]) - (u[1] - o[1]) * (v[0] - o[0])
-
-    d1, d2 = cross(a, b, p), cross(a, b, q)
-    d3, d4 = cross(p, q, a), cross(p, q, b)
-    eps = 1e-9
-    if ((d1 > eps and d2 < -eps) or (d1 < -eps and d2 > eps)) and ((d3 > eps and d4 < -eps) or (d3 < -eps and d4 > eps)):
-        return True
-
-    def on(o, u, v):
-        return abs(cross(o, u, v)) <= eps and min(o[0], u[0]) - eps <= v[0] <= max(o[0], u[0]) + eps and min(o[1], u[1]) - eps <= v[1] <= max(o[1], u[1]) + eps
-
-    return on(a, b, p) or on(a, b, q) or on(p, q, a) or on(p, q, b)
-
-
 def _seg_rect(p, q, r) -> bool:
     """Does segment p-q pass through the rectangle r (Liang-Barsky)?"""
     t0, t1 = 0.0, 1.0
@@ -170,7 +153,7 @@ def _seg_rect(p, q, r) -> bool:
 
 
 def _segs_crossed(a, b, f0: np.ndarray, f1: np.ndarray) -> np.ndarray:
-    """Vectorised ``_seg_cross`` of segment a-b against segments f0[i]-f1[i]."""
+    """Does segment a-b intersect segment f0[i]-f1[i] (touching counts), for every i?"""
     eps = 1e-9
 
     def cross(o, u, v):

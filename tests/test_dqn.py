@@ -155,7 +155,7 @@ def test_smoke_training_and_checkpoint_roundtrip(tmp_path, variant):
 def test_all_six_targets_learn_the_reward(tmp_path):
     """Regressing all six Q-values on the reward vector fits it: the greedy policy earns more
     reward on held-out paths than a random one (this test fails if training does nothing)."""
-    from training.dqn import DQNConfig, Validator, make_paths, train_seed
+    from training.dqn import DQNConfig, make_paths, train_seed
 
     data = _data()
     paths = make_paths(data.homes, 150, 0, 4, 12)

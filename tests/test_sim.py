@@ -93,10 +93,26 @@ def test_forward_links_geometry(tiny_home):
     assert cross_room > 0, "forward moves must cross doorways"
 
 
+def _seg_cross(p, q, a, b) -> bool:
+    """Do segments p-q and a-b intersect (touching counts)? Scalar reference for sim.home's vectorised test."""
+    def cross(o, u, v):
+        return (u[0] - o[0]) * (v[1] - o[1]) - (u[1] - o[1]) * (v[0] - o[0])
+
+    d1, d2 = cross(a, b, p), cross(a, b, q)
+    d3, d4 = cross(p, q, a), cross(p, q, b)
+    eps = 1e-9
+    if ((d1 > eps and d2 < -eps) or (d1 < -eps and d2 > eps)) and ((d3 > eps and d4 < -eps) or (d3 < -eps and d4 > eps)):
+        return True
+
+    def on(o, u, v):
+        return abs(cross(o, u, v)) <= eps and min(o[0], u[0]) - eps <= v[0] <= max(o[0], u[0]) + eps and min(o[1], u[1]) - eps <= v[1] <= max(o[1], u[1]) + eps
+
+    return on(a, b, p) or on(a, b, q) or on(p, q, a) or on(p, q, b)
+
+
 def test_links_never_cross_walls():
     home = build_home(5, 0, HomeConfig())
     faces = [((f.x0, f.z0), (f.x1, f.z1)) for f in home.plan.faces]
-    from sim.home import _seg_cross
 
     crossings = 0
     for move in ("forward", "left"):

@@ -193,11 +193,10 @@ def evaluate_homes(fn, labels: Sequence[str], spec: InputSpec, root: str | Path,
             a += len(p.views)
             y = labels.index(p.label)
             pred = pr.argmax(1)
-            for k, shows in VIEW_KINDS.items():
-                for v, ok in zip(info[i] if info else [], pred == y):
-                    if shows(v):
-                        kind_n[k] += 1
-                        kind_ok[k] += int(ok)
+            for v, ok in zip(info[i] if info else (), pred == y):
+                for k in (k for k, shows in VIEW_KINDS.items() if shows(v)):
+                    kind_n[k] += 1
+                    kind_ok[k] += int(ok)
             yt += [y] * len(pred)
             yp += pred.tolist()
             h_ok += int((pred == y).sum())

@@ -179,10 +179,10 @@ class Models:
                 self.ours.append(self._policy_ckpt(c, out, "policy"))
         self.faithful: list[dict] = []
         if "faithful" in methods:
-            if not _split(getattr(args, "faithful", None)):
+            faithful = _split(getattr(args, "faithful", None))
+            if not faithful:
                 raise UserError("method 'faithful' needs its checkpoints: --faithful CKPT[,CKPT...] (variant 'faithful'), or leave it out of --methods")
-            for c in _split(getattr(args, "faithful", None)):
-                self.faithful.append(self._policy_ckpt(c, out, "faithful"))
+            self.faithful = [self._policy_ckpt(c, out, "faithful") for c in faithful]
         if "vsm" in methods:
             if not _split(args.vsm):
                 raise UserError("method 'vsm' needs the VSM checkpoint: --vsm CKPT (a policy trained with variant 'vsm'), or leave vsm out of --methods")

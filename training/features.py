@@ -24,6 +24,7 @@ from PIL import Image, ImageEnhance, UnidentifiedImageError
 
 from scenepolicy.errors import UserError
 from scenepolicy.preprocess import InputSpec, read_array, to_array
+from training import array_cache
 from training.homes import VIEWS_PER_POINT, Home
 
 
@@ -123,7 +124,7 @@ def state_hash(module: torch.nn.Module) -> str:
     return h.hexdigest()[:16]
 
 
-def ort_backbone(backbone, spec: InputSpec, cache_dir: str | Path, threads: int = 2) -> Callable[[np.ndarray], np.ndarray]:
+def ort_backbone(backbone, spec: InputSpec, cache_dir: str | Path, threads: int = 2) -> Callable[[torch.Tensor], torch.Tensor]:
     """The backbone as an ONNX Runtime function (about 3x faster than torch eager on this CPU).
 
     Exported once per weights hash into ``cache_dir`` and checked against torch on two inputs;
@@ -157,7 +158,7 @@ def ort_backbone(backbone, spec: InputSpec, cache_dir: str | Path, threads: int 
     got = sess.run(None, {"image": x.numpy()})[0]
     if float(np.abs(got - ref).max()) > 1e-3:
         raise RuntimeError(f"ONNX Runtime backbone differs from torch by {np.abs(got - ref).max():.2e}: {path}")
-    return lambda images: sess.run(None, {"image": images})[0]
+    return lambda images: torch.from_numpy(sess.run(None, {"image": images.numpy()})[0])
 
 
 def home_features(home: Home, backbone, spec: InputSpec, cache_dir: str | Path | None, batch: int = 32,
@@ -171,15 +172,13 @@ def home_features(home: Home, backbone, spec: InputSpec, cache_dir: str | Path |
         cache_dir = Path(cache_dir)
         cache_dir.mkdir(parents=True, exist_ok=True)
         fpath = cache_dir / f"{home.name}-{home.files_key()}-bb{state_hash(backbone)}.features.npy"
-        if fpath.is_file():
-            f = np.load(fpath)
-            if f.shape[0] == n_rows:
-                return f
+        cached = array_cache.load_rows(fpath, n_rows)
+        if cached is not None:
+            return cached
     refs = home.all_views()
     paths = [home.image_path(r) for r in refs]
     if backend == "ort" and cache_dir is not None:
-        run = ort_backbone(backbone, spec, cache_dir)
-        fn = lambda x: torch.from_numpy(run(x.numpy()))  # noqa: E731
+        fn = ort_backbone(backbone, spec, cache_dir)
     else:
         backbone.eval()
         fn = _features_fn(backbone)
@@ -187,9 +186,7 @@ def home_features(home: Home, backbone, spec: InputSpec, cache_dir: str | Path |
     out = np.full((n_rows, feats.shape[1]), np.nan, np.float32)
     out[np.array([home.flat_index(r) for r in refs])] = feats
     if fpath is not None:
-        tmp = fpath.with_suffix(".tmp.npy")
-        np.save(tmp, out)
-        os.replace(tmp, fpath)
+        array_cache.save(fpath, out)
     return out
 
 
@@ -208,11 +205,9 @@ def home_arrays(home: Home, classifier, cache_dir: str | Path | None, batch: int
     """
     feats = home_features(home, classifier.backbone, classifier.input_spec, cache_dir, batch, progress)
     if out_of_fold and cache_dir is not None:
-        oof = out_of_fold_path(cache_dir, home, state_hash(classifier))
-        if oof.is_file():
-            probs = np.load(oof)
-            if probs.shape[0] == feats.shape[0]:
-                return HomeArrays(feats, probs)
+        probs = array_cache.load_rows(out_of_fold_path(cache_dir, home, state_hash(classifier)), feats.shape[0])
+        if probs is not None:
+            return HomeArrays(feats, probs)
     was = classifier.training
     classifier.eval()
     try:

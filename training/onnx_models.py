@@ -22,7 +22,6 @@ ORT sessions use ``intra_op_num_threads = threads``, one inter-op thread and
 from __future__ import annotations
 
 import hashlib
-import os
 import time
 from pathlib import Path
 from typing import Sequence
@@ -33,6 +32,7 @@ from scenepolicy.bundle import Bundle
 from scenepolicy.errors import UserError
 from scenepolicy.labelling import LabellingRule, next_belief
 from scenepolicy.preprocess import InputSpec, load_array, read_array
+from training import array_cache
 from training.homes import VIEWS_PER_POINT, Home
 from training.metrics import NodeResult, Timing
 
@@ -273,9 +273,9 @@ def home_arrays_for(home: Home, classifier, policy=None, cache_dir: str | Path |
         cache_dir = Path(cache_dir)
         cache_dir.mkdir(parents=True, exist_ok=True)
         f_path, p_path = cache_dir / f"{key}.features.npy", cache_dir / f"{key}.probs.npy"
-        if f_path.is_file() and p_path.is_file() and not own:
-            feats, probs = np.load(f_path), np.load(p_path)
-            if feats.shape[0] != n or probs.shape[0] != n:
+        if not own:
+            feats, probs = array_cache.load_rows(f_path, n), array_cache.load_rows(p_path, n)
+            if feats is None or probs is None:
                 feats = probs = None
     if feats is None:
         refs = home.all_views()
@@ -296,10 +296,8 @@ def home_arrays_for(home: Home, classifier, policy=None, cache_dir: str | Path |
             pf[rows] = np.concatenate(pfeats_l)
             feats = pf
         if f_path is not None and not own:
-            for path, arr in ((f_path, feats), (p_path, probs)):
-                tmp = path.with_suffix(".tmp.npy")
-                np.save(tmp, arr)
-                os.replace(tmp, path)
+            array_cache.save(f_path, feats)
+            array_cache.save(p_path, probs)
     if two:
         feats = np.arange(n, dtype=np.float32).reshape(-1, 1)
     return SimpleNamespace(features=feats, probs=probs, labels=tuple(classifier.labels))

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from scenepolicy.errors import UserError
+from training import array_cache
 from training.avd import load_homes
 from training.classifier import load_classifier, save_classifier
 from training.features import ort_backbone, run_batched, state_hash
@@ -45,11 +46,10 @@ def _photo_features(clf, folder: str, cache: Path) -> tuple[np.ndarray, np.ndarr
     key = hashlib.sha256("".join(f"{p}:{y};" for p, y in items).encode()).hexdigest()[:16]
     path = cache / f"photos-{key}-bb{state_hash(clf.backbone)}.npy"
     y = np.array([lab for _, lab in items])
-    if path.is_file():
-        return np.load(path), y
-    run = ort_backbone(clf.backbone, clf.input_spec, cache)
-    feats = run_batched(lambda x: torch.from_numpy(run(x.numpy())), [p for p, _ in items], clf.input_spec, 32, "photos", True)
-    np.save(path, feats)
+    feats = array_cache.load_rows(path, len(items))
+    if feats is None:
+        feats = run_batched(ort_backbone(clf.backbone, clf.input_spec, cache), [p for p, _ in items], clf.input_spec, 32, "photos", True)
+        array_cache.save(path, feats)
     return feats, y
 
 
@@ -67,6 +67,11 @@ def _home_features(clf, folder: str, cache: Path) -> list[tuple]:
 
 def _stack(per_home: list[tuple]) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([f[k] for _, f, _, k in per_home]), np.concatenate([y[k] for _, _, y, k in per_home])
+
+
+def _weights(parts: list[tuple[np.ndarray, float]]) -> np.ndarray:
+    """Per-row loss weights: each (labels, weight) part gets ``weight`` in total, shared by its rows."""
+    return np.concatenate([np.full(len(y), wt / len(y), np.float32) for y, wt in parts])
 
 
 def _fit(x, y, w, n_classes, wd, steps, seed):
@@ -113,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     x = np.concatenate([parts[k][0] for k in train_keys]).astype(np.float32)
     y = np.concatenate([parts[k][1] for k in train_keys])
     weight = {"photos": args.photo_weight, "sim": 1.0}
-    w = np.concatenate([np.full(len(parts[k][1]), weight[k] / len(parts[k][1]), np.float32) for k in train_keys])
+    w = _weights([(parts[k][1], weight[k]) for k in train_keys])
     mu, sd = x.mean(0), x.std(0) + 1e-6
     norm = lambda a: ((a - mu) / sd).astype(np.float32)  # noqa: E731
     sel = [k for k in ("photos_holdout", "sim_val") if k in parts]
@@ -155,20 +160,17 @@ def _write_out_of_fold(args, clf, parts, sim_homes, weight, norm, wd, cache: Pat
     from training.features import out_of_fold_path
 
     final_hash = state_hash(load_classifier(args.out))
-    for i, (home, f, _, _) in enumerate(sim_homes):
-        rest = [h for j, h in enumerate(sim_homes) if j != i]
-        xs, ys = _stack(rest)
-        xl, yl, wl = [xs], [ys], []
-        if "photos" in parts:
-            xl.insert(0, parts["photos"][0])
-            yl.insert(0, parts["photos"][1])
-            wl.append(np.full(len(parts["photos"][1]), weight["photos"] / len(parts["photos"][1]), np.float32))
-        wl.append(np.full(len(ys), 1.0 / len(ys), np.float32))
-        lin = _fit(norm(np.concatenate(xl)), np.concatenate(yl), np.concatenate(wl), len(clf.labels), wd, args.steps, args.seed)
+    photos = [k for k in ("photos",) if k in parts]
+    for i, (home, f, y, use) in enumerate(sim_homes):
+        xs, ys = _stack([h for j, h in enumerate(sim_homes) if j != i])
+        x = np.concatenate([parts[k][0] for k in photos] + [xs])
+        yy = np.concatenate([parts[k][1] for k in photos] + [ys])
+        w = _weights([(parts[k][1], weight[k]) for k in photos] + [(ys, weight["sim"])])
+        lin = _fit(norm(x), yy, w, len(clf.labels), wd, args.steps, args.seed)
         with torch.no_grad():
             probs = torch.softmax(lin(torch.from_numpy(norm(np.nan_to_num(f)))), 1).numpy().astype(np.float32)
         probs[np.isnan(f[:, 0])] = np.nan
         path = out_of_fold_path(cache, home, final_hash)
-        np.save(path, probs)
-        own = probs[~np.isnan(f[:, 0])].argmax(1) == np.repeat([clf.labels.index(p.label) for p in home.points], 12)[~np.isnan(f[:, 0])]
+        array_cache.save(path, probs)
+        own = probs[use].argmax(1) == y[use]
         print(f"out-of-fold probabilities of {home.name}: single-view accuracy {own.mean():.3f} -> {path}", flush=True)
