@@ -7,9 +7,10 @@ cd "$(dirname "$0")/.."
 source scripts/pipeline_env.sh
 
 step "1/6 simulated homes"
-# 1. the default simulated split (5 train, 2 val, 5 test homes; photo panels on 70% of the wall
-#    faces: places5/train photos in the training homes, places5/val photos in the val and test homes)
-[ -d "$DATA/test" ] || $SP sim generate --split default --photos "$PLACES" --out "$DATA"
+# 1. the default simulated split (5 train, 2 val, 5 test homes, and 10 homes for the classifier's
+#    head only; a photo panel on every wall face of 1 m or more: places5/train photos in the training and
+#    classifier homes, places5/val photos in the val and test homes)
+[ -d "$DATA/classifier" ] || $SP sim generate --split default --photos "$PLACES" --out "$DATA"
 
 step "2/6 classifier fine-tune"
 # 2. classifier: Lite0, last block + head fine-tuned on places5 train + 2 renders per training point
@@ -20,10 +21,11 @@ step "2/6 classifier fine-tune"
 
 step "3/6 features and head refit"
 # 3. features of every view of every home (ONNX Runtime), then the head refit on photos + all
-#    training views, with out-of-fold probabilities for the policy's training homes
-$PY scripts/cache_features.py runs/classifier_sim/best.pt "$DATA/train" "$DATA/val" "$DATA/test"
+#    views of the training and classifier homes (photo hold-out: the one the fine-tune held out),
+#    with out-of-fold probabilities for the policy's training homes
+$PY scripts/cache_features.py runs/classifier_sim/best.pt "$DATA/train" "$DATA/val" "$DATA/test" "$DATA/classifier"
 $SP train head --classifier runs/classifier_sim/best.pt --photos "$PLACES/train" \
-  --sim-homes "$DATA/train" --val-homes "$DATA/val" --out runs/classifier/final.pt
+  --sim-homes "$DATA/train" --extra-homes "$DATA/classifier" --val-homes "$DATA/val" --out runs/classifier/final.pt
 
 step "4/6 policies"
 # 4. policies: the faithful reference, the default variant and the VSM baseline, 5 seeds each

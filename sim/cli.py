@@ -32,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    "with --split, a folder holding train/ and val/ such trees (e.g. places5): training homes take "
                    "photos from train/, validation and test homes from val/")
     g.add_argument("--photo-panels", type=float, default=None,
-                   help="fraction 0-1 of wall faces showing a photo (default 0; with --split and --photos 0.7)")
+                   help="fraction 0-1 of wall faces showing a photo (default 0; with --split and --photos 1: every wall face of 1 m or more)")
     g.add_argument("--size", type=int, default=224, help="image width and height in pixels (default 224)")
     g.add_argument("--workers", type=int, default=2, help="render processes (default 2)")
     g.add_argument("--first-scene", type=int, default=1, help="scene number of the first home (Home_XXX_1)")

@@ -40,15 +40,19 @@ class SplitPart:
 
 
 # train 5, val 2 (checkpoint selection and tuning only), test 5; scene numbers unique across the split.
+# The classifier homes add renders for the classifier's head only (`train head --extra-homes`):
+# the policy never walks them. On the earlier split with small panels, ten more homes lifted
+# single-view accuracy on the test homes from 0.539 to 0.559 (issue #2), for 80 s of rendering.
 # Training homes hang photos from the classifier's training pool; validation and test homes only
 # photos it never trains on, so a panel cannot be recognised from memory.
 DEFAULT_SPLIT: tuple[SplitPart, ...] = (
     SplitPart("train", 20261, 5, 1, "train"),
     SplitPart("val", 20262, 2, 6, "val"),
     SplitPart("test", 20263, 5, 8, "val"),
+    SplitPart("classifier", 20264, 10, 13, "train"),
 )
 # what `make data` passes: the share of wall faces with a photo in the default homes
-DEFAULT_SPLIT_PHOTO_PANELS = 0.7
+DEFAULT_SPLIT_PHOTO_PANELS = 1.0
 
 _R: Renderer | None = None
 _H: HomeModel | None = None

@@ -73,6 +73,8 @@ def test_tiny_partial_run_lowers_loss_and_writes_outputs(tiny_run):
     m = load_classifier(out / "best.pt")
     assert m.labels == LABELS and m.feature_dim == 1280 and m.input_spec.height == 64
     assert m.config["mode"] == "partial" and m.config["freeze_blocks"] == 15
+    # recorded so that `train head` can hold out the same photos (tests/test_refit_head.py)
+    assert m.config["photo_holdout"] == {"data": str(data.resolve()), "fraction": 0.25, "seed": 0}
 
 
 def test_tiny_full_run_lowers_loss(tmp_path):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from scenepolicy.errors import UserError
 
 IMAGE_EXT = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
@@ -28,3 +30,19 @@ def scan_image_folder(root: str | Path, labels: tuple[str, ...] | list[str]) -> 
             raise UserError(f"{d}: no images ({'/'.join(IMAGE_EXT)}) in this class folder")
         items += [(p, i) for p in files]
     return items
+
+
+def holdout_split(items: list[tuple[Path, int]], fraction: float, seed: int) -> tuple[list[int], list[int]]:
+    """Indices (train, held out) with ``fraction`` of each class held out, drawn from ``seed``.
+    Stage-1 fine-tuning and the head refit both call it, so they hold out the same photos."""
+    rng = np.random.default_rng(seed)
+    by: dict[int, list[int]] = {}
+    for i, (_, y) in enumerate(items):
+        by.setdefault(y, []).append(i)
+    tr, va = [], []
+    for _, idx in sorted(by.items()):
+        idx = list(rng.permutation(idx))
+        k = max(1, int(round(len(idx) * fraction))) if fraction > 0 else 0
+        va += idx[:k]
+        tr += idx[k:]
+    return sorted(tr), sorted(va)

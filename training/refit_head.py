@@ -23,7 +23,7 @@ from training import array_cache
 from training.avd import load_homes
 from training.classifier import load_classifier, save_classifier
 from training.features import ort_backbone, run_batched, state_hash
-from training.imagefolder import scan_image_folder
+from training.imagefolder import holdout_split, scan_image_folder
 
 WEIGHT_DECAYS = (1e-3, 1e-2, 3e-2, 1e-1, 3e-1, 1.0)
 
@@ -32,13 +32,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--classifier", required=True, help="classifier checkpoint whose backbone is kept")
     parser.add_argument("--photos", help="photo folder DIR/<label>/*.jpg (e.g. ../shared/data/places5/train)")
     parser.add_argument("--sim-homes", help="simulated training homes (all 12 views of every point are used)")
+    parser.add_argument("--extra-homes", help="more simulated homes for the head only: in every fit, never held out, "
+                        "no out-of-fold probabilities (the policy does not train on them)")
     parser.add_argument("--val-homes", help="homes for selection (e.g. data/homes/val)")
-    parser.add_argument("--holdout", type=float, default=0.1, help="fraction of photos per class held out for selection")
+    parser.add_argument("--holdout", type=float, default=None,
+                        help="fraction of photos per class held out for selection (default: the photos the checkpoint's "
+                             "fine-tune held out when --photos is its training folder, else 0.1)")
     parser.add_argument("--photo-weight", type=float, default=1.0, help="weight of the photo set against the renders in the loss (1 = equal total weight)")
     parser.add_argument("--out", required=True, help="output checkpoint")
     parser.add_argument("--cache", default="cache/features", help="feature cache folder")
     parser.add_argument("--steps", type=int, default=400, help="full-batch Adam steps per fit")
     parser.add_argument("--seed", type=int, default=0)
+
+
+def _photo_holdout(args: argparse.Namespace, clf) -> tuple[float, int]:
+    """The (fraction, seed) of the photo hold-out. When the photos are the ones the backbone was
+    fine-tuned on, the fine-tune's own hold-out is reused: a photo the backbone trained on would
+    make the selection accuracy optimistic."""
+    stage1 = clf.config.get("photo_holdout")
+    if args.holdout == 0:
+        return 0.0, args.seed
+    if stage1 and Path(stage1["data"]) == Path(args.photos).resolve():
+        if args.holdout not in (None, stage1["fraction"]):
+            raise UserError(f"{args.classifier} was fine-tuned holding out {stage1['fraction']:g} of {args.photos}; "
+                            f"--holdout {args.holdout:g} would select on photos it trained on (leave --holdout out)")
+        return float(stage1["fraction"]), int(stage1["seed"])
+    return (0.1 if args.holdout is None else args.holdout), args.seed
 
 
 def _photo_features(clf, folder: str, cache: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -94,24 +113,24 @@ def _acc(lin, x, y) -> float:
 
 def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
-    if not args.photos and not args.sim_homes:
-        raise UserError("give --photos and/or --sim-homes: there is nothing to fit the head on")
+    if not args.photos and not args.sim_homes and not args.extra_homes:
+        raise UserError("give --photos and/or --sim-homes / --extra-homes: there is nothing to fit the head on")
     clf = load_classifier(args.classifier)
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(args.seed)
     parts = {}
     if args.photos:
         x, y = _photo_features(clf, args.photos, cache)
+        fraction, seed = _photo_holdout(args, clf)
         held = np.zeros(len(y), bool)
-        for c in np.unique(y):
-            idx = np.flatnonzero(y == c)
-            held[rng.choice(idx, int(round(args.holdout * len(idx))), replace=False)] = True
+        held[holdout_split([(None, int(c)) for c in y], fraction, seed)[1]] = True
         parts["photos"] = (x[~held], y[~held])
-        parts["photos_holdout"] = (x[held], y[held])
+        if held.any():
+            parts["photos_holdout"] = (x[held], y[held])
     sim_homes = _home_features(clf, args.sim_homes, cache) if args.sim_homes else []
-    if sim_homes:
-        parts["sim"] = _stack(sim_homes)
+    extra_homes = _home_features(clf, args.extra_homes, cache) if args.extra_homes else []
+    if sim_homes or extra_homes:
+        parts["sim"] = _stack(sim_homes + extra_homes)
     if args.val_homes:
         parts["sim_val"] = _stack(_home_features(clf, args.val_homes, cache))
     train_keys = [k for k in ("photos", "sim") if k in parts]
@@ -140,29 +159,29 @@ def run(args: argparse.Namespace) -> int:
         head.weight.copy_(W)
         head.bias.copy_(b)
     info = {"refit_head": {"from": str(args.classifier), "photos": args.photos, "sim_homes": args.sim_homes,
-                           "val_homes": args.val_homes, "weight_decay": best_wd, "selection": best_accs,
+                           "extra_homes": args.extra_homes, "val_homes": args.val_homes, "weight_decay": best_wd, "selection": best_accs,
                            "n_train": {k: int(len(parts[k][1])) for k in train_keys}}}
     save_classifier(args.out, clf, info)
-    _write_out_of_fold(args, clf, parts, sim_homes, weight, norm, best_wd, cache)
+    _write_out_of_fold(args, clf, parts, sim_homes, extra_homes, weight, norm, best_wd, cache)
     print(json.dumps({"out": args.out, **info["refit_head"]}, indent=1))
     return 0
 
 
-def _write_out_of_fold(args, clf, parts, sim_homes, weight, norm, wd, cache: Path) -> None:
+def _write_out_of_fold(args, clf, parts, sim_homes, extra_homes, weight, norm, wd, cache: Path) -> None:
     """Probabilities of each training home from a head fitted without that home.
 
     The policy trains on these: with in-sample probabilities the classifier looks far more
     reliable on its own training homes than on new ones, and the policy learns to inherit too
     much (seen in development: 0.96 in-sample vs about 0.5 on other homes).
     """
-    if len(sim_homes) < 2:
+    if not sim_homes or len(sim_homes) + len(extra_homes) < 2:
         return
     from training.features import out_of_fold_path
 
     final_hash = state_hash(load_classifier(args.out))
     photos = [k for k in ("photos",) if k in parts]
     for i, (home, f, y, use) in enumerate(sim_homes):
-        xs, ys = _stack([h for j, h in enumerate(sim_homes) if j != i])
+        xs, ys = _stack([h for j, h in enumerate(sim_homes) if j != i] + extra_homes)
         x = np.concatenate([parts[k][0] for k in photos] + [xs])
         yy = np.concatenate([parts[k][1] for k in photos] + [ys])
         w = _weights([(parts[k][1], weight[k]) for k in photos] + [(ys, weight["sim"])])

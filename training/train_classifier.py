@@ -30,7 +30,7 @@ import numpy as np
 
 from scenepolicy.errors import UserError
 from training.backbones import BACKBONES, LITE
-from training.imagefolder import scan_image_folder
+from training.imagefolder import holdout_split, scan_image_folder
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -65,20 +65,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 # ------------------------------------------------------------------ data
-
-
-def _split(items, holdout: float, seed: int):
-    rng = np.random.default_rng(seed)
-    by = {}
-    for i, (_, y) in enumerate(items):
-        by.setdefault(y, []).append(i)
-    tr, va = [], []
-    for y, idx in sorted(by.items()):
-        idx = list(rng.permutation(idx))
-        k = max(1, int(round(len(idx) * holdout))) if holdout > 0 else 0
-        va += idx[:k]
-        tr += idx[k:]
-    return sorted(tr), sorted(va)
 
 
 def sim_items(root: str | Path, labels: tuple[str, ...], views_per_point: int) -> list[tuple[Path, int]]:
@@ -186,15 +172,18 @@ def run(args: argparse.Namespace) -> int:
     if args.limit_per_class:
         seen: dict[int, int] = {}
         items = [it for it in items if seen.setdefault(it[1], 0) < args.limit_per_class and not seen.__setitem__(it[1], seen[it[1]] + 1)]
+    photo_holdout = None
     if args.val_dir:
         tr_idx, va_items = list(range(len(items))), scan_image_folder(args.val_dir, labels)
         sel_src = str(args.val_dir)
     else:
-        tr_idx, va_idx = _split(items, args.holdout, args.seed)
+        tr_idx, va_idx = holdout_split(items, args.holdout, args.seed)
         if not va_idx:
             raise UserError("--holdout 0 needs --val-dir for the best-epoch selection")
         va_items = [items[i] for i in va_idx]
         sel_src = f"{args.holdout:.0%} of {args.data} held out per class (seed {args.seed})"
+        if not args.limit_per_class:  # what `train head` needs to hold out the very same photos
+            photo_holdout = {"data": str(Path(args.data).resolve()), "fraction": args.holdout, "seed": args.seed}
     groups = {"photo": ([items[i] for i in tr_idx], va_items)}
     if args.sim_homes:
         groups["sim"] = (sim_items(args.sim_homes, labels, args.sim_views_per_point),
@@ -338,7 +327,7 @@ def run(args: argparse.Namespace) -> int:
         history.append(h)
         cfg = {"mode": args.mode, "freeze_blocks": upto if args.mode != "full" else 0, "epoch": epoch, "lr": args.lr,
                "head_lr": args.head_lr, "batch": args.batch, "data": str(args.data), "sim_homes": args.sim_homes,
-               "selection_set": sel_src, "val_acc": vs["accuracy"], "pretrained": str(args.pretrained) if args.pretrained else (
+               "selection_set": sel_src, "photo_holdout": photo_holdout, "val_acc": vs["accuracy"], "pretrained": str(args.pretrained) if args.pretrained else (
                    "package" if args.backbone in LITE else None)}
         save_classifier(out / f"epoch_{epoch:03d}.pt", model, cfg)
         if sel > best[0]:
