@@ -1,6 +1,7 @@
 """`make demo`: the main job on the shipped model, end to end on this machine.
 
-1. Render one simulated home with a seed no test or training split uses.
+1. Render one simulated home with a seed no test or training split uses, with photo panels from
+   places5/val like the default validation and test homes (when that folder is there).
 2. Start the service on models/default (a real uvicorn process on a free loopback port).
 3. Replay paths through it with two robots in parallel, through the client SDK, and print
    accuracy, recognition rate, decisions and latency per stage.
@@ -55,6 +56,8 @@ def main() -> int:
     ap.add_argument("--bundle", default="models/default")
     ap.add_argument("--paths", type=int, default=30, help="paths to replay")
     ap.add_argument("--robots", type=int, default=2)
+    ap.add_argument("--photos", default=str(ROOT.parent / "shared" / "data" / "places5" / "val"),
+                    help="photos for the demo home's panels (one folder per scene type); '' for none")
     args = ap.parse_args()
 
     bundle = ROOT / args.bundle
@@ -65,7 +68,13 @@ def main() -> int:
     homes = out / "homes"
     scenepolicy = str(BIN / "scenepolicy")
     if not any(homes.glob("Home_*")):
-        sh(scenepolicy, "sim", "generate", "--homes", "1", "--seed", str(DEMO_SEED), "--first-scene", "901", "--out", str(homes))
+        panels: list[str] = []
+        if args.photos and Path(args.photos).is_dir():  # every wall face, as in the default split
+            panels = ["--photos", args.photos, "--photo-panels", "1"]
+        elif args.photos:
+            print(f"demo: no photo folder at {args.photos}: the demo home has no photo panels, so expect lower "
+                  f"accuracy than on the default homes (pass --photos DIR)", file=sys.stderr)
+        sh(scenepolicy, "sim", "generate", "--homes", "1", "--seed", str(DEMO_SEED), "--first-scene", "901", "--out", str(homes), *panels)
     home = sorted(homes.glob("Home_*"))[0]
     sh(scenepolicy, "sim", "contact-sheet", str(home), "--point", "0", "--out", str(out / "contact_sheet.png"))
     sh(scenepolicy, "sim", "paths", "--data", str(homes), "--paths", str(args.paths), "--out", str(out / "paths.png"))

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# `make models`: rebuild models/default from nothing on this CPU (one run from a clean clone: 45 min 37 s
+# `make models`: rebuild models/default from nothing on this CPU (one run from a clean clone: 55 min 53 s
 # on 2 cores, .venv included; RESULTS.md lists each step's time, which this script prints). Every step's output lands in runs/ (git-ignored)
 # except the bundle (models/default) and the figures/tables (docs/).
 set -euo pipefail
