@@ -13,7 +13,8 @@ import torch
 
 from training.classifier import build_classifier
 from training.features import ort_backbone, run_batched
-from training.imagefolder import scan_image_folder
+from training.imagefolder import first_per_class, scan_image_folder
+from training.refit_head import accuracy, fit_linear_head
 
 LABELS = ("bathroom", "bedroom", "dining_room", "kitchen", "living_room")
 WEIGHT_DECAYS = (1e-3, 1e-2, 3e-2, 1e-1, 3e-1)
@@ -28,13 +29,11 @@ torch.set_num_threads(1)
 
 train = scan_image_folder(f"{args.places}/train", LABELS)
 if args.per_class:
-    by: dict[int, list] = {}
-    for it in train:
-        by.setdefault(it[1], []).append(it)
-    train = [it for y in sorted(by) for it in by[y][: args.per_class]]
+    train = first_per_class(train, args.per_class)
 val = scan_image_folder(f"{args.places}/val", LABELS)
-ytr = torch.tensor([y for _, y in train])
+ytr = np.array([y for _, y in train])
 yva = np.array([y for _, y in val])
+uniform = np.ones(len(train), np.float32)
 for name in args.backbones:
     t = time.time()
     clf = build_classifier(name, LABELS, True, None)
@@ -43,19 +42,8 @@ for name in args.backbones:
     xtr = run_batched(fn, [p for p, _ in train], spec, 32, f"{name} train", True)
     xva = run_batched(fn, [p for p, _ in val], spec, 32, f"{name} val", True)
     mu, sd = xtr.mean(0), xtr.std(0) + 1e-6
-    a = torch.from_numpy(((xtr - mu) / sd).astype(np.float32))
-    b = torch.from_numpy(((xva - mu) / sd).astype(np.float32))
-    accs = {}
-    for wd in WEIGHT_DECAYS:
-        torch.manual_seed(0)
-        lin = torch.nn.Linear(a.shape[1], len(LABELS))
-        opt = torch.optim.Adam(lin.parameters(), 1e-2, weight_decay=wd)
-        for _ in range(300):
-            opt.zero_grad()
-            torch.nn.functional.cross_entropy(lin(a), ytr).backward()
-            opt.step()
-        with torch.no_grad():
-            accs[wd] = float((lin(b).argmax(1).numpy() == yva).mean())
+    a, b = ((xtr - mu) / sd).astype(np.float32), ((xva - mu) / sd).astype(np.float32)
+    accs = {wd: accuracy(fit_linear_head(a, ytr, uniform, len(LABELS), wd, 300, 0), b, yva) for wd in WEIGHT_DECAYS}
     best = max(accs, key=accs.get)
     print(f"{name} ({spec.height} px, {len(train)} train photos): places5/val {accs[best]:.3f} at weight decay {best:g} "
           f"(all: {', '.join(f'{k:g} {v:.3f}' for k, v in accs.items())}); {time.time() - t:.0f} s", flush=True)

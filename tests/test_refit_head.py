@@ -80,7 +80,7 @@ def test_refit_holds_out_the_photos_the_fine_tune_held_out(tmp_path, capsys):
     info = load_classifier(out).config["refit_head"]
     assert info["n_train"]["photos"] == 6  # half of each class held out, as in the fine-tune (not the default 10%)
     items = scan_image_folder(photos, LABELS)
-    _, held = holdout_split(items, 0.5, 3)
+    _, held = holdout_split([y for _, y in items], 0.5, 3)
     assert len(held) == 6 and sorted({items[i][1] for i in held}) == [0, 1]
     assert main(base + ["--holdout", "0.2"]) == 2
     assert "photos it trained on" in capsys.readouterr().err

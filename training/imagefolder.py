@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -32,13 +33,25 @@ def scan_image_folder(root: str | Path, labels: tuple[str, ...] | list[str]) -> 
     return items
 
 
-def holdout_split(items: list[tuple[Path, int]], fraction: float, seed: int) -> tuple[list[int], list[int]]:
+def first_per_class(items: list[tuple[Path, int]], n: int) -> list[tuple[Path, int]]:
+    """The first ``n`` items of each class, in their order."""
+    seen: dict[int, int] = {}
+    out = []
+    for it in items:
+        if seen.get(it[1], 0) < n:
+            seen[it[1]] = seen.get(it[1], 0) + 1
+            out.append(it)
+    return out
+
+
+def holdout_split(labels: Sequence[int], fraction: float, seed: int) -> tuple[list[int], list[int]]:
     """Indices (train, held out) with ``fraction`` of each class held out, drawn from ``seed``.
-    Stage-1 fine-tuning and the head refit both call it, so they hold out the same photos."""
+    Stage-1 fine-tuning and the head refit both call it on the same folder's labels, so they
+    hold out the same photos."""
     rng = np.random.default_rng(seed)
     by: dict[int, list[int]] = {}
-    for i, (_, y) in enumerate(items):
-        by.setdefault(y, []).append(i)
+    for i, y in enumerate(labels):
+        by.setdefault(int(y), []).append(i)
     tr, va = [], []
     for _, idx in sorted(by.items()):
         idx = list(rng.permutation(idx))

@@ -93,7 +93,8 @@ def _weights(parts: list[tuple[np.ndarray, float]]) -> np.ndarray:
     return np.concatenate([np.full(len(y), wt / len(y), np.float32) for y, wt in parts])
 
 
-def _fit(x, y, w, n_classes, wd, steps, seed):
+def fit_linear_head(x, y, w, n_classes, wd, steps, seed):
+    """A linear layer fitted by full-batch Adam (lr 1e-2) on per-row weighted cross-entropy."""
     torch.manual_seed(seed)
     lin = torch.nn.Linear(x.shape[1], n_classes)
     opt = torch.optim.Adam(lin.parameters(), lr=1e-2, weight_decay=wd)
@@ -106,7 +107,7 @@ def _fit(x, y, w, n_classes, wd, steps, seed):
     return lin
 
 
-def _acc(lin, x, y) -> float:
+def accuracy(lin, x, y) -> float:
     with torch.no_grad():
         return float((lin(torch.from_numpy(x)).argmax(1).numpy() == y).mean()) if len(y) else float("nan")
 
@@ -123,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
         x, y = _photo_features(clf, args.photos, cache)
         fraction, seed = _photo_holdout(args, clf)
         held = np.zeros(len(y), bool)
-        held[holdout_split([(None, int(c)) for c in y], fraction, seed)[1]] = True
+        held[holdout_split(y, fraction, seed)[1]] = True
         parts["photos"] = (x[~held], y[~held])
         if held.any():
             parts["photos_holdout"] = (x[held], y[held])
@@ -145,8 +146,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("no selection set: give --holdout > 0 with --photos, or --val-homes")
     table = []
     for wd in WEIGHT_DECAYS:
-        lin = _fit(norm(x), y, w, len(clf.labels), wd, args.steps, args.seed)
-        accs = {k: _acc(lin, norm(parts[k][0]), parts[k][1]) for k in sel}
+        lin = fit_linear_head(norm(x), y, w, len(clf.labels), wd, args.steps, args.seed)
+        accs = {k: accuracy(lin, norm(parts[k][0]), parts[k][1]) for k in sel}
         table.append((float(np.mean(list(accs.values()))), wd, accs, lin))
         print(f"weight decay {wd:g}: " + ", ".join(f"{k} {v:.3f}" for k, v in accs.items()), flush=True)
     best_score, best_wd, best_accs, lin = max(table, key=lambda t: t[0])
@@ -185,7 +186,7 @@ def _write_out_of_fold(args, clf, parts, sim_homes, extra_homes, weight, norm, w
         x = np.concatenate([parts[k][0] for k in photos] + [xs])
         yy = np.concatenate([parts[k][1] for k in photos] + [ys])
         w = _weights([(parts[k][1], weight[k]) for k in photos] + [(ys, weight["sim"])])
-        lin = _fit(norm(x), yy, w, len(clf.labels), wd, args.steps, args.seed)
+        lin = fit_linear_head(norm(x), yy, w, len(clf.labels), wd, args.steps, args.seed)
         with torch.no_grad():
             probs = torch.softmax(lin(torch.from_numpy(norm(np.nan_to_num(f)))), 1).numpy().astype(np.float32)
         probs[np.isnan(f[:, 0])] = np.nan

@@ -30,7 +30,7 @@ import numpy as np
 
 from scenepolicy.errors import UserError
 from training.backbones import BACKBONES, LITE
-from training.imagefolder import holdout_split, scan_image_folder
+from training.imagefolder import first_per_class, holdout_split, scan_image_folder
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -170,14 +170,13 @@ def run(args: argparse.Namespace) -> int:
 
     items = scan_image_folder(args.data, labels)
     if args.limit_per_class:
-        seen: dict[int, int] = {}
-        items = [it for it in items if seen.setdefault(it[1], 0) < args.limit_per_class and not seen.__setitem__(it[1], seen[it[1]] + 1)]
+        items = first_per_class(items, args.limit_per_class)
     photo_holdout = None
     if args.val_dir:
         tr_idx, va_items = list(range(len(items))), scan_image_folder(args.val_dir, labels)
         sel_src = str(args.val_dir)
     else:
-        tr_idx, va_idx = holdout_split(items, args.holdout, args.seed)
+        tr_idx, va_idx = holdout_split([y for _, y in items], args.holdout, args.seed)
         if not va_idx:
             raise UserError("--holdout 0 needs --val-dir for the best-epoch selection")
         va_items = [items[i] for i in va_idx]
