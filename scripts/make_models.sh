@@ -13,10 +13,14 @@ step "1/6 simulated homes"
 [ -d "$DATA/classifier" ] || $SP sim generate --split default --photos "$PLACES" --out "$DATA"
 
 step "2/6 classifier fine-tune"
-# 2. classifier: Lite0, last block + head fine-tuned on places5 train + 2 renders per training point
+# 2. classifier: the last block + head fine-tuned on places5 train + 2 renders per training point.
+#    EfficientNet-Lite2 at 260 px (21 blocks, 20 frozen); BACKBONE=efficientnet_lite0 FREEZE_BLOCKS=15
+#    gives the previous, cheaper default (224 px)
+BACKBONE=${BACKBONE:-efficientnet_lite2}
+FREEZE_BLOCKS=${FREEZE_BLOCKS:-20}
 [ -f runs/classifier_sim/best.pt ] || $SP train classifier --data "$PLACES/train" --out runs/classifier_sim \
   --sim-homes "$DATA/train" --sim-val-homes "$DATA/val" --sim-views-per-point 2 \
-  --backbone efficientnet_lite0 --mode partial --freeze-blocks 15 --aug-copies 0 --epochs 4 \
+  --backbone "$BACKBONE" --mode partial --freeze-blocks "$FREEZE_BLOCKS" --aug-copies 0 --epochs 4 \
   --lr 1e-4 --head-lr 1e-3 --report-dir "$PLACES/val" --threads 2 --no-progress
 
 step "3/6 features and head refit"

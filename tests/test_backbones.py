@@ -39,10 +39,20 @@ def lite0() -> EfficientNetLite:
     return efficientnet_lite("efficientnet_lite0", pretrained=True).eval()
 
 
-def _top1(model, paths) -> list[int]:
-    x = torch.from_numpy(np.stack([load_array(p, input_spec("efficientnet_lite0")) for p in paths]))
+@pytest.fixture(scope="module")
+def lite2() -> EfficientNetLite:
+    torch.set_num_threads(1)
+    return efficientnet_lite("efficientnet_lite2", pretrained=True).eval()
+
+
+def _topk(model, paths, name: str = "efficientnet_lite0", k: int = 1) -> list[list[int]]:
+    x = torch.from_numpy(np.stack([load_array(p, input_spec(name)) for p in paths]))
     with torch.no_grad():
-        return model(x).argmax(1).tolist()
+        return model(x).topk(k, 1).indices.tolist()
+
+
+def _top1(model, paths) -> list[int]:
+    return [t[0] for t in _topk(model, paths)]
 
 
 def test_lite0_package_weights_load_strict_and_conventions(lite0):
@@ -73,6 +83,20 @@ def test_lite0_imagenet_classes_on_real_bathroom_and_kitchen_photos(lite0):
     assert all(c in BATHROOM for c in bath), bath
     kitchen = _top1(lite0, _photos("kitchen", 6))
     assert sum(c in KITCHEN for c in kitchen) >= 5, kitchen
+
+
+def test_lite2_package_weights_conventions_and_imagenet_classes(lite2):
+    """Lite2 (the pipeline's default backbone) shares Lite0's layout: width 1.1, depth 1.2, 260 px."""
+    sd = torch.load(package_weights_path("efficientnet_lite2"), map_location="cpu", weights_only=True)
+    lite2.load_state_dict(sd, strict=True)
+    assert len(lite2._blocks) == 21 and lite2.feature_dim == 1280
+    spec = input_spec("efficientnet_lite2")
+    assert spec.mean == LITE_MEAN and (spec.height, spec.width) == (260, 260)
+    # Lite2's softmax is flatter than Lite0's (top-1 often under 0.2), so look at its top 3
+    for cls, names in (("bathroom", BATHROOM), ("kitchen", KITCHEN)):
+        top3 = _topk(lite2, _photos(cls, 6), "efficientnet_lite2", 3)
+        assert all(set(t) & set(names) for t in top3), (cls, top3)
+        assert sum(t[0] in names for t in top3) >= 4, (cls, top3)
 
 
 def test_lite0_feature_path_equals_logit_path(lite0):

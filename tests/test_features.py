@@ -37,3 +37,19 @@ def test_home_arrays_rows_follow_flat_index_and_cache(tmp_path):
         next(clf.backbone.parameters()).add_(0.01)
     home_arrays(home, clf, tmp_path / "cache")
     assert len(list((tmp_path / "cache").glob("*.features.npy"))) == 2
+
+
+def test_ort_backbone_exports_one_graph_per_input_size(tmp_path):
+    """The exported graph's SAME padding is fixed for its input size: one cache dir, two sizes, two graphs."""
+    import dataclasses
+
+    from training.features import ort_backbone
+
+    torch.set_num_threads(1)
+    clf = build_classifier("efficientnet_lite0", ("a", "b"), pretrained=None, size=33).eval()
+    for side in (33, 40):  # odd and even: the stride-2 paddings differ
+        spec = dataclasses.replace(clf.input_spec, height=side, width=side)
+        x = torch.randn(2, 3, side, side)
+        with torch.no_grad():
+            assert np.allclose(ort_backbone(clf.backbone, spec, tmp_path)(x).numpy(), clf.backbone(x).numpy(), atol=1e-4)
+    assert len(list(tmp_path.glob("backbone-*.onnx"))) == 2

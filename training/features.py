@@ -127,14 +127,15 @@ def state_hash(module: torch.nn.Module) -> str:
 def ort_backbone(backbone, spec: InputSpec, cache_dir: str | Path, threads: int = 2) -> Callable[[torch.Tensor], torch.Tensor]:
     """The backbone as an ONNX Runtime function (about 3x faster than torch eager on this CPU).
 
-    Exported once per weights hash into ``cache_dir`` and checked against torch on two inputs;
-    a mismatch above 1e-3 raises instead of silently caching wrong features.
+    Exported once per weights hash and input size into ``cache_dir`` (the graph's padding is fixed
+    for one size) and checked against torch on two inputs; a mismatch above 1e-3 raises instead of
+    silently caching wrong features.
     """
     import onnxruntime as ort
 
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
-    path = cache_dir / f"backbone-{state_hash(backbone)}.onnx"
+    path = cache_dir / f"backbone-{state_hash(backbone)}-{spec.height}x{spec.width}.onnx"
     was = backbone.training
     backbone.eval()
     try:

@@ -40,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pretrained", help="weights file for the backbone (torchvision names for ResNets); Lite uses its package weights by default")
     parser.add_argument("--labels", default=None, help="labels (comma separated, or a file with one per line); default the five AVD scene types")
     parser.add_argument("--mode", choices=("partial", "head", "full"), default="partial")
-    parser.add_argument("--freeze-blocks", type=int, default=15, help="partial/head: blocks [0, N) are frozen and cached (Lite0 has 16)")
+    parser.add_argument("--freeze-blocks", type=int, default=15, help="partial/head: blocks [0, N) are frozen and cached (Lite0 has 16 blocks, Lite2 21)")
     parser.add_argument("--aug-copies", type=int, default=0, help="partial/head: augmented cached copies per image besides the plain one (each costs one more forward pass over the data)")
     parser.add_argument("--sim-homes", help="folder of simulated training homes (AVD layout) whose renders join the training set")
     parser.add_argument("--sim-views-per-point", type=int, default=2, help="views per scan point taken from each sim home (evenly spaced)")

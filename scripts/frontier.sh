@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Where the learned policy sits on the accuracy / re plane against the rules (run after
+# `make models` and scripts/extra_results.sh, same DATA/PLACES): the default variant with a lower
+# cost per classifier run (COST, default 0.1) and the discounted variant (gamma 0.5: a run's value
+# for the next nodes' beliefs), 5 seeds each, evaluated on the same test paths; then
+# docs/results/frontier.png and its table (stdout) from those runs, make models' and the cost-0.4 run.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/pipeline_env.sh
+COST=${COST:-0.1}
+LOW="${VARIANT}_cost${COST/./}"
+
+step "1/3 the default variant with run cost $COST"
+$SP train policy --data "$DATA/train" --val "$DATA/val" --classifier runs/classifier/final.pt \
+  --variant "$VARIANT" --run-cost "$COST" --seeds "$SEEDS" --out "$POLICIES/$LOW" --no-progress
+$SP eval --data "$DATA/test" --tune-on "$DATA/val" --bundle "$BUNDLE" \
+  --seeds-policies "$(seeds "$LOW")" --methods ours --out "runs/eval_$LOW" --cache runs/eval_cache/int8
+
+step "2/3 the discounted variant"
+$SP train policy --data "$DATA/train" --val "$DATA/val" --classifier runs/classifier/final.pt \
+  --variant "${VARIANT}_g" --seeds "$SEEDS" --out "$POLICIES/${VARIANT}_g" --no-progress
+$SP eval --data "$DATA/test" --tune-on "$DATA/val" --bundle "$BUNDLE" \
+  --seeds-policies "$(seeds "${VARIANT}_g")" --methods ours --out "runs/eval_${VARIANT}_g" --cache runs/eval_cache/int8
+
+step "3/3 the plot"
+$PY scripts/plot_frontier.py --out "$RESULTS/frontier.png" "$RESULTS/results.json" runs/eval_cost04/results.json \
+  "runs/eval_$LOW/results.json" "runs/eval_${VARIANT}_g/results.json"
+step "done"

@@ -1,0 +1,60 @@
+"""How far test-time tricks take trained classifiers on places5/val: each checkpoint alone, with
+a horizontal-flip average, and all of them averaged. Exploratory: read the figures as
+what a bundle running 2 to 6 backbone passes per frame would gain, not as a shipped result.
+
+Usage: python scripts/probe_tta_ensemble.py [--places DIR] CKPT[@SIZE] [CKPT[@SIZE] ...]
+(SIZE: the input side in pixels, default the checkpoint's own)."""
+
+import argparse
+import dataclasses
+import time
+
+import numpy as np
+import torch
+
+from scenepolicy.preprocess import read_array
+from training.classifier import load_classifier
+from training.features import ort_backbone
+from training.imagefolder import scan_image_folder
+
+ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+ap.add_argument("models", nargs="+", help="classifier checkpoint, optionally @SIZE")
+ap.add_argument("--places", default="../shared/data/places5")
+ap.add_argument("--cache", default="runs/probe_tta")
+args = ap.parse_args()
+torch.set_num_threads(1)
+
+
+def val_probs(ckpt: str, size: int | None, photos) -> tuple[np.ndarray, np.ndarray]:
+    """Softmax on the photos as they are and mirrored left-right."""
+    clf = load_classifier(ckpt)
+    spec = clf.input_spec if size is None else dataclasses.replace(clf.input_spec, height=size, width=size)
+    fn = ort_backbone(clf.backbone, spec, args.cache)
+    out = []
+    for flip in (False, True):
+        feats = []
+        for i in range(0, len(photos), 50):
+            x = np.stack([read_array(p, spec) for p, _ in photos[i : i + 50]])
+            feats.append(np.asarray(fn(torch.from_numpy(np.ascontiguousarray(x[..., ::-1] if flip else x)))))
+        with torch.no_grad():
+            out.append(torch.softmax(clf.head(torch.from_numpy(np.concatenate(feats))), 1).numpy())
+    return out[0], out[1]
+
+
+labels = None
+runs = []
+for spec_arg in args.models:
+    ckpt, _, size = spec_arg.partition("@")
+    if labels is None:
+        labels = load_classifier(ckpt).labels
+        photos = scan_image_folder(f"{args.places}/val", labels)
+        y = np.array([c for _, c in photos])
+    t = time.time()
+    plain, flipped = val_probs(ckpt, int(size) if size else None, photos)
+    runs.append((plain, flipped))
+    print(f"{spec_arg}: plain {np.mean(plain.argmax(1) == y):.3f}, flip average {np.mean((plain + flipped).argmax(1) == y):.3f} "
+          f"({time.time() - t:.0f} s)", flush=True)
+if len(runs) > 1:
+    plain_all = sum(p for p, _ in runs)
+    both_all = sum(p + f for p, f in runs)
+    print(f"average of all {len(runs)}: plain {np.mean(plain_all.argmax(1) == y):.3f}, with flips {np.mean(both_all.argmax(1) == y):.3f}")
