@@ -9,6 +9,7 @@ cd "$(dirname "$0")/.."
 source scripts/pipeline_env.sh
 COST=${COST:-0.1}
 LOW="${VARIANT}_cost${COST/./}"
+DISCOUNTED=${DISCOUNTED:-bayes_correct_cost_g}   # a variant of training/dqn.py's VARIANTS with gamma > 0
 
 step "1/3 the default variant with run cost $COST"
 $SP train policy --data "$DATA/train" --val "$DATA/val" --classifier runs/classifier/final.pt \
@@ -18,11 +19,11 @@ $SP eval --data "$DATA/test" --tune-on "$DATA/val" --bundle "$BUNDLE" \
 
 step "2/3 the discounted variant"
 $SP train policy --data "$DATA/train" --val "$DATA/val" --classifier runs/classifier/final.pt \
-  --variant "${VARIANT}_g" --seeds "$SEEDS" --out "$POLICIES/${VARIANT}_g" --no-progress
+  --variant "$DISCOUNTED" --seeds "$SEEDS" --out "$POLICIES/$DISCOUNTED" --no-progress
 $SP eval --data "$DATA/test" --tune-on "$DATA/val" --bundle "$BUNDLE" \
-  --seeds-policies "$(seeds "${VARIANT}_g")" --methods ours --out "runs/eval_${VARIANT}_g" --cache runs/eval_cache/int8
+  --seeds-policies "$(seeds "$DISCOUNTED")" --methods ours --out "runs/eval_$DISCOUNTED" --cache runs/eval_cache/int8
 
 step "3/3 the plot"
 $PY scripts/plot_frontier.py --out "$RESULTS/frontier.png" "$RESULTS/results.json" runs/eval_cost04/results.json \
-  "runs/eval_$LOW/results.json" "runs/eval_${VARIANT}_g/results.json"
+  "runs/eval_$LOW/results.json" "runs/eval_$DISCOUNTED/results.json"
 step "done"

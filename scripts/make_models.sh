@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# `make models`: rebuild models/default from nothing on this CPU (one run from a clean clone: 55 min 53 s
-# on 2 cores, .venv included; RESULTS.md lists each step's time, which this script prints). Every step's output lands in runs/ (git-ignored)
+# `make models`: rebuild models/default from nothing on this CPU (Lite2 default: 71 min 11 s on 2 cores with
+# the homes already rendered; Lite0: 55 min 53 s from a clean clone; RESULTS.md lists each step's time, which this script prints). Every step's output lands in runs/ (git-ignored)
 # except the bundle (models/default) and the figures/tables (docs/).
 set -euo pipefail
 cd "$(dirname "$0")/.."
