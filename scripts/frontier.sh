@@ -11,17 +11,20 @@ COST=${COST:-0.1}
 LOW="${VARIANT}_cost${COST/./}"
 DISCOUNTED=${DISCOUNTED:-bayes_correct_cost_g}   # a variant of training/dqn.py's VARIANTS with gamma > 0
 
+# train_and_eval NAME ARGS...: `train policy` with ARGS into $POLICIES/NAME, then its seeds on the test paths into runs/eval_NAME
+train_and_eval() {
+  local name=$1; shift
+  $SP train policy --data "$DATA/train" --val "$DATA/val" --classifier runs/classifier/final.pt \
+    "$@" --seeds "$SEEDS" --out "$POLICIES/$name" --no-progress
+  $SP eval --data "$DATA/test" --tune-on "$DATA/val" --bundle "$BUNDLE" \
+    --seeds-policies "$(seeds "$name")" --methods ours --out "runs/eval_$name" --cache runs/eval_cache/int8
+}
+
 step "1/3 the default variant with run cost $COST"
-$SP train policy --data "$DATA/train" --val "$DATA/val" --classifier runs/classifier/final.pt \
-  --variant "$VARIANT" --run-cost "$COST" --seeds "$SEEDS" --out "$POLICIES/$LOW" --no-progress
-$SP eval --data "$DATA/test" --tune-on "$DATA/val" --bundle "$BUNDLE" \
-  --seeds-policies "$(seeds "$LOW")" --methods ours --out "runs/eval_$LOW" --cache runs/eval_cache/int8
+train_and_eval "$LOW" --variant "$VARIANT" --run-cost "$COST"
 
 step "2/3 the discounted variant"
-$SP train policy --data "$DATA/train" --val "$DATA/val" --classifier runs/classifier/final.pt \
-  --variant "$DISCOUNTED" --seeds "$SEEDS" --out "$POLICIES/$DISCOUNTED" --no-progress
-$SP eval --data "$DATA/test" --tune-on "$DATA/val" --bundle "$BUNDLE" \
-  --seeds-policies "$(seeds "$DISCOUNTED")" --methods ours --out "runs/eval_$DISCOUNTED" --cache runs/eval_cache/int8
+train_and_eval "$DISCOUNTED" --variant "$DISCOUNTED"
 
 step "3/3 the plot"
 $PY scripts/plot_frontier.py --out "$RESULTS/frontier.png" "$RESULTS/results.json" runs/eval_cost04/results.json \

@@ -24,7 +24,7 @@ def points(path: Path, first: bool) -> list[dict]:
             name = f"Ours ({Path(m['seeds'][0]['policy']).parent.parent.name})"
         std = m.get("std") or {}
         out.append({"name": name, "acc": m["avg"]["acc"], "acc_std": std.get("acc", 0.0), "re": m["avg"]["re"],
-                    "runs_per_node": m["avg"]["runs_per_node"], "learned": "std" in m})
+                    "runs_per_node": m["avg"]["runs_per_node"], "learned": bool(std)})
     return out
 
 

@@ -12,9 +12,8 @@ import time
 import numpy as np
 import torch
 
-from scenepolicy.preprocess import read_array
 from training.classifier import load_classifier
-from training.features import ort_backbone
+from training.features import ort_backbone, run_batched
 from training.imagefolder import scan_image_folder
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -25,32 +24,27 @@ args = ap.parse_args()
 torch.set_num_threads(1)
 
 
-def val_probs(ckpt: str, size: int | None, photos) -> tuple[np.ndarray, np.ndarray]:
+def val_probs(clf, size: int | None, paths) -> tuple[np.ndarray, np.ndarray]:
     """Softmax on the photos as they are and mirrored left-right."""
-    clf = load_classifier(ckpt)
     spec = clf.input_spec if size is None else dataclasses.replace(clf.input_spec, height=size, width=size)
     fn = ort_backbone(clf.backbone, spec, args.cache)
     out = []
     for flip in (False, True):
-        feats = []
-        for i in range(0, len(photos), 50):
-            x = np.stack([read_array(p, spec) for p, _ in photos[i : i + 50]])
-            feats.append(np.asarray(fn(torch.from_numpy(np.ascontiguousarray(x[..., ::-1] if flip else x)))))
+        feats = run_batched((lambda x: fn(x.flip(-1))) if flip else fn, paths, spec, 50, "flipped" if flip else "plain", False)
         with torch.no_grad():
-            out.append(torch.softmax(clf.head(torch.from_numpy(np.concatenate(feats))), 1).numpy())
+            out.append(torch.softmax(clf.head(torch.from_numpy(feats)), 1).numpy())
     return out[0], out[1]
 
 
-labels = None
 runs = []
 for spec_arg in args.models:
     ckpt, _, size = spec_arg.partition("@")
-    if labels is None:
-        labels = load_classifier(ckpt).labels
-        photos = scan_image_folder(f"{args.places}/val", labels)
+    clf = load_classifier(ckpt)
+    if not runs:
+        photos = scan_image_folder(f"{args.places}/val", clf.labels)
         y = np.array([c for _, c in photos])
     t = time.time()
-    plain, flipped = val_probs(ckpt, int(size) if size else None, photos)
+    plain, flipped = val_probs(clf, int(size) if size else None, [p for p, _ in photos])
     runs.append((plain, flipped))
     print(f"{spec_arg}: plain {np.mean(plain.argmax(1) == y):.3f}, flip average {np.mean((plain + flipped).argmax(1) == y):.3f} "
           f"({time.time() - t:.0f} s)", flush=True)

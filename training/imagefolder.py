@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 from typing import Sequence
 
@@ -35,11 +36,11 @@ def scan_image_folder(root: str | Path, labels: tuple[str, ...] | list[str]) -> 
 
 def first_per_class(items: list[tuple[Path, int]], n: int) -> list[tuple[Path, int]]:
     """The first ``n`` items of each class, in their order."""
-    seen: dict[int, int] = {}
+    seen: Counter[int] = Counter()
     out = []
     for it in items:
-        if seen.get(it[1], 0) < n:
-            seen[it[1]] = seen.get(it[1], 0) + 1
+        seen[it[1]] += 1
+        if seen[it[1]] <= n:
             out.append(it)
     return out
 
