@@ -75,19 +75,22 @@ def test_tiny_partial_run_lowers_loss_and_writes_outputs(tiny_run):
     assert m.config["mode"] == "partial" and m.config["freeze_blocks"] == 15
     # recorded so that `train head` can hold out the same photos (tests/test_refit_head.py)
     assert m.config["photo_holdout"] == {"data": str(data.resolve()), "fraction": 0.25, "seed": 0}
+    assert m.config["lr_schedule"] == "constant" and [h["lr_end"] for h in hist] == [1e-4] * 3
 
 
-def test_tiny_full_run_lowers_loss(tmp_path):
+def test_tiny_full_run_lowers_loss_with_a_cosine_schedule(tmp_path):
     from training import train_classifier
 
     torch.set_num_threads(1)
     data = _images(tmp_path / "data", n=6, size=40)
     out = tmp_path / "full"
     args = _args(data=data, out=out, labels=",".join(LABELS), backbone="resnet18", mode="full", size=32, epochs=3,
-                 batch=6, holdout=0.34, head_lr=3e-3, lr=1e-3, no_progress=True)
+                 batch=6, holdout=0.34, head_lr=3e-3, lr=1e-3, lr_schedule="cosine", no_progress=True)
     assert train_classifier.run(args) == 0
     hist = json.loads((out / "history.json").read_text())["history"]
     assert hist[-1]["train_loss"] < hist[0]["train_loss"], hist
+    # cosine over the 3 epochs of 2 steps: 1e-3 * (1 + cos(pi * k / 3)) / 2 after epoch k, 0 at the end
+    assert [h["lr_end"] for h in hist] == pytest.approx([7.5e-4, 2.5e-4, 0.0], abs=1e-9)
 
 
 def test_save_load_round_trip_and_softmax_scores(tmp_path):

@@ -86,3 +86,23 @@ def test_refit_holds_out_the_photos_the_fine_tune_held_out(tmp_path, capsys):
     assert "photos it trained on" in capsys.readouterr().err
     assert main(base + ["--holdout", "0"]) == 2  # every photo trains the head, and nothing is left to select on
     assert "no selection set" in capsys.readouterr().err
+
+
+def test_extra_out_of_fold_writes_the_extra_homes_probs_from_heads_fitted_without_them(tmp_path):
+    torch.set_num_threads(1)
+    homes_dir, extra_dir = tmp_path / "homes", tmp_path / "extra"
+    write_avd_folder(homes_dir, n_points=4, name="Home_001_1", scene=1, rooms=LABELS, image_size=16, seed=1)
+    write_avd_folder(extra_dir, n_points=4, name="Home_013_1", scene=13, rooms=LABELS, image_size=16, seed=13)
+    clf = build_classifier("resnet18", LABELS, pretrained=None, size=32)
+    save_classifier(tmp_path / "clf.pt", clf)
+    out = tmp_path / "final.pt"
+    assert main(["train", "head", "--classifier", str(tmp_path / "clf.pt"), "--sim-homes", str(homes_dir),
+                 "--extra-homes", str(extra_dir), "--extra-out-of-fold", "--val-homes", str(homes_dir), "--out", str(out),
+                 "--cache", str(tmp_path / "cache"), "--steps", "30"]) == 0
+    final = load_classifier(out)
+    h = state_hash(final)
+    for home in (load_home(homes_dir / "Home_001_1"), load_home(extra_dir / "Home_013_1")):
+        oof = out_of_fold_path(tmp_path / "cache", home, h)
+        assert oof.is_file(), home.name
+        # each from a head fitted on the other home only, so not the final head's in-sample softmax
+        assert not np.array_equal(np.load(oof), home_arrays(home, final, tmp_path / "cache").probs), home.name

@@ -33,7 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--photos", help="photo folder DIR/<label>/*.jpg (e.g. ../shared/data/places5/train)")
     parser.add_argument("--sim-homes", help="simulated training homes (all 12 views of every point are used)")
     parser.add_argument("--extra-homes", help="more simulated homes for the head only: in every fit, never held out, "
-                        "no out-of-fold probabilities (the policy does not train on them)")
+                        "no out-of-fold probabilities unless --extra-out-of-fold")
+    parser.add_argument("--extra-out-of-fold", action="store_true",
+                        help="write out-of-fold probabilities of the --extra-homes too, so that a policy may train on them")
     parser.add_argument("--val-homes", help="homes for selection (e.g. data/homes/val)")
     parser.add_argument("--holdout", type=float, default=None,
                         help="fraction of photos per class held out for selection (default: the photos the checkpoint's "
@@ -175,14 +177,15 @@ def _write_out_of_fold(args, clf, parts, sim_homes, extra_homes, weight, norm, w
     reliable on its own training homes than on new ones, and the policy learns to inherit too
     much (seen in development: 0.96 in-sample vs about 0.5 on other homes).
     """
-    if not sim_homes or len(sim_homes) + len(extra_homes) < 2:
+    held_out = sim_homes + (extra_homes if args.extra_out_of_fold else [])
+    if not held_out or len(sim_homes) + len(extra_homes) < 2:
         return
     from training.features import out_of_fold_path
 
     final_hash = state_hash(load_classifier(args.out))
     photos = [k for k in ("photos",) if k in parts]
-    for i, (home, f, y, use) in enumerate(sim_homes):
-        xs, ys = _stack([h for j, h in enumerate(sim_homes) if j != i] + extra_homes)
+    for i, (home, f, y, use) in enumerate(held_out):
+        xs, ys = _stack([h for j, h in enumerate(sim_homes + extra_homes) if j != i])
         x = np.concatenate([parts[k][0] for k in photos] + [xs])
         yy = np.concatenate([parts[k][1] for k in photos] + [ys])
         w = _weights([(parts[k][1], weight[k]) for k in photos] + [(ys, weight["sim"])])

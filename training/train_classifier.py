@@ -51,6 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch", type=int, default=32)
     parser.add_argument("--lr", type=float, default=3e-5, help="Adam learning rate of the backbone layers that learn (Table I)")
     parser.add_argument("--head-lr", type=float, default=1e-3, help="Adam learning rate of the new linear head")
+    parser.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant",
+                        help="constant (Table I), or cosine: both learning rates decay to 0 over all steps, so the last epochs take small steps")
     parser.add_argument("--weight-decay", type=float, default=1e-4)
     parser.add_argument("--label-smoothing", type=float, default=0.1)
     parser.add_argument("--dropout", type=float, default=0.2, help="dropout on the pooled features while training (Lite's own rate)")
@@ -295,6 +297,9 @@ def run(args: argparse.Namespace) -> int:
     steps_per_epoch = math.ceil(n_tr / args.batch)
     if args.max_steps:
         steps_per_epoch = min(steps_per_epoch, args.max_steps)
+    total_steps = steps_per_epoch * args.epochs
+    schedule = torch.optim.lr_scheduler.LambdaLR(
+        opt, (lambda s: 0.5 * (1 + math.cos(math.pi * min(s, total_steps) / total_steps))) if args.lr_schedule == "cosine" else (lambda s: 1.0))
     history, best = [], (-1.0, None)
     for epoch in range(1, args.epochs + 1):
         _set_train(model, args.mode, upto, True)
@@ -309,6 +314,7 @@ def run(args: argparse.Namespace) -> int:
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+            schedule.step()
             tl += float(loss.detach()) * len(y)
             tc += int((lg.argmax(1) == y).sum())
             tn += len(y)
@@ -319,12 +325,13 @@ def run(args: argparse.Namespace) -> int:
         vloss, vs = res["photo"]
         sel = float(np.mean([r[1]["accuracy"] for r in res.values()]))
         h = {"epoch": epoch, "train_loss": tl / max(1, tn), "train_acc": tc / max(1, tn), "val_loss": vloss,
-             "val_acc": vs["accuracy"], "selection": sel, "seconds": time.time() - te}
+             "val_acc": vs["accuracy"], "selection": sel, "seconds": time.time() - te,
+             "lr_end": opt.param_groups[-1]["lr"]}
         for name, (_, s) in res.items():
             if name != "photo":
                 h[f"val_acc_{name}"] = s["accuracy"]
         history.append(h)
-        cfg = {"mode": args.mode, "freeze_blocks": upto if args.mode != "full" else 0, "epoch": epoch, "lr": args.lr,
+        cfg = {"mode": args.mode, "freeze_blocks": upto if args.mode != "full" else 0, "epoch": epoch, "lr": args.lr, "lr_schedule": args.lr_schedule,
                "head_lr": args.head_lr, "batch": args.batch, "data": str(args.data), "sim_homes": args.sim_homes,
                "selection_set": sel_src, "photo_holdout": photo_holdout, "val_acc": vs["accuracy"], "pretrained": str(args.pretrained) if args.pretrained else (
                    "package" if args.backbone in LITE else None)}
