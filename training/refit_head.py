@@ -171,7 +171,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _write_out_of_fold(args, clf, parts, sim_homes, extra_homes, weight, norm, wd, cache: Path) -> None:
-    """Probabilities of each training home from a head fitted without that home.
+    """Probabilities of each training home (and of each extra home with --extra-out-of-fold) from a
+    head fitted without that home.
 
     The policy trains on these: with in-sample probabilities the classifier looks far more
     reliable on its own training homes than on new ones, and the policy learns to inherit too
