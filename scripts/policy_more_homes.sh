@@ -21,5 +21,5 @@ $SP train policy --data "$EXP/homes" --val "$DATA/val" --classifier "$EXP/final.
 
 step "3/3 evaluation on the test paths"
 $SP eval --data "$DATA/test" --tune-on "$DATA/val" --bundle "$BUNDLE" \
-  --seeds-policies "$(ls "$EXP"/policy/seed_*/best.pt | paste -sd, -)" --methods ours --out "$EXP/eval" --cache runs/eval_cache/int8
+  --seeds-policies "$(POLICIES=$EXP seeds policy)" --methods ours --out "$EXP/eval" --cache runs/eval_cache/int8
 step "done"

@@ -178,15 +178,16 @@ def _write_out_of_fold(args, clf, parts, sim_homes, extra_homes, weight, norm, w
     reliable on its own training homes than on new ones, and the policy learns to inherit too
     much (seen in development: 0.96 in-sample vs about 0.5 on other homes).
     """
-    held_out = sim_homes + (extra_homes if args.extra_out_of_fold else [])
-    if not held_out or len(sim_homes) + len(extra_homes) < 2:
+    pool = sim_homes + extra_homes  # held out one at a time, in this order
+    held_out = pool if args.extra_out_of_fold else sim_homes
+    if not held_out or len(pool) < 2:
         return
     from training.features import out_of_fold_path
 
     final_hash = state_hash(load_classifier(args.out))
     photos = [k for k in ("photos",) if k in parts]
     for i, (home, f, y, use) in enumerate(held_out):
-        xs, ys = _stack([h for j, h in enumerate(sim_homes + extra_homes) if j != i])
+        xs, ys = _stack([h for j, h in enumerate(pool) if j != i])
         x = np.concatenate([parts[k][0] for k in photos] + [xs])
         yy = np.concatenate([parts[k][1] for k in photos] + [ys])
         w = _weights([(parts[k][1], weight[k]) for k in photos] + [(ys, weight["sim"])])

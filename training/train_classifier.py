@@ -299,7 +299,7 @@ def run(args: argparse.Namespace) -> int:
         steps_per_epoch = min(steps_per_epoch, args.max_steps)
     total_steps = steps_per_epoch * args.epochs
     schedule = torch.optim.lr_scheduler.LambdaLR(
-        opt, (lambda s: 0.5 * (1 + math.cos(math.pi * min(s, total_steps) / total_steps))) if args.lr_schedule == "cosine" else (lambda s: 1.0))
+        opt, (lambda s: 0.5 * (1 + math.cos(math.pi * s / total_steps))) if args.lr_schedule == "cosine" else (lambda s: 1.0))
     history, best = [], (-1.0, None)
     for epoch in range(1, args.epochs + 1):
         _set_train(model, args.mode, upto, True)
