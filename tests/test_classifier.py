@@ -241,3 +241,31 @@ def test_eval_on_simulated_homes_splits_single_view_by_what_a_view_shows(tiny_ru
     (hdir / "home.json").unlink()
     assert cli_main(["eval", "classifier", "--homes", str(tmp_path / "homes"), "--checkpoint", str(out / "best.pt"), "--json"]) == 0
     assert "by_view_kind" not in json.loads(capsys.readouterr().out)
+
+
+def test_init_starts_from_a_checkpoint_and_refuses_conflicting_flags(tiny_run, tmp_path, capsys):
+    from training import train_classifier
+
+    data, out = tiny_run
+    start = load_classifier(out / "best.pt")
+    # learning rates 0: what comes out is the --init checkpoint's head, untouched
+    args = _args(data=data, out=tmp_path / "ft", init=out / "best.pt", mode="full", epochs=1, batch=4, holdout=0.25,
+                 lr=0.0, head_lr=0.0, no_progress=True)
+    assert train_classifier.run(args) == 0
+    ft = load_classifier(tmp_path / "ft" / "best.pt")
+    assert ft.labels == LABELS and ft.input_spec.height == 64 and ft.backbone.name == "efficientnet_lite0"
+    assert ft.config["init"] == str(out / "best.pt") and ft.config["mode"] == "full" and ft.config["bn_stats"] == "frozen"
+    # frozen BatchNorm statistics: nothing at all moved, running means included
+    after = ft.state_dict()
+    assert all(torch.equal(v, after[k]) for k, v in start.state_dict().items())
+    args = _args(data=data, out=tmp_path / "ft_batch", init=out / "best.pt", mode="full", epochs=1, batch=4, holdout=0.25,
+                 lr=0.0, head_lr=0.0, bn_stats="batch", no_progress=True)
+    assert train_classifier.run(args) == 0
+    moved = load_classifier(tmp_path / "ft_batch" / "best.pt").state_dict()
+    assert not torch.equal(moved["backbone.net._bn0.running_mean"], start.state_dict()["backbone.net._bn0.running_mean"])
+    assert torch.equal(moved["head.weight"], start.head.weight)
+    for bad, needle in (({"labels": "bedroom,kitchen"}, "drop --labels"), ({"backbone": "resnet18"}, "drop --backbone"),
+                        ({"size": 96}, "drop --size")):
+        a = _args(data=data, out=tmp_path / "bad", init=out / "best.pt", mode="full", no_progress=True, **bad)
+        with pytest.raises(UserError, match=needle):
+            train_classifier.run(a)

@@ -10,7 +10,9 @@ Defaults follow the paper's Table I where they apply: Adam, lr 3e-5 (backbone), 
   fine-tuned on the cache (each epoch draws one copy per image).
 - ``head``: the same cache, the whole backbone frozen; only the linear head learns.
 - ``full``: end-to-end on images with on-the-fly augmentation (use on a GPU, or for ResNet-18
-  from scratch).
+  from scratch). ``--init CKPT`` starts it from a trained classifier (a partial run's best.pt:
+  the linear probe, then fine-tune order), and BatchNorm keeps its pretrained running statistics
+  unless ``--bn-stats batch``.
 
 Validation: ``--val-dir DIR`` (a class-folder tree) if given, else ``--holdout`` of each class
 of ``--data`` (deterministic) is held out for selection. Output in ``--out``: ``epoch_NNN.pt``
@@ -36,7 +38,9 @@ from training.imagefolder import first_per_class, holdout_split, scan_image_fold
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="photos: DIR/<label>/*.jpg")
     parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--backbone", default="efficientnet_lite0", choices=BACKBONES)
+    parser.add_argument("--backbone", default=None, choices=BACKBONES, help="default efficientnet_lite0, or the --init checkpoint's")
+    parser.add_argument("--init", help="start from this classifier checkpoint (backbone and head; its labels and input size), "
+                        "e.g. a partial run's best.pt before a --mode full fine-tune")
     parser.add_argument("--pretrained", help="weights file for the backbone (torchvision names for ResNets); Lite uses its package weights by default")
     parser.add_argument("--labels", default=None, help="labels (comma separated, or a file with one per line); default the five AVD scene types")
     parser.add_argument("--mode", choices=("partial", "head", "full"), default="partial")
@@ -53,6 +57,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--head-lr", type=float, default=1e-3, help="Adam learning rate of the new linear head")
     parser.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant",
                         help="constant (Table I), or cosine: both learning rates decay to 0 over all steps, so the last epochs take small steps")
+    parser.add_argument("--bn-stats", choices=("batch", "frozen"), default=None,
+                        help="BatchNorm layers that learn normalise with the batch's statistics (batch) or keep the pretrained running "
+                             "statistics (frozen; their scale and shift still learn). Default: frozen for --mode full from pretrained "
+                             "weights (batch statistics in every layer at once wreck a pretrained Lite: scripts/probe_bn_stats.py), batch otherwise")
     parser.add_argument("--weight-decay", type=float, default=1e-4)
     parser.add_argument("--label-smoothing", type=float, default=0.1)
     parser.add_argument("--dropout", type=float, default=0.2, help="dropout on the pooled features while training (Lite's own rate)")
@@ -132,7 +140,9 @@ def _trainable_partial(model, upto: int, mode: str):
     return tail
 
 
-def _set_train(model, mode: str, upto: int, train: bool) -> None:
+def _set_train(model, mode: str, upto: int, train: bool, bn_stats: str = "batch") -> None:
+    import torch
+
     model.eval()
     if not train:
         return
@@ -142,7 +152,44 @@ def _set_train(model, mode: str, upto: int, train: bool) -> None:
         bb = model.backbone.net
         for m in list(bb._blocks[upto:]) + [bb._bn1]:
             m.train()
+    if bn_stats == "frozen":  # batch statistics of 32 scene photos are far from ImageNet's running ones
+        for m in model.backbone.modules():
+            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                m.eval()
     model.head.train()
+
+
+def _initial_model(args: argparse.Namespace):
+    """The model training starts from: a fresh backbone + head, or the --init checkpoint (whose
+    backbone, labels and input size then rule; a conflicting flag is an error, not ignored)."""
+    from training.classifier import build_classifier, load_classifier, read_labels_arg
+
+    if args.init:
+        model = load_classifier(args.init)
+        name = model.backbone.name
+        if args.backbone and args.backbone != name:
+            raise UserError(f"--init {args.init} holds a {name} classifier, not {args.backbone}; drop --backbone or pick another checkpoint")
+        if args.labels and read_labels_arg(args.labels) != model.labels:
+            raise UserError(f"--init {args.init} has labels {list(model.labels)}, not those of --labels; drop --labels or pick another checkpoint")
+        if args.size and args.size != model.input_spec.height:
+            raise UserError(f"--init {args.init} takes {model.input_spec.height} px input, not --size {args.size}; drop --size")
+        if args.pretrained:
+            raise UserError("--init already holds the backbone weights; drop --pretrained")
+        args.backbone = name
+    else:
+        args.backbone = args.backbone or "efficientnet_lite0"
+    if args.bn_stats is None:
+        pretrained_start = bool(args.init or args.pretrained or args.backbone in LITE)
+        args.bn_stats = "frozen" if args.mode == "full" and pretrained_start else "batch"
+    if args.mode in ("partial", "head") and args.backbone not in LITE:
+        raise UserError(f"--mode {args.mode} caches the frozen blocks of an EfficientNet-Lite backbone; use --mode full for {args.backbone}")
+    if args.init:
+        return model
+    if args.backbone not in LITE and not args.pretrained:
+        print(f"note: no --pretrained file given: {args.backbone} trains from scratch (random initialisation); "
+              f"pass --pretrained resnet18-*.pth (torchvision ImageNet weights) to fine-tune instead", file=sys.stderr)
+    pretrained = args.pretrained if args.pretrained else (True if args.backbone in LITE else None)
+    return build_classifier(args.backbone, read_labels_arg(args.labels), pretrained, args.size)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -150,25 +197,18 @@ def run(args: argparse.Namespace) -> int:
     import torch.nn.functional as F
     from tqdm import tqdm
 
-    from training.classifier import build_classifier, read_labels_arg, save_classifier
+    from training.classifier import save_classifier
     from training.classifier_eval import plot_confusion, summary
     from scenepolicy.preprocess import read_array
     from training.features import activation_cache, read_augmented
 
     torch.set_num_threads(max(1, args.threads))
     torch.manual_seed(args.seed)
-    labels = read_labels_arg(args.labels)
+    model = _initial_model(args)
+    labels, spec = model.labels, model.input_spec
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     progress = not args.no_progress
-    if args.mode in ("partial", "head") and args.backbone not in LITE:
-        raise UserError(f"--mode {args.mode} caches the frozen blocks of an EfficientNet-Lite backbone; use --mode full for {args.backbone}")
-    pretrained = args.pretrained if args.pretrained else (True if args.backbone in LITE else None)
-    if args.backbone not in LITE and not args.pretrained:
-        print(f"note: no --pretrained file given: {args.backbone} trains from scratch (random initialisation); "
-              f"pass --pretrained resnet18-*.pth (torchvision ImageNet weights) to fine-tune instead", file=sys.stderr)
-    model = build_classifier(args.backbone, labels, pretrained, args.size)
-    spec = model.input_spec
 
     items = scan_image_folder(args.data, labels)
     if args.limit_per_class:
@@ -302,7 +342,7 @@ def run(args: argparse.Namespace) -> int:
         opt, (lambda s: 0.5 * (1 + math.cos(math.pi * s / total_steps))) if args.lr_schedule == "cosine" else (lambda s: 1.0))
     history, best = [], (-1.0, None)
     for epoch in range(1, args.epochs + 1):
-        _set_train(model, args.mode, upto, True)
+        _set_train(model, args.mode, upto, True, args.bn_stats)
         te = time.time()
         tl, tc, tn = 0.0, 0, 0
         bar = tqdm(total=steps_per_epoch, desc=f"epoch {epoch}/{args.epochs}", unit="step", disable=not progress, mininterval=5.0, file=sys.stderr)
@@ -331,10 +371,10 @@ def run(args: argparse.Namespace) -> int:
             if name != "photo":
                 h[f"val_acc_{name}"] = s["accuracy"]
         history.append(h)
-        cfg = {"mode": args.mode, "freeze_blocks": upto if args.mode != "full" else 0, "epoch": epoch, "lr": args.lr, "lr_schedule": args.lr_schedule,
+        cfg = {"mode": args.mode, "freeze_blocks": upto if args.mode != "full" else 0, "epoch": epoch, "lr": args.lr, "lr_schedule": args.lr_schedule, "bn_stats": args.bn_stats,
                "head_lr": args.head_lr, "batch": args.batch, "data": str(args.data), "sim_homes": args.sim_homes,
-               "selection_set": sel_src, "photo_holdout": photo_holdout, "val_acc": vs["accuracy"], "pretrained": str(args.pretrained) if args.pretrained else (
-                   "package" if args.backbone in LITE else None)}
+               "selection_set": sel_src, "photo_holdout": photo_holdout, "val_acc": vs["accuracy"], "init": str(args.init) if args.init else None,
+               "pretrained": str(args.pretrained) if args.pretrained else ("package" if args.backbone in LITE else None)}
         save_classifier(out / f"epoch_{epoch:03d}.pt", model, cfg)
         if sel > best[0]:
             best = (sel, epoch)
