@@ -255,6 +255,7 @@ def test_init_starts_from_a_checkpoint_and_refuses_conflicting_flags(tiny_run, t
     ft = load_classifier(tmp_path / "ft" / "best.pt")
     assert ft.labels == LABELS and ft.input_spec.height == 64 and ft.backbone.name == "efficientnet_lite0"
     assert ft.config["init"] == str(out / "best.pt") and ft.config["mode"] == "full" and ft.config["bn_stats"] == "frozen"
+    assert ft.config["pretrained"] == start.config["pretrained"] == "package"  # where the weights first came from
     # frozen BatchNorm statistics: nothing at all moved, running means included
     after = ft.state_dict()
     assert all(torch.equal(v, after[k]) for k, v in start.state_dict().items())

@@ -140,7 +140,7 @@ def _trainable_partial(model, upto: int, mode: str):
     return tail
 
 
-def _set_train(model, mode: str, upto: int, train: bool, bn_stats: str = "batch") -> None:
+def _set_train(model, mode: str, upto: int, train: bool, bn_stats: str) -> None:
     import torch
 
     model.eval()
@@ -152,7 +152,7 @@ def _set_train(model, mode: str, upto: int, train: bool, bn_stats: str = "batch"
         bb = model.backbone.net
         for m in list(bb._blocks[upto:]) + [bb._bn1]:
             m.train()
-    if bn_stats == "frozen":  # batch statistics of 32 scene photos are far from ImageNet's running ones
+    if bn_stats == "frozen":  # batch statistics in every layer at once cost a pretrained Lite most of its accuracy
         for m in model.backbone.modules():
             if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
                 m.eval()
@@ -321,7 +321,7 @@ def run(args: argparse.Namespace) -> int:
     val_names = ["photo"] + (["sim"] if "sim" in groups and groups["sim"][1] else [])
 
     def evaluate():
-        _set_train(model, args.mode, upto, False)
+        _set_train(model, args.mode, upto, False, args.bn_stats)
         res = {}
         with torch.no_grad():
             for name in val_names:
@@ -374,7 +374,8 @@ def run(args: argparse.Namespace) -> int:
         cfg = {"mode": args.mode, "freeze_blocks": upto if args.mode != "full" else 0, "epoch": epoch, "lr": args.lr, "lr_schedule": args.lr_schedule, "bn_stats": args.bn_stats,
                "head_lr": args.head_lr, "batch": args.batch, "data": str(args.data), "sim_homes": args.sim_homes,
                "selection_set": sel_src, "photo_holdout": photo_holdout, "val_acc": vs["accuracy"], "init": str(args.init) if args.init else None,
-               "pretrained": str(args.pretrained) if args.pretrained else ("package" if args.backbone in LITE else None)}
+               "pretrained": model.config.get("pretrained") if args.init else (
+                   str(args.pretrained) if args.pretrained else ("package" if args.backbone in LITE else None))}
         save_classifier(out / f"epoch_{epoch:03d}.pt", model, cfg)
         if sel > best[0]:
             best = (sel, epoch)
