@@ -266,7 +266,7 @@ def test_init_starts_from_a_checkpoint_and_refuses_conflicting_flags(tiny_run, t
     assert not torch.equal(moved["backbone.net._bn0.running_mean"], start.state_dict()["backbone.net._bn0.running_mean"])
     assert torch.equal(moved["head.weight"], start.head.weight)
     for bad, needle in (({"labels": "bedroom,kitchen"}, "drop --labels"), ({"backbone": "resnet18"}, "drop --backbone"),
-                        ({"size": 96}, "drop --size")):
+                        ({"size": 96}, "drop --size"), ({"pretrained": "resnet18.pth"}, "drop --pretrained")):
         a = _args(data=data, out=tmp_path / "bad", init=out / "best.pt", mode="full", no_progress=True, **bad)
         with pytest.raises(UserError, match=needle):
             train_classifier.run(a)
