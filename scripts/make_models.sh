@@ -18,10 +18,12 @@ step "2/6 classifier fine-tune"
 #    gives the previous, cheaper default (224 px)
 BACKBONE=${BACKBONE:-efficientnet_lite2}
 FREEZE_BLOCKS=${FREEZE_BLOCKS:-20}
-[ -f runs/classifier_sim/report.json ] || $SP train classifier --data "$PLACES/train" --out runs/classifier_sim \
-  --sim-homes "$DATA/train" --sim-val-homes "$DATA/val" --sim-views-per-point 2 \
-  --backbone "$BACKBONE" --mode partial --freeze-blocks "$FREEZE_BLOCKS" --aug-copies 0 --epochs 4 \
-  --lr 1e-4 --head-lr 1e-3 --report-dir "$PLACES/val" --threads 2 --no-progress
+# the training mix, selection and report of 2 and 2b (report.json is written last: a run that
+# stopped part-way is redone)
+MIX=(--data "$PLACES/train" --sim-homes "$DATA/train" --sim-val-homes "$DATA/val" --sim-views-per-point 2
+     --report-dir "$PLACES/val" --threads 2 --no-progress)
+[ -f runs/classifier_sim/report.json ] || $SP train classifier "${MIX[@]}" --out runs/classifier_sim \
+  --backbone "$BACKBONE" --mode partial --freeze-blocks "$FREEZE_BLOCKS" --aug-copies 0 --epochs 4 --lr 1e-4 --head-lr 1e-3
 # 2b. FULL_EPOCHS=N (default 0: off, as models/default was built): then the whole backbone is
 #     fine-tuned from 2's checkpoint on the same mix, with augmentation and BatchNorm's running
 #     statistics kept (about 25 min per epoch here for Lite2; RESULTS.md, issue 3)
@@ -29,9 +31,8 @@ FULL_EPOCHS=${FULL_EPOCHS:-0}
 FINE_TUNED=runs/classifier_sim/best.pt
 if [ "$FULL_EPOCHS" -gt 0 ]; then
   FINE_TUNED=runs/classifier_ft/best.pt
-  [ -f runs/classifier_ft/report.json ] || $SP train classifier --data "$PLACES/train" --out runs/classifier_ft --init runs/classifier_sim/best.pt \
-    --sim-homes "$DATA/train" --sim-val-homes "$DATA/val" --sim-views-per-point 2 \
-    --mode full --epochs "$FULL_EPOCHS" --lr 3e-5 --head-lr 1e-4 --lr-schedule cosine --report-dir "$PLACES/val" --threads 2 --no-progress
+  [ -f runs/classifier_ft/report.json ] || $SP train classifier "${MIX[@]}" --out runs/classifier_ft --init runs/classifier_sim/best.pt \
+    --mode full --epochs "$FULL_EPOCHS" --lr 3e-5 --head-lr 1e-4 --lr-schedule cosine
 fi
 
 step "3/6 features and head refit"

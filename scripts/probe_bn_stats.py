@@ -32,8 +32,6 @@ inputs = {
     "plain": np.stack([read_array(p, model.input_spec) for p, _ in drawn]),
     "augmented": np.stack([read_augmented(p, model.input_spec, rng) for p, _ in drawn]),
 }
-
-
 start = {k: v.clone() for k, v in model.state_dict().items()}
 
 

@@ -243,7 +243,7 @@ def test_eval_on_simulated_homes_splits_single_view_by_what_a_view_shows(tiny_ru
     assert "by_view_kind" not in json.loads(capsys.readouterr().out)
 
 
-def test_init_starts_from_a_checkpoint_and_refuses_conflicting_flags(tiny_run, tmp_path, capsys):
+def test_init_starts_from_a_checkpoint_and_refuses_conflicting_flags(tiny_run, tmp_path):
     from training import train_classifier
 
     data, out = tiny_run

@@ -160,8 +160,9 @@ def _set_train(model, mode: str, upto: int, train: bool, bn_stats: str) -> None:
 
 
 def _initial_model(args: argparse.Namespace):
-    """The model training starts from: a fresh backbone + head, or the --init checkpoint (whose
-    backbone, labels and input size then rule; a conflicting flag is an error, not ignored)."""
+    """The model training starts from (a fresh backbone + head, or the --init checkpoint, whose
+    backbone, labels and input size then rule: a conflicting flag is an error, not ignored) and
+    where its weights first came from ("package", a --pretrained path, or None from scratch)."""
     from training.classifier import build_classifier, load_classifier, read_labels_arg
 
     if args.init:
@@ -175,21 +176,21 @@ def _initial_model(args: argparse.Namespace):
             raise UserError(f"--init {args.init} takes {model.input_spec.height} px input, not --size {args.size}; drop --size")
         if args.pretrained:
             raise UserError("--init already holds the backbone weights; drop --pretrained")
-        args.backbone = name
+        args.backbone, weights_from = name, model.config.get("pretrained")
     else:
         args.backbone = args.backbone or "efficientnet_lite0"
-    if args.bn_stats is None:
-        pretrained_start = bool(args.init or args.pretrained or args.backbone in LITE)
-        args.bn_stats = "frozen" if args.mode == "full" and pretrained_start else "batch"
+        weights_from = str(args.pretrained) if args.pretrained else ("package" if args.backbone in LITE else None)
     if args.mode in ("partial", "head") and args.backbone not in LITE:
         raise UserError(f"--mode {args.mode} caches the frozen blocks of an EfficientNet-Lite backbone; use --mode full for {args.backbone}")
+    if args.bn_stats is None:  # a trained start (--init, or pretrained weights) has running statistics worth keeping
+        args.bn_stats = "frozen" if args.mode == "full" and (args.init or weights_from) else "batch"
     if args.init:
-        return model
-    if args.backbone not in LITE and not args.pretrained:
+        return model, weights_from
+    if weights_from is None:
         print(f"note: no --pretrained file given: {args.backbone} trains from scratch (random initialisation); "
               f"pass --pretrained resnet18-*.pth (torchvision ImageNet weights) to fine-tune instead", file=sys.stderr)
-    pretrained = args.pretrained if args.pretrained else (True if args.backbone in LITE else None)
-    return build_classifier(args.backbone, read_labels_arg(args.labels), pretrained, args.size)
+    package_weights = weights_from == "package"  # build_backbone: True = the Lite package's weights
+    return build_classifier(args.backbone, read_labels_arg(args.labels), args.pretrained or package_weights, args.size), weights_from
 
 
 def run(args: argparse.Namespace) -> int:
@@ -204,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(max(1, args.threads))
     torch.manual_seed(args.seed)
-    model = _initial_model(args)
+    model, weights_from = _initial_model(args)
     labels, spec = model.labels, model.input_spec
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -374,8 +375,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = {"mode": args.mode, "freeze_blocks": upto if args.mode != "full" else 0, "epoch": epoch, "lr": args.lr, "lr_schedule": args.lr_schedule, "bn_stats": args.bn_stats,
                "head_lr": args.head_lr, "batch": args.batch, "data": str(args.data), "sim_homes": args.sim_homes,
                "selection_set": sel_src, "photo_holdout": photo_holdout, "val_acc": vs["accuracy"], "init": str(args.init) if args.init else None,
-               "pretrained": model.config.get("pretrained") if args.init else (
-                   str(args.pretrained) if args.pretrained else ("package" if args.backbone in LITE else None))}
+               "pretrained": weights_from}
         save_classifier(out / f"epoch_{epoch:03d}.pt", model, cfg)
         if sel > best[0]:
             best = (sel, epoch)
