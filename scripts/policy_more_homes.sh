@@ -13,10 +13,7 @@ $SP train head --classifier runs/classifier_sim/best.pt --photos "$PLACES/train"
   --sim-homes "$DATA/train" --extra-homes "$DATA/classifier" --extra-out-of-fold --val-homes "$DATA/val" --out "$EXP/final.pt"
 
 step "2/3 policies on 15 homes"
-# one folder of links to both sets of homes (the feature caches key on the resolved path)
-mkdir -p "$EXP/homes"
-for d in "$DATA"/train/Home_* "$DATA"/classifier/Home_*; do ln -sfn "$(realpath "$d")" "$EXP/homes/$(basename "$d")"; done
-$SP train policy --data "$EXP/homes" --val "$DATA/val" --classifier "$EXP/final.pt" \
+$SP train policy --data "$DATA/train" "$DATA/classifier" --val "$DATA/val" --classifier "$EXP/final.pt" \
   --variant "$VARIANT" --seeds "$SEEDS" --out "$EXP/policy" --no-progress
 
 step "3/3 evaluation on the test paths"

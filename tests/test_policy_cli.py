@@ -56,3 +56,21 @@ def test_train_policy_rejects_bad_input(setup, tmp_path, capsys):
     rc = main(["train", "policy", "--data", str(setup / "train"), "--val", str(setup / "train"), "--classifier", str(setup / "clf.pt"),
                "--out", str(tmp_path / "o"), "--no-progress", "--cache", str(tmp_path / "c")])
     assert rc == 2 and "also training homes" in capsys.readouterr().err
+
+
+def test_train_policy_takes_several_data_folders(setup, tmp_path, capsys):
+    from avd_fixture import write_avd_folder
+    from scenepolicy.cli import main
+
+    more = tmp_path / "more"
+    write_avd_folder(more, 12, name="Home_014_1", scene=14, cols=4, rooms=("kitchen", "bedroom"), image_size=32, seed=3)
+    out = tmp_path / "out"
+    common = ["--val", str(setup / "val"), "--classifier", str(setup / "clf.pt"), "--seeds", "5", "--epochs", "1",
+              "--paths-per-home", "10", "--val-paths-per-home", "5", "--max-steps", "30", "--cache", str(tmp_path / "cache"),
+              "--no-progress"]
+    rc = main(["train", "policy", "--data", str(setup / "train"), str(more), "--out", str(out), *common])
+    assert rc == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["train_homes"] == ["Home_011_1", "Home_012_1", "Home_014_1"] and cfg["val_homes"] == ["Home_013_1"]
+    rc = main(["train", "policy", "--data", str(setup / "train"), str(setup / "train"), "--out", str(tmp_path / "o"), *common])
+    assert rc == 2 and "more than one folder" in capsys.readouterr().err

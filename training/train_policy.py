@@ -44,8 +44,9 @@ def _seeds(value: str) -> tuple[int, ...]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from training.dqn import VARIANTS
 
-    parser.add_argument("--data", required=True, help="training homes: a folder of home folders (AVD layout)")
-    parser.add_argument("--val", help="validation homes for checkpoint selection and tuning (default: DATA/../val when it exists)")
+    parser.add_argument("--data", required=True, nargs="+", metavar="DIR",
+                        help="training homes: one or more folders of home folders (AVD layout)")
+    parser.add_argument("--val", help="validation homes for checkpoint selection and tuning (default: ../val beside the first DIR when it exists)")
     parser.add_argument("--classifier", required=True, help="classifier checkpoint (scenepolicy train classifier)")
     parser.add_argument("--variant", default="bayes_cost", choices=sorted(VARIANTS), help="named configuration (default: %(default)s)")
     parser.add_argument("--seeds", type=_seeds, default=None, help="comma-separated seeds (default: 5,10,15,20,25)")
@@ -143,13 +144,17 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(str(e)) from None
     val_dir = args.val
     if val_dir is None:
-        cand = Path(args.data).resolve().parent / "val"
-        val_dir = str(cand) if cand.is_dir() and cand != Path(args.data).resolve() else None
+        cand = Path(args.data[0]).resolve().parent / "val"
+        val_dir = str(cand) if cand.is_dir() and cand not in {Path(d).resolve() for d in args.data} else None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
     classifier = load_classifier(args.classifier)
-    train_homes = _load_homes(args.data, "training homes")
+    train_homes = [h for d in args.data for h in _load_homes(d, "training homes")]
+    names = [h.name for h in train_homes]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise UserError(f"--data {' '.join(args.data)}: homes {repeated} appear in more than one folder; give each home once")
     val_homes = _load_homes(val_dir, "validation homes") if val_dir else []
     overlap = {h.name for h in train_homes} & {h.name for h in val_homes}
     if overlap:
@@ -173,7 +178,8 @@ def run(args: argparse.Namespace) -> int:
         + (f" (stay_prob tuned on training homes: SRM-Bayes acc {tuning['acc']:.3f})" if tuning else ""),
         file=sys.stderr,
     )
-    (out / "config.json").write_text(json.dumps({"config": cfg.to_dict(), "stay_prob_tuning": tuning, "classifier": str(args.classifier)}, indent=2))
+    (out / "config.json").write_text(json.dumps({"config": cfg.to_dict(), "stay_prob_tuning": tuning, "classifier": str(args.classifier),
+                                                 "train_homes": names, "val_homes": [h.name for h in val_homes]}, indent=2))
     validator = Validator(val, val_paths, rule, cfg.method) if val else None
     if validator is None:
         print("no validation homes: each seed keeps its last checkpoint", file=sys.stderr)
