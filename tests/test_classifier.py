@@ -270,3 +270,20 @@ def test_init_starts_from_a_checkpoint_and_refuses_conflicting_flags(tiny_run, t
         a = _args(data=data, out=tmp_path / "bad", init=out / "best.pt", mode="full", no_progress=True, **bad)
         with pytest.raises(UserError, match=needle):
             train_classifier.run(a)
+
+
+def test_shuffle_seed_draws_new_batches_on_the_same_hold_out_split(tiny_run, tmp_path):
+    from training import train_classifier
+
+    data, out = tiny_run
+    heads = {}
+    for name, extra in (("default", {}), ("same", {"shuffle_seed": 1}), ("new", {"shuffle_seed": 7})):
+        args = _args(data=data, out=tmp_path / name, init=out / "best.pt", mode="full", epochs=1, batch=4, holdout=0.25,
+                     lr=1e-3, head_lr=1e-2, max_steps=2, threads=1, no_progress=True, **extra)
+        assert train_classifier.run(args) == 0
+        heads[name] = load_classifier(tmp_path / name / "best.pt")
+    # the default is --seed + 1, and a run is repeatable; another shuffle seed moves the weights
+    assert torch.equal(heads["default"].head.weight, heads["same"].head.weight)
+    assert not torch.equal(heads["default"].head.weight, heads["new"].head.weight)
+    assert heads["new"].config["shuffle_seed"] == 7 and heads["default"].config["shuffle_seed"] == 1
+    assert heads["new"].config["photo_holdout"] == heads["default"].config["photo_holdout"]

@@ -27,6 +27,7 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -70,7 +71,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-steps", type=int, default=None, help="stop each epoch after N steps (quick runs)")
     parser.add_argument("--cache-dir", default=None, help="activation cache folder (default OUT/../cache)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the hold-out split and of torch")
+    parser.add_argument("--shuffle-seed", type=int, default=None,
+                        help="seed of the batch order and augmentation (default: --seed + 1); give a new one when "
+                             "continuing a run with --init, or its batches and crops come again in the same order")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -98,7 +102,8 @@ def sim_items(root: str | Path, labels: tuple[str, ...], views_per_point: int) -
 # ------------------------------------------------------------------ plots
 
 
-def plot_curves(history: list[dict], path: Path) -> None:
+def plot_curves(history: list[dict], path: Path, marks: Sequence[int] = ()) -> None:
+    """Loss and accuracy per epoch; ``marks``: epochs where a continued run starts (dotted lines)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -118,6 +123,9 @@ def plot_curves(history: list[dict], path: Path) -> None:
     b.set_xlabel("epoch")
     b.set_ylabel("accuracy")
     b.legend()
+    for ax in (a, b):
+        for m in marks:
+            ax.axvline(m - 0.5, color="grey", linestyle=":")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -285,7 +293,8 @@ def run(args: argparse.Namespace) -> int:
         return model.head(F.dropout(f, args.dropout, training=model.head.training))
 
     # --- batches
-    rng = np.random.default_rng(args.seed + 1)
+    shuffle_seed = args.seed + 1 if args.shuffle_seed is None else args.shuffle_seed
+    rng = np.random.default_rng(shuffle_seed)
 
     def train_batches():
         if args.mode == "full":
@@ -375,7 +384,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = {"mode": args.mode, "freeze_blocks": upto if args.mode != "full" else 0, "epoch": epoch, "lr": args.lr, "lr_schedule": args.lr_schedule, "bn_stats": args.bn_stats,
                "head_lr": args.head_lr, "batch": args.batch, "data": str(args.data), "sim_homes": args.sim_homes,
                "selection_set": sel_src, "photo_holdout": photo_holdout, "val_acc": vs["accuracy"], "init": str(args.init) if args.init else None,
-               "pretrained": weights_from}
+               "pretrained": weights_from, "shuffle_seed": shuffle_seed}
         save_classifier(out / f"epoch_{epoch:03d}.pt", model, cfg)
         if sel > best[0]:
             best = (sel, epoch)
