@@ -22,6 +22,7 @@ import csv
 import json
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -152,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
     classifier = load_classifier(args.classifier)
     train_homes = [h for d in args.data for h in _load_homes(d, "training homes")]
     names = [h.name for h in train_homes]
-    repeated = sorted({n for n in names if names.count(n) > 1})
+    repeated = sorted(n for n, k in Counter(names).items() if k > 1)
     if repeated:
         raise UserError(f"--data {' '.join(args.data)}: homes {repeated} appear in more than one folder; give each home once")
     val_homes = _load_homes(val_dir, "validation homes") if val_dir else []
