@@ -243,14 +243,18 @@ def test_eval_on_simulated_homes_splits_single_view_by_what_a_view_shows(tiny_ru
     assert "by_view_kind" not in json.loads(capsys.readouterr().out)
 
 
+def _fine_tune_args(data, init, out, **kw) -> argparse.Namespace:
+    """One epoch of --mode full from the --init checkpoint on the tiny photo set."""
+    return _args(data=data, out=out, init=init, mode="full", epochs=1, batch=4, holdout=0.25, no_progress=True, **kw)
+
+
 def test_init_starts_from_a_checkpoint_and_refuses_conflicting_flags(tiny_run, tmp_path):
     from training import train_classifier
 
     data, out = tiny_run
     start = load_classifier(out / "best.pt")
     # learning rates 0: what comes out is the --init checkpoint's head, untouched
-    args = _args(data=data, out=tmp_path / "ft", init=out / "best.pt", mode="full", epochs=1, batch=4, holdout=0.25,
-                 lr=0.0, head_lr=0.0, no_progress=True)
+    args = _fine_tune_args(data, out / "best.pt", tmp_path / "ft", lr=0.0, head_lr=0.0)
     assert train_classifier.run(args) == 0
     ft = load_classifier(tmp_path / "ft" / "best.pt")
     assert ft.labels == LABELS and ft.input_spec.height == 64 and ft.backbone.name == "efficientnet_lite0"
@@ -259,15 +263,14 @@ def test_init_starts_from_a_checkpoint_and_refuses_conflicting_flags(tiny_run, t
     # frozen BatchNorm statistics: nothing at all moved, running means included
     after = ft.state_dict()
     assert all(torch.equal(v, after[k]) for k, v in start.state_dict().items())
-    args = _args(data=data, out=tmp_path / "ft_batch", init=out / "best.pt", mode="full", epochs=1, batch=4, holdout=0.25,
-                 lr=0.0, head_lr=0.0, bn_stats="batch", no_progress=True)
+    args = _fine_tune_args(data, out / "best.pt", tmp_path / "ft_batch", lr=0.0, head_lr=0.0, bn_stats="batch")
     assert train_classifier.run(args) == 0
     moved = load_classifier(tmp_path / "ft_batch" / "best.pt").state_dict()
     assert not torch.equal(moved["backbone.net._bn0.running_mean"], start.state_dict()["backbone.net._bn0.running_mean"])
     assert torch.equal(moved["head.weight"], start.head.weight)
     for bad, needle in (({"labels": "bedroom,kitchen"}, "drop --labels"), ({"backbone": "resnet18"}, "drop --backbone"),
                         ({"size": 96}, "drop --size"), ({"pretrained": "resnet18.pth"}, "drop --pretrained")):
-        a = _args(data=data, out=tmp_path / "bad", init=out / "best.pt", mode="full", no_progress=True, **bad)
+        a = _fine_tune_args(data, out / "best.pt", tmp_path / "bad", **bad)
         with pytest.raises(UserError, match=needle):
             train_classifier.run(a)
 
@@ -278,8 +281,7 @@ def test_shuffle_seed_draws_new_batches_on_the_same_hold_out_split(tiny_run, tmp
     data, out = tiny_run
     heads = {}
     for name, extra in (("default", {}), ("same", {"shuffle_seed": 1}), ("new", {"shuffle_seed": 7})):
-        args = _args(data=data, out=tmp_path / name, init=out / "best.pt", mode="full", epochs=1, batch=4, holdout=0.25,
-                     lr=1e-3, head_lr=1e-2, max_steps=2, threads=1, no_progress=True, **extra)
+        args = _fine_tune_args(data, out / "best.pt", tmp_path / name, lr=1e-3, head_lr=1e-2, max_steps=2, threads=1, **extra)
         assert train_classifier.run(args) == 0
         heads[name] = load_classifier(tmp_path / name / "best.pt")
     # the default is --seed + 1, and a run is repeatable; another shuffle seed moves the weights

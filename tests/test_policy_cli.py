@@ -59,7 +59,6 @@ def test_train_policy_rejects_bad_input(setup, tmp_path, capsys):
 
 
 def test_train_policy_takes_several_data_folders(setup, tmp_path, capsys):
-    from avd_fixture import write_avd_folder
     from scenepolicy.cli import main
 
     more = tmp_path / "more"

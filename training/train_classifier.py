@@ -12,7 +12,8 @@ Defaults follow the paper's Table I where they apply: Adam, lr 3e-5 (backbone), 
 - ``full``: end-to-end on images with on-the-fly augmentation (use on a GPU, or for ResNet-18
   from scratch). ``--init CKPT`` starts it from a trained classifier (a partial run's best.pt:
   the linear probe, then fine-tune order), and BatchNorm keeps its pretrained running statistics
-  unless ``--bn-stats batch``.
+  unless ``--bn-stats batch``; give a continued run a new ``--shuffle-seed`` so that it draws new
+  batches and crops on the same hold-out split.
 
 Validation: ``--val-dir DIR`` (a class-folder tree) if given, else ``--holdout`` of each class
 of ``--data`` (deterministic) is held out for selection. Output in ``--out``: ``epoch_NNN.pt``
