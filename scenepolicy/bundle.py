@@ -9,6 +9,12 @@ Graph roles and their fixed tensor names:
   (policy kind ``shared_backbone``: features of the previous image are cached)
 - ``policy``:          ``image_prev``, ``image_cur`` (N,3,H,W) [, ``prev_probs``] -> ``q`` (N,6)
   (policy kind ``two_input``: the paper's two-ResNet-18 network)
+- ``gate_backbone``:   ``image`` (N,3,h,w) at the manifest's ``gate.input`` -> ``features`` (N,G)
+- ``gate_head``:       ``features`` (N,G) -> ``probs`` (N,C)
+- ``lookaround_head``: ``state`` (N,S) -> ``q`` (N,6)
+  (policy kind ``gated``: the gate runs on every frame, the classifier only on the views the
+  policy asks for; ``scenepolicy.gated_state`` defines the state, ``policy.state_layout`` lists
+  its parts and ``policy.default_price`` the price of a classifier run and of a 30-degree turn)
 
 The classifier is always ``backbone`` + ``classifier_head``. A shared-backbone policy uses the
 ``backbone`` features unless the bundle has an optional ``policy_backbone`` graph (same tensor
@@ -30,10 +36,11 @@ from scenepolicy.preprocess import InputSpec
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
-POLICY_KINDS = ("shared_backbone", "two_input")
+POLICY_KINDS = ("shared_backbone", "two_input", "gated")
 REQUIRED_GRAPHS = {
     "shared_backbone": ("backbone", "classifier_head", "policy_head"),
     "two_input": ("backbone", "classifier_head", "policy"),
+    "gated": ("backbone", "classifier_head", "gate_backbone", "gate_head", "lookaround_head"),
 }
 
 
@@ -44,6 +51,9 @@ ROLE_TENSORS = {
     "classifier_head": (("features",), (), ("probs",)),
     "policy_head": (("f_prev", "f_cur"), ("prev_probs",), ("q",)),
     "policy": (("image_prev", "image_cur"), ("prev_probs",), ("q",)),
+    "gate_backbone": (("image",), (), ("features",)),
+    "gate_head": (("features",), (), ("probs",)),
+    "lookaround_head": (("state",), (), ("q",)),
 }
 
 
@@ -91,7 +101,17 @@ class Bundle:
 
     @property
     def policy_inputs(self) -> tuple[str, ...]:
-        return tuple(self.graph("policy_head" if self.policy_kind == "shared_backbone" else "policy").inputs)
+        role = {"shared_backbone": "policy_head", "two_input": "policy", "gated": "lookaround_head"}[self.policy_kind]
+        return tuple(self.graph(role).inputs)
+
+    @property
+    def gate_spec(self) -> InputSpec:
+        return InputSpec.from_dict(self.manifest["gate"]["input"])
+
+    @property
+    def default_price(self) -> tuple[float, float]:
+        run, turn = self.manifest["policy"]["default_price"]
+        return float(run), float(turn)
 
     @property
     def input_spec(self) -> InputSpec:
@@ -143,8 +163,13 @@ def load_bundle(root: str | Path, verify_hashes: bool = True) -> Bundle:
     try:
         InputSpec.from_dict(m["input"])
         LabellingRule.from_dict(m.get("labelling"))
+        if kind == "gated":
+            InputSpec.from_dict(m["gate"]["input"])
+            run, turn = (float(v) for v in m["policy"]["default_price"])
+            _require(run >= 0 and turn >= 0, mpath, "policy.default_price must be two prices >= 0")
+            _require(int(m["policy"]["state_dim"]) > 0, mpath, "policy.state_dim must be positive")
     except (KeyError, TypeError, ValueError) as e:
-        raise BundleError(f"{mpath}: bad input/labelling section ({e})") from None
+        raise BundleError(f"{mpath}: bad input/labelling/gate section ({e})") from None
     graphs = m["graphs"]
     for role in REQUIRED_GRAPHS[kind]:
         _require(role in graphs, mpath, f"graph {role!r} required for policy kind {kind!r}")

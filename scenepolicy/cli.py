@@ -24,7 +24,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 # `scenepolicy eval classifier ...` is its own command with its own arguments.
-SUBCOMMANDS: dict[tuple[str, str], str] = {("eval", "classifier"): "training.classifier_eval"}
+SUBCOMMANDS: dict[tuple[str, str], str] = {("eval", "classifier"): "training.classifier_eval",
+                                           ("export", "gated"): "export.gated_bundle"}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -19,6 +19,7 @@ from scenepolicy.actions import ACTIONS, ANGLES
 from service import mapsvg
 from service.core import ServiceCore, check_id, parse_flag, parse_pose
 from service.deps import BodyLimitMiddleware, authenticated, read_image_request
+from service.lookaround import parse_price
 from service.metrics import MetricsMiddleware
 from service.runtime import Runtime
 from service.schemas import (COMMON_ERRORS, ApiError, DeleteResponse, LabelsResponse, MapResponse, NodeResponse,
@@ -42,6 +43,11 @@ _form_schema = {
         "pose": {"type": "string", "example": "1.5,-0.4,90", "description": "x,y,yaw (yaw in degrees), kept in the map"},
         "new_path": {"type": "boolean", "description": "this node starts a new path (never inherits); also restarts an expired session"},
         "abandon_pending": {"type": "boolean", "description": "label a node still awaiting its view from its initial image and go on"},
+        "price": {"type": "number", "minimum": 0, "maximum": 10, "example": 0.25,
+                  "description": "gated bundles: price of a classifier run (reward units; higher = fewer runs). Kept as the "
+                                 "robot's setting for its next nodes; default: the bundle's"},
+        "turn_price": {"type": "number", "minimum": 0, "maximum": 10, "example": 0.02,
+                       "description": "gated bundles: price of turning 30 degrees; kept like price"},
     },
 }
 _view_schema = {"type": "object", "required": ["robot_id", "image"],
@@ -122,6 +128,8 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
         pose: str | None = Query(None, description="x,y,yaw (degrees)", examples=["1.5,-0.4,90"]),
         new_path: str | None = Query(None, description="true: this node starts a new path"),
         abandon_pending: str | None = Query(None, description="true: label a pending node from its initial image first"),
+        price: str | None = Query(None, description="gated bundles: price of a classifier run (kept for the robot's next nodes)"),
+        turn_price: str | None = Query(None, description="gated bundles: price of a 30-degree turn (kept like price)"),
     ):
         """Runs the policy on (previous node's cached initial image, this image). Answers
         `inherit` / `recognize` (done) or `rotate` with `status: awaiting_view`: turn by
@@ -129,14 +137,16 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
         `/v1/node/{node_id}/view`. The same robot + node_id + image bytes again returns the
         stored answer (header `Idempotent-Replay: true`) without advancing the session."""
         fields, data = await read_image_request(request, dict(robot_id=robot_id, node_id=node_id, pose=pose,
-                                                              new_path=new_path, abandon_pending=abandon_pending))
+                                                              new_path=new_path, abandon_pending=abandon_pending,
+                                                              price=price, turn_price=turn_price))
         rid = check_id(fields["robot_id"], "robot_id")
         core.auth.authorise(allowed, rid)
         nid = None if fields.get("node_id") in (None, "") else check_id(fields["node_id"], "node_id")
         p = parse_pose(fields.get("pose"))
         np_ = parse_flag(fields.get("new_path"), "new_path")
         ab = parse_flag(fields.get("abandon_pending"), "abandon_pending")
-        return _answer(await run_in_threadpool(core.node, rid, data, nid, p, np_, ab))
+        prices = (parse_price(fields.get("price"), "price"), parse_price(fields.get("turn_price"), "turn_price"))
+        return _answer(await run_in_threadpool(core.node, rid, data, nid, p, np_, ab, prices))
 
     view_errors = error_responses(*COMMON_ERRORS, *IMAGE_ERRORS, "invalid_node_id", "unknown_robot", "unknown_node",
                                   "node_already_labelled", "session_expired", "robot_busy")
@@ -152,7 +162,7 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
         """The image after turning by the `angle_deg` of the `rotate` answer; classified, it gives
         the node's label and score. Retrying with the same image returns the stored answer."""
         fields, data = await read_image_request(request, dict(robot_id=robot_id))
-        for k in ("node_id", "pose", "new_path", "abandon_pending"):
+        for k in ("node_id", "pose", "new_path", "abandon_pending", "price", "turn_price"):
             if fields.get(k) not in (None, ""):
                 raise ApiError("invalid_parameter", f"{k!r} does not belong to a view request")
         rid = check_id(fields["robot_id"], "robot_id")

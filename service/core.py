@@ -108,12 +108,16 @@ class ServiceCore:
         return answer, False
 
     def node(self, robot_id: str, data: bytes, node_id: str | None = None, pose: dict | None = None,
-             new_path: bool = False, abandon_pending: bool = False) -> tuple[dict, bool]:
+             new_path: bool = False, abandon_pending: bool = False,
+             prices: tuple[float | None, float | None] = (None, None)) -> tuple[dict, bool]:
         t0 = time.perf_counter()
         img, t_dec = self._decode(data)
         sha = sha256(data)
         with self.store.transaction(robot_id) as txn:
             state = self._load(txn, robot_id, new_path=new_path, create=True)
+            if any(v is not None for v in prices) and self.runtime.kind == "gated":  # the robot's sticky setting
+                run, turn = state.price or self.runtime.default_price
+                state.price = [prices[0] if prices[0] is not None else run, prices[1] if prices[1] is not None else turn]
             with self._inference:
                 answer, replayed, events = self.engine.start(state, img, sha, node_id, pose, new_path, abandon_pending,
                                                              time.time(), t_dec, t0)

@@ -52,6 +52,7 @@ class SessionState:
     edges: list = field(default_factory=list)
     dropped: int = 0
     answers: "OrderedDict[str, dict]" = field(default_factory=OrderedDict)  # node_id -> {initial|view: {sha, response}}
+    price: list | None = None  # gated bundles: [per classifier run, per 30 degrees], set by the robot's requests
 
     def to_bytes(self) -> bytes:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -84,6 +85,10 @@ class Engine:
         self.rt = runtime
         self.max_map_nodes = max_map_nodes
         self.max_answers = max_answers
+        if runtime.kind == "gated":
+            from service.lookaround import LookAroundSteps
+
+            self.lookaround = LookAroundSteps(self)
 
     # ---- helpers ---------------------------------------------------------------------------------
     def _answer(self, state: SessionState, node: dict, **kw) -> dict:
@@ -145,12 +150,20 @@ class Engine:
                                f"POST it to /v1/node/{p['node_id']}/view or pass abandon_pending=true",
                     "pending": {"node_id": p["node_id"], "angle_deg": p["angle_deg"], "action": p["action"], "since": p["seen_at"]},
                 })
-            t0 = time.perf_counter()
-            probs = self.rt.classify(self._classifier_features(p))
-            t_cls += (time.perf_counter() - t0) * 1000
-            belief = next_belief(self.rt.rule, None if p["prev_belief"] is None else np.asarray(p["prev_belief"]), probs)
-            node = dict(p["node"], view="initial_abandoned", recognized=True, classifier_runs=1)
-            self._finish(state, node, p["memory"], belief, now)
+            if p.get("gated"):  # the belief after the views seen so far labels it
+                look = p["look"]
+                belief = np.asarray(look["belief"])
+                node = dict(p["node"], view="initial_abandoned", recognized=look["n_views"] > 0, classifier_runs=look["n_views"])
+                self._finish(state, node, look["memory"], belief, now)
+                state.prev.update(gate_probs=look["gate_cur"], pose=node.get("pose"), since_run=0 if look["n_views"] else look["since_run"] + 1,
+                                  run_pose=node.get("pose") if look["n_views"] else look.get("run_pose"))
+            else:
+                t0 = time.perf_counter()
+                probs = self.rt.classify(self._classifier_features(p))
+                t_cls += (time.perf_counter() - t0) * 1000
+                belief = next_belief(self.rt.rule, None if p["prev_belief"] is None else np.asarray(p["prev_belief"]), probs)
+                node = dict(p["node"], view="initial_abandoned", recognized=True, classifier_runs=1)
+                self._finish(state, node, p["memory"], belief, now)
             abandoned = {"node_id": node["node_id"], "label": node["label"], "score": node["score"]}
             state.pending = None
             events += ["abandoned", "classifier_run"]
@@ -168,6 +181,10 @@ class Engine:
                 "prev_node_id": None if first else state.prev["node_id"]}
 
         rt = self.rt
+        if rt.kind == "gated":
+            fields, t_pol, t_cls2 = self.lookaround.start(state, node, img, first, now, events)
+            answer = self._answer(state, node, first_node=first, abandoned=abandoned, **fields)
+            return self._close(state, node_id, "initial", sha, answer, events, now, t_decode_ms, t_pol, t_cls + t_cls2, t_start)
         t0 = time.perf_counter()
         crop = rt.crop(img)
         x = rt.normalise(crop)
@@ -223,9 +240,21 @@ class Engine:
         state.updated_at = now
         return answer, False, events
 
+    def _close(self, state: SessionState, node_id: str, kind: str, sha: str, answer: dict, events: list[str], now: float,
+               t_decode_ms: float, t_pol: float, t_cls: float, t_start: float | None) -> tuple[dict, bool, list[str]]:
+        events.append(answer["decision"] if kind == "initial" else "view")
+        answer["timings_ms"] = {"decode": round(t_decode_ms, 3), "policy": round(t_pol, 3), "classifier": round(t_cls, 3),
+                                "total": round((time.perf_counter() - (t_start or time.perf_counter())) * 1000, 3)}
+        self._remember(state, node_id, kind, sha, answer)
+        state.updated_at = now
+        return answer, False, [e for e in events if e != "view"]
+
     def view(self, state: SessionState, node_id: str, img, sha: str, now: float,
              t_decode_ms: float = 0.0, t_start: float | None = None) -> tuple[dict, bool, list[str]]:
         p = state.pending
+        stored = state.answers.get(node_id, {}).get("view")
+        if p is not None and p.get("gated") and p["node_id"] == node_id and stored is not None and stored["sha"] == sha:
+            return stored["response"], True, []  # a retry of the last view while the node awaits the next one
         if p is None or p["node_id"] != node_id:
             stored = state.answers.get(node_id, {}).get("view")
             if stored is not None and stored["sha"] == sha:
@@ -237,6 +266,12 @@ class Engine:
                 detail += f" awaiting a view (node {p['node_id']} does)"
             raise ApiError("unknown_node", detail)
         rt = self.rt
+        if p.get("gated"):
+            events: list[str] = []
+            node = dict(p["node"])
+            fields, t_cls = self.lookaround.view(state, img, now, events)
+            answer = self._answer(state, node, first_node=p["first_node"], **fields)
+            return self._close(state, node_id, "view", sha, answer, events, now, t_decode_ms, 0.0, t_cls, t_start)
         t0 = time.perf_counter()
         x = rt.normalise(rt.crop(img))
         t_decode_ms += (time.perf_counter() - t0) * 1000

@@ -32,7 +32,11 @@ EXPECTED = {
     "classifier_head": ({"features"}, {"probs"}),
     "policy_head": ({"f_prev", "f_cur"}, {"q"}),
     "policy": ({"image_prev", "image_cur"}, {"q"}),
+    "gate_backbone": ({"image"}, {"features"}),
+    "gate_head": ({"features"}, {"probs"}),
+    "lookaround_head": ({"state"}, {"q"}),
 }
+POLICY_ROLE = {"shared_backbone": "policy_head", "two_input": "policy", "gated": "lookaround_head"}
 _NP_TYPES = {"tensor(float)": np.float32, "tensor(float16)": np.float16, "tensor(double)": np.float64}
 
 
@@ -73,12 +77,17 @@ class Runtime:
         self.provider_request = choose_providers(providers, b, trt_cache_dir or (b.root / "trt_cache"))
         self.sessions: dict[str, ort.InferenceSession] = {}
         self.active_providers: dict[str, list[str]] = {}
-        roles = ["backbone", "classifier_head", "policy_head" if self.kind == "shared_backbone" else "policy"]
+        roles = ["backbone", "classifier_head", POLICY_ROLE[self.kind]]
         if self.kind == "shared_backbone" and "policy_backbone" in b.manifest["graphs"]:
             roles.append("policy_backbone")
+        if self.kind == "gated":
+            roles += ["gate_backbone", "gate_head"]
+            self.gate_spec: InputSpec = b.gate_spec
+            self.default_price = b.default_price
+            self.state_dim = int(b.manifest["policy"]["state_dim"])
         for role in roles:
             self.sessions[role] = self._open(role)
-        pol = self.sessions["policy_head" if self.kind == "shared_backbone" else "policy"]
+        pol = self.sessions[POLICY_ROLE[self.kind]]
         self.uses_prev_probs = "prev_probs" in {i.name for i in pol.get_inputs()}
         self.separate_policy_backbone = "policy_backbone" in self.sessions
         self.ready = False
@@ -134,6 +143,17 @@ class Runtime:
             return self._run("policy_backbone", "features", {"image": x[None]})[0]
         return backbone_features if backbone_features is not None else self.features(x)
 
+    def gate(self, img: Image.Image) -> tuple[np.ndarray, np.ndarray]:
+        """The gate on one frame: (features, scene probabilities); the frame is read at the gate's size."""
+        spec = self.gate_spec
+        crop = np.asarray(resize_crop(img, spec.height, spec.width), dtype=np.float32)
+        x = np.ascontiguousarray(((crop - np.asarray(spec.mean, np.float32)) / np.asarray(spec.std, np.float32)).transpose(2, 0, 1))
+        f = self._run("gate_backbone", "features", {"image": x[None]})[0]
+        return f, self._run("gate_head", "probs", {"features": f[None]})[0]
+
+    def lookaround_q(self, state: np.ndarray) -> np.ndarray:
+        return self._run("lookaround_head", "q", {"state": np.asarray(state, np.float32).reshape(1, -1)})[0]
+
     def classify(self, features: np.ndarray) -> np.ndarray:
         return self._run("classifier_head", "probs", {"features": features[None]})[0]
 
@@ -158,9 +178,17 @@ class Runtime:
         try:
             f = self.features(x)
             probs = self.classify(f)
-            pf = self.policy_features(x, f)
-            prev = pf if self.kind == "shared_backbone" else x
-            q = self.q_values(prev, prev, uniform(len(self.labels)))
+            if self.kind == "gated":
+                from scenepolicy import gated_state as G
+
+                gf, gp = self.gate(Image.new("RGB", (self.spec.width, self.spec.height), (127, 127, 127)))
+                u = uniform(len(self.labels))[None]
+                q = self.lookaround_q(G.state_vector(u, u, gp[None], gp[None], [1.0], [0], np.zeros((1, 5)), [1], [0],
+                                                     G.pose_features([0], [0], [0], [0], [False]), [self.default_price]))
+            else:
+                pf = self.policy_features(x, f)
+                prev = pf if self.kind == "shared_backbone" else x
+                q = self.q_values(prev, prev, uniform(len(self.labels)))
         except BundleError:
             raise
         except Exception as e:
@@ -180,8 +208,7 @@ class Runtime:
 
     @property
     def provider(self) -> str:
-        role = "policy_head" if self.kind == "shared_backbone" else "policy"
-        return self.active_providers[role][0]
+        return self.active_providers[POLICY_ROLE[self.kind]][0]
 
     def describe(self) -> dict:
         b = self.bundle

@@ -149,6 +149,8 @@ class NodeResponse(BaseModel):
     probs: dict[str, float] | None = Field(description="the node's label distribution (belief)")
     classifier_runs: int
     abandoned: AbandonedNode | None = None
+    views_deg: list[int] | None = Field(None, description="gated bundles: the views classified at this node so far, in "
+                                         "degrees from the arrival heading (clockwise positive)")
     q: list[float] = Field(description="the policy's Q values in action order (rotate_-60 .. rotate_+60, inherit), before masking")
     timings_ms: Timings
     bundle: BundleInfo

@@ -31,8 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--photos", type=Path, help="photo folder with one sub-folder per scene type (e.g. places5/train); "
                    "with --split, a folder holding train/ and val/ such trees (e.g. places5): training homes take "
                    "photos from train/, validation and test homes from val/")
-    g.add_argument("--photo-panels", type=float, default=None,
-                   help="fraction 0-1 of wall faces showing a photo (default 0; with --split and --photos 1: every wall face of 1 m or more)")
+    g.add_argument("--photo-panels", type=_fraction_or_range, default=None,
+                   help="fraction 0-1 of wall faces showing a photo, or MIN-MAX to draw one per home "
+                        "(default 0; with --split and --photos 1: every wall face of 1 m or more)")
     g.add_argument("--size", type=int, default=224, help="image width and height in pixels (default 224)")
     g.add_argument("--workers", type=int, default=2, help="render processes (default 2)")
     g.add_argument("--first-scene", type=int, default=1, help="scene number of the first home (Home_XXX_1)")
@@ -46,6 +47,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument("--showcase", action="store_true", help="views of every room type, a near-wall and a doorway view")
     c.add_argument("--tile", type=int, default=160, help="tile size in pixels (default 160)")
     c.add_argument("--out", required=True, type=Path, help="PNG to write")
+
+    h = sub.add_parser("photo-pool", help="link the photos a classifier held out into a folder (panels for policy homes)")
+    h.add_argument("--photos", required=True, type=Path, help="the classifier's training photos (one sub-folder per scene type)")
+    h.add_argument("--holdout", type=float, default=0.1, help="held-out fraction of each class (default 0.1, the classifier's)")
+    h.add_argument("--seed", type=int, default=0, help="seed of the hold-out split (default 0, the classifier's)")
+    h.add_argument("--out", required=True, type=Path, help="folder to write (links only)")
 
     p = sub.add_parser("paths", help="path statistics of homes (training.paths)", add_help=True)
     try:  # training/paths.py owns the arguments; imported only when the sim command runs
@@ -62,6 +69,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         p.set_defaults(_paths_missing=True)
     else:
         add(p)
+
+
+def _fraction_or_range(text: str) -> float | tuple[float, float]:
+    try:
+        parts = [float(v) for v in text.split("-")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--photo-panels {text!r}: use a fraction such as 0.6, or MIN-MAX such as 0.2-1.0") from None
+    if len(parts) > 2 or not all(0.0 <= v <= 1.0 for v in parts) or (len(parts) == 2 and parts[0] > parts[1]):
+        raise argparse.ArgumentTypeError(f"--photo-panels {text!r}: fractions between 0 and 1, MIN <= MAX")
+    return parts[0] if len(parts) == 1 else (parts[0], parts[1])
 
 
 def _rooms_points(text: str) -> tuple[int, int]:
@@ -92,15 +109,15 @@ def _gen_config(args: argparse.Namespace):
 
     if args.photo_panels is None:
         args.photo_panels = DEFAULT_SPLIT_PHOTO_PANELS if args.split and args.photos is not None else 0.0
-    if not 0.0 <= args.photo_panels <= 1.0:
-        raise UserError(f"--photo-panels {args.photo_panels}: must be a fraction between 0 and 1")
+    density_range = args.photo_panels if isinstance(args.photo_panels, tuple) else None
+    density = density_range[1] if density_range else args.photo_panels
     if args.photos is not None:
         if not args.photos.is_dir():
             raise UserError(f"--photos {args.photos}: folder not found (give a folder with one sub-folder per scene type, "
                             f"e.g. ../shared/data/places5/train; with --split, one holding train/ and val/, e.g. ../shared/data/places5)")
         for folder in (sorted(set(split_photo_dirs(args.photos).values())) if args.split else [args.photos]):
             _check_photo_tree(folder)
-    elif args.photo_panels > 0:
+    elif density > 0:
         raise UserError("--photo-panels needs --photos DIR (a folder with one sub-folder of photos per scene type)")
     if not 32 <= args.size <= 1024:
         raise UserError(f"--size {args.size}: use 32 to 1024 pixels")
@@ -113,7 +130,8 @@ def _gen_config(args: argparse.Namespace):
         kw["points"] = args.points
     # with --split each part gets its own photo folder (generate_split); the root is not a class tree
     photos = str(args.photos) if args.photos and not args.split else None
-    home = HomeConfig(spacing=args.spacing, rooms=args.rooms, photo_panels=args.photo_panels, photos=photos, **kw)
+    home = HomeConfig(spacing=args.spacing, rooms=args.rooms, photo_panels=density, photo_panels_range=density_range,
+                      photos=photos, **kw)
     return GenConfig(home=home, camera=Camera(width=args.size, height=args.size), workers=args.workers)
 
 
@@ -147,6 +165,12 @@ def run(args: argparse.Namespace) -> int:
             raise UserError("contact-sheet: give one HOME_DIR (several only with --showcase)")
         out = showcase(args.home, args.out, args.tile) if args.showcase else point_sheet(args.home[0], args.point, args.out, args.tile)
         print(f"wrote {out} ({out.stat().st_size // 1024} KB)")
+        return 0
+    if args.action == "photo-pool":
+        from sim.photo_pool import write_holdout_pool
+
+        counts = write_holdout_pool(args.photos, args.out, args.holdout, args.seed)
+        print(f"linked {sum(counts.values())} photos into {args.out} ({', '.join(f'{k}: {v}' for k, v in counts.items())})")
         return 0
     if args.action == "paths":
         if getattr(args, "_paths_missing", False):

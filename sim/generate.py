@@ -16,7 +16,7 @@ from PIL import Image
 
 from scenepolicy.errors import UserError
 from sim.avd_writer import write_home
-from sim.home import VIEWS, HomeConfig, HomeModel, build_home
+from sim.home import VIEWS, HomeConfig, HomeModel, build_home, panel_density
 from sim.plan import SCENE_TYPES
 from sim.render import Camera, Renderer, bounding_boxes
 
@@ -127,7 +127,7 @@ def generate(out: Path, n_homes: int, seed: int, cfg: GenConfig, first_scene: in
     with tqdm(total=total, desc=f"rendering {desc}", unit="view", smoothing=0.1) as bar:
         for i, h in enumerate(homes):
             views = render_home(h, cfg.camera, cfg.workers, bar)
-            extra = {"generator": {"seed": seed, "home_index": i, "photo_panels": cfg.home.photo_panels,
+            extra = {"generator": {"seed": h.seed, "home_index": h.index, "photo_panels": round(panel_density(h.seed, h.index, cfg.home), 4),
                                    "photos": Path(cfg.home.photos).name if cfg.home.photos else None}}
             paths.append(write_home(out, first_scene + i, h, [v[0] for v in views], [v[1] for v in views],
                                     [v[2] for v in views], cfg.camera, extra))

@@ -47,6 +47,8 @@ class HomeConfig:
     ceiling: float = 2.5
     camera_height: float = 1.3
     photo_panels: float = 0.0  # fraction of wall faces with a photo
+    # when set, each home draws its own fraction uniformly from this range (photo_panels ignored)
+    photo_panels_range: tuple[float, float] | None = None
     photos: str | None = None  # folder with one sub-folder of photos per scene type
     link_radius: float = 1.6  # forward moves reach at most link_radius * spacing
     link_angle: float = 20.0  # ... within this many degrees of the heading
@@ -212,8 +214,17 @@ def move_links(plan: Plan, objs: list[Obj], points: np.ndarray, cfg: HomeConfig)
     return out
 
 
-def _panels(rng: np.random.Generator, plan: Plan, cfg: HomeConfig, atlas: tx.Atlas) -> list[Panel]:
-    if cfg.photo_panels <= 0:
+def panel_density(seed: int, index: int, cfg: HomeConfig) -> float:
+    """The share of wall faces that carry a photo in home ``(seed, index)``: fixed, or drawn per home
+    from ``photo_panels_range`` (its own stream, so layouts do not depend on it)."""
+    if cfg.photo_panels_range is None:
+        return cfg.photo_panels
+    lo, hi = cfg.photo_panels_range
+    return float(_rng(seed, index, 0, 6).uniform(lo, hi))
+
+
+def _panels(rng: np.random.Generator, plan: Plan, cfg: HomeConfig, atlas: tx.Atlas, density: float) -> list[Panel]:
+    if density <= 0:
         return []
     photos = list_photos(cfg.photos, sorted({r.type for r in plan.rooms}))
     panels = []
@@ -223,7 +234,7 @@ def _panels(rng: np.random.Generator, plan: Plan, cfg: HomeConfig, atlas: tx.Atl
         ex, ez = f.x1 - f.x0, f.z1 - f.z0
         length = math.hypot(ex, ez)
         draw = rng.random()
-        if length < 1.0 or draw >= cfg.photo_panels:
+        if length < 1.0 or draw >= density:
             continue
         files = photos[plan.rooms[f.room].type]
         if not files:
@@ -288,7 +299,7 @@ def build_home(seed: int, index: int, cfg: HomeConfig = HomeConfig(), max_attemp
             continue
         if len(set(rooms)) != len(plan.rooms):
             continue
-        panels = _panels(_rng(seed, index, attempt, 3), plan, cfg, atlas)
+        panels = _panels(_rng(seed, index, attempt, 3), plan, cfg, atlas, panel_density(seed, index, cfg))
         scene = compile_scene(plan, objs, palette, room_wall, room_floor, room_ceil, panels, atlas.array(), tx.T)
         home = HomeModel(seed, index, attempt, plan, palette, objs, panels, scene, points, rooms)
         home.links = move_links(plan, objs, points, cfg)

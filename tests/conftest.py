@@ -90,3 +90,11 @@ def two_input_bundle(tmp_path_factory) -> Path:
     from export.tiny import make_tiny_bundle
 
     return make_tiny_bundle(tmp_path_factory.mktemp("bundles") / "two", kind="two_input", seed=8)
+
+
+@pytest.fixture(scope="session")
+def gated_bundle(tmp_path_factory, shared_bundle) -> Path:
+    """Tiny gated bundle with a scripted look-around head (tests/gated_fixture.py says what it does)."""
+    from gated_fixture import make_tiny_gated_bundle
+
+    return make_tiny_gated_bundle(tmp_path_factory.mktemp("bundles") / "gated", shared_bundle)

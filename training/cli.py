@@ -1,4 +1,4 @@
-"""``scenepolicy train classifier|policy``: dispatch to the trainer modules."""
+"""``scenepolicy train classifier|policy|head|gate|gated``: dispatch to the trainer modules."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ TRAINERS = {
     "classifier": "training.train_classifier",
     "policy": "training.train_policy",
     "head": "training.refit_head",
+    "gate": "training.gate",
+    "gated": "training.train_gated",
 }
 
 

@@ -87,6 +87,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timed-nodes", type=int, default=60, help="node positions replayed for mct (default 60)")
     p.add_argument("--timing-repeats", type=int, default=3, help="replays per timed node; its median counts (default 3)")
     p.add_argument("--cache", help="cache folder for per-view arrays (default OUT/cache)")
+    p.add_argument("--prices", default="0.05,0.08,0.12,0.18,0.25,0.35,0.5,0.7",
+                   help="run prices at which the gated policy's frontier is drawn (default 0.05,...,0.7)")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -132,6 +134,10 @@ class Models:
 
         self.notes: list[str] = []
         self.bundle = None
+        try:
+            self.prices = [float(x) for x in str(getattr(args, "prices", "") or "").split(",") if x.strip()]
+        except ValueError:
+            raise UserError(f"--prices {args.prices!r}: comma-separated numbers such as 0.1,0.25,0.5") from None
         self.ours: list[dict] = []  # {"name", "walk": runner, "timed": runner}
         self.vsm: list[dict] = []
         need_policy = "ours" in methods
@@ -146,7 +152,12 @@ class Models:
             self.bundle = load_bundle(args.bundle)
             self.classifier = O.OrtClassifier(self.bundle, args.threads)
             self.bulk = O.OrtClassifier(self.bundle, args.bulk_threads)
-            if need_policy and not ckpts:
+            if need_policy and not ckpts and self.bundle.policy_kind == "gated":
+                from training.gated_eval import GatedPolicy
+
+                pol = GatedPolicy.from_bundle(self.bundle, args.threads)
+                self.ours.append({"name": pol.name, "walk": pol, "timed": pol})
+            elif need_policy and not ckpts:
                 pol = O.OrtPolicy(self.bundle, args.threads)
                 self.ours.append({"name": f"{self.bundle.name} {self.bundle.version} (bundle)", "walk": pol, "timed": pol})
             self.backend = self.classifier.backend
@@ -191,9 +202,13 @@ class Models:
 
     def _policy_ckpt(self, path: str, out: Path, role: str) -> dict:
         from training import onnx_models as O
+        from training.gated_eval import GatedPolicy, is_gated_checkpoint
         from training.policy_model import load_policy
 
         _no_onnx(path, "--vsm" if role == "vsm" else "--policy")
+        if role == "policy" and is_gated_checkpoint(path):
+            pol = GatedPolicy.from_checkpoint(path, self.bundle, self.classifier.threads)
+            return {"name": str(path), "walk": pol, "timed": pol, "variant": "gated"}
         model = load_policy(path)
         if tuple(model.labels) and tuple(model.labels) != self.labels:
             raise UserError(f"{path}: policy labels {list(model.labels)} differ from the classifier's {list(self.labels)}")
@@ -420,6 +435,8 @@ def policy_method(m, models: Models, homes, paths, arrays, stay, timed, cache) -
     from training.walk import walk_path, walk_vsm
 
     entries = {"ours": models.ours, "vsm": models.vsm, "faithful": models.faithful}[m]
+    if m == "ours" and entries and getattr(entries[0]["walk"], "policy_kind", None) == "gated":
+        return gated_method(models, entries, homes, paths, arrays, timed, cache)
     seeds = []
     for e in entries:
         pol = e["walk"]
@@ -455,6 +472,49 @@ def policy_method(m, models: Models, homes, paths, arrays, stay, timed, cache) -
                        "tuning); actions {-60,-30,0,+30,+60} (AVD steps are 30 degrees); re > 1 by construction; "
                        "same backbone features as ours")
     return out
+
+
+def gated_method(models: Models, entries, homes, paths, arrays, timed, cache) -> dict:
+    """Ours as the gated look-around policy: every seed at its default price (pose sent), the
+    same without pose, and the first seed's frontier over ``--prices``."""
+    from training import gated_eval as GE
+    from training.lookaround_env import PathSet
+
+    first = entries[0]["walk"]
+    truths = [B.truth_indices(h, models.labels) for h in homes]
+    path_set = PathSet.build(GE.home_arrays(homes, arrays, first.gate, truths, cache), paths)
+    seeds, no_pose = [], []
+    for e in entries:
+        pol = e["walk"]
+        rule = LabellingRule("bayes", pol.stay_prob)
+        res = GE.walk_results(pol, path_set, paths, pol.default_price, pose=True)
+        seeds.append({"policy": e["name"], "labelling": rule.to_dict(), "price": list(pol.default_price), **_figures_of(res, homes),
+                      "mct": timed(res, e["timed"], rule), "_res": res})
+        res_np = GE.walk_results(pol, path_set, paths, pol.default_price, pose=False)
+        no_pose.append(_figures_of(res_np, homes)["avg"])
+    frontier = []
+    for c in models.prices:
+        per_seed = [_figures_of(GE.walk_results(e["walk"], path_set, paths, (c, e["walk"].default_price[1]), pose=True), homes)["avg"]
+                    for e in entries]
+        frontier.append({"run_price": c, **{k: mean_std([f[k] for f in per_seed])["mean"] for k in ("acc", "re", "runs_per_node")},
+                         "acc_std": mean_std([f["acc"] for f in per_seed])["std"]})
+    keys = seeds[0]["avg"]
+    return {
+        "per_home": _mean_per_home(seeds),
+        "avg": {k: mean_std([s["avg"][k] for s in seeds])["mean"] for k in keys},
+        "std": {k: mean_std([s["avg"][k] for s in seeds])["std"] for k in keys},
+        "pooled": seeds[0]["pooled"] if len(seeds) == 1 else None,
+        "mct": {**seeds[0]["mct"], "ms_per_node": mean_std([s["mct"]["ms_per_node"] for s in seeds])["mean"],
+                "ms_per_node_std": mean_std([s["mct"]["ms_per_node"] for s in seeds])["std"]},
+        "n_seeds": len(seeds),
+        "seeds": [{k: v for k, v in s.items() if not k.startswith("_")} for s in seeds],
+        "params": {"labelling": seeds[0]["labelling"], "price": seeds[0]["price"], "policy": "gated look-around"},
+        "no_pose": {k: mean_std([f[k] for f in no_pose])["mean"] for k in ("acc", "re", "runs_per_node")},
+        "frontier": frontier,
+        "note": "gate (small encoder) on every arrival frame, classifier only on the views the policy asks for "
+                f"(up to 3 per node), Bayes fusion; price per run {seeds[0]['price'][0]:g}, per 30 degrees {seeds[0]['price'][1]:g}",
+        "_res": seeds[0]["_res"],
+    }
 
 
 def _mean_per_home(seeds: list[dict]) -> dict:

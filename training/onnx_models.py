@@ -306,6 +306,18 @@ def home_arrays_for(home: Home, classifier, policy=None, cache_dir: str | Path |
 # --- timed replay ----------------------------------------------------------------------------
 
 
+def gated_state_like(gate_probs: np.ndarray, state_dim: int) -> np.ndarray:
+    """A state of the gated policy built as the service builds one (same work, placeholder values)."""
+    from scenepolicy import gated_state as G
+
+    c = len(gate_probs)
+    u = np.full((1, c), 1.0 / c)
+    s = G.state_vector(u, u, gate_probs[None], gate_probs[None], [1.0], [0], np.zeros((1, len(G.ANGLE_HOPS))), [0], [0],
+                       G.pose_features([0.0], [0.0], [0.0], [0.0], [False]), [G.DEFAULT_PRICE])
+    assert s.shape[1] == state_dim
+    return s
+
+
 def time_nodes(
     nodes: Sequence[tuple[Home, NodeResult]],
     classifier,
@@ -329,14 +341,17 @@ def time_nodes(
         raise ValueError("no nodes to time")
     spec = classifier.input_spec
     n_labels = len(classifier.labels)
-    parts = {"backbone": 0.0, "classifier_head": 0.0, "policy": 0.0, "labelling": 0.0}
+    parts = {"gate": 0.0, "backbone": 0.0, "classifier_head": 0.0, "policy": 0.0, "labelling": 0.0}
+    gated = getattr(policy, "policy_kind", None) == "gated"
 
     def replay(home: Home, r: NodeResult, record: bool) -> tuple[float, float]:
         t0 = time.perf_counter()
         images = {}
-        needed = list(dict.fromkeys(([r.initial] if r.policy_runs else []) + list(r.classified)))
+        needed = list(dict.fromkeys(([r.initial] if r.policy_runs and not gated else []) + list(r.classified)))
         for v in needed:
             images[v] = read_array(home.image_path(v), spec)
+        if gated and r.policy_runs:  # the gate reads the arrival frame at its own, smaller size
+            images["gate"] = read_array(home.image_path(r.initial), policy.gate.spec)
         decode = time.perf_counter() - t0
         reps = 1 if len(r.classified) > 2 else max(1, repeats)  # long batched nodes: one run is steady enough
         runs = [compute_once(r, images) for _ in range(reps)]
@@ -350,7 +365,16 @@ def time_nodes(
         local = dict.fromkeys(parts, 0.0)
         feats = {}
         c0 = time.perf_counter()
-        if r.policy_runs and policy is not None:
+        if r.policy_runs and gated:  # gate on the arrival frame, then one policy head call per decision
+            a = time.perf_counter()
+            g = policy.gate.features(images["gate"][None])
+            gp = policy.gate.probs(g)[0]
+            local["gate"] += time.perf_counter() - a
+            a = time.perf_counter()
+            for _ in range(r.policy_runs):
+                policy.q(gated_state_like(gp, policy.state_dim))
+            local["policy"] += time.perf_counter() - a
+        elif r.policy_runs and policy is not None:
             x = images[r.initial][None]
             pp = np.full((1, n_labels), 1.0 / n_labels, np.float32)
             if policy.policy_kind == "two_input":

@@ -91,7 +91,8 @@ class Client:
     # --- the protocol ---
 
     def node(self, robot_id: str, image: Any, node_id: str | None = None, pose: PoseLike = None,
-             new_path: bool = False, *, abandon_pending: bool = False) -> NodeResult:
+             new_path: bool = False, *, abandon_pending: bool = False, price: float | None = None,
+             turn_price: float | None = None) -> NodeResult:
         """Send a new node's initial image. Returns :class:`Inherit` or :class:`Recognized` (done),
         or :class:`RotateRequest` (turn by ``.angle_deg`` and send :meth:`view`).
 
@@ -100,13 +101,19 @@ class Client:
         :class:`Pose`; ``new_path=True`` starts a new path (the node is classified, never
         inherited). ``abandon_pending=True`` labels a node still awaiting its view from its
         initial image instead of answering 409 :class:`ViewPending`.
+
+        ``price`` / ``turn_price`` (gated bundles): what a classifier run and a 30-degree turn cost
+        this robot, in the policy's reward units (a correct label is worth 1). Higher prices mean
+        fewer runs and turns; the service keeps them as the robot's setting for its next nodes.
         """
-        body = self._send(self._core.node_request(robot_id, image, node_id, pose, new_path, abandon_pending))
+        body = self._send(self._core.node_request(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price))
         return parse_answer(body)
 
-    def view(self, robot_id: str, node_id: str, image: Any) -> Recognized:
-        """Send the post-rotation image of a node the service asked to rotate."""
-        return _labelled(parse_answer(self._send(self._core.view_request(robot_id, node_id, image))))
+    def view(self, robot_id: str, node_id: str, image: Any) -> Recognized | RotateRequest:
+        """Send the post-rotation image of a node the service asked to rotate. A gated bundle may
+        answer with another :class:`RotateRequest` (look further around; ``angle_deg`` is relative
+        to the heading the robot has now)."""
+        return parse_answer(self._send(self._core.view_request(robot_id, node_id, image)))  # type: ignore[return-value]
 
     def map(self, robot_id: str) -> NodeMap:
         """The robot's topological semantic map so far."""
@@ -155,7 +162,8 @@ class Client:
 
     def label_node(self, robot_id: str, capture: Callable[[], Any], rotate: Callable[[int], Any], *,
                    node_id: str | None = None, pose: PoseLike = None, new_path: bool = False,
-                   turn_back: bool = False, abandon_pending: bool = False) -> Labelled:
+                   turn_back: bool = False, abandon_pending: bool = False, price: float | None = None,
+                   turn_price: float | None = None) -> Labelled:
         """Label the node the robot stands at: the whole exchange of one node.
 
         ``capture()`` returns an image (anything :meth:`node` takes); ``rotate(angle_deg)`` turns
@@ -166,20 +174,27 @@ class Client:
         :class:`Inherit` or :class:`Recognized`.
         """
         node_id = node_id or new_node_id()
-        first = self.node(robot_id, capture(), node_id=node_id, pose=pose, new_path=new_path,
-                          abandon_pending=abandon_pending)
-        if not isinstance(first, RotateRequest):
-            return first
-        rotate(first.angle_deg)
-        image = capture()
-        if turn_back:
-            rotate(-first.angle_deg)
-        return self.view(robot_id, first.node_id, image)
+        answer = self.node(robot_id, capture(), node_id=node_id, pose=pose, new_path=new_path,
+                           abandon_pending=abandon_pending, price=price, turn_price=turn_price)
+        turned = 0
+        for _ in range(MAX_VIEWS_PER_NODE):
+            if not isinstance(answer, RotateRequest):
+                break
+            rotate(answer.angle_deg)
+            turned += answer.angle_deg
+            answer = self.view(robot_id, answer.node_id, capture())
+        if turn_back and turned:
+            rotate(-turned)
+        return _labelled(answer)
 
 
-def _labelled(result: NodeResult) -> Recognized:
-    if not isinstance(result, Recognized):
-        raise ScenePolicyError(f"the service answered a view with {result.decision!r}, expected a label",
+# a node never asks for more views than this (the gated policy's limit is 3); a guard against a loop
+MAX_VIEWS_PER_NODE = 8
+
+
+def _labelled(result: NodeResult) -> Labelled:
+    if isinstance(result, RotateRequest):
+        raise ScenePolicyError(f"the service still asks for a view after {MAX_VIEWS_PER_NODE} views, expected a label",
                                code="unexpected_answer", body=result.model_dump())
     return result
 
@@ -254,14 +269,15 @@ class AsyncClient:
         await self.aclose()
 
     async def node(self, robot_id: str, image: Any, node_id: str | None = None, pose: PoseLike = None,
-                   new_path: bool = False, *, abandon_pending: bool = False) -> NodeResult:
+                   new_path: bool = False, *, abandon_pending: bool = False, price: float | None = None,
+                   turn_price: float | None = None) -> NodeResult:
         """See :meth:`Client.node`."""
         return parse_answer(await self._send(
-            self._core.node_request(robot_id, image, node_id, pose, new_path, abandon_pending)))
+            self._core.node_request(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price)))
 
-    async def view(self, robot_id: str, node_id: str, image: Any) -> Recognized:
+    async def view(self, robot_id: str, node_id: str, image: Any) -> Recognized | RotateRequest:
         """See :meth:`Client.view`."""
-        return _labelled(parse_answer(await self._send(self._core.view_request(robot_id, node_id, image))))
+        return parse_answer(await self._send(self._core.view_request(robot_id, node_id, image)))  # type: ignore[return-value]
 
     async def map(self, robot_id: str) -> NodeMap:
         return NodeMap.model_validate(await self._send(Request("GET", self._core.robot_path(robot_id, "/map"))))
@@ -299,17 +315,21 @@ class AsyncClient:
 
     async def label_node(self, robot_id: str, capture: Callable[[], Any], rotate: Callable[[int], Any], *,
                          node_id: str | None = None, pose: PoseLike = None, new_path: bool = False,
-                         turn_back: bool = False, abandon_pending: bool = False) -> Labelled:
+                         turn_back: bool = False, abandon_pending: bool = False, price: float | None = None,
+                         turn_price: float | None = None) -> Labelled:
         """See :meth:`Client.label_node`; ``capture`` and ``rotate`` may be plain functions or
         coroutine functions."""
         node_id = node_id or new_node_id()
-        first = await self.node(robot_id, await _maybe_await(capture()), node_id=node_id, pose=pose,
-                                new_path=new_path, abandon_pending=abandon_pending)
-        if not isinstance(first, RotateRequest):
-            return first
-        await _maybe_await(rotate(first.angle_deg))
-        image = await _maybe_await(capture())
-        if turn_back:
-            await _maybe_await(rotate(-first.angle_deg))
-        return await self.view(robot_id, first.node_id, image)
+        answer = await self.node(robot_id, await _maybe_await(capture()), node_id=node_id, pose=pose,
+                                 new_path=new_path, abandon_pending=abandon_pending, price=price, turn_price=turn_price)
+        turned = 0
+        for _ in range(MAX_VIEWS_PER_NODE):
+            if not isinstance(answer, RotateRequest):
+                break
+            await _maybe_await(rotate(answer.angle_deg))
+            turned += answer.angle_deg
+            answer = await self.view(robot_id, answer.node_id, await _maybe_await(capture()))
+        if turn_back and turned:
+            await _maybe_await(rotate(-turned))
+        return _labelled(answer)
 

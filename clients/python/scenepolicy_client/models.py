@@ -63,6 +63,7 @@ class NodeAnswer(_Model):
     path: Optional[int] = Field(None, description="0-based path number")
     first_node: bool = False
     classifier_runs: int = 0
+    views_deg: Optional[list[int]] = Field(None, description="gated bundles: views classified at this node, degrees from the arrival heading")
     abandoned: Optional[AbandonedNode] = None
     timings_ms: Timings = Field(default_factory=Timings)
     bundle: Optional[BundleInfo] = None

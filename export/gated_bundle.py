@@ -1,0 +1,140 @@
+"""``scenepolicy export gated``: a gated bundle from a classifier bundle, a gate and a look-around policy.
+
+    scenepolicy export gated --classifier-bundle models/default --gate runs/gate \\
+        --policy runs/gated/best.pt --out models/default --version 2.0.0
+
+The classifier's graphs (``backbone``, ``classifier_head``) are copied byte for byte from the
+classifier bundle (so its parity and int8 records stay true); the gate's two graphs come from
+``scenepolicy train gate``; the policy head is exported here and checked against torch on
+states from real frames' gate outputs (max |q| difference and greedy-action agreement). The new
+manifest says what each graph expects and the policy's state layout and default price.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import tempfile
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from scenepolicy.errors import UserError
+
+GRAPH_FILES = {"gate_backbone": "gate_backbone.onnx", "gate_head": "gate_head.onnx", "lookaround_head": "lookaround_head.onnx"}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--classifier-bundle", required=True, help="bundle whose classifier graphs to reuse (e.g. models/default)")
+    p.add_argument("--gate", required=True, help="gate folder (scenepolicy train gate)")
+    p.add_argument("--policy", required=True, help="gated policy checkpoint (scenepolicy train gated)")
+    p.add_argument("--out", required=True, help="bundle folder to write (may be the classifier bundle itself)")
+    p.add_argument("--name", default=None, help="bundle name (default: the classifier bundle's)")
+    p.add_argument("--version", required=True, help="bundle version, e.g. 2.0.0")
+    p.add_argument("--n-parity", type=int, default=256, help="policy states checked against torch (default 256)")
+
+
+def _export_head(net, state_dim: int, path: Path) -> None:
+    import torch
+
+    from export.onnx_export import export_graph
+
+    export_graph(net, [torch.zeros(2, state_dim)], ["state"], ["q"], path)
+
+
+def _parity(net, onnx_path: Path, state_dim: int, n: int, seed: int = 0) -> dict:
+    """Torch against ONNX Runtime on random states within the state's ranges."""
+    import torch
+
+    from scenepolicy import gated_state as G
+    from training.onnx_models import ort_session
+
+    rng = np.random.default_rng(seed)
+    c = (state_dim - G.state_dim(0)) // 4
+    p = rng.dirichlet(np.ones(c), size=(n, 4))
+    views = rng.integers(0, G.MAX_VIEWS, n)
+    s = G.state_vector(p[:, 0], p[:, 1], p[:, 2], p[:, 3], rng.uniform(0.3, 1, n), views, rng.random((n, 5)) < 0.3,
+                       rng.random(n) < 0.1, rng.integers(0, 8, n),
+                       G.pose_features(rng.uniform(0, 1, n), rng.uniform(-90, 90, n), rng.uniform(0, 4, n), rng.uniform(-180, 180, n),
+                                       rng.random(n) < 0.5), np.stack([rng.uniform(0.03, 0.8, n), rng.uniform(0, 0.05, n)], 1))
+    with torch.no_grad():
+        q_t = net(torch.from_numpy(s)).numpy()
+    q_o = ort_session(onnx_path, 1).run(None, {"state": s})[0]
+    return {"n_states": n, "max_abs_diff": float(np.abs(q_t - q_o).max()),
+            "argmax_agreement": float((q_t.argmax(1) == q_o.argmax(1)).mean())}
+
+
+def run(args: argparse.Namespace) -> int:
+    from scenepolicy.bundle import load_bundle, write_manifest
+    from scenepolicy import gated_state as G
+    from training.train_gated import load_gated_policy
+
+    src = load_bundle(args.classifier_bundle)
+    gate_dir = Path(args.gate)
+    gate_info_path = gate_dir / "gate.json"
+    if not gate_info_path.is_file():
+        raise UserError(f"{gate_dir}: no gate.json (write the gate with `scenepolicy train gate --out {gate_dir}`)")
+    gate_info = json.loads(gate_info_path.read_text())
+    net, ck = load_gated_policy(args.policy)
+    if list(ck["labels"]) != list(src.labels):
+        raise UserError(f"{args.policy}: policy labels {ck['labels']} differ from the classifier bundle's {list(src.labels)}")
+    if ck["state_dim"] != G.state_dim(len(src.labels)):
+        raise UserError(f"{args.policy}: state of {ck['state_dim']} values, this build's state has {G.state_dim(len(src.labels))}: retrain it")
+    out = Path(args.out)
+    with tempfile.TemporaryDirectory(dir=out.parent if out.parent.exists() else None) as tmp:
+        tmp = Path(tmp)
+        for role in ("backbone", "classifier_head"):
+            shutil.copy2(src.graph_path(role), tmp / src.graph(role).file)
+        shutil.copy2(gate_dir / "gate_backbone.onnx", tmp / GRAPH_FILES["gate_backbone"])
+        shutil.copy2(gate_dir / "gate_head.onnx", tmp / GRAPH_FILES["gate_head"])
+        _export_head(net, ck["state_dim"], tmp / GRAPH_FILES["lookaround_head"])
+        parity = _parity(net, tmp / GRAPH_FILES["lookaround_head"], ck["state_dim"], args.n_parity)
+        if parity["max_abs_diff"] > 1e-3 or parity["argmax_agreement"] < 0.99:
+            raise UserError(f"{args.policy}: the exported policy head disagrees with torch ({parity}); not writing {out}")
+        m = src.manifest
+        g = {role: dict(m["graphs"][role]) for role in ("backbone", "classifier_head")}
+        size = gate_info["input"]["height"]
+        g["gate_backbone"] = {"file": GRAPH_FILES["gate_backbone"], "inputs": {"image": ["N", 3, size, size]},
+                              "outputs": {"features": ["N", 1280]}, "precision": "fp32"}
+        g["gate_head"] = {"file": GRAPH_FILES["gate_head"], "inputs": {"features": ["N", 1280]},
+                          "outputs": {"probs": ["N", len(src.labels)]}, "precision": "fp32"}
+        g["lookaround_head"] = {"file": GRAPH_FILES["lookaround_head"], "inputs": {"state": ["N", ck["state_dim"]]},
+                                "outputs": {"q": ["N", 6]}, "precision": "fp32"}
+        manifest = {
+            "name": args.name or m["name"], "version": args.version, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "labels": list(src.labels), "input": m["input"], "feature_dim": m.get("feature_dim"), "n_actions": 6,
+            "gate": {"input": gate_info["input"], "backbone": gate_info["backbone"], "val_single_view": gate_info["val_single_view"]},
+            "policy": {"kind": "gated", "state_dim": ck["state_dim"], "state_layout": [list(x) for x in ck["state_layout"]],
+                       "max_views": G.MAX_VIEWS, "default_price": [float(v) for v in ck["default_price"]],
+                       "price_units": ["reward per classifier run", "reward per 30 degrees turned"]},
+            "labelling": {"kind": "bayes", "stay_prob": float(ck["config"]["stay_prob"])},
+            "precision": m.get("precision", "fp32"), "opset": m.get("opset"), "graphs": g,
+            "parity": {"classifier": m.get("parity"), "lookaround_head": parity}, "quantization": m.get("quantization"),
+            "training": {"classifier": (m.get("training") or {}).get("classifier"), "gate": gate_info,
+                         "policy": {"checkpoint": str(args.policy), "seed": ck.get("seed"), "step": ck.get("step"),
+                                    "config": ck["config"], "val": ck.get("val"), "val_frontier": ck.get("val_frontier"),
+                                    "training_homes": ck.get("training_homes"), "validation_homes": ck.get("validation_homes")}},
+            "exported_with": m.get("exported_with"),
+        }
+        write_manifest(tmp, manifest)
+        notice = Path(__file__).with_name("bundle_NOTICE.txt")
+        if notice.is_file():
+            shutil.copy2(notice, tmp / "NOTICE")
+        load_bundle(tmp)
+        final = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent if out.parent.exists() else "."))
+        for f in tmp.iterdir():
+            shutil.copy2(f, final / f.name)
+    if out.exists():
+        old = out.with_name(f".{out.name}.old")
+        shutil.rmtree(old, ignore_errors=True)
+        out.rename(old)
+        final.rename(out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        final.rename(out)
+    sizes = {f.name: round(f.stat().st_size / 1e6, 2) for f in sorted(out.iterdir()) if f.suffix == ".onnx"}
+    print(f"wrote {out}: graphs {sizes} MB; policy head parity {parity}")
+    return 0

@@ -1,0 +1,111 @@
+"""The gated policy's state, action mask and costs: one definition for training, evaluation and
+the service (numpy only, batched over the first axis).
+
+At each node the robot arrives facing some heading. The gate (a small encoder) has scored the
+arrival frame; the policy then decides, possibly several times at the same node:
+
+- ``inherit`` (action 5) before any view is classified: keep the belief carried from the
+  previous node (no classifier run);
+- a rotation (actions 0-4: -60, -30, 0, +30, +60 degrees from the *arrival* heading): turn,
+  classify that view with the scene classifier, fuse it into the belief (Bayes), decide again;
+- ``accept`` (action 5 again, once a view was classified): label the node with the belief's
+  argmax and move on.
+
+At most ``MAX_VIEWS`` views per node; an angle already classified at the node is masked; the
+first node of a path cannot inherit. The state (``state_vector``) is low-dimensional on
+purpose: beliefs and gate scene scores, the similarity of the two frames' gate embeddings, what
+was done at the node so far, the pose change when the robot sends one (a learned "absent"
+value otherwise: the present flag carries its own weight), and the price of a classifier run and
+of a 30-degree turn, so that one model spans the accuracy/effort frontier.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scenepolicy.actions import INHERIT, N_ACTIONS
+
+MAX_VIEWS = 3
+ANGLE_HOPS = np.array([-2, -1, 0, 1, 2])  # 30-degree steps of actions 0..4, from the arrival heading
+ACCEPT = INHERIT  # the same output: "inherit" before a view, "accept" after one
+POSE_PARTS = ("present", "step_m", "turn", "since_run_m", "since_run_turn")
+STEP_SCALE_M, SINCE_RUN_SCALE_M = 2.0, 5.0
+SINCE_RUN_NODES = 10.0
+DEFAULT_PRICE = (0.25, 0.02)  # (per classifier run, per 30 degrees turned): the bundle records its own
+
+
+def state_dim(n_labels: int) -> int:
+    return 4 * n_labels + 2 + 1 + MAX_VIEWS + len(ANGLE_HOPS) + 2 + len(POSE_PARTS) + 2
+
+
+def state_layout(n_labels: int) -> list[tuple[str, int]]:
+    """Names and widths of the state's parts, in order (recorded in the bundle manifest)."""
+    return [("prior", n_labels), ("belief", n_labels), ("belief_max_entropy", 2), ("gate_cur", n_labels),
+            ("gate_prev", n_labels), ("gate_similarity", 1), ("views_taken", MAX_VIEWS), ("angles_taken", len(ANGLE_HOPS)),
+            ("first_node", 1), ("nodes_since_run", 1), ("pose", len(POSE_PARTS)), ("price", 2)]
+
+
+def _rows(x, n: int | None = None) -> np.ndarray:
+    a = np.asarray(x, np.float32)
+    if a.ndim == 1:
+        a = a[:, None] if n is None else a.reshape(-1, n)
+    return a
+
+
+def pose_features(step_m, turn_deg, since_run_m, since_run_turn_deg, present) -> np.ndarray:
+    """``[B, 5]`` pose part: zeros where ``present`` is false (robots without odometry)."""
+    present = np.asarray(present, np.float32).reshape(-1)
+    out = np.stack([
+        present,
+        np.clip(np.asarray(step_m, np.float32).reshape(-1) / STEP_SCALE_M, 0, 1),
+        np.clip(np.abs(np.asarray(turn_deg, np.float32).reshape(-1)) / 180.0, 0, 1),
+        np.clip(np.asarray(since_run_m, np.float32).reshape(-1) / SINCE_RUN_SCALE_M, 0, 1),
+        np.clip(np.abs(np.asarray(since_run_turn_deg, np.float32).reshape(-1)) / 180.0, 0, 1),
+    ], axis=1)
+    return out * present[:, None]
+
+
+def state_vector(prior, belief, gate_cur, gate_prev, gate_similarity, n_views, taken, first, since_run, pose, price) -> np.ndarray:
+    """The policy's input, ``[B, state_dim(C)]`` float32 (see the module docstring)."""
+    belief = np.asarray(belief, np.float64)
+    b = belief / belief.sum(axis=1, keepdims=True)
+    ent = -(b * np.log(np.clip(b, 1e-12, None))).sum(1) / np.log(b.shape[1])
+    n_views = np.asarray(n_views).reshape(-1).astype(np.int64)
+    onehot = np.zeros((len(n_views), MAX_VIEWS), np.float32)
+    onehot[np.arange(len(n_views)), np.clip(n_views, 0, MAX_VIEWS - 1)] = 1.0
+    parts = [
+        _rows(prior), b.astype(np.float32), np.stack([b.max(1), ent], 1).astype(np.float32), _rows(gate_cur), _rows(gate_prev),
+        _rows(gate_similarity), onehot, _rows(taken), _rows(first),
+        np.clip(_rows(since_run) / SINCE_RUN_NODES, 0, 1), _rows(pose), _rows(price, 2),
+    ]
+    return np.concatenate(parts, axis=1).astype(np.float32)
+
+
+def action_mask(n_views, taken, first) -> np.ndarray:
+    """``[B, 6]`` bool: which actions are allowed."""
+    n_views = np.asarray(n_views).reshape(-1)
+    taken = np.asarray(taken, bool).reshape(len(n_views), len(ANGLE_HOPS))
+    first = np.asarray(first, bool).reshape(-1)
+    mask = np.ones((len(n_views), N_ACTIONS), bool)
+    mask[:, : len(ANGLE_HOPS)] = ~taken & (n_views < MAX_VIEWS)[:, None]
+    mask[:, ACCEPT] = ~(first & (n_views == 0))
+    return mask
+
+
+def masked_greedy(q, mask) -> np.ndarray:
+    q = np.where(np.asarray(mask, bool), np.asarray(q, np.float64), -np.inf)
+    return q.argmax(axis=1)
+
+
+def turn_hops(action, offset) -> np.ndarray:
+    """30-degree steps turned from the current offset (hops from the arrival heading) to ``action``'s view."""
+    action = np.asarray(action).reshape(-1)
+    target = ANGLE_HOPS[np.clip(action, 0, len(ANGLE_HOPS) - 1)]
+    return np.where(action == ACCEPT, 0, np.abs(target - np.asarray(offset).reshape(-1)))
+
+
+def cosine(a, b) -> np.ndarray:
+    a, b = np.asarray(a, np.float32), np.asarray(b, np.float32)
+    na = np.linalg.norm(a, axis=-1) + 1e-8
+    nb = np.linalg.norm(b, axis=-1) + 1e-8
+    return (a * b).sum(-1) / (na * nb)

@@ -1,0 +1,187 @@
+"""The gated look-around policy: its state and mask, the walk on cached arrays, the gated bundle
+through the service (TestClient and real HTTP with the SDK), the price knob."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from PIL import Image
+
+from scenepolicy import gated_state as G
+from scenepolicy.actions import INHERIT
+from scenepolicy.bundle import load_bundle
+from service.app import create_app
+from service.settings import Settings
+
+
+def jpeg(seed: int, size: int = 48) -> bytes:
+    rng = np.random.default_rng(seed)
+    buf = io.BytesIO()
+    Image.fromarray(rng.integers(0, 255, (size, size, 3), dtype=np.uint8)).save(buf, "JPEG")
+    return buf.getvalue()
+
+
+# --- state and mask ---------------------------------------------------------------------------
+
+
+def test_state_layout_matches_state_vector():
+    c = 5
+    u = np.full((2, c), 0.2)
+    s = G.state_vector(u, u, u, u, [1.0, 0.5], [0, 2], np.zeros((2, 5)), [1, 0], [0, 3],
+                       G.pose_features([0.5, 0], [30, 0], [1, 0], [45, 0], [True, False]), [[0.25, 0.02], [0.5, 0.0]])
+    assert s.shape == (2, G.state_dim(c)) == (2, sum(w for _, w in G.state_layout(c)))
+    assert s.dtype == np.float32
+    # the pose part of a robot without odometry is all zeros (the present flag included)
+    off = sum(w for name, w in G.state_layout(c)[:10])
+    assert s[1, off : off + 5].tolist() == [0.0] * 5 and s[0, off] == 1.0
+
+
+def test_mask_first_node_taken_angles_and_view_limit():
+    taken = np.zeros((3, 5), bool)
+    taken[1, 2] = True
+    m = G.action_mask([0, 1, G.MAX_VIEWS], taken, [True, True, False])
+    assert not m[0, INHERIT] and m[0, :5].all()          # first node: no inherit before a view
+    assert m[1, INHERIT] and not m[1, 2] and m[1, 0]      # after a view: accept allowed, angle taken masked
+    assert m[2].tolist() == [False] * 5 + [True]          # at the view limit only accept
+    assert G.turn_hops([0, 4, INHERIT], [2, -2, 1]).tolist() == [4, 4, 0]
+
+
+# --- the walk on arrays -----------------------------------------------------------------------
+
+
+def _toy_paths(n_points: int = 6):
+    """One home of ``n_points`` points in two rooms; the classifier is right only on view 3."""
+    from training.homes import Home, ScanPoint
+    from training.lookaround_env import HomeArrays, PathSet
+
+    pts = [ScanPoint(i, str(i), tuple(f"{i}_{k}" for k in range(12)), (float(i), 0.0), "kitchen" if i < 3 else "bedroom")
+           for i in range(n_points)]
+    home = Home("toy", None, pts, {})
+    truth = np.array([3 if i < 3 else 1 for i in range(n_points)])
+    probs = np.full((n_points * 12, 5), 0.2)
+    for i in range(n_points):
+        probs[i * 12 + 3] = np.eye(5)[truth[i]] * 0.9 + 0.02
+    arr = HomeArrays(home, probs, np.full((n_points * 12, 5), 0.2, np.float32), np.ones((n_points * 12, 4), np.float32), truth)
+    path = [(i, 1) for i in range(n_points)]  # arrival view 1: view 3 is two hops clockwise (+60)
+    return PathSet.build([arr], [[path]]), path
+
+
+def test_walk_counts_views_and_inherits_as_the_policy_says():
+    from training.lookaround_env import walk_all, walk_metrics
+
+    ps, _ = _toy_paths()
+
+    def q_fn(states):  # +60 on the first node, then inherit; accept after a view
+        views = states[:, 4 * 5 + 3 : 4 * 5 + 3 + G.MAX_VIEWS].argmax(1)
+        first = states[:, 4 * 5 + 3 + G.MAX_VIEWS + 5]
+        q = np.zeros((len(states), 6))
+        q[:, INHERIT] = np.where(views == 0, np.where(first > 0, -1, 1), 5)
+        q[:, 4] = np.where((views == 0) & (first > 0), 3, -2)
+        return q
+
+    walkers, decisions = walk_all(ps, q_fn, (0.25, 0.02), True, 0.9, record=True)
+    nodes = walkers[0].nodes[0]
+    assert [len(n["classified"]) for n in nodes] == [1, 0, 0, 0, 0, 0]
+    assert nodes[0]["classified"] == ((0, 3),)
+    assert [n["label"] == n["truth"] for n in nodes] == [True] * 3 + [False] * 3  # inherited across the room change
+    m = walk_metrics(walkers)
+    assert m["runs_per_node"] == pytest.approx(1 / 6) and m["acc"] == pytest.approx(0.5)
+    assert decisions == 7
+
+
+def test_all_action_outcomes_match_the_step_taken():
+    """clone() + step(a) gives what stepping the walker itself with a gives (the training targets)."""
+    from training.lookaround_env import LookAround
+
+    ps, _ = _toy_paths()
+    env = LookAround(ps, np.array([0]), np.array([[0.3, 0.05]]), np.array([True]), 0.9)
+    c = env.clone()
+    r_c, end_c = c.step(np.array([4]))
+    r, end = env.step(np.array([4]))
+    assert r_c == r == pytest.approx(-0.3 - 0.05 * 2) and end_c == end == False  # noqa: E712
+    assert np.allclose(c.state(), env.state())
+    r, end = env.step(np.array([INHERIT]))
+    assert end[0] and r[0] == pytest.approx(1.0)
+
+
+# --- the service with a gated bundle -----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def gclient(gated_bundle):
+    with TestClient(create_app(Settings(bundle=gated_bundle))) as c:
+        yield c
+
+
+def _post(c, robot, img, node_id, **fields):
+    return c.post("/v1/node", data={"robot_id": robot, "node_id": node_id, **fields},
+                  files={"image": ("v.jpg", img, "image/jpeg")})
+
+
+def _view(c, robot, node_id, img):
+    return c.post(f"/v1/node/{node_id}/view", data={"robot_id": robot}, files={"image": ("v.jpg", img, "image/jpeg")})
+
+
+def test_gated_bundle_loads_with_its_gate_and_price(gated_bundle):
+    b = load_bundle(gated_bundle)
+    assert b.policy_kind == "gated" and b.default_price == (0.25, 0.02)
+    assert {"gate_backbone", "gate_head", "lookaround_head"} <= set(b.manifest["graphs"])
+    assert b.manifest["parity"]["lookaround_head"]["argmax_agreement"] == 1.0
+
+
+def test_gated_protocol_look_around_inherit_and_price(gclient):
+    c = gclient
+    # first node: the frame in hand is classified, then one more view 30 degrees counter-clockwise
+    a = _post(c, "g1", jpeg(1), "n1").json()
+    assert (a["status"], a["decision"], a["angle_deg"], a["classifier_runs"], a["views_deg"]) == ("awaiting_view", "rotate", -30, 1, [0])
+    b = _view(c, "g1", "n1", jpeg(2))
+    assert b.status_code == 200 and b.json()["status"] == "done"
+    assert (b.json()["classifier_runs"], b.json()["views_deg"]) == (2, [0, -30])
+    assert _view(c, "g1", "n1", jpeg(2)).headers["Idempotent-Replay"] == "true"
+    # next node at the default price: +60, then -90 from there (to -30 of the arrival heading), then accept
+    a = _post(c, "g1", jpeg(3), "n2").json()
+    assert (a["status"], a["angle_deg"], a["classifier_runs"]) == ("awaiting_view", 60, 0)
+    b = _view(c, "g1", "n2", jpeg(4)).json()
+    assert (b["status"], b["angle_deg"], b["classifier_runs"]) == ("awaiting_view", -90, 1)
+    assert _view(c, "g1", "n2", jpeg(4)).headers["Idempotent-Replay"] == "true"  # a retry while the next view is awaited
+    b = _view(c, "g1", "n2", jpeg(5)).json()
+    assert (b["status"], b["classifier_runs"], b["views_deg"]) == ("done", 2, [60, -30])
+    # a high run price makes the same policy inherit, and the price sticks to the robot
+    a = _post(c, "g1", jpeg(6), "n3", price="0.6").json()
+    assert (a["decision"], a["classifier_runs"], a["status"]) == ("inherit", 0, "done")
+    assert a["label"] == b["label"]
+    assert _post(c, "g1", jpeg(7), "n4").json()["decision"] == "inherit"
+    m = c.get("/v1/robots/g1/map").json()
+    assert [n["decision"] for n in m["nodes"]] == ["rotate", "rotate", "inherit", "inherit"]
+    assert len(m["nodes"]) == 4 and [e["target"] for e in m["edges"]] == ["n2", "n3", "n4"]
+
+
+def test_gated_bad_price_is_a_json_error_and_leaves_the_session(gclient):
+    c = gclient
+    _post(c, "g2", jpeg(1), "n1")
+    r = _post(c, "g2", jpeg(9), "n2", price="-1")
+    assert r.status_code == 422 and r.json()["error"] == "invalid_parameter"
+    r = _post(c, "g2", jpeg(9), "n2", price="abc")
+    assert r.status_code == 422
+    assert c.get("/v1/robots/g2/map").json()["pending"]["node_id"] == "n1"
+
+
+def test_sdk_label_node_turns_as_asked_over_real_http(gated_bundle, tmp_path):
+    from scenepolicy_client import Client
+    from test_client_support import ServerProcess
+
+    server = ServerProcess(gated_bundle, tmp_path).start()
+    try:
+        turns: list[int] = []
+        frames = iter(range(100))
+        with Client(server.url) as c:
+            first = c.label_node("r1", capture=lambda: jpeg(next(frames)), rotate=turns.append, turn_back=True)
+            second = c.label_node("r1", capture=lambda: jpeg(next(frames)), rotate=turns.append)
+            third = c.label_node("r1", capture=lambda: jpeg(next(frames)), rotate=turns.append, price=0.7)
+        assert first.classifier_runs == 2 and second.classifier_runs == 2 and third.decision == "inherit"
+        assert turns == [-30, 30, 60, -90]  # turn_back undoes the first node's -30
+    finally:
+        server.stop()

@@ -1,0 +1,114 @@
+"""The gated look-around policy in ``scenepolicy eval``: its walks on the test paths, its
+frontier over prices, and the runners the timed replay uses.
+
+A ``GatedPolicy`` is either a bundle's ONNX graphs (gate + look-around head) or a torch
+checkpoint of ``scenepolicy train gated`` next to a bundle's gate. Its walks use the same
+seeded paths and the same classifier probabilities as every other method; each node's record
+lists the views it classified, so runs, accuracy and the timed replay count exactly what the
+service runs: the gate on every arrival frame, the policy head once per decision, the
+classifier backbone and head on each classified view.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from scenepolicy.errors import UserError
+from training.lookaround_env import HomeArrays, PathSet, walk_all
+from training.metrics import NodeResult
+
+
+class BundleGate:
+    """The bundle's gate graphs (features and scene probabilities of a frame)."""
+
+    def __init__(self, bundle, threads: int = 1):
+        from training.gate import GateRunner
+
+        self.runner = GateRunner(bundle.graph_path("gate_backbone"), bundle.graph_path("gate_head"), bundle.gate_spec, threads)
+        self.spec = bundle.gate_spec
+        self.cache_tag = self.runner.cache_tag
+
+    def features(self, images: np.ndarray) -> np.ndarray:
+        return self.runner.features(images)
+
+    def probs(self, features: np.ndarray) -> np.ndarray:
+        return self.runner.probs(features)
+
+
+class GatedPolicy:
+    policy_kind = "gated"
+    has_backbone = False
+    uses_prev_probs = False
+
+    def __init__(self, name: str, q_fn, gate: BundleGate, stay_prob: float, default_price: tuple[float, float], state_dim: int):
+        self.name = name
+        self.q_fn = q_fn
+        self.gate = gate
+        self.stay_prob = stay_prob
+        self.default_price = default_price
+        self.state_dim = state_dim
+
+    def q(self, states: np.ndarray) -> np.ndarray:
+        return self.q_fn(np.asarray(states, np.float32))
+
+    @classmethod
+    def from_bundle(cls, bundle, threads: int = 1) -> "GatedPolicy":
+        from training.onnx_models import ort_session
+
+        sess = ort_session(bundle.graph_path("lookaround_head"), threads)
+        fn = lambda s: sess.run(None, {"state": np.ascontiguousarray(s, np.float32)})[0]  # noqa: E731
+        return cls(f"{bundle.name} {bundle.version} (bundle)", fn, BundleGate(bundle, threads), bundle.labelling.stay_prob,
+                   bundle.default_price, int(bundle.manifest["policy"]["state_dim"]))
+
+    @classmethod
+    def from_checkpoint(cls, path: str, bundle, threads: int = 1) -> "GatedPolicy":
+        import torch
+
+        from training.train_gated import load_gated_policy, q_fn
+
+        if bundle is None or bundle.policy_kind != "gated":
+            raise UserError(f"{path}: a gated policy checkpoint is evaluated next to a gated bundle's gate: pass --bundle DIR "
+                            "of a bundle with a gate (scenepolicy export gated)")
+        torch.set_num_threads(threads)
+        net, ck = load_gated_policy(path)
+        return cls(str(path), q_fn(net), BundleGate(bundle, threads), float(ck["config"]["stay_prob"]),
+                   tuple(ck.get("default_price") or bundle.default_price), int(ck["state_dim"]))
+
+
+def is_gated_checkpoint(path: str) -> bool:
+    import torch
+
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception:  # noqa: BLE001 - not ours to judge here; the policy loader says what is wrong
+        return False
+    return isinstance(ck, dict) and ck.get("kind") == "gated_policy"
+
+
+def home_arrays(homes, arrays, gate: BundleGate, truths, cache: Path) -> list[HomeArrays]:
+    from training.gate import home_gate_features
+
+    out = []
+    for h, a, tr in zip(homes, arrays, truths):
+        gf = np.nan_to_num(home_gate_features(h, gate.runner, cache))
+        out.append(HomeArrays(h, np.nan_to_num(a.probs, nan=1.0 / a.probs.shape[1]), gate.probs(gf), gf, tr))
+    return out
+
+
+def walk_results(policy: GatedPolicy, path_set: PathSet, paths, price, pose: bool) -> list[list[list[NodeResult]]]:
+    """Records per home, per path, per node (the structure every other method returns)."""
+    walkers, _ = walk_all(path_set, policy.q, price, pose, policy.stay_prob, record=True)
+    flat = [nodes for w in walkers for nodes in w.nodes]
+    res, j = [], 0
+    for ps in paths:
+        per_home = []
+        for _ in ps:
+            per_home.append([NodeResult(point=n["point"], initial=(n["point"], n["view"]), action=None, classified=n["classified"],
+                                        label=n["label"], score=n["score"], correct=n["label"] == n["truth"],
+                                        inherited=n["inherited"], policy_runs=len(n["classified"]) + 1)
+                             for n in flat[j]])
+            j += 1
+        res.append(per_home)
+    return res
