@@ -169,7 +169,7 @@ def load_bundle(root: str | Path, verify_hashes: bool = True) -> Bundle:
             _require(run >= 0 and turn >= 0, mpath, "policy.default_price must be two prices >= 0")
             _require(int(m["policy"]["state_dim"]) > 0, mpath, "policy.state_dim must be positive")
     except (KeyError, TypeError, ValueError) as e:
-        raise BundleError(f"{mpath}: bad input/labelling/gate section ({e})") from None
+        raise BundleError(f"{mpath}: bad input/labelling section ({e})") from None
     graphs = m["graphs"]
     for role in REQUIRED_GRAPHS[kind]:
         _require(role in graphs, mpath, f"graph {role!r} required for policy kind {kind!r}")

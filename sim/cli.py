@@ -31,7 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--photos", type=Path, help="photo folder with one sub-folder per scene type (e.g. places5/train); "
                    "with --split, a folder holding train/ and val/ such trees (e.g. places5): training homes take "
                    "photos from train/, validation and test homes from val/")
-    g.add_argument("--photo-panels", type=_fraction_or_range, default=None,
+    g.add_argument("--photo-panels", default=None,
                    help="fraction 0-1 of wall faces showing a photo, or MIN-MAX to draw one per home "
                         "(default 0; with --split and --photos 1: every wall face of 1 m or more)")
     g.add_argument("--size", type=int, default=224, help="image width and height in pixels (default 224)")
@@ -75,9 +75,9 @@ def _fraction_or_range(text: str) -> float | tuple[float, float]:
     try:
         parts = [float(v) for v in text.split("-")]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--photo-panels {text!r}: use a fraction such as 0.6, or MIN-MAX such as 0.2-1.0") from None
+        raise UserError(f"--photo-panels {text!r}: use a fraction such as 0.6, or MIN-MAX such as 0.2-1.0") from None
     if len(parts) > 2 or not all(0.0 <= v <= 1.0 for v in parts) or (len(parts) == 2 and parts[0] > parts[1]):
-        raise argparse.ArgumentTypeError(f"--photo-panels {text!r}: fractions between 0 and 1, MIN <= MAX")
+        raise UserError(f"--photo-panels {text!r}: must be a fraction between 0 and 1, or MIN-MAX with MIN <= MAX")
     return parts[0] if len(parts) == 1 else (parts[0], parts[1])
 
 
@@ -109,6 +109,8 @@ def _gen_config(args: argparse.Namespace):
 
     if args.photo_panels is None:
         args.photo_panels = DEFAULT_SPLIT_PHOTO_PANELS if args.split and args.photos is not None else 0.0
+    elif isinstance(args.photo_panels, str):
+        args.photo_panels = _fraction_or_range(args.photo_panels)
     density_range = args.photo_panels if isinstance(args.photo_panels, tuple) else None
     density = density_range[1] if density_range else args.photo_panels
     if args.photos is not None:

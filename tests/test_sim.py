@@ -9,6 +9,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from PIL import Image
 import pytest
 import scipy.io
 
@@ -292,3 +293,19 @@ def test_split_photo_root_needs_train_and_val(tmp_path, capsys):
     rc = main(["sim", "generate", "--split", "default", "--out", str(tmp_path / "o"), "--photos", str(tmp_path / "ph")])
     err = capsys.readouterr().err
     assert rc == 2 and "val" in err and "missing" in err
+
+
+def test_photo_panel_density_drawn_per_home_keeps_layouts(tmp_path):
+    """--photo-panels MIN-MAX: each home draws its own share of panelled faces; the layout does not move."""
+    from sim.home import HomeConfig, build_home, panel_density
+
+    ph = tmp_path / "ph"
+    for lab in ("bathroom", "bedroom", "dining_room", "kitchen", "living_room"):
+        (ph / lab).mkdir(parents=True)
+        Image.new("RGB", (32, 24), (40, 90, 160)).save(ph / lab / "a.jpg")
+    ranged = HomeConfig(spacing=0.8, rooms=(3, 3), photo_panels_range=(0.2, 0.9), photos=str(ph))
+    draws = [panel_density(7, i, ranged) for i in range(6)]
+    assert all(0.2 <= d <= 0.9 for d in draws) and len(set(draws)) == 6
+    full = build_home(7, 0, HomeConfig(spacing=0.8, rooms=(3, 3), photo_panels=1.0, photos=str(ph)))
+    part = build_home(7, 0, ranged)
+    assert np.array_equal(full.points, part.points) and len(part.panels) < len(full.panels)

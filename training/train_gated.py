@@ -18,7 +18,8 @@ field is a flag with its default shown in ``--help``):
 5. Every ``eval_every`` steps: a greedy walk of the validation paths at ``val_prices`` (pose
    present and absent); the checkpoint with the best mean return per node is kept.
 6. Over ``seeds``: the best seed by that return is ``best.pt``. Its default price is the one
-   of ``price_grid`` with the highest validation accuracy among those with re <= ``max_re``.
+   of ``price_grid`` with the highest validation accuracy among those with at most
+   ``max_runs_per_node`` classifier runs per node.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ class GatedConfig:
     seeds: str = "1,2,3,4,5"
     steps: int = 4000  # gradient steps per seed
     n_envs: int = 256
-    batch: int = 512
+    batch: int = 256
     lr: float = 1e-3
     gamma: float = 0.9  # discount per node
     target_update: int = 200
@@ -51,8 +52,8 @@ class GatedConfig:
     eps_end: float = 0.05
     eps_fraction: float = 0.5  # of the steps over which epsilon decays linearly
     buffer: int = 200_000
-    hidden: int = 256
-    run_price_min: float = 0.03
+    hidden: int = 128
+    run_price_min: float = 0.01
     run_price_max: float = 0.8
     turn_price_max: float = 0.05
     pose_absent: float = 0.5
@@ -66,9 +67,9 @@ class GatedConfig:
     eval_every: int = 250
     val_prices: str = "0.1,0.25,0.5"
     turn_price: float = 0.02  # the turn price of validation and of the default price
-    price_grid: str = "0.05,0.08,0.1,0.15,0.2,0.25,0.3,0.4,0.5,0.6,0.8"
-    max_re: float = 0.40
-    threads: int = 2
+    price_grid: str = "0.02,0.05,0.08,0.1,0.15,0.2,0.25,0.3,0.4,0.5,0.6,0.8"
+    max_runs_per_node: float = 0.45  # the default price: the best validation accuracy within this effort
+    threads: int = 1
 
 
 def _floats(text: str) -> list[float]:
@@ -214,7 +215,8 @@ def train_seed(seed: int, train: PathSet, val: PathSet, cfg: GatedConfig, log) -
             v = validate(net, val, cfg)
             if v["score"] > best["score"]:
                 best = {"score": v["score"], "step": step, "val": v["rows"], "state_dict": copy.deepcopy(net.state_dict())}
-            curve[-1]["val_score"] = v["score"]
+            if curve:
+                curve[-1]["val_score"] = v["score"]
             log(f"seed {seed} step {step}/{cfg.steps}: val return/node {v['score']:.4f} (best {best['score']:.4f} at "
                 f"{best['step']}), {time.perf_counter() - t0:.0f} s")
     best["seconds"] = time.perf_counter() - t0
@@ -230,8 +232,8 @@ def frontier_on(net: QNet, val: PathSet, cfg: GatedConfig) -> list[dict]:
     return rows
 
 
-def pick_default_price(rows: list[dict], max_re: float) -> float:
-    ok = [r for r in rows if r["re"] <= max_re]
+def pick_default_price(rows: list[dict], max_runs: float) -> float:
+    ok = [r for r in rows if r["runs_per_node"] <= max_runs]
     if not ok:
         return max(rows, key=lambda r: r["run_price"])["run_price"]
     return max(ok, key=lambda r: (r["acc"], r["run_price"]))["run_price"]
@@ -302,7 +304,7 @@ def run(args: argparse.Namespace) -> int:
     net = QNet(G.state_dim(train.n_labels), cfg.hidden)
     net.load_state_dict(runs[best_seed]["state_dict"])
     grid = frontier_on(net, val, cfg)
-    price = pick_default_price(grid, cfg.max_re)
+    price = pick_default_price(grid, cfg.max_runs_per_node)
     extra = {"seed": best_seed, "step": runs[best_seed]["step"], "val": runs[best_seed]["val"], "val_frontier": grid,
              "default_price": [price, cfg.turn_price], "training_homes": [str(h.home.root) for h in train_homes],
              "validation_homes": [str(h.home.root) for h in val_homes], "bundle": str(args.bundle), "gate": str(args.gate)}
@@ -320,5 +322,5 @@ def run(args: argparse.Namespace) -> int:
         log(f"seed {s}: val return/node {r['score']:.4f} at step {r['step']} ({r['seconds']:.0f} s)")
     for g in grid:
         log(f"val, run price {g['run_price']:g}: acc {g['acc']:.3f} runs/node {g['runs_per_node']:.3f} re {g['re']:.3f}")
-    log(f"best seed {best_seed}; default run price {price:g} (best val acc with re <= {cfg.max_re}); {time.perf_counter() - t0:.0f} s")
+    log(f"best seed {best_seed}; default run price {price:g} (best val acc with <= {cfg.max_runs_per_node} runs/node); {time.perf_counter() - t0:.0f} s")
     return 0

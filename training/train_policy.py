@@ -48,7 +48,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, nargs="+", metavar="DIR",
                         help="training homes: one or more folders of home folders (AVD layout)")
     parser.add_argument("--val", help="validation homes for checkpoint selection and tuning (default: ../val beside the first DIR when it exists)")
-    parser.add_argument("--classifier", required=True, help="classifier checkpoint (scenepolicy train classifier)")
+    src = parser.add_mutually_exclusive_group(required=True)
+    src.add_argument("--classifier", help="classifier checkpoint (scenepolicy train classifier)")
+    src.add_argument("--bundle", help="or a bundle whose classifier graphs give the features (frozen-backbone variants; "
+                                      "homes the classifier never trained on, so no out-of-fold probabilities are needed)")
     parser.add_argument("--variant", default="bayes_cost", choices=sorted(VARIANTS), help="named configuration (default: %(default)s)")
     parser.add_argument("--seeds", type=_seeds, default=None, help="comma-separated seeds (default: 5,10,15,20,25)")
     parser.add_argument("--out", required=True, help="output folder")
@@ -87,11 +90,16 @@ def _load_homes(path: str, what: str):
 
 def build_homeset(homes, classifier, cache: str, progress: bool, out_of_fold: bool = False):
     """Per-view arrays of homes; training homes take out-of-fold probabilities when the
-    classifier's head was fitted on them (see training/refit_head.py)."""
+    classifier's head was fitted on them (see training/refit_head.py). A bundle's classifier
+    (``training.onnx_models.OrtClassifier``) gives the arrays the evaluation itself uses."""
     from training.dqn import HomeSet
     from training.features import home_arrays
+    from training.onnx_models import OrtClassifier, home_arrays_for
 
-    arrays = [home_arrays(h, classifier, cache, progress=progress, out_of_fold=out_of_fold) for h in homes]
+    if isinstance(classifier, OrtClassifier):
+        arrays = [home_arrays_for(h, classifier, None, cache) for h in homes]
+    else:
+        arrays = [home_arrays(h, classifier, cache, progress=progress, out_of_fold=out_of_fold) for h in homes]
     return HomeSet(homes, arrays, tuple(classifier.labels))
 
 
@@ -150,7 +158,15 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
-    classifier = load_classifier(args.classifier)
+    if args.bundle:
+        from scenepolicy.bundle import load_bundle
+        from training.onnx_models import OrtClassifier
+
+        if cfg.freeze_backbone is False:
+            raise UserError("--bundle gives frozen features only: drop --no-freeze-backbone or pass --classifier CKPT")
+        classifier = OrtClassifier(load_bundle(args.bundle), threads=2)
+    else:
+        classifier = load_classifier(args.classifier)
     train_homes = [h for d in args.data for h in _load_homes(d, "training homes")]
     names = [h.name for h in train_homes]
     repeated = sorted(n for n, k in Counter(names).items() if k > 1)
@@ -179,12 +195,12 @@ def run(args: argparse.Namespace) -> int:
         + (f" (stay_prob tuned on training homes: SRM-Bayes acc {tuning['acc']:.3f})" if tuning else ""),
         file=sys.stderr,
     )
-    (out / "config.json").write_text(json.dumps({"config": cfg.to_dict(), "stay_prob_tuning": tuning, "classifier": str(args.classifier),
+    (out / "config.json").write_text(json.dumps({"config": cfg.to_dict(), "stay_prob_tuning": tuning, "classifier": str(args.classifier or args.bundle),
                                                  "train_homes": names, "val_homes": [h.name for h in val_homes]}, indent=2))
     validator = Validator(val, val_paths, rule, cfg.method) if val else None
     if validator is None:
         print("no validation homes: each seed keeps its last checkpoint", file=sys.stderr)
-    backbone = classifier.backbone
+    backbone = None if args.bundle else classifier.backbone  # a bundle's graphs are never trained
     results: list[SeedResult] = []
     for seed in cfg.seeds:
         sd = out / f"seed_{seed}"
@@ -197,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
         res.net.load_state_dict(res.best_state)
         meta = {"seed": seed, "step": res.best_step, "val": res.best_metrics, "train_seconds": res.seconds}
         save_policy(sd / "best.pt", res.net, variant=cfg.variant, config={**cfg.to_dict(), **meta}, labels=train.labels,
-                    labelling=rule, classifier=str(Path(args.classifier).resolve()), metrics=res.best_metrics)
+                    labelling=rule, classifier=str(Path(args.classifier or args.bundle).resolve()), metrics=res.best_metrics)
         bm = res.best_metrics
         print(
             f"seed {seed}: {len(res.rewards)} steps in {res.seconds:.0f}s; best step {res.best_step}"
