@@ -185,3 +185,37 @@ def test_sdk_label_node_turns_as_asked_over_real_http(gated_bundle, tmp_path):
         assert turns == [-30, 30, 60, -90]  # turn_back undoes the first node's -30
     finally:
         server.stop()
+
+
+# --- scenepolicy eval with a gated bundle ---------------------------------------------------------
+
+
+def test_eval_runs_the_gated_bundle_with_its_frontier_and_counts_its_runs(gated_bundle, tmp_path, capsys):
+    import json
+
+    from avd_fixture import write_avd_folder
+    from scenepolicy.cli import main
+
+    for split, names in (("test", ("Home_011_1", "Home_012_1")), ("val", ("Home_013_1",))):
+        for i, n in enumerate(names):
+            write_avd_folder(tmp_path / split, n_points=16, name=n, scene=int(n[5:8]), cols=4, image_size=16,
+                             rooms=("bathroom", "kitchen"), seed=i)
+    rc = main(["eval", "--data", str(tmp_path / "test"), "--tune-on", str(tmp_path / "val"), "--bundle", str(gated_bundle),
+               "--methods", "srm,srm-bayes,ours", "--paths", "20", "--prices", "0.1,0.7", "--timed-nodes", "10",
+               "--out", str(tmp_path / "out"), "--quiet", "--bulk-threads", "1"])
+    assert rc == 0
+    rep = json.loads((tmp_path / "out" / "results.json").read_text())
+    ours = rep["methods"]["ours"]
+    # the scripted head: 2 views at every path's first node; at price 0.1 two views at every other node too,
+    # at price 0.7 inherit there; the default price (0.25) behaves like 0.1
+    nodes = sum(h["nodes"] for h in rep["homes"])
+    paths = sum(h["paths"] for h in rep["homes"])
+    f01, f07 = ours["frontier"]
+    assert f01["runs_per_node"] == pytest.approx(2.0, abs=1e-9)
+    assert f07["runs_per_node"] == pytest.approx(2 * paths / nodes, rel=0.2)
+    assert ours["avg"]["runs_per_node"] == pytest.approx(2.0, abs=1e-9)
+    # mct counts the gate, the policy head per decision and the classifier on each classified view
+    parts = ours["mct"]["parts_ms"]
+    assert parts["gate"] > 0 and parts["backbone"] > 0 and parts["policy"] > 0
+    assert (tmp_path / "out" / "frontier.png").is_file()
+    assert "Ours across prices" in (tmp_path / "out" / "results.md").read_text()

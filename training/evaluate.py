@@ -279,6 +279,30 @@ def _clean(x: Any) -> Any:
     return x
 
 
+def panel_warnings(homes, bundle) -> list[str]:
+    """Homes without the photo panels the bundle's models were trained with (simulated homes
+    say so in home.json): their accuracy is not what the bundle's figures promise."""
+    if bundle is None:
+        return []
+    trained = json.dumps(bundle.manifest.get("training") or {})
+    if "photo" not in trained and "gated" not in str(bundle.policy_kind):
+        return []
+    bare = []
+    for h in homes:
+        meta = Path(h.root) / "home.json"
+        if meta.is_file():
+            try:
+                panels = json.loads(meta.read_text()).get("photo_panels")
+            except (OSError, json.JSONDecodeError):
+                continue
+            if panels is not None and len(panels) == 0:
+                bare.append(h.name)
+    if not bare:
+        return []
+    return [f"homes {', '.join(bare)} have no photo panels, but the bundle was trained on homes with them "
+            "(`scenepolicy sim generate --photos DIR --photo-panels F`): expect lower accuracy than the bundle's figures"]
+
+
 def tune(args, models: Models, data_dir: Path, cache: Path) -> dict:
     """Stay probability and threshold chosen on training / validation homes only."""
     src = args.tune_on
@@ -331,6 +355,9 @@ def evaluate(args: argparse.Namespace) -> dict:
     cache = Path(args.cache) if args.cache else out / "cache"
     homes = _homes(args.data, "--data")
     models = Models(args, methods, out)
+    for w in panel_warnings(homes, models.bundle):
+        models.notes.append(w)
+        print(f"warning: {w}", flush=True)
     if models.bundle is None:
         import torch
 
@@ -405,6 +432,10 @@ def evaluate(args: argparse.Namespace) -> dict:
                    f"mct {r['mct']['ms_per_node']:.2f} ms  ({r['wall_s']:.1f} s)")
 
     figures = write_figures(out, homes, results, models.labels)
+    if results.get("ours", {}).get("frontier"):
+        from training.frontier_plot import frontier_figure
+
+        figures["frontier"] = frontier_figure([(data_dir.name, {"methods": results})], out / "frontier.png").name
     report = {
         "command": "scenepolicy eval " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["eval"] else None,
         "data": str(data_dir),
@@ -612,6 +643,18 @@ def markdown(report: dict) -> str:
     lines.append("")
     lines += _table(report, TABLE3)
     lines.append("")
+    ours = report["methods"].get("ours") or {}
+    if ours.get("frontier"):
+        from training.frontier_plot import frontier_table
+
+        lines += ["## Ours across prices (one model, mean over seeds)", "", "| run price | acc | runs/node | re |", "|---|---|---|---|"]
+        lines += [f"| {f['run_price']:g} | {_fmt(f['acc'])} ± {_fmt(f.get('acc_std'))} | {_fmt(f['runs_per_node'], 3)} | {_fmt(f['re'], 3)} |"
+                  for f in ours["frontier"]]
+        np_ = ours.get("no_pose") or {}
+        lines += ["", f"Without pose (robots without odometry), default price: acc {_fmt(np_.get('acc'))}, "
+                      f"runs/node {_fmt(np_.get('runs_per_node'), 3)}, re {_fmt(np_.get('re'), 3)}.", "",
+                  "Each baseline against Ours at the baseline's runs per node (frontier interpolated):", ""]
+        lines += frontier_table(report) + [""]
     notes = [f"- {r['name']}: {r['note']}" for r in report["methods"].values() if r.get("note")]
     notes += [f"- {n}" for n in report.get("notes", [])]
     if notes:
