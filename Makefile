@@ -7,7 +7,7 @@ DATA ?= data/homes
 PLACES ?= ../shared/data/places5
 export OMP_NUM_THREADS ?= 2
 
-.PHONY: demo test venv data models serve clean
+.PHONY: demo test venv data models serve bench clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -31,6 +31,12 @@ demo: $(STAMP)
 
 models: $(STAMP)
 	bash scripts/make_models.sh
+
+# speed figures of BENCHMARKS.md: node cost by stage, then the service under load (about 20 min)
+bench: $(STAMP)
+	mkdir -p docs/bench
+	$(BIN)/python bench/node_cost.py --out docs/bench/node_cost.json
+	$(BIN)/python bench/scaling.py --out docs/bench
 
 serve: $(STAMP)
 	$(BIN)/scenepolicy serve --bundle models/default

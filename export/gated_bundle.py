@@ -34,6 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", default=None, help="bundle name (default: the classifier bundle's)")
     p.add_argument("--version", required=True, help="bundle version, e.g. 2.0.0")
     p.add_argument("--n-parity", type=int, default=256, help="policy states checked against torch (default 256)")
+    p.add_argument("--max-runs-per-node", type=float, default=None,
+                   help="pick the default run price from the checkpoint's validation frontier: the most accurate price "
+                        "with at most this many classifier runs per node (default: the price training picked)")
 
 
 def _export_head(net, state_dim: int, path: Path) -> None:
@@ -82,6 +85,13 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"{args.policy}: policy labels {ck['labels']} differ from the classifier bundle's {list(src.labels)}")
     if ck["state_dim"] != G.state_dim(len(src.labels)):
         raise UserError(f"{args.policy}: state of {ck['state_dim']} values, this build's state has {G.state_dim(len(src.labels))}: retrain it")
+    price = [float(v) for v in ck["default_price"]]
+    if args.max_runs_per_node is not None:
+        from training.train_gated import pick_default_price
+
+        if not ck.get("val_frontier"):
+            raise UserError(f"{args.policy}: no validation frontier in the checkpoint (use the best.pt that train gated writes)")
+        price[0] = pick_default_price(ck["val_frontier"], args.max_runs_per_node)
     out = Path(args.out)
     with tempfile.TemporaryDirectory(dir=out.parent if out.parent.exists() else None) as tmp:
         tmp = Path(tmp)
@@ -107,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
             "labels": list(src.labels), "input": m["input"], "feature_dim": m.get("feature_dim"), "n_actions": 6,
             "gate": {"input": gate_info["input"], "backbone": gate_info["backbone"], "val_single_view": gate_info["val_single_view"]},
             "policy": {"kind": "gated", "state_dim": ck["state_dim"], "state_layout": [list(x) for x in ck["state_layout"]],
-                       "max_views": G.MAX_VIEWS, "default_price": [float(v) for v in ck["default_price"]],
+                       "max_views": G.MAX_VIEWS, "default_price": price,
                        "price_units": ["reward per classifier run", "reward per 30 degrees turned"]},
             "labelling": {"kind": "bayes", "stay_prob": float(ck["config"]["stay_prob"])},
             "precision": m.get("precision", "fp32"), "opset": m.get("opset"), "graphs": g,

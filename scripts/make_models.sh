@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# `make models`: rebuild models/default from nothing on this CPU (Lite2 default: 71 min 11 s on 2 cores with
-# the homes already rendered; Lite0: 55 min 53 s from a clean clone; RESULTS.md lists each step's time, which this script prints). Every step's output lands in runs/ (git-ignored)
-# except the bundle (models/default) and the figures/tables (docs/).
+# `make models`: rebuild models/default from nothing on this CPU: the classifier (steps 1-4), then the
+# gated policy on top of it (step 5: scripts/make_gated.sh). RESULTS.md lists the time of each step
+# that was run, which this script prints. Every step's output lands in runs/ (git-ignored) except the
+# bundle (models/default) and the figures/tables (docs/).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/pipeline_env.sh
@@ -43,24 +44,22 @@ $PY scripts/cache_features.py "$FINE_TUNED" "$DATA/train" "$DATA/val" "$DATA/tes
 $SP train head --classifier "$FINE_TUNED" --photos "$PLACES/train" \
   --sim-homes "$DATA/train" --extra-homes "$DATA/classifier" --val-homes "$DATA/val" --out runs/classifier/final.pt
 
-step "4/6 policies"
-# 4. policies: the faithful reference, the default variant and the VSM baseline, 5 seeds each
-for v in faithful "$VARIANT" vsm; do
-  $SP train policy --data "$DATA/train" --val "$DATA/val" --classifier runs/classifier/final.pt \
-    --variant "$v" --seeds "$SEEDS" --out "$POLICIES/$v" --no-progress
-done
+step "4/6 classifier bundle"
+# 4. the classifier's int8 bundle (backbone calibrated on real frames, parity on test frames and
+#    photos). `scenepolicy export` packs a policy with it: the paper-faithful one on these homes
+$SP train policy --data "$DATA/train" --val "$DATA/val" --classifier runs/classifier/final.pt \
+  --variant faithful --seeds "$SEEDS" --out runs/policy_classifier_bundle --no-progress
+$SP export --policy runs/policy_classifier_bundle/best.pt --classifier runs/classifier/final.pt \
+  --out runs/bundles/classifier --name default --version 1.1.0 --int8 --calib "$DATA/train" "$PLACES/train" --parity "$DATA/test" "$PLACES/val"
 
-step "5/6 export"
-# 5. export: int8 backbone calibrated on real frames, parity on test frames and photos
-$SP export --policy "$POLICIES/$VARIANT/best.pt" --classifier runs/classifier/final.pt \
-  --out "$BUNDLE" --name default --version 1.0.0 --int8 --calib "$DATA/train" "$PLACES/train" --parity "$DATA/test" "$PLACES/val"
+step "5/6 gated policy, bundle and evaluation"
+# 5. the gate, the look-around policy, the reference policies, models/default and the evaluation
+#    at three photo-panel densities (scripts/make_gated.sh, its own steps timed)
+CLASSIFIER_BUNDLE=runs/bundles/classifier bash scripts/make_gated.sh
 
-step "6/6 evaluation"
-# 6. evaluation on the test homes (tuning on val only), and the classifier on places5/val
-$SP eval --data "$DATA/test" --tune-on "$DATA/val" --bundle "$BUNDLE" \
-  --seeds-policies "$(seeds "$VARIANT")" --faithful "$(seeds faithful)" --vsm "$(seeds vsm)" --out "$RESULTS" --cache runs/eval_cache/int8
+step "6/6 classifier evaluation"
+# 6. the classifier on places5/val and on the test homes
 $SP eval classifier --images "$PLACES/val" --bundle "$BUNDLE" --json \
   --confusion-png "$RESULTS/classifier_confusion_places5_val.png" > "$RESULTS/classifier_places5_val.json"
 $SP eval classifier --homes "$DATA/test" --bundle "$BUNDLE" --json > "$RESULTS/classifier_test_homes.json"
-cp export/bundle_NOTICE.txt "$BUNDLE/NOTICE"   # the data terms travel with the weights
 step "done"

@@ -73,8 +73,9 @@ class GatedPolicy:
                             "of a bundle with a gate (scenepolicy export gated)")
         torch.set_num_threads(threads)
         net, ck = load_gated_policy(path)
+        # every seed at the bundle's default price, so that the seeds' rows compare
         return cls(str(path), q_fn(net), BundleGate(bundle, threads), float(ck["config"]["stay_prob"]),
-                   tuple(ck.get("default_price") or bundle.default_price), int(ck["state_dim"]))
+                   bundle.default_price, int(ck["state_dim"]))
 
 
 def is_gated_checkpoint(path: str) -> bool:

@@ -1,0 +1,269 @@
+"""Load generator for ``scenepolicy serve`` on loopback: K robots, each walking its own seeded path
+of a generated home through the real HTTP protocol (initial frames and the rotated views the
+service asks for), bounded in count and time. It starts the server (and a redis-server for
+``--store redis``) and stops them.
+
+    python bench/service_load.py --robots 16 --seconds 30                 # closed loop
+    python bench/service_load.py --robots 16 --rate 2 --seconds 30        # open loop, 2 nodes/s per robot
+    python bench/service_load.py --robots 4 --idle-sessions 2000 --json   # with idle sessions present
+
+Closed loop: each robot sends its next node as soon as it has its answer (maximum throughput).
+Open loop: robot k's node n is due at ``start + n / rate`` (a late answer does not delay the
+schedule of the next node, as with a fleet; the lag is reported). Reports labelled nodes/s, latency
+p50/p95/p99 per request kind, errors by status, and the server's peak RSS (sampled from /proc).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def rss_mb(pid: int) -> float:
+    """Resident memory of a process and its children (uvicorn workers), MB."""
+    total = 0.0
+    pids = [pid]
+    try:
+        pids += [int(p) for p in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        pass
+    for p in pids:
+        try:
+            for line in Path(f"/proc/{p}/status").read_text().splitlines():
+                if line.startswith("VmRSS:"):
+                    total += int(line.split()[1]) / 1024
+        except OSError:
+            pass
+    return total
+
+
+class Server:
+    def __init__(self, bundle: str, store: str, workers: int, log: Path, max_sessions: int):
+        self.port = free_port()
+        self.redis = None
+        url = "memory"
+        if store == "redis":
+            rbin = shutil.which("redis-server")
+            if rbin is None:
+                raise SystemExit("--store redis needs redis-server (apt-get install redis-server)")
+            rport = free_port()
+            self.rdir = tempfile.mkdtemp(prefix="bench-redis-")
+            self.redis = subprocess.Popen([rbin, "--port", str(rport), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no",
+                                           "--dir", self.rdir], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            url = f"redis://127.0.0.1:{rport}/0"
+            time.sleep(0.3)
+        cmd = [sys.executable, "-m", "scenepolicy.cli", "serve", "--bundle", bundle, "--port", str(self.port), "--store", url,
+               "--workers", str(workers), "--max-sessions", str(max_sessions), "--log-level", "warning"]
+        self.log = open(log, "w")
+        self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=self.log, stderr=subprocess.STDOUT)
+        self.url = f"http://127.0.0.1:{self.port}"
+
+    def wait_ready(self, timeout: float = 120.0) -> None:
+        import httpx
+
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise SystemExit(f"server exited with {self.proc.returncode}; see {self.log.name}")
+            try:
+                if httpx.get(self.url + "/readyz", timeout=2).status_code == 200:
+                    return
+            except httpx.TransportError:
+                pass
+            time.sleep(0.3)
+        raise SystemExit(f"server not ready after {timeout:.0f} s; see {self.log.name}")
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+        if self.redis is not None:
+            self.redis.terminate()
+            self.redis.wait(10)
+            shutil.rmtree(self.rdir, ignore_errors=True)
+        self.log.close()
+
+
+class Stats:
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.lat = {"node": [], "view": []}
+        self.errors: dict[str, int] = {}
+        self.nodes = 0
+        self.lag: list[float] = []
+
+    def add(self, kind: str, ms: float, status: int, code: str | None) -> None:
+        with self.lock:
+            if status == 200:
+                self.lat[kind].append(ms)
+            else:
+                key = f"{status} {code or ''}".strip()
+                self.errors[key] = self.errors.get(key, 0) + 1
+
+
+def robot(url: str, rid: str, home, path, rate: float, t_end: float, t0: float, stats: Stats, max_nodes: int) -> None:
+    import httpx
+
+    frames = {}
+
+    def image(p: int, k: int) -> bytes:
+        if (p, k) not in frames:
+            frames[(p, k)] = home.image_path((p, k)).read_bytes()
+        return frames[(p, k)]
+
+    with httpx.Client(base_url=url, timeout=30.0) as c:
+        n = 0
+        while time.monotonic() < t_end and n < max_nodes:
+            if rate > 0:
+                due = t0 + n / rate
+                wait = due - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                else:
+                    with stats.lock:
+                        stats.lag.append(-wait * 1000)
+            p, k = path[n % len(path)]
+            data = {"robot_id": rid, "node_id": f"n{n}", "pose": f"{home.points[p].position[0]:.3f},{home.points[p].position[1]:.3f},{30 * k}"}
+            if n % len(path) == 0:
+                data["new_path"] = "true"
+            a = time.perf_counter()
+            r = c.post("/v1/node", data=data, files={"image": ("f.jpg", image(p, k), "image/jpeg")})
+            body = r.json()
+            stats.add("node", (time.perf_counter() - a) * 1000, r.status_code, body.get("error") if r.status_code != 200 else None)
+            heading = k
+            for _ in range(8):
+                if r.status_code != 200 or body.get("status") != "awaiting_view":
+                    break
+                heading = (heading + int(body["angle_deg"]) // 30) % 12
+                a = time.perf_counter()
+                r = c.post(f"/v1/node/n{n}/view", data={"robot_id": rid}, files={"image": ("v.jpg", image(p, heading), "image/jpeg")})
+                body = r.json()
+                stats.add("view", (time.perf_counter() - a) * 1000, r.status_code, body.get("error") if r.status_code != 200 else None)
+            if r.status_code == 200 and body.get("status") == "done":
+                with stats.lock:
+                    stats.nodes += 1
+            n += 1
+
+
+def idle_sessions(url: str, n: int, img: bytes, threads: int = 4) -> float:
+    """Create ``n`` sessions of one node each (they then sit idle); returns seconds taken."""
+    import httpx
+
+    t0 = time.perf_counter()
+
+    def work(start: int) -> None:
+        with httpx.Client(base_url=url, timeout=60.0) as c:
+            for i in range(start, n, threads):
+                r = c.post("/v1/node", data={"robot_id": f"idle-{i}", "node_id": "n0"}, files={"image": ("f.jpg", img, "image/jpeg")})
+                while r.status_code == 200 and r.json().get("status") == "awaiting_view":
+                    r = c.post("/v1/node/n0/view", data={"robot_id": f"idle-{i}"}, files={"image": ("f.jpg", img, "image/jpeg")})
+
+    ts = [threading.Thread(target=work, args=(s,)) for s in range(threads)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    return time.perf_counter() - t0
+
+
+def pct(xs: list[float], q: float) -> float | None:
+    return float(np.percentile(xs, q)) if xs else None
+
+
+def run(args) -> dict:
+    from training.avd import load_homes
+    from training.paths import generate_paths, home_seed
+
+    homes = load_homes(args.homes)
+    log_dir = Path(args.log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    server = Server(args.bundle, args.store, args.workers, log_dir / f"server-{args.store}-{args.workers}.log", args.idle_sessions + args.robots + 100)
+    try:
+        server.wait_ready()
+        rss_start = rss_mb(server.proc.pid)
+        idle_s = None
+        if args.idle_sessions:
+            idle_s = idle_sessions(server.url, args.idle_sessions, homes[0].image_path((0, 0)).read_bytes())
+        rss_idle = rss_mb(server.proc.pid)
+        stats = Stats()
+        peak = [rss_idle]
+        t0 = time.monotonic()
+        t_end = t0 + args.seconds
+        threads = []
+        for r in range(args.robots):
+            h = homes[r % len(homes)]
+            path = generate_paths(h, 1, home_seed(100 + r, h.name), 12, 12)[0]
+            threads.append(threading.Thread(target=robot, args=(server.url, f"robot-{r}", h, path, args.rate, t_end, t0, stats, args.max_nodes)))
+        for t in threads:
+            t.start()
+        while any(t.is_alive() for t in threads):
+            peak.append(rss_mb(server.proc.pid))
+            time.sleep(0.5)
+        wall = time.monotonic() - t0
+    finally:
+        server.stop()
+    every = stats.lat["node"] + stats.lat["view"]
+    return {
+        "mode": "open loop" if args.rate > 0 else "closed loop", "robots": args.robots, "rate_per_robot": args.rate,
+        "store": args.store, "workers": args.workers, "seconds": wall, "nodes": stats.nodes,
+        "nodes_per_s": stats.nodes / wall, "requests": len(every) + sum(stats.errors.values()),
+        "p50_ms": pct(every, 50), "p95_ms": pct(every, 95), "p99_ms": pct(every, 99),
+        "per_kind": {k: {"n": len(v), "p50_ms": pct(v, 50), "p95_ms": pct(v, 95), "p99_ms": pct(v, 99)} for k, v in stats.lat.items()},
+        "errors": sum(stats.errors.values()), "errors_by_code": stats.errors,
+        "schedule_lag_p99_ms": pct(stats.lag, 99), "late_nodes": len(stats.lag),
+        "rss_mb": max(peak), "rss_start_mb": rss_start, "idle_sessions": args.idle_sessions, "idle_setup_s": idle_s,
+        "rss_per_idle_session_kb": (rss_idle - rss_start) * 1024 / args.idle_sessions if args.idle_sessions else None,
+        "bundle": args.bundle, "homes": args.homes, "cpu_count": os.cpu_count(),
+    }
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--bundle", default="models/default")
+    ap.add_argument("--homes", default="data/gated/test_d10", help="generated homes whose frames the robots send")
+    ap.add_argument("--robots", type=int, default=16)
+    ap.add_argument("--rate", type=float, default=0.0, help="nodes/s per robot (open loop); 0 = closed loop (default)")
+    ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--max-nodes", type=int, default=100_000, help="nodes per robot at most")
+    ap.add_argument("--store", choices=("memory", "redis"), default="memory")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--idle-sessions", type=int, default=0, help="sessions created (one node each) before the run")
+    ap.add_argument("--log-dir", default="runs/bench/logs")
+    ap.add_argument("--json", action="store_true")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(ap)
+    args = ap.parse_args()
+    rep = run(args)
+    print(f"{rep['mode']}, {rep['robots']} robots, {rep['store']} store, {rep['workers']} worker(s): {rep['nodes_per_s']:.1f} nodes/s, "
+          f"p50 {rep['p50_ms']:.1f} ms, p99 {rep['p99_ms']:.1f} ms, errors {rep['errors']}, peak RSS {rep['rss_mb']:.0f} MB")
+    if args.json:
+        print(json.dumps(rep, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
