@@ -196,6 +196,18 @@ def node_id_for(token: str, home: str, path: int, t: int) -> str:
     return nid
 
 
+MAX_VIEWS = 8  # views per node at most (a guard; the gated policy takes up to 3)
+
+
+def pose_of(home, ref: tuple[int, int]) -> tuple[float, float, float] | None:
+    """The scan point's position and the view's heading (degrees), when the home knows them."""
+    p = home.points[ref[0]]
+    if p.position is None:
+        return None
+    yaw = p.headings_deg[ref[1]] if p.headings_deg else 30.0 * ref[1]
+    return (float(p.position[0]), float(p.position[1]), float(yaw))
+
+
 async def walk_path(client, robot_id: str, home, path_index: int, path: Sequence[tuple[int, int]],
                     token: str) -> list[NodeOutcome]:
     """Walk one path with one robot; one outcome per node."""
@@ -206,18 +218,24 @@ async def walk_path(client, robot_id: str, home, path_index: int, path: Sequence
         nid = node_id_for(token, home.name, path_index, t)
         image = home.image_path(ref).read_bytes()
         t0 = time.perf_counter()
-        ans = await client.node(robot_id, image, node_id=nid, new_path=(t == 0))
+        ans = await client.node(robot_id, image, node_id=nid, new_path=(t == 0), pose=pose_of(home, ref))
         rts = [(time.perf_counter() - t0) * 1e3]
         timings = [ans.timings_ms.model_dump()]
         classified: tuple[tuple[int, int], ...] = ()
-        if isinstance(ans, RotateRequest):
-            hops = ans.angle_deg // VIEW_STEP_DEG
-            turned = home.rotated(ref, hops)
+        heading = ref
+        views = list(getattr(ans, "views_deg", None) or [])
+        for _ in range(MAX_VIEWS):  # a gated bundle may ask for several turns at one node
+            if not isinstance(ans, RotateRequest):
+                break
+            heading = home.rotated(heading, ans.angle_deg // VIEW_STEP_DEG)
             t0 = time.perf_counter()
-            ans = await client.view(robot_id, ans.node_id, home.image_path(turned).read_bytes())
+            ans = await client.view(robot_id, ans.node_id, home.image_path(heading).read_bytes())
             rts.append((time.perf_counter() - t0) * 1e3)
             timings.append(ans.timings_ms.model_dump())
-            classified = (turned,)
+            views = list(getattr(ans, "views_deg", None) or [])
+            classified += (heading,)
+        if views:  # the service lists every classified view (the frame in hand included)
+            classified = tuple(home.rotated(ref, d // VIEW_STEP_DEG) for d in views)
         elif ans.decision == "recognize":
             classified = (ref,)
         out.append(NodeOutcome(

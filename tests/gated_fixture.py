@@ -96,6 +96,6 @@ def make_tiny_gated_bundle(out: Path, shared_bundle: Path, default_price=(0.25, 
     ckpt = work / "policy.pt"
     save_policy(ckpt, _scripted_head(n), GatedConfig(hidden=8), src.labels, {"default_price": list(default_price), "seed": 0})
     args = argparse.Namespace(classifier_bundle=str(shared_bundle), gate=str(gate), policy=str(ckpt), out=str(out),
-                              name="tiny-gated", version="0.0.1", n_parity=64)
+                              name="tiny-gated", version="0.0.1", n_parity=64, max_runs_per_node=None)
     gated_bundle.run(args)
     return out

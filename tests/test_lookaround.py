@@ -219,3 +219,29 @@ def test_eval_runs_the_gated_bundle_with_its_frontier_and_counts_its_runs(gated_
     assert parts["gate"] > 0 and parts["backbone"] > 0 and parts["policy"] > 0
     assert (tmp_path / "out" / "frontier.png").is_file()
     assert "Ours across prices" in (tmp_path / "out" / "results.md").read_text()
+
+
+def test_replay_counts_every_view_of_a_gated_node(gated_bundle, tmp_path):
+    """The replay CLI turns as often as the service asks; its runs equal the service's own counts."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from avd_fixture import write_avd_folder
+    from test_client_support import REPO, ServerProcess
+
+    write_avd_folder(tmp_path / "homes", n_points=16, name="Home_021_1", scene=21, cols=4, image_size=16,
+                     rooms=("bathroom", "kitchen"), seed=3)
+    server = ServerProcess(gated_bundle, tmp_path / "logs").start()
+    try:
+        r = subprocess.run([str(Path(sys.executable).with_name("scenepolicy")), "replay", "--server", server.url,
+                            "--data", str(tmp_path / "homes"), "--paths", "4", "--json", "--keep-sessions"],
+                           capture_output=True, text=True, cwd=REPO, timeout=120)
+        assert r.returncode == 0, r.stderr
+        rep = json.loads(r.stdout)
+    finally:
+        server.stop()
+    # the scripted head classifies two views at each path's first node and at the others (default price)
+    assert rep["classifier_runs"] == 2 * rep["nodes"] and rep["nodes"] > 4
+    assert rep["pooled"]["runs_per_node"] == pytest.approx(2.0)
