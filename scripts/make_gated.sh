@@ -50,11 +50,11 @@ for v in faithful vsm; do
 done
 
 step "g6 gated bundle"
-# the default run price: the most accurate on the validation homes with at most 0.35 classifier
-# runs per node (the gate costs about a quarter of a classifier run: 0.35 runs keep a node near
+# the default run price: the most accurate on the validation homes with at most 0.37 classifier
+# runs per node (the gate costs about a quarter of a classifier run: 0.37 runs keep a node near
 # 0.6 of SRM's compute)
 $SP export gated --classifier-bundle "$CLASSIFIER_BUNDLE" --gate runs/gate --policy "$OUT/best.pt" --out "$BUNDLE" \
-  --version 2.0.0 --max-runs-per-node 0.35
+  --version 2.0.0 --max-runs-per-node 0.37
 
 step "g7 evaluation"
 for d in "${DENSITIES[@]}"; do

@@ -1,4 +1,4 @@
-# Sourced by scripts/make_models.sh and scripts/extra_results.sh: the settings both pipelines
+# Sourced by scripts/make_models.sh and scripts/make_gated.sh: the settings both pipelines
 # share (each may be overridden from the environment) and `step NAME`, which prints the wall time
 # of the step before it, so a full run says where its time went.
 SP=.venv/bin/scenepolicy
@@ -6,7 +6,6 @@ PY=.venv/bin/python
 PLACES=${PLACES:-../shared/data/places5}
 DATA=${DATA:-data/homes}
 SEEDS=${SEEDS:-5,10,15,20,25}
-VARIANT=${VARIANT:-bayes_correct_cost}
 BUNDLE=${BUNDLE:-models/default}      # where the bundle goes
 RESULTS=${RESULTS:-docs/results}      # where the evaluation tables and figures go
 POLICIES=${POLICIES:-runs/policy}     # where the policy runs go

@@ -31,7 +31,8 @@ def test_table_one_defaults():
     assert c.seeds == (5, 10, 15, 20, 25)
     assert c.run_cost == 0.0 and c.labelling == "overwrite" and c.targets == "taken"
     assert DQNConfig.from_dict(c.to_dict()) == c
-    assert variant_config("bayes_cost").run_cost > 0 and variant_config("bayes_cost").labelling == "bayes"
+    assert variant_config("vsm").method == "vsm" and variant_config("vsm").labelling == "bayes"
+    assert variant_config("faithful", run_cost=0.25).run_cost == 0.25
     assert variant_config("paper").model == "two_input" and not variant_config("paper").freeze_backbone
     with pytest.raises(ValueError):
         variant_config("nope")
@@ -123,14 +124,18 @@ def test_correct_reward_variant():
     np.testing.assert_allclose(out.reward_vec, want)
 
 
-@pytest.mark.parametrize("variant", ["faithful", "bayes_cost", "bayes_correct_cost", "vsm"])
-def test_smoke_training_and_checkpoint_roundtrip(tmp_path, variant):
+COSTED = dict(head_parts=("prev", "cur", "absdiff", "prod", "prev_probs"), hidden=128, proj=128, targets="all",
+              labelling="bayes", reward="correct", run_cost=0.25, select_max_re=0.40)
+
+
+@pytest.mark.parametrize("variant, extra", [("faithful", {}), ("faithful", COSTED), ("vsm", {})])
+def test_smoke_training_and_checkpoint_roundtrip(tmp_path, variant, extra):
     from training.dqn import Validator, make_paths, train_seed, variant_config
     from training.policy_model import head_q_fn, load_policy, save_policy
 
     data = _data()
     val = _data(1, seed=7)
-    cfg = variant_config(variant, epochs=1, stay_prob=0.9)
+    cfg = variant_config(variant, epochs=1, stay_prob=0.9, **extra)
     paths = make_paths(data.homes, 10, 0, 4, 12)
     vpaths = make_paths(val.homes, 10, 5, 4, 12)
     res = train_seed(cfg, 10, data, paths, Validator(val, vpaths, cfg.rule(), cfg.method), progress=False, max_steps=60)

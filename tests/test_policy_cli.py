@@ -33,13 +33,13 @@ def test_train_policy_command(setup, tmp_path):
 
     out = tmp_path / "out"
     rc = main(["train", "policy", "--data", str(setup / "train"), "--val", str(setup / "val"), "--classifier", str(setup / "clf.pt"),
-               "--variant", "bayes_cost", "--seeds", "5,10", "--out", str(out), "--epochs", "2", "--paths-per-home", "20",
+               "--variant", "vsm", "--seeds", "5,10", "--out", str(out), "--epochs", "2", "--paths-per-home", "20",
                "--val-paths-per-home", "10", "--max-steps", "120", "--cache", str(tmp_path / "cache"), "--no-progress"])
     assert rc == 0
     for s in (5, 10):
         assert (out / f"seed_{s}" / "rewards.csv").is_file() and (out / f"seed_{s}" / "selection.csv").is_file()
         pol = load_policy(out / f"seed_{s}" / "best.pt")
-        assert pol.variant == "bayes_cost" and pol.labelling.kind == "bayes" and pol.uses_prev_probs
+        assert pol.variant == "vsm" and pol.labelling.kind == "bayes" and not pol.uses_prev_probs
     assert (out / "reward_curve.png").stat().st_size > 1000
     summary = json.loads((out / "summary.json").read_text())
     assert summary["best_seed"] in (5, 10) and 0.0 <= summary["val_mean"]["acc"] <= 1.0

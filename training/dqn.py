@@ -114,38 +114,14 @@ class DQNConfig:
         return LabellingRule(self.labelling, 0.9 if self.stay_prob is None else float(self.stay_prob))
 
 
-# Named variants; each changes the faithful config cumulatively like the prototype's table.
+# Named variants the pipelines train: the paper (two ResNet-18 inputs, fine-tuned), its reference row on the
+# frozen shared backbone, and the VSM baseline. The shipped policy is the gated one (training/train_gated.py).
 VARIANTS: dict[str, dict] = {
     # the paper: two ResNet-18 extractors fine-tuned on images, linear head, Algorithm 1
     "paper": dict(model="two_input", freeze_backbone=False),
     # the paper's state, reward and schedule on the frozen shared backbone (reference row)
     "faithful": dict(),
-    # small MLP head with |f_prev - f_cur| and f_prev * f_cur
-    "siamese": dict(head_parts=("prev", "cur", "absdiff", "prod"), hidden=128, proj=128),
-    # + the previous node's label distribution in the state
-    "prevprobs": dict(head_parts=("prev", "cur", "absdiff", "prod", "prev_probs"), hidden=128, proj=128),
-    # + regress all six Q-values on the known reward vector
-    "allsix": dict(head_parts=("prev", "cur", "absdiff", "prod", "prev_probs"), hidden=128, proj=128, targets="all"),
-    # + Bayes belief labelling (stay_prob tuned on the training homes)
-    "bayes": dict(
-        head_parts=("prev", "cur", "absdiff", "prod", "prev_probs"), hidden=128, proj=128, targets="all", labelling="bayes", stay_prob=None
-    ),
-    # + a cost per classifier run, selected for re <= 0.40 on the validation homes
-    "bayes_cost": dict(
-        head_parts=("prev", "cur", "absdiff", "prod", "prev_probs"), hidden=128, proj=128, targets="all", labelling="bayes",
-        stay_prob=None, run_cost=0.5, select_max_re=0.40,
-    ),
-    # the same with a reward aligned to the metric: 1 if the node's label is right, minus the run cost
-    "bayes_correct_cost": dict(
-        head_parts=("prev", "cur", "absdiff", "prod", "prev_probs"), hidden=128, proj=128, targets="all", labelling="bayes",
-        stay_prob=None, reward="correct", run_cost=0.25, select_max_re=0.40,
-    ),
-    # the same, discounted: the value of classifying now for the next nodes' beliefs (reads the target network)
-    "bayes_correct_cost_g": dict(
-        head_parts=("prev", "cur", "absdiff", "prod", "prev_probs"), hidden=128, proj=128, targets="all", labelling="bayes",
-        stay_prob=None, reward="correct", run_cost=0.25, select_max_re=0.40, gamma=0.5,
-    ),
-    # the view-selection baseline (issue 5): 5 rotations, reward 2 if the new view is right
+    # the view-selection baseline: 5 rotations, reward 2 if the new view is right
     "vsm": dict(method="vsm", head_parts=("cur",), hidden=128, proj=128, labelling="bayes", stay_prob=None),
 }
 

@@ -62,7 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bn-stats", choices=("batch", "frozen"), default=None,
                         help="BatchNorm layers that learn normalise with the batch's statistics (batch) or keep the pretrained running "
                              "statistics (frozen; their scale and shift still learn). Default: frozen for --mode full from pretrained "
-                             "weights (batch statistics in every layer at once wreck a pretrained Lite: scripts/probe_bn_stats.py), batch otherwise")
+                             "weights (batch statistics in every layer at once wreck a pretrained Lite: experiments/probe_bn_stats.py), batch otherwise")
     parser.add_argument("--weight-decay", type=float, default=1e-4)
     parser.add_argument("--label-smoothing", type=float, default=0.1)
     parser.add_argument("--dropout", type=float, default=0.2, help="dropout on the pooled features while training (Lite's own rate)")

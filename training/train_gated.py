@@ -68,7 +68,7 @@ class GatedConfig:
     val_prices: str = "0.1,0.25,0.5"
     turn_price: float = 0.02  # the turn price of validation and of the default price
     price_grid: str = "0.02,0.05,0.08,0.1,0.15,0.2,0.25,0.3,0.4,0.5,0.6,0.8"
-    max_runs_per_node: float = 0.35  # the default price: the best validation accuracy within this effort
+    max_runs_per_node: float = 0.37  # the default price: the best validation accuracy within this effort
     threads: int = 1
 
 

@@ -1,7 +1,7 @@
 """Train the inherit-or-rotate DQN policy (Algorithm 2, Table I) on generated paths of homes.
 
-``scenepolicy train policy --data data/homes/train --val data/homes/val --classifier
-runs/classifier/best.pt --variant bayes_cost --out runs/policy/bayes_cost``
+``scenepolicy train policy --data data/gated/train --val data/gated/val --bundle models/default
+--variant faithful --out runs/policy/faithful``
 
 Writes to ``--out``: ``config.json``; per seed ``seed_<s>/rewards.csv`` (reward of every step),
 ``seed_<s>/selection.csv`` (validation figures of every checkpoint, one per 25 steps) and
@@ -52,7 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src.add_argument("--classifier", help="classifier checkpoint (scenepolicy train classifier)")
     src.add_argument("--bundle", help="or a bundle whose classifier graphs give the features (frozen-backbone variants; "
                                       "homes the classifier never trained on, so no out-of-fold probabilities are needed)")
-    parser.add_argument("--variant", default="bayes_cost", choices=sorted(VARIANTS), help="named configuration (default: %(default)s)")
+    parser.add_argument("--variant", default="faithful", choices=sorted(VARIANTS), help="named configuration (default: %(default)s)")
     parser.add_argument("--seeds", type=_seeds, default=None, help="comma-separated seeds (default: 5,10,15,20,25)")
     parser.add_argument("--out", required=True, help="output folder")
     fb = parser.add_mutually_exclusive_group()

@@ -2,7 +2,7 @@
 a horizontal-flip average, and all of them averaged. Exploratory: read the figures as
 what a bundle running 2 to 6 backbone passes per frame would gain, not as a shipped result.
 
-Usage: python scripts/probe_tta_ensemble.py [--places DIR] CKPT[@SIZE] [CKPT[@SIZE] ...]
+Usage: python experiments/probe_tta_ensemble.py [--places DIR] CKPT[@SIZE] [CKPT[@SIZE] ...]
 (SIZE: the input side in pixels, default the checkpoint's own)."""
 
 import argparse

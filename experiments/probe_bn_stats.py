@@ -3,7 +3,7 @@ when it starts from pretrained weights: a classifier's accuracy on training phot
 BatchNorm layer normalising by its running statistics (eval) against the statistics of each
 batch of 32 (what train mode does). Exploratory; nothing is trained.
 
-Usage: python scripts/probe_bn_stats.py CKPT [--photos DIR] [--n 64] [--batch 32]"""
+Usage: python experiments/probe_bn_stats.py CKPT [--photos DIR] [--n 64] [--batch 32]"""
 
 import argparse
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Are two rendered splits the same? Prints, for each folder, the number of images, the md5 of all
 # metadata (json/txt files, in path order) and the md5 of every EVERY-th image (default 60).
-# Usage: bash scripts/compare_homes.sh DIR_A DIR_B [EVERY]
+# Usage: bash experiments/compare_homes.sh DIR_A DIR_B [EVERY]
 set -euo pipefail
 [ $# -ge 2 ] || { echo "usage: ${0##*/} DIR_A DIR_B [EVERY]" >&2; exit 2; }
 every=${3:-60}

@@ -1,7 +1,7 @@
 """Training curves of classifier runs that continue one another (each started with --init from the
 previous run's last epoch), drawn as one run: epochs numbered on, the start of each run marked.
 
-Usage: python scripts/plot_chained_runs.py RUN_DIR [RUN_DIR ...] --out docs/PNG"""
+Usage: python experiments/plot_chained_runs.py RUN_DIR [RUN_DIR ...] --out docs/PNG"""
 
 import argparse
 import json
