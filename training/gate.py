@@ -132,8 +132,10 @@ def _photo_set(folder: str, gate: GateRunner, cache_dir: Path, exclude_holdout: 
     path = cache_dir / f"photos-{key}.gate.npy"
     x = array_cache.load_rows(path, len(items))
     if x is None:
+        t0 = time.perf_counter()
         x = _batched([p for p, _ in items], gate)
         array_cache.save(path, x)
+        print(f"gate features of {len(items)} photos in {folder}: {time.perf_counter() - t0:.0f} s", flush=True)
     y = np.array([lab for _, lab in items], np.int64)
     keep = np.ones(len(y), bool)
     if exclude_holdout is not None:
@@ -146,7 +148,9 @@ def _home_set(folder: str, gate: GateRunner, cache_dir: Path):
 
     xs, ys = [], []
     for h in load_homes(folder):
+        t0 = time.perf_counter()
         f = home_gate_features(h, gate, cache_dir)
+        print(f"gate features of {h.name} ({len(f)} views): {time.perf_counter() - t0:.0f} s", flush=True)
         y = np.repeat([LABELS.index(p.label) for p in h.points], VIEWS_PER_POINT)
         ok = ~np.isnan(f[:, 0])
         xs.append(f[ok])

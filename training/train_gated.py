@@ -118,8 +118,10 @@ def load_home_arrays(folders, bundle_dir: str, gate_dir: str, cache: str) -> lis
     out = []
     for folder in folders:
         for h in load_homes(folder):
+            t0 = time.perf_counter()
             a = home_arrays_for(h, clf, None, cache)
             gf = home_gate_features(h, gate, cache)
+            print(f"arrays of {folder}/{h.name}: {time.perf_counter() - t0:.0f} s", flush=True)
             out.append(HomeArrays(h, np.nan_to_num(a.probs, nan=1.0 / a.probs.shape[1]), gate.probs(np.nan_to_num(gf)),
                                   np.nan_to_num(gf), truth_indices(h, bundle.labels)))
     return out
