@@ -61,10 +61,16 @@ def frontier_figure(runs: list[tuple[str, dict]], png: str | Path) -> Path:
         for i, key in enumerate(k for k in BASELINES if k in ms):
             m = ms[key]
             ax.plot([m["avg"]["runs_per_node"]], [m["avg"]["acc"]], "o", color=f"C{i if i < 3 else i + 1}", ms=7, label=m.get("name", key))
+        from matplotlib.ticker import NullFormatter, ScalarFormatter
+
         ax.set(title=f"{name}: accuracy against effort", xlabel="classifier runs per node (log scale)", ylabel="accuracy (mean over homes)")
-        ax.set_xscale("symlog", linthresh=0.1)
+        ax.set_xscale("log")
+        ticks = [t for t in (0.1, 0.2, 0.3, 0.5, 1, 2, 3, 5, 12) if ax.get_xlim()[0] <= t <= ax.get_xlim()[1]]
+        ax.set_xticks(ticks)
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="upper left", framealpha=0.85)
     fig.tight_layout()
     png = Path(png)
     png.parent.mkdir(parents=True, exist_ok=True)
