@@ -30,7 +30,16 @@ SUBCOMMANDS: dict[tuple[str, str], str] = {("eval", "classifier"): "training.cla
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] in (["--version"], ["-V"]):
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            print(f"scenepolicy {version('scenepolicy')}")
+        except PackageNotFoundError:
+            print("scenepolicy (not installed as a package)")
+        return 0
     parser = argparse.ArgumentParser(prog="scenepolicy", description=__doc__)
+    parser.add_argument("-V", "--version", action="store_true", help="print the version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_, help_) in COMMANDS.items():
         sub.add_parser(name, help=help_, add_help=False)

@@ -61,11 +61,13 @@ DISPLAY = {
 TABLE2 = ("srm", "srm-bayes", "srm-bayes-k2", "srm-bayes-k3", "threshold", "vsm", "faithful", "ours", "oracle-confident", "oracle-best", "oracle-any")
 TABLE3 = ("none", "random", "ours")
 DEFAULT_STAY, DEFAULT_TAU = 0.9, 0.5
+DEFAULT_BUNDLE = "models/default"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, help="folder of test homes (AVD layout), or one home folder")
-    p.add_argument("--bundle", help="model bundle folder (ONNX Runtime): classifier + policy")
+    p.add_argument("--bundle", help="model bundle folder (ONNX Runtime): classifier + policy (default models/default "
+                                    "when no --policy, --classifier or --seeds-policies is given)")
     p.add_argument("--policy", help="policy checkpoint (.pt) when not using --bundle")
     p.add_argument("--classifier", help="classifier checkpoint (.pt); default: the one the policy checkpoint names")
     p.add_argument("--methods", default=None,
@@ -143,6 +145,8 @@ class Models:
         need_policy = "ours" in methods
         if args.policy and Path(args.policy).is_dir() and not args.bundle:
             args.bundle, args.policy = args.policy, None
+        if not (args.bundle or args.policy or args.classifier or args.seeds_policies) and Path(DEFAULT_BUNDLE).is_dir():
+            args.bundle = DEFAULT_BUNDLE
         ckpts = _split(args.seeds_policies) or ([args.policy] if args.policy else [])
         if args.bundle:
             from scenepolicy.bundle import load_bundle
