@@ -1,66 +1,88 @@
-# syntax=docker/dockerfile:1
-# scenepolicy HTTP service: ONNX Runtime (CPU) + FastAPI, no torch. Serves models/default.
+# scenepolicy HTTP service: ONNX Runtime + FastAPI, no torch. Serves the bundle in models/default.
 #
-#   make models                                   # writes models/default first (the build copies it)
-#   docker build -t scenepolicy .
+#   make image                                    # docker build -t scenepolicy . (BASE=... to pick the base)
+#   make image-test                               # build on a local base if no registry answers, run, check
 #   docker run --rm -p 8000:8000 scenepolicy
+#   docker run --rm -p 9000:9000 scenepolicy --port 9000 --api-key change-me-long-key
 #   docker run --rm -p 8000:8000 -e SCENEPOLICY_STORE=redis://redis:6379/0 \
 #       -e SCENEPOLICY_API_KEYS='["change-me-long-key"]' scenepolicy
 #
 # Settings are flags of `scenepolicy serve` (append them to `docker run ... scenepolicy`) or
-# SCENEPOLICY_* environment variables (see service/settings.py). The port is published beyond
-# loopback, so set API keys (--api-key / --keys-file) on anything reachable from a network.
-# Several replicas behind a load balancer need --store redis://... (no stickiness needed).
+# SCENEPOLICY_* environment variables (see service/settings.py). The healthcheck reads the port
+# and host from either (service/healthcheck.py) and asks /readyz, so the container turns healthy
+# only once the bundle is loaded and warmed up and the session store answers. The port is
+# published beyond loopback: set API keys on anything reachable from a network. Several replicas
+# behind a load balancer need --store redis://... (no stickiness needed).
 #
-# Jetson (JetPack 6, L4T r36.x, Ubuntu 22.04, Python 3.10):
-#   PyPI has only CPU onnxruntime wheels for aarch64 (this image builds and runs on a Jetson
-#   as is, CPU only). For the GPU (CUDA / TensorRT execution providers) build on NVIDIA's
-#   images instead, which carry a Jetson onnxruntime-gpu build:
-#       docker build --build-arg BASE=dustynv/onnxruntime:r36.2.0 --build-arg ORT_PREINSTALLED=1 -t scenepolicy:jetson .
-#   (or nvcr.io/nvidia/l4t-jetpack:r36.x plus the onnxruntime-gpu wheel from NVIDIA's Jetson
-#   wheel index), and run with the NVIDIA runtime:
-#       docker run --rm --runtime nvidia -p 8000:8000 -v scenepolicy-trt:/models/default/trt_cache scenepolicy:jetson
-#   The service picks TensorRT > CUDA > CPU from what onnxruntime offers and reports the
-#   active provider in /readyz and the log (onnxruntime falls back to CPU silently otherwise).
-#   The first start builds TensorRT engines (minutes on an Orin) before /readyz turns ready;
-#   the volume keeps the engine cache across restarts.
+# Build arguments:
+#   BASE              the base image of both stages: anything with python3 (>= 3.10) and its venv
+#                     module. Default the Python 3.11 slim image; without a registry,
+#                     scripts/image_base.sh makes a Debian bookworm one locally (debootstrap).
+#   ORT_PREINSTALLED  1: use the onnxruntime the base image already has (the virtual environment
+#                     sees the base's site-packages) instead of installing the CPU wheel from
+#                     deploy/requirements-onnxruntime.txt. For the Jetson GPU image:
+#                         docker build --build-arg BASE=<JetPack 6 image with NVIDIA's onnxruntime-gpu> \
+#                             --build-arg ORT_PREINSTALLED=1 -t scenepolicy:jetson .
+#                         docker run --rm --runtime nvidia -p 8000:8000 \
+#                             -v scenepolicy-trt:/models/default/trt_cache scenepolicy:jetson
+#                     The service picks TensorRT > CUDA > CPU among the providers onnxruntime
+#                     reports, builds the TensorRT engines during warm-up (before /readyz turns
+#                     ready: minutes on an Orin, once: the volume keeps the engine cache).
+#                     docs/DEPLOY.md has the details.
+# No `# syntax=` line: BuildKit would fetch a frontend image from a registry to parse this file.
 
-ARG BASE=python:3.10-slim
+ARG BASE=python:3.11-slim
 
 FROM ${BASE} AS build
 ARG ORT_PREINSTALLED=0
+# setuptools (the project's build backend) is pinned too: pip's isolated build reads PIP_CONSTRAINT.
+ENV PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_CONSTRAINT=/src/deploy/requirements-build.txt
 WORKDIR /src
-COPY pyproject.toml README.md* ./
+COPY deploy/requirements-serve.txt deploy/requirements-onnxruntime.txt deploy/requirements-build.txt ./deploy/
+RUN set -e; \
+    if [ "$ORT_PREINSTALLED" = 1 ]; then \
+      python3 -c "import onnxruntime" \
+        || { echo "Dockerfile: ORT_PREINSTALLED=1 but python3 in the base image cannot import onnxruntime: pick a base with onnxruntime, or drop the argument" >&2; exit 1; }; \
+      python3 -m venv --system-site-packages /opt/venv; \
+    else \
+      python3 -m venv /opt/venv; \
+    fi \
+    || { echo "Dockerfile: python3 -m venv failed: the base image needs python3's venv module (Debian/Ubuntu: python3-venv)" >&2; exit 1; }; \
+    /opt/venv/bin/pip install --no-cache-dir -r deploy/requirements-serve.txt; \
+    if [ "$ORT_PREINSTALLED" != 1 ]; then /opt/venv/bin/pip install --no-cache-dir -r deploy/requirements-onnxruntime.txt; fi
+COPY pyproject.toml README.md ./
 COPY scenepolicy ./scenepolicy
 COPY service ./service
-# Only the serve extra: fastapi, uvicorn, onnxruntime, redis, prometheus-client (no torch).
-RUN python -m pip install --no-cache-dir --upgrade pip \
- && if [ "$ORT_PREINSTALLED" = "1" ]; then \
-      python -m pip wheel --no-cache-dir --wheel-dir /wheels . \
-      && python -m pip wheel --no-cache-dir --wheel-dir /wheels "fastapi>=0.110" "uvicorn>=0.27" "pydantic-settings>=2.1" \
-           "python-multipart>=0.0.18" "redis>=5.0" "prometheus-client>=0.19" "httpx>=0.25"; \
-    else \
-      python -m pip wheel --no-cache-dir --wheel-dir /wheels ".[serve]"; \
-    fi
+# pip and setuptools leave the environment once it is complete: the image installs nothing at run time.
+RUN /opt/venv/bin/pip install --no-cache-dir --no-deps . \
+ && /opt/venv/bin/pip uninstall -q -y pip setuptools \
+ && /opt/venv/bin/python -c "import importlib.util as u, onnxruntime, service.app; assert u.find_spec('torch') is None, 'torch in the image'; print('onnxruntime', onnxruntime.__version__, onnxruntime.get_available_providers())"
 
 FROM ${BASE}
-ENV PYTHONDONTWRITEBYTECODE=1 \
+ENV PATH=/opt/venv/bin:$PATH \
+    PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     OMP_NUM_THREADS=1 \
     SCENEPOLICY_BUNDLE=/models/default \
     SCENEPOLICY_HOST=0.0.0.0 \
     SCENEPOLICY_PORT=8000
-COPY --from=build /wheels /wheels
-RUN python -m pip install --no-cache-dir /wheels/*.whl && rm -rf /wheels \
- && python -c "import service.app, onnxruntime; import importlib.util as u; assert u.find_spec('torch') is None" \
- && useradd --system --uid 10001 --home-dir /nonexistent --shell /usr/sbin/nologin scenepolicy
-COPY --chown=root:root models/default /models/default
+# The whole bundle folder (manifest + every graph it lists), whatever graphs it holds.
+COPY models/default /models/default
 # The TensorRT engine cache (GPU images only) is the one place the service writes.
-RUN mkdir -p /models/default/trt_cache && chown scenepolicy /models/default/trt_cache
-USER scenepolicy
+RUN groupadd --system --gid 10001 scenepolicy \
+ && useradd --system --uid 10001 --gid 10001 --home-dir /nonexistent --shell /usr/sbin/nologin scenepolicy \
+ && mkdir -p /models/default/trt_cache \
+ && chown scenepolicy /models/default/trt_cache
+COPY --from=build /opt/venv /opt/venv
+# Numeric, so the host and Kubernetes runAsNonRoot can check it: scenepolicy:scenepolicy.
+USER 10001:10001
 EXPOSE 8000
-HEALTHCHECK --interval=15s --timeout=3s --start-period=60s --retries=3 \
-    CMD ["python", "-c", "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:%s/healthz' % os.environ.get('SCENEPOLICY_PORT', '8000'), timeout=2)"]
+# --start-period: failures while the service starts do not count (a success counts at once);
+# a Jetson's first start builds TensorRT engines for minutes: `docker run --health-start-period 20m`.
+HEALTHCHECK --interval=10s --timeout=4s --start-period=300s --retries=3 \
+    CMD ["python", "-m", "service.healthcheck"]
 STOPSIGNAL SIGTERM
 # Exec form: `scenepolicy serve` is PID 1 and runs uvicorn in-process, so SIGTERM reaches
 # uvicorn, which finishes in-flight requests and exits.

@@ -7,7 +7,9 @@ DATA ?= data/homes
 PLACES ?= ../shared/data/places5
 export OMP_NUM_THREADS ?= 2
 
-.PHONY: demo test venv data models serve clean
+IMAGE ?= scenepolicy
+
+.PHONY: demo test venv data models serve clean image image-test image-test-arm64
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -34,6 +36,18 @@ models: $(STAMP)
 
 serve: $(STAMP)
 	$(BIN)/scenepolicy serve --bundle models/default
+
+# The service image (no torch). BASE=... picks the base image (default: the Dockerfile's).
+image:
+	docker build $(if $(BASE),--build-arg BASE=$(BASE)) -t $(IMAGE) .
+
+# Build on a local Debian base when no registry answers, run it, check it (scripts/image_test.sh).
+image-test: $(STAMP)
+	bash scripts/image_test.sh
+
+# The same for linux/arm64 under qemu emulation (needs qemu-user-static and binfmt-support).
+image-test-arm64: $(STAMP)
+	bash scripts/image_test.sh --arch arm64
 
 clean:
 	rm -rf $(VENV) .pytest_cache

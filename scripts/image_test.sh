@@ -1,0 +1,125 @@
+#!/usr/bin/env bash
+# Build the service image and check it the way a robot uses it (`make image-test`):
+#
+#   bash scripts/image_test.sh [--arch amd64|arm64] [--fresh]
+#
+# 1. base: $BASE when given; else the Dockerfile's default base when a registry gives it; else a
+#    Debian bookworm + python3 base made here with debootstrap (scripts/image_base.sh, cached).
+# 2. build (`docker build --platform linux/ARCH`); prints the build time and the image size.
+# 3. run it with a non-default port (`... IMAGE --port 9000`), wait for /readyz, then
+#    scripts/image_smoke.py posts real frames and checks the answers against the same bundle
+#    served from this checkout; checks the user is not root, torch is absent, the healthcheck
+#    turns healthy, and `docker stop` ends the service cleanly (exit 0, no SIGKILL).
+# --fresh: from nothing (no cached base, `docker build --no-cache`). --arch arm64 runs the arm64
+# image under qemu emulation (qemu-user-static + binfmt-support). Exits non-zero on any failure.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ARCH=$(dpkg --print-architecture 2>/dev/null || echo amd64)
+FRESH=0
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --arch) ARCH=$2; shift 2;;
+    --arch=*) ARCH=${1#--arch=}; shift;;
+    --fresh) FRESH=1; shift;;
+    *) echo "image_test.sh: unknown argument '$1' (use --arch amd64|arm64, --fresh)" >&2; exit 2;;
+  esac
+done
+PY=${PY:-.venv/bin/python}
+TAG=${IMAGE_TAG:-scenepolicy:test-$ARCH}
+PORT=9000                       # not the default 8000: the healthcheck must follow --port
+NAME=scenepolicy-image-test-$ARCH-$$
+READY_TIMEOUT=${READY_TIMEOUT:-120}
+[ "$ARCH" = arm64 ] && READY_TIMEOUT=${READY_TIMEOUT_ARM64:-600}
+DEFAULT_BASE=$(sed -n 's/^ARG BASE=//p' Dockerfile)
+t_start=$(date +%s)
+fail() { echo "image_test.sh: FAIL: $*" >&2; exit 1; }
+step() { echo "== $*"; }
+secs() { echo $(( $(date +%s) - $1 )); }
+
+command -v docker >/dev/null || fail "docker not found: apt-get install -y docker.io, then start dockerd"
+docker info >/dev/null 2>&1 || fail "the docker daemon does not answer: start it (dockerd as root)"
+[ -x "$PY" ] || fail "$PY not found: run make venv (the smoke test compares with the checkout's service)"
+[ -f models/default/manifest.json ] || fail "models/default/manifest.json missing: the image serves models/default (make models)"
+
+cleanup() { docker rm -f "$NAME" >/dev/null 2>&1 || true; }
+trap cleanup EXIT
+
+# --- 1. base ----------------------------------------------------------------------------------
+t0=$(date +%s)
+if [ -n "${BASE:-}" ]; then
+  base=$BASE
+  step "base: $base (from BASE)"
+elif [ "$ARCH" = "$(dpkg --print-architecture 2>/dev/null || echo amd64)" ] && [ "$FRESH" = 0 ] \
+     && { docker image inspect "$DEFAULT_BASE" >/dev/null 2>&1 || timeout 120 docker pull -q "$DEFAULT_BASE" >/dev/null 2>&1; }; then
+  base=$DEFAULT_BASE
+  step "base: $base (the Dockerfile's default)"
+else
+  step "base: no registry gives $DEFAULT_BASE (or --fresh/--arch): local Debian bookworm base"
+  base=$(IMAGE_BASE_FRESH=$FRESH bash scripts/image_base.sh "$ARCH") || fail "no base image (scripts/image_base.sh said why above)"
+fi
+echo "base ready in $(secs "$t0") s"
+
+# --- 2. build ---------------------------------------------------------------------------------
+t0=$(date +%s)
+build_args=(--platform "linux/$ARCH" --build-arg "BASE=$base" -t "$TAG")
+[ "$FRESH" = 1 ] && build_args+=(--no-cache)
+step "docker build ${build_args[*]} ."
+DOCKER_BUILDKIT=0 docker build -q "${build_args[@]}" . >/tmp/scenepolicy-image-build.$$ 2>&1 \
+  || { tail -n 30 /tmp/scenepolicy-image-build.$$ >&2; rm -f /tmp/scenepolicy-image-build.$$; fail "docker build failed (output above)"; }
+rm -f /tmp/scenepolicy-image-build.$$
+build_s=$(secs "$t0")
+size=$(docker image inspect -f '{{.Size}}' "$TAG")
+arch=$(docker image inspect -f '{{.Architecture}}' "$TAG")
+[ "$arch" = "$ARCH" ] || fail "the image is $arch, expected $ARCH"
+echo "built $TAG in $build_s s: $(( size / 1000000 )) MB ($arch, base $base $(( $(docker image inspect -f '{{.Size}}' "$base") / 1000000 )) MB)"
+
+# --- 3. static checks -------------------------------------------------------------------------
+user=$(docker image inspect -f '{{.Config.User}}' "$TAG")
+[ -n "$user" ] && [ "$user" != root ] && [ "$user" != 0 ] || fail "the image runs as '${user:-root}', expected a non-root user"
+uid=$(docker run --rm --platform "linux/$ARCH" --entrypoint id "$TAG" -u)
+[ "$uid" != 0 ] || fail "the image's processes run as uid 0"
+docker run --rm --platform "linux/$ARCH" --entrypoint python "$TAG" -c \
+  "import importlib.util as u, sys; bad = [m for m in ('torch', 'torchvision', 'pip') if u.find_spec(m)]; sys.exit(f'in the image: {bad}' if bad else 0)" \
+  || fail "the image carries packages it must not (above)"
+echo "user $user (uid $uid); torch, torchvision and pip absent"
+
+# --- 4. run -----------------------------------------------------------------------------------
+t0=$(date +%s)
+docker run -d --name "$NAME" --platform "linux/$ARCH" -p "127.0.0.1::$PORT" "$TAG" --port "$PORT" >/dev/null
+host_port=$(docker port "$NAME" "$PORT/tcp" | head -n 1 | sed 's/.*://')
+URL=http://127.0.0.1:$host_port
+step "started $NAME ($TAG --port $PORT) on $URL"
+deadline=$(( $(date +%s) + READY_TIMEOUT ))
+until "$PY" -c "import sys, urllib.request; sys.exit(urllib.request.urlopen('$URL/readyz', timeout=2).status != 200)" 2>/dev/null; do
+  running=$(docker inspect -f '{{.State.Running}}' "$NAME" 2>/dev/null || echo false)
+  if [ "$running" != true ]; then docker logs --tail 20 "$NAME" >&2 || true; fail "the container exited before it was ready (log above)"; fi
+  if [ "$(date +%s)" -ge "$deadline" ]; then docker logs --tail 20 "$NAME" >&2; fail "not ready after $READY_TIMEOUT s (log above)"; fi
+  sleep 1
+done
+echo "ready after $(secs "$t0") s"
+"$PY" scripts/image_smoke.py "$URL" --bundle models/default || { docker logs --tail 20 "$NAME" >&2; fail "the smoke test failed (above)"; }
+
+# healthcheck: the image's own HEALTHCHECK, on port $PORT; interval 10 s, so healthy within ~15 s
+deadline=$(( $(date +%s) + 60 ))
+while :; do
+  health=$(docker inspect -f '{{.State.Health.Status}}' "$NAME")
+  [ "$health" = healthy ] && break
+  if [ "$health" = unhealthy ] || [ "$(date +%s)" -ge "$deadline" ]; then
+    docker inspect -f '{{range .State.Health.Log}}{{.Output}}{{end}}' "$NAME" >&2
+    fail "healthcheck is '$health' with --port $PORT (its output above)"
+  fi
+  sleep 1
+done
+echo "healthcheck: $health ($(docker inspect -f '{{range .State.Health.Log}}{{println .Output}}{{end}}' "$NAME" | grep -m 1 .))"
+
+# docker stop: SIGTERM, uvicorn drains and exits 0 well before docker's 10 s SIGKILL
+t0=$(date +%s)
+docker stop "$NAME" >/dev/null
+stop_s=$(secs "$t0")
+code=$(docker inspect -f '{{.State.ExitCode}}' "$NAME")
+[ "$code" = 0 ] || { docker logs --tail 10 "$NAME" >&2; fail "docker stop: the service exited with $code (137 = killed after the timeout)"; }
+docker logs "$NAME" 2>&1 | grep -q "Finished server process" || fail "docker stop: no clean uvicorn shutdown in the log"
+[ "$stop_s" -lt 10 ] || fail "docker stop took $stop_s s (SIGTERM not handled?)"
+echo "docker stop: exit 0 after $stop_s s, clean shutdown logged"
+
+echo "image-test passed: $TAG ($ARCH), $(( size / 1000000 )) MB, build $build_s s, total $(secs "$t_start") s"
