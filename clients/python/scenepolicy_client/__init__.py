@@ -38,7 +38,10 @@ from scenepolicy_client.models import (  # noqa: E402
     parse_answer,
 )
 
+from scenepolicy_client.conventions import REP103, SERVICE, Convention, get_convention  # noqa: E402
+
 __all__ = [
+    "Convention", "REP103", "SERVICE", "get_convention",
     "AsyncClient", "Client", "RetryPolicy", "new_node_id", "ERRORS", "ScenePolicyError",
     "BundleInfo", "Edge", "Ended", "PendingInfo", "Ready", "Inherit", "Labelled", "MapNode", "NodeAnswer", "NodeMap", "NodeResult", "Pose", "Recognized",
     "RotateRequest", "Timings", "parse_answer",

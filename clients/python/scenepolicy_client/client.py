@@ -12,6 +12,7 @@ import httpx
 
 from scenepolicy_client._core import (DEFAULT_MAX_IMAGE_BYTES, DEFAULT_URL, Core, PoseLike, Request, RetryPolicy,
                                       labels_of, new_node_id)
+from scenepolicy_client.conventions import ConventionLike, get_convention
 from scenepolicy_client.errors import ScenePolicyError
 from scenepolicy_client.models import (Ended, Labelled, NodeMap, NodeResult, Ready, Recognized, RotateRequest,
                                       parse_answer)
@@ -31,6 +32,10 @@ _DOC_ARGS = """
             (default 8 MiB, the service's default limit; None to send anything).
         transport: an ``httpx`` transport (tests, proxies, unix sockets).
         sleep: how retries wait (``time.sleep`` / ``asyncio.sleep``).
+        convention: how the robot's turns and poses are expressed: ``"service"`` (degrees,
+            clockwise positive, as the service speaks) or ``"rep103"`` (ROS: radians,
+            counter-clockwise positive), see :mod:`scenepolicy_client.conventions`.
+            ``label_node``'s ``rotate`` callback and every ``pose=`` use it.
 """
 
 
@@ -42,13 +47,14 @@ class Client:
                  retry: RetryPolicy | int | None = None, image_format: str = "jpeg", jpeg_quality: int = 95,
                  headers: Mapping[str, str] | None = None, transport: httpx.BaseTransport | None = None,
                  max_image_bytes: int | None = DEFAULT_MAX_IMAGE_BYTES,
-                 sleep: Callable[[float], None] = time.sleep) -> None:
+                 sleep: Callable[[float], None] = time.sleep, convention: ConventionLike = "service") -> None:
         self._core = Core(base_url, api_key=api_key, api_key_header=api_key_header, timeout=timeout,
                           connect_timeout=connect_timeout, retry=retry, image_format=image_format,
                           jpeg_quality=jpeg_quality, headers=headers, max_image_bytes=max_image_bytes)
         self._http = httpx.Client(base_url=self._core.base_url, headers=self._core.headers,
                                   timeout=self._core.timeout, transport=transport)
         self._sleep = sleep
+        self.convention = get_convention(convention)
 
     @property
     def base_url(self) -> str:
@@ -101,6 +107,7 @@ class Client:
         inherited). ``abandon_pending=True`` labels a node still awaiting its view from its
         initial image instead of answering 409 :class:`ViewPending`.
         """
+        pose = self.convention.pose_to_service(pose)
         body = self._send(self._core.node_request(robot_id, image, node_id, pose, new_path, abandon_pending))
         return parse_answer(body)
 
@@ -159,8 +166,9 @@ class Client:
         """Label the node the robot stands at: the whole exchange of one node.
 
         ``capture()`` returns an image (anything :meth:`node` takes); ``rotate(angle_deg)`` turns
-        the robot in place (negative = counter-clockwise, positive = clockwise seen from above)
-        and returns when the turn is done. The initial image is sent; when the service asks to
+        the robot in place (negative = counter-clockwise, positive = clockwise seen from above;
+        with ``convention="rep103"`` radians, positive = counter-clockwise) and returns when the
+        turn is done. The initial image is sent; when the service asks to
         rotate, the robot turns, captures again and the view is sent. With ``turn_back=True`` the
         robot turns back to its initial heading afterwards. Returns the node's
         :class:`Inherit` or :class:`Recognized`.
@@ -170,10 +178,11 @@ class Client:
                           abandon_pending=abandon_pending)
         if not isinstance(first, RotateRequest):
             return first
-        rotate(first.angle_deg)
+        turn = self.convention.turn(first.angle_deg)
+        rotate(turn)
         image = capture()
         if turn_back:
-            rotate(-first.angle_deg)
+            rotate(-turn)
         return self.view(robot_id, first.node_id, image)
 
 
@@ -208,7 +217,8 @@ class AsyncClient:
                  retry: RetryPolicy | int | None = None, image_format: str = "jpeg", jpeg_quality: int = 95,
                  headers: Mapping[str, str] | None = None, transport: httpx.AsyncBaseTransport | None = None,
                  limits: httpx.Limits | None = None, max_image_bytes: int | None = DEFAULT_MAX_IMAGE_BYTES,
-                 sleep: Callable[[float], Awaitable[None]] = asyncio.sleep) -> None:
+                 sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+                 convention: ConventionLike = "service") -> None:
         self._core = Core(base_url, api_key=api_key, api_key_header=api_key_header, timeout=timeout,
                           connect_timeout=connect_timeout, retry=retry, image_format=image_format,
                           jpeg_quality=jpeg_quality, headers=headers, max_image_bytes=max_image_bytes)
@@ -216,6 +226,7 @@ class AsyncClient:
         self._http = httpx.AsyncClient(base_url=self._core.base_url, headers=self._core.headers,
                                        timeout=self._core.timeout, transport=transport, **kw)
         self._sleep = sleep
+        self.convention = get_convention(convention)
 
     @property
     def base_url(self) -> str:
@@ -256,6 +267,7 @@ class AsyncClient:
     async def node(self, robot_id: str, image: Any, node_id: str | None = None, pose: PoseLike = None,
                    new_path: bool = False, *, abandon_pending: bool = False) -> NodeResult:
         """See :meth:`Client.node`."""
+        pose = self.convention.pose_to_service(pose)
         return parse_answer(await self._send(
             self._core.node_request(robot_id, image, node_id, pose, new_path, abandon_pending)))
 
@@ -307,9 +319,10 @@ class AsyncClient:
                                 new_path=new_path, abandon_pending=abandon_pending)
         if not isinstance(first, RotateRequest):
             return first
-        await _maybe_await(rotate(first.angle_deg))
+        turn = self.convention.turn(first.angle_deg)
+        await _maybe_await(rotate(turn))
         image = await _maybe_await(capture())
         if turn_back:
-            await _maybe_await(rotate(-first.angle_deg))
+            await _maybe_await(rotate(-turn))
         return await self.view(robot_id, first.node_id, image)
 
