@@ -1,0 +1,260 @@
+"""The ROS 2 bridge's logic (clients/ros2/scenepolicy_ros2/bridge.py) without ROS: frames,
+triggers, turns through a Nav2-Spin-like action or a callback, REP 103 angles, and whole nodes
+against a real server with a simulated robot whose camera keeps publishing."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "clients" / "ros2"))
+
+from scenepolicy_ros2.bridge import (Bridge, BridgeConfig, BridgeError, CallbackTurner, LatestFrame,  # noqa: E402
+                                     SpinTurner, frame_bytes, label_message, load_callback, parse_trigger,
+                                     quaternion_to_yaw, spin_time_allowance)
+from scenepolicy_client import Client, Recognized  # noqa: E402
+from test_client import path_of, walk  # noqa: E402
+from test_client_support import ServerProcess  # noqa: E402
+
+
+def _jpeg(colour=(200, 10, 10)) -> bytes:
+    buf = io.BytesIO()
+    Image.new("RGB", (8, 8), colour).save(buf, format="JPEG")
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize("theta", [0.0, 0.3, math.pi / 2, -2.0, math.pi - 1e-6])
+def test_quaternion_to_yaw(theta):
+    assert quaternion_to_yaw(0.0, 0.0, math.sin(theta / 2), math.cos(theta / 2)) == pytest.approx(theta, abs=1e-9)
+
+
+def test_frame_bytes_accepts_jpeg_and_png_only():
+    jpg = _jpeg()
+    buf = io.BytesIO()
+    Image.new("RGB", (4, 4)).save(buf, format="PNG")
+    assert frame_bytes("jpeg", jpg) == jpg
+    assert frame_bytes("bgr8; jpeg compressed bgr8", bytearray(jpg)) == jpg
+    assert frame_bytes("png", list(buf.getvalue())) == buf.getvalue()
+    with pytest.raises(BridgeError, match="neither JPEG nor PNG: publish the camera through image_transport's 'compressed'"):
+        frame_bytes("bgr8", b"\x00" * 12)
+    with pytest.raises(BridgeError, match="compressed depth image"):
+        frame_bytes("16UC1; compressedDepth", b"\x00" * 12)
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("", (None, False)), ("  n17 ", ("n17", False)), ('{"node_id": "n3", "new_path": true}', ("n3", True)),
+    ('{"new_path": false}', (None, False)),
+])
+def test_parse_trigger(text, expected):
+    assert parse_trigger(text) == expected
+
+
+@pytest.mark.parametrize("text, match", [
+    ('{"node_id": 3}', "node_id must be a string"), ('{"new_path": "yes"}', "new_path true or false"),
+    ('{"node": "x"}', "expected"), ("{oops", "not valid JSON"),
+])
+def test_parse_trigger_errors(text, match):
+    with pytest.raises(BridgeError, match=match):
+        parse_trigger(text)
+
+
+def test_latest_frame_waits_for_a_newer_one():
+    frames = LatestFrame()
+    frames.put("jpeg", _jpeg((1, 2, 3)))
+    old = frames.latest()
+    threading.Timer(0.1, lambda: frames.put("jpeg", _jpeg((250, 250, 250)))).start()
+    t0 = time.monotonic()
+    got = frames.wait_newer(old.received, timeout=2.0)
+    assert got != old.data and time.monotonic() - t0 >= 0.09
+    with pytest.raises(BridgeError, match=r"no camera frame newer than the turn within 0.1 s \(the newest is"):
+        frames.wait_newer(time.monotonic(), timeout=0.1)
+    with pytest.raises(BridgeError, match="no frame yet"):
+        LatestFrame().wait_newer(0.0, timeout=0.05)
+
+
+def test_spin_turner_sends_rep103_goals_and_reports_failures():
+    goals = []
+    ok = SpinTurner(lambda yaw, allow: goals.append((yaw, allow)) or (True, "status 4"), max_angular_speed=0.5)
+    ok.turn(math.pi / 6)
+    ok.turn(0.0)                                 # no goal for a zero turn
+    assert goals == [(pytest.approx(math.pi / 6), pytest.approx(2 * (math.pi / 6) / 0.5 + 5.0))]
+    assert spin_time_allowance(-math.pi / 3, 1.0) == pytest.approx(2 * math.pi / 3 + 5.0)
+    bad = SpinTurner(lambda yaw, allow: (False, "status 6"), max_angular_speed=0.5)
+    with pytest.raises(BridgeError, match=r"Nav2 Spin by -60 degrees failed \(status 6\)"):
+        bad.turn(-math.pi / 3)
+
+
+def test_callback_turner_and_loader():
+    assert load_callback("math:radians") is math.radians
+    got = []
+    CallbackTurner(got.append).turn(0.5)
+    assert got == [0.5]
+    with pytest.raises(BridgeError, match=r"turn callback failed turning by \+0.500 rad \(ZeroDivisionError"):
+        CallbackTurner(lambda r: 1 / 0).turn(0.5)
+    for spec, match in [("math.radians", "expected 'package.module:function'"), ("no_such_mod_x:f", "cannot import"),
+                        ("math:no_such_fn", "has no function")]:
+        with pytest.raises(BridgeError, match=match):
+            load_callback(spec)
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"turn": "wheels"}, "use 'spin'"), ({"turn": "callback"}, "needs turn_callback"),
+    ({"max_angular_speed": 0.0}, "must be > 0 rad/s"), ({"frame_timeout_s": 0}, "frame_timeout_s=0"),
+])
+def test_config_errors(kw, match):
+    with pytest.raises(BridgeError, match=match):
+        BridgeConfig(**kw).check()
+
+
+def test_bridge_module_does_not_import_rclpy():
+    code = ("import sys; sys.path.insert(0, 'clients/ros2'); import scenepolicy_ros2.bridge; "
+            "bad = [m for m in ('rclpy', 'torch', 'onnxruntime') if m in sys.modules]; sys.exit(str(bad) if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr + r.stdout
+    compile((ROOT / "clients/ros2/scenepolicy_ros2/node.py").read_text(), "node.py", "exec")  # the shell parses
+
+
+# ----------------------------------------------------------------------------- whole nodes
+
+
+@pytest.fixture(scope="module")
+def home(tmp_path_factory):
+    from avd_fixture import write_avd_folder
+    from training.avd import load_home
+
+    root = tmp_path_factory.mktemp("homes")
+    return load_home(write_avd_folder(root, n_points=9, rooms=("kitchen", "living_room", "bedroom"), image_size=16))
+
+
+@pytest.fixture(scope="module")
+def server(shared_bundle, tmp_path_factory):
+    s = ServerProcess(shared_bundle, tmp_path_factory.mktemp("logs")).start()
+    yield s
+    s.stop()
+
+
+class SimRobot:
+    """A robot in the home: its camera publishes the view it faces every 10 ms; a Spin goal
+    (REP 103 radians, counter-clockwise positive) turns it in 30-degree views after a delay."""
+
+    def __init__(self, home, frames: LatestFrame, fail_turns: int = 0):
+        self.home, self.frames, self.at, self.goals, self.fail_turns = home, frames, None, [], fail_turns
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._camera, daemon=True)
+
+    def _camera(self):
+        while not self._stop.is_set():
+            if self.at is not None:
+                self.frames.put("jpeg", self.home.image_path(self.at).read_bytes())
+            time.sleep(0.01)
+
+    def send_goal(self, target_yaw: float, allowance: float) -> tuple[bool, str]:
+        self.goals.append(target_yaw)
+        if self.fail_turns:
+            self.fail_turns -= 1
+            return False, "status 6"
+        time.sleep(0.05)
+        hops = -math.degrees(target_yaw) / 30.0     # +30 degrees counter-clockwise = one view back
+        assert abs(hops - round(hops)) < 1e-9
+        self.at = self.home.rotated(self.at, int(round(hops)))
+        return True, "status 4"
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+
+
+def test_bridge_labels_a_path_like_the_service_walk(server, home):
+    path = path_of(home, seed=5)
+    with Client(server.url) as ref:
+        expected, _ = walk(ref, "ros-ref", home, path)
+        ref.end("ros-ref")
+    assert any(a.decision == "rotate" for a in expected)
+
+    frames, published, logs = LatestFrame(), [], []
+    with SimRobot(home, frames) as bot:
+        bridge = Bridge(BridgeConfig(service_url=server.url, robot_id="ros-1", settle_s=0.03, turn_back=True),
+                        frames, SpinTurner(bot.send_goal, 0.5), published.append,
+                        pose=lambda: (1.0, 2.0, math.pi / 2), log=logs.append)
+        for t, view in enumerate(path):
+            bot.at = view
+            time.sleep(0.03)                       # the camera has seen the new node
+            text = bridge.on_trigger(f"n{t}")
+            assert text is not None, logs
+            assert bot.at == view                  # turned back to the arrival heading
+    assert not logs
+    got = [json.loads(m) for m in published]
+    assert [(g["node_id"], g["label"], g["decision"], g["angle_deg"]) for g in got] == \
+        [(a.node_id, a.label, a.decision, a.angle_deg) for a in expected]
+    for g, a in zip(got, expected):
+        assert g["probs"] == pytest.approx(a.probs)
+        assert g["pose"] == {"x": 1.0, "y": 2.0, "yaw": pytest.approx(math.pi / 2)}
+        assert g["turn_rad"] == (None if a.angle_deg is None else pytest.approx(-math.radians(a.angle_deg)))
+    turns = [x for a in expected if isinstance(a, Recognized) and a.decision == "rotate"
+             for x in (-math.radians(a.angle_deg), math.radians(a.angle_deg))]
+    assert bot.goals == pytest.approx(turns)
+    with Client(server.url) as c:
+        m = c.map("ros-1")
+        assert [n.pose.yaw for n in m.nodes] == pytest.approx([-90.0] * len(path))   # REP 103 yaw pi/2, service degrees
+        c.end("ros-1")
+
+
+def test_bridge_survives_a_failed_turn(server, home):
+    path = path_of(home, seed=5)
+    with Client(server.url) as ref:
+        _, firsts = walk(ref, "ros-ref2", home, path)
+        ref.end("ros-ref2")
+    k = next(i for i, a in enumerate(firsts) if a.decision == "rotate")
+    frames, published, logs = LatestFrame(), [], []
+    with SimRobot(home, frames, fail_turns=1) as bot:
+        bridge = Bridge(BridgeConfig(service_url=server.url, robot_id="ros-2", settle_s=0.0, turn_back=False),
+                        frames, SpinTurner(bot.send_goal, 0.5), published.append, log=logs.append)
+        for t, view in enumerate(path[: k + 2]):
+            bot.at = view
+            time.sleep(0.03)
+            out = bridge.on_trigger(json.dumps({"node_id": f"m{t}", "new_path": t == 0}))
+            assert (out is None) == (t == k), (t, k, logs)
+    assert len(logs) == 1 and logs[0].startswith(f"scenepolicy: node m{k} not labelled: Nav2 Spin by") and "\n" not in logs[0]
+    with Client(server.url) as c:
+        nodes = c.map("ros-2").nodes
+        c.end("ros-2")
+    by_id = {n.node_id: n for n in nodes}
+    assert by_id[f"m{k}"].view == "initial_abandoned"          # labelled from its first image, map went on
+    assert len(nodes) == k + 2
+
+
+def test_bridge_without_frames_logs_and_publishes_nothing(server):
+    published, logs = [], []
+    bridge = Bridge(BridgeConfig(service_url=server.url, robot_id="ros-3"), LatestFrame(),
+                    CallbackTurner(lambda r: None), published.append, log=logs.append)
+    assert bridge.on_trigger("") is None and not published
+    assert logs == ["scenepolicy: no camera frame on camera/image_raw/compressed yet: node not labelled"]
+    assert bridge.on_trigger("{bad") is None and "not valid JSON" in logs[-1]
+
+
+def test_label_message_fields():
+    r = Recognized.model_validate({
+        "robot_id": "r", "node_id": "n1", "index": 1, "path": 0, "decision": "rotate", "action": "rotate_+30",
+        "angle_deg": 30, "status": "done", "label": "kitchen", "score": 0.8, "recognized": True, "first_node": True,
+        "probs": {"kitchen": 0.8, "bedroom": 0.2}, "classifier_runs": 1, "q": [0, 0, 0, 0, 0, 0],
+        "timings_ms": {"decode": 1, "policy": 1, "classifier": 1, "total": 3},
+        "bundle": {"name": "b", "version": "1", "policy_kind": "shared_backbone", "precision": "fp32"}})
+    msg = json.loads(label_message(r, "r", (1.0, 2.0, 0.5), 123.0))
+    assert msg == {"robot_id": "r", "node_id": "n1", "label": "kitchen", "score": 0.8,
+                   "probs": {"kitchen": 0.8, "bedroom": 0.2}, "decision": "rotate", "angle_deg": 30,
+                   "turn_rad": pytest.approx(-math.pi / 6), "recognized": True,
+                   "pose": {"x": 1.0, "y": 2.0, "yaw": 0.5}, "stamp": 123.0}
