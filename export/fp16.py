@@ -1,0 +1,136 @@
+"""fp16 bundles for GPUs (Jetson: TensorRT / CUDA execution providers), from an exported fp32 bundle:
+
+    python -m export.fp16 models/NAME-fp32 models/NAME-fp16 --frames data/homes/test ../shared/data/places5/val
+
+Every graph's weights and arithmetic go to float16; inputs and outputs stay float32
+(``keep_io_types``), so the service feeds it as any bundle. A parity check then runs the fp32 and
+the fp16 graphs along the service's chain on real frames and measures what a robot would see
+change: **label agreement** (argmax of the class probabilities) and **action agreement** (argmax
+of the policy's Q values), plus feature cosine and the largest probability / Q differences. Below
+the tolerances (label and action agreement >= 0.98, feature cosine min >= 0.99) no bundle is
+written. The figures go into the manifest (``fp16.agreement``) and are printed. The service
+turns on TensorRT's fp16 mode for a bundle whose precision is fp16 (service/runtime.py).
+No torch needed: ONNX and ONNX Runtime only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from scenepolicy.bundle import MANIFEST, load_bundle, write_manifest
+from scenepolicy.errors import UserError
+
+FP16_TOLERANCES = {"label_agreement": 0.98, "action_agreement": 0.98, "features_cosine_min": 0.99}
+
+
+class Fp16Error(UserError):
+    """The fp16 graphs disagree with the fp32 ones beyond the tolerances."""
+
+
+def convert_graph(src: str | Path, dst: str | Path) -> dict:
+    """``src`` (fp32 ONNX) -> ``dst`` with float16 weights and arithmetic, float32 inputs/outputs."""
+    import onnx
+    from onnxruntime.transformers.float16 import convert_float_to_float16
+
+    model = onnx.load(str(src))
+    m16 = convert_float_to_float16(model, keep_io_types=True)
+    onnx.save(m16, str(dst))
+    return {"from": Path(src).name, "keep_io_types": True, "bytes_fp32": Path(src).stat().st_size,
+            "bytes_fp16": Path(dst).stat().st_size}
+
+
+def compare(fp32_paths: Mapping[str, Path], fp16_paths: Mapping[str, Path], images, uses_prev_probs: bool) -> dict:
+    """fp16 vs fp32 along the service's chain: label and action agreement, feature cosine, max diffs."""
+    from export.quantize import compare_precisions
+
+    rep = compare_precisions(fp32_paths, fp16_paths, images, uses_prev_probs)
+    return {k.replace("int8", "fp16"): v for k, v in rep.items()}
+
+
+def check(report: dict, tolerances: Mapping[str, float] | None = None) -> None:
+    tol = dict(FP16_TOLERANCES, **(tolerances or {}))
+    bad = []
+    for key, limit in (("label_agreement", tol["label_agreement"]), ("action_agreement", tol["action_agreement"]),
+                       ("features_cosine_min", tol["features_cosine_min"]),
+                       ("policy_features_cosine_min", tol["features_cosine_min"])):
+        if key in report and not report[key] >= limit:
+            bad.append(f"{key} {report[key]:.4f} < {limit}")
+    if bad:
+        raise Fp16Error(f"fp16 graphs disagree with fp32 on {report['n_images']} frames from {report['source']}: "
+                        f"{'; '.join(bad)} (keep this bundle fp32, or lower the tolerance knowingly with --min-agreement)")
+
+
+def fp16_bundle(src: str | Path, out_dir: str | Path, frames: Any, *, n_frames: int = 64,
+                tolerances: Mapping[str, float] | None = None) -> tuple[Path, dict]:
+    """Write the fp16 bundle of the fp32 bundle ``src`` into ``out_dir`` after the parity check on
+    ``frames`` (folders of photos or homes, or preprocessed arrays). Returns (out_dir, agreement)."""
+    from export.parity import load_image_set
+
+    src, out_dir = Path(src), Path(out_dir)
+    b = load_bundle(src)
+    if b.precision != "fp32":
+        raise UserError(f"{src}: bundle is {b.precision}; make the fp16 bundle from an fp32 one (scenepolicy export without --int8)")
+    if src.resolve() == out_dir.resolve():
+        raise UserError(f"{out_dir}: write the fp16 bundle to another folder than its fp32 source")
+    if frames is None:
+        raise UserError("the fp16 parity check needs real frames: pass --frames DIR [DIR ...]")
+    if out_dir.exists() and any(out_dir.iterdir()) and not (out_dir / MANIFEST).exists():
+        raise UserError(f"{out_dir} exists and is not a bundle: pick an empty or new folder")
+    images = load_image_set(frames, b.input_spec, limit=n_frames, labels=b.labels)
+    m = json.loads((src / MANIFEST).read_text())
+    uses_prev_probs = bool(m["policy"].get("uses_prev_probs", "prev_probs" in b.policy_inputs))
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+    try:
+        fp32_paths = {role: b.graph_path(role) for role in m["graphs"]}
+        fp16_paths = {role: tmp / f"{role}.fp16.onnx" for role in m["graphs"]}
+        graphs = {role: convert_graph(fp32_paths[role], fp16_paths[role]) for role in m["graphs"]}
+        agreement = compare(fp32_paths, fp16_paths, images, uses_prev_probs)
+        check(agreement, tolerances)
+        for role, g in m["graphs"].items():
+            g.update(file=fp16_paths[role].name, precision="fp16")
+        for extra in src.iterdir():                 # NOTICE and the like travel with the graphs
+            if extra.is_file() and extra.suffix != ".onnx" and extra.name != MANIFEST:
+                shutil.copy2(extra, tmp / extra.name)
+        m["precision"] = "fp16"
+        m["fp16"] = {"graphs": graphs, "frames": images.describe(), "agreement": agreement,
+                     "tolerances": dict(FP16_TOLERANCES, **(tolerances or {}))}
+        write_manifest(tmp, m)
+        load_bundle(tmp)
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        tmp.rename(out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out_dir, agreement
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m export.fp16", description=__doc__.splitlines()[0])
+    ap.add_argument("src", help="an fp32 bundle folder")
+    ap.add_argument("out", help="the fp16 bundle folder to write")
+    ap.add_argument("--frames", nargs="+", required=True, help="folders of real frames (photos by label folder, or homes)")
+    ap.add_argument("--n-frames", type=int, default=64)
+    ap.add_argument("--min-agreement", type=float, default=None,
+                    help="label and action agreement required (default %.2f)" % FP16_TOLERANCES["label_agreement"])
+    args = ap.parse_args(argv)
+    tol = None if args.min_agreement is None else {"label_agreement": args.min_agreement, "action_agreement": args.min_agreement}
+    try:
+        out, rep = fp16_bundle(args.src, args.out, args.frames, n_frames=args.n_frames, tolerances=tol)
+    except UserError as e:
+        print(f"export.fp16: {e}", file=sys.stderr)
+        return 2
+    figures = ", ".join(f"{k} {v:.4f}" for k, v in rep.items() if isinstance(v, float))
+    print(f"fp16 bundle {out} on {rep['n_images']} frames from {rep['source']}: {figures}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
