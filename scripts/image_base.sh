@@ -22,6 +22,37 @@ TAG=scenepolicy-base:$SUITE-$ARCH
 CACHE=cache/image-base
 TARBALL=$CACHE/$SUITE-$ARCH.tar
 die() { echo "image_base.sh: $*" >&2; exit 1; }
+# docker import of a root filesystem tarball as TAG for linux/ARCH. A daemon that ignores
+# `import --platform` (Debian's docker.io 20.10 without experimental features) records its own
+# architecture; then the image config is rewritten (docker save | fix | docker load), or a build
+# with --platform linux/ARCH refuses the base ("does not match the specified platform").
+import_rootfs() {
+  docker import --platform "linux/$ARCH" "$1" "$TAG" >/dev/null
+  [ "$(docker image inspect -f '{{.Architecture}}' "$TAG")" = "$ARCH" ] && return 0
+  docker save "$TAG" | python3 -c '
+import hashlib, io, json, sys, tarfile
+arch, tag = sys.argv[1], sys.argv[2]
+src = tarfile.open(fileobj=io.BytesIO(sys.stdin.buffer.read()))
+manifest = json.load(src.extractfile("manifest.json"))
+old = manifest[0]["Config"]
+config = json.load(src.extractfile(old))
+config["architecture"] = arch
+if arch == "arm64":
+    config["variant"] = "v8"
+data = json.dumps(config).encode()
+new = hashlib.sha256(data).hexdigest() + ".json"
+manifest[0]["Config"], manifest[0]["RepoTags"] = new, [tag]
+out = tarfile.open(fileobj=sys.stdout.buffer, mode="w|")
+for m in src.getmembers():
+    if m.name in (old, "manifest.json", "repositories"):
+        continue
+    out.addfile(m, src.extractfile(m) if m.isfile() else None)
+for name, blob in ((new, data), ("manifest.json", json.dumps(manifest).encode())):
+    info = tarfile.TarInfo(name); info.size = len(blob); out.addfile(info, io.BytesIO(blob))
+out.close()
+' "$ARCH" "$TAG" | docker load -q >/dev/null
+  [ "$(docker image inspect -f '{{.Architecture}}' "$TAG")" = "$ARCH" ] || die "$TAG is $(docker image inspect -f '{{.Architecture}}' "$TAG"), not $ARCH, after import"
+}
 log() { echo "image_base.sh: $*" >&2; }
 
 case "$ARCH" in amd64|arm64) ;; *) die "architecture '$ARCH' is not one of amd64, arm64";; esac
@@ -32,13 +63,13 @@ if [ "${IMAGE_BASE_FRESH:-0}" = 1 ]; then
   docker image rm -f "$TAG" >/dev/null 2>&1 || true
   rm -f "$TARBALL"
 fi
-if docker image inspect "$TAG" >/dev/null 2>&1; then
+if docker image inspect "$TAG" >/dev/null 2>&1 && [ "$(docker image inspect -f '{{.Architecture}}' "$TAG")" = "$ARCH" ]; then
   log "using the cached image $TAG"
   echo "$TAG"; exit 0
 fi
 if [ -s "$TARBALL" ]; then
   log "importing the cached $TARBALL as $TAG"
-  docker import --platform "linux/$ARCH" "$TARBALL" "$TAG" >/dev/null
+  import_rootfs "$TARBALL"
   echo "$TAG"; exit 0
 fi
 
@@ -76,6 +107,6 @@ fi
 rm -rf "$ROOT"/var/lib/apt/lists/* "$ROOT"/var/cache/apt/*.bin "$ROOT"/var/cache/apt/archives/*.deb "$ROOT"/usr/share/doc/* "$ROOT"/usr/share/man/*
 mkdir -p "$CACHE"
 tar --numeric-owner -C "$ROOT" -cf "$TARBALL.tmp" . && mv "$TARBALL.tmp" "$TARBALL"
-docker import --platform "linux/$ARCH" "$TARBALL" "$TAG" >/dev/null
+import_rootfs "$TARBALL"
 log "made $TAG in $(( $(date +%s) - t0 )) s ($(du -m "$TARBALL" | cut -f1) MB tarball in $TARBALL)"
 echo "$TAG"
