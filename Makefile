@@ -9,7 +9,7 @@ export OMP_NUM_THREADS ?= 2
 
 IMAGE ?= scenepolicy
 
-.PHONY: demo test venv data models serve clean image image-test image-test-arm64
+.PHONY: demo test venv data models serve clean image image-test image-test-arm64 fleet-test
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -48,6 +48,11 @@ image-test: $(STAMP)
 # The same for linux/arm64 under qemu emulation (needs qemu-user-static and binfmt-support).
 image-test-arm64: $(STAMP)
 	bash scripts/image_test.sh --arch arm64
+
+# The fleet of deploy/compose.yaml run for real: 3 replicas + HAProxy + Redis, 16 robots, a replica
+# killed and Redis restarted during the replay (scripts/fleet_test.sh).
+fleet-test: $(STAMP)
+	bash scripts/fleet_test.sh
 
 clean:
 	rm -rf $(VENV) .pytest_cache
