@@ -225,7 +225,7 @@ async def main_async(args) -> dict:
     headers = {"X-API-Key": key} if key else {}
     work = plan(args.data, args.robots, args.paths, args.seed)
     total = sum(len(p) for _, paths in work for p in paths)
-    token = uuid.uuid4().hex[:8]
+    token = args.run_id or uuid.uuid4().hex[:8]
     robot_ids = [f"{args.robot_prefix}-{token}-{k}" for k in range(args.robots)]
     stats = Stats()
     faults = []
@@ -309,6 +309,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--api-key-file", default=None, help="file holding the API key (sent as X-API-Key)")
     ap.add_argument("--robot-prefix", default="fleet")
+    ap.add_argument("--run-id", default=None,
+                    help="robot ids are PREFIX-RUNID-K (default a random run id, so runs never share sessions)")
     ap.add_argument("--fault", action="append", default=[], metavar="FRACTION=COMMAND")
     ap.add_argument("--timeout", type=float, default=30.0, help="seconds per request")
     ap.add_argument("--patience", type=float, default=120.0, help="seconds of retries per request before giving up")

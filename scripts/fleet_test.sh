@@ -107,8 +107,36 @@ t0=$(date +%s)
 STACK_UP=1
 compose up -d --scale api=1 >"$WORK/up.log" 2>&1 || { cat "$WORK/up.log" >&2; fail "docker compose up failed (above)"; }
 step "stack $PROJECT up with 1 replica, balancer on $URL ($(secs "$t0") s)"
+# docker stats of the replica while it serves the replay: what one replica needs (CPU, memory)
+sample_stats() { while :; do docker stats --no-stream --format '{{.CPUPerc}} {{.MemUsage}}' "$@" >>"$WORK/stats.txt" 2>/dev/null || true; done; }
+docker stats --no-stream --format '{{.MemUsage}}' "$(compose ps -q api)" >"$WORK/idle.txt" 2>/dev/null || true
+sample_stats "$(compose ps -q api)" &
+stats_pid=$!
 load one 1
+kill "$stats_pid" 2>/dev/null || true
+wait "$stats_pid" 2>/dev/null || true
 echo "1 replica:  $(throughput one)"
+echo "  that is $(fig one "round(nodes_per_s * 2)") robots at one node every 2 s each, at saturation (16 robots sending back to back)"
+"$PY" - "$WORK/stats.txt" "$WORK/idle.txt" <<'PYEOF'
+import re, sys
+def mib(s):
+    m = re.match(r"([\d.]+)\s*([KMG]i?B)", s.strip())
+    if not m:
+        return None
+    return float(m.group(1)) * {"KiB": 1 / 1024, "KB": 1 / 1024, "MiB": 1, "MB": 1, "GiB": 1024, "GB": 1024}[m.group(2)]
+cpu, mem = [], []
+for line in open(sys.argv[1]):
+    parts = line.split(None, 1)
+    if len(parts) == 2 and parts[0].endswith("%"):
+        cpu.append(float(parts[0][:-1]))
+        mem.append(mib(parts[1].split("/")[0]) or 0.0)
+idle = [mib(line.split("/")[0]) for line in open(sys.argv[2]) if "/" in line]
+if not cpu:
+    sys.exit("fleet_test.sh: no docker stats samples of the replica")
+cpu_s = sorted(cpu)
+print(f"  replica under load (docker stats, {len(cpu)} samples): CPU median {cpu_s[len(cpu_s) // 2]:.0f}%, max {max(cpu):.0f}% "
+      f"(100% = one core); memory max {max(mem):.0f} MiB (idle after start {idle[0]:.0f} MiB)" if idle and idle[0] else "")
+PYEOF
 
 # --- 4. N replicas -----------------------------------------------------------------------------
 compose up -d --no-recreate --scale api="$REPLICAS" >"$WORK/up.log" 2>&1 || { cat "$WORK/up.log" >&2; fail "scaling to $REPLICAS replicas failed (above)"; }
