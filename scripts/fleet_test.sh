@@ -93,7 +93,7 @@ fi
 
 load() {  # load NAME REPLICAS [--fault ...]: replay, report in $WORK/NAME.json
   local name=$1 want=$2; shift 2
-  "$PY" scripts/fleet_load.py --server "$URL" --data "$HOMES" --robots "$ROBOTS" --paths "$PATHS" \
+  timeout 600 "$PY" scripts/fleet_load.py --server "$URL" --data "$HOMES" --robots "$ROBOTS" --paths "$PATHS" \
       --api-key-file "$WORK/key" --robot-prefix "fleet-$name" --wait-replicas "$want" --wait 180 \
       --json "$WORK/$name.json" "$@" >/dev/null || fail "the $name replay did not complete (above)"
 }
@@ -101,6 +101,8 @@ fig() { "$PY" -c "import json, sys; r = json.load(open(sys.argv[1])); print(eval
 throughput() {
   fig "$1" "f\"{nodes_done} nodes ({robots} robots) in {wall_s} s: {nodes_per_s} nodes/s, {requests_per_s} requests/s, latency p50 {latency_ms['p50']} ms, p90 {latency_ms['p90']} ms\""
 }
+
+echo "machine: $(nproc) cores, load average $(cut -d' ' -f1-3 /proc/loadavg) (other jobs share the CPU: the figures are for this load)"
 
 # --- 3. one replica ----------------------------------------------------------------------------
 t0=$(date +%s)
@@ -157,6 +159,19 @@ echo "with faults: $(throughput faults)"
 echo "  answers: $(fig faults "', '.join(f'{k} x{v}' for k, v in statuses.items())"); connection errors: $(fig faults "sum(transport_errors.values())"); retries: $(fig faults retries); idempotent replays: $(fig faults idempotent_replays)"
 echo "  maps: lost $(fig faults lost), duplicated $(fig faults duplicated), unexpected $(fig faults unexpected), order ok: $(fig faults order_ok) (over $(fig faults robots) robots)"
 echo "  replicas serving after the faults: $(fig faults "len(served_after_faults)") ($(fig faults "', '.join(f'{k} x{v}' for k, v in served_after_faults.items())")); fewest replicas that served one robot: $(fig faults min_replicas_per_robot)"
+# HAProxy's log (option httplog): the connection counts end in the retries, '+' when redispatched to
+# another replica: the requests the killed replica held when it died, answered by another one.
+compose logs --no-color lb >"$WORK/lb.log" 2>&1 || true
+"$PY" - "$WORK/lb.log" <<'PYEOF'
+import re, sys
+n = total = 0
+for line in open(sys.argv[1], errors="replace"):
+    m = re.search(r" \d+/\d+/\d+/\d+/(\+?)(\d+) \d+/\d+ \"", line)
+    if m:
+        total += 1
+        n += bool(m.group(1)) or int(m.group(2)) > 0
+print(f"  balancer: {n} of {total} requests logged so far were retried on another replica (retry-on/redispatch)")
+PYEOF
 bad=$(fig faults "'; '.join([f'{f[\"command\"]} exited {f[\"rc\"]}' for f in faults if f.get('rc') != 0 or 'skipped' in f]
   + [f'nodes lost: {lost}'] * bool(lost) + [f'nodes duplicated: {duplicated}'] * bool(duplicated)
   + [f'unexpected nodes: {unexpected}'] * bool(unexpected) + ['map order differs from the walk'] * (not order_ok)
@@ -180,4 +195,5 @@ echo "without persistence: maps lost $(fig nopersist lost) nodes in $(fig nopers
 [ "$(fig nopersist lost)" -gt 0 ] || fail "without persistence a Redis restart lost no node: the map check saw nothing (or Redis kept its data)"
 [ "$(fig nopersist "len(server_errors)")" = 0 ] || fail "without persistence: server errors other than 503: $(fig nopersist server_errors)"
 
+echo "load average at the end: $(cut -d' ' -f1-3 /proc/loadavg)"
 echo "fleet-test passed: $REPLICAS replicas, $ROBOTS robots: 0 nodes lost or duplicated across the replica kill and the Redis restart; total $(secs "$t_start") s"
