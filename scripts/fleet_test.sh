@@ -18,6 +18,8 @@
 # 6. Redis recreated without persistence (appendonly no, no snapshots) and restarted at 50% of the
 #    same replay: the maps must show the loss (nodes lost > 0): what the append-only file buys,
 #    and proof that the map check sees a loss.
+# 7. Redis stopped: the replicas stay alive but turn not ready, and the balancer must answer 503
+#    no_replica_ready (it routes nothing to them); Redis started: it must route again.
 # Prints the figures, tears the stack down (volumes included). Exits non-zero on any failure.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -194,6 +196,52 @@ load nopersist "$REPLICAS" --fault "0.5=docker restart -t 10 $redis_id"
 echo "without persistence: maps lost $(fig nopersist lost) nodes in $(fig nopersist robots_with_loss) of $(fig nopersist robots) robots (duplicated $(fig nopersist duplicated)); answers: $(fig nopersist "', '.join(f'{k} x{v}' for k, v in statuses.items())"); reported lost: $(fig nopersist "reported_lost or 'none'")"
 [ "$(fig nopersist lost)" -gt 0 ] || fail "without persistence a Redis restart lost no node: the map check saw nothing (or Redis kept its data)"
 [ "$(fig nopersist "len(server_errors)")" = 0 ] || fail "without persistence: server errors other than 503: $(fig nopersist server_errors)"
+
+# --- 7. readiness drives the balancer ---------------------------------------------------------
+step "Redis stopped: the replicas stay alive (/healthz) but not ready (/readyz), so the balancer routes nothing to them"
+t_stop=$(date +%s)
+docker stop -t 5 "$redis_id" >/dev/null
+"$PY" - "$URL" "$WORK/key" 503 <<'PYEOF' || fail "the balancer kept routing to replicas that were not ready (above)"
+import httpx, sys, time
+url, key, want = sys.argv[1], open(sys.argv[2]).read(), int(sys.argv[3])
+t0, seen = time.monotonic(), []
+while True:
+    try:
+        r = httpx.get(url + "/v1/labels", headers={"X-API-Key": key}, timeout=5)
+        code = r.json().get("error") if r.status_code != 200 else None
+        seen.append(r.status_code)
+        if (want == 503 and r.status_code == 503 and code == "no_replica_ready") or (want == 200 and r.status_code == 200):
+            break
+    except (httpx.HTTPError, ValueError):
+        pass
+    if time.monotonic() - t0 > 30:
+        sys.exit(f"fleet_test.sh: GET /v1/labels through the balancer did not answer {want} within 30 s (saw {sorted(set(seen))})")
+    time.sleep(0.2)
+what = "503 no_replica_ready" if want == 503 else "200 again"
+print(f"  the balancer answered {what} {time.monotonic() - t0:.1f} s later")
+PYEOF
+for id in $(compose ps -q api); do
+  docker exec "$id" python -c "import urllib.request as u; u.urlopen('http://127.0.0.1:8000/healthz', timeout=3)" \
+    || fail "replica $id is not alive (/healthz) while Redis is down"
+done
+echo "  all $REPLICAS replicas alive meanwhile (/healthz 200 inside each)"
+docker start "$redis_id" >/dev/null
+echo "  Redis started again after $(secs "$t_stop") s:"
+"$PY" - "$URL" "$WORK/key" 200 <<'PYEOF' || fail "the balancer did not route again once Redis was back (above)"
+import httpx, sys, time
+url, key = sys.argv[1], open(sys.argv[2]).read()
+t0 = time.monotonic()
+while True:
+    try:
+        if httpx.get(url + "/v1/labels", headers={"X-API-Key": key}, timeout=5).status_code == 200:
+            break
+    except httpx.HTTPError:
+        pass
+    if time.monotonic() - t0 > 60:
+        sys.exit("fleet_test.sh: GET /v1/labels through the balancer not 200 within 60 s of Redis starting")
+    time.sleep(0.2)
+print(f"  the balancer answered 200 again {time.monotonic() - t0:.1f} s later")
+PYEOF
 
 echo "load average at the end: $(cut -d' ' -f1-3 /proc/loadavg)"
 echo "fleet-test passed: $REPLICAS replicas, $ROBOTS robots: 0 nodes lost or duplicated across the replica kill and the Redis restart; total $(secs "$t_start") s"
