@@ -1,6 +1,7 @@
 """Image -> network input, the one preprocessing used in training, export checks and serving.
 
-Resize so the shorter side equals the target, centre-crop, then ``(pixel - mean) / std`` per
+Resize so the shorter side equals the target, centre-crop (for extreme aspect ratios only the
+kept region is resampled, so the work is bounded whatever the shape), then ``(pixel - mean) / std`` per
 channel on 0-255 values, RGB, NCHW float32. The numbers come from the bundle manifest.
 """
 
@@ -53,6 +54,14 @@ class InputSpec:
         }
 
 
+# Past this many times the output's pixels, the resized-then-cropped intermediate is not made:
+# only the source region the crop keeps is resampled (``resize(box=...)``), so a 4096x1 image
+# costs what a 224x224 one does. Camera images (4:3, 16:9: at most 1.8x) keep the exact
+# resize-then-crop arithmetic that training used; the box path differs from it by at most 1 in a
+# few pixel values (float rounding of the box coordinates).
+MAX_RESIZE_AMPLIFICATION = 4.0
+
+
 def resize_crop(img: Image.Image, height: int, width: int) -> Image.Image:
     img = img.convert("RGB")
     if img.size == (width, height):
@@ -60,8 +69,12 @@ def resize_crop(img: Image.Image, height: int, width: int) -> Image.Image:
     w, h = img.size
     scale = max(width / w, height / h)
     nw, nh = max(width, round(w * scale)), max(height, round(h * scale))
-    img = img.resize((nw, nh), Image.BILINEAR)
     left, top = (nw - width) // 2, (nh - height) // 2
+    if nw * nh > MAX_RESIZE_AMPLIFICATION * width * height:
+        sx, sy = nw / w, nh / h
+        box = (left / sx, top / sy, (left + width) / sx, (top + height) / sy)
+        return img.resize((width, height), Image.BILINEAR, box=box)
+    img = img.resize((nw, nh), Image.BILINEAR)
     return img.crop((left, top, left + width, top + height))
 
 

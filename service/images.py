@@ -1,6 +1,8 @@
 """Image bytes -> RGB PIL image, by content (JPEG or PNG magic), with limits checked before the
 pixels are decoded: at most ``max_width`` x ``max_height``, decompression bombs refused, EXIF
-orientation applied, grey / palette / RGBA / CMYK / 16-bit converted to 8-bit RGB."""
+orientation applied, grey / palette / RGBA / CMYK / 16-bit converted to 8-bit RGB. A 16-bit image
+is converted a band of rows at a time (``deep_to_l``), so its cost is the decoded image itself
+plus a few rows. How many decodes run at once is capped by the caller (``service.core``)."""
 
 from __future__ import annotations
 
@@ -51,14 +53,36 @@ def decode(data: bytes, max_width: int = 4096, max_height: int = 4096) -> Image.
         raise ApiError("image_corrupt", f"{fmt} image cannot be decoded: {e}") from None
 
 
+ROWS_PER_CHUNK = 256
+
+
+def deep_to_l(img: Image.Image) -> np.ndarray:
+    """A 16-bit (``I;16*``) or 32-bit (``I``) grey image -> uint8 (H, W), a band of rows at a time
+    in uint16/uint32 arithmetic: the extra memory is a few rows, not an int64 copy of the image.
+    16-bit images map 0-65535 to 0-255; an ``I`` image does too when a value exceeds 255."""
+    w, h = img.size
+    bands = [(r, min(h, r + ROWS_PER_CHUNK)) for r in range(0, h, ROWS_PER_CHUNK)]
+    sixteen = img.mode.startswith("I;16")
+    top = 65535
+    if not sixteen:
+        lo, hi = img.getextrema()
+        top = 65535 if hi > 255 else 255
+    out = np.empty((h, w), np.uint8)
+    for r0, r1 in bands:
+        a = np.asarray(img.crop((0, r0, w, r1)))
+        if sixteen:
+            a = a.astype(np.uint16, copy=False)
+        else:
+            a = np.clip(a, 0, 65535).astype(np.uint32)
+        out[r0:r1] = (a.astype(np.uint32) * 255 // top).clip(0, 255).astype(np.uint8)
+    return out
+
+
 def to_rgb(img: Image.Image) -> Image.Image:
     if img.mode == "RGB":
         return img
     if img.mode in ("I;16", "I;16B", "I;16L", "I"):
-        arr = np.asarray(img, dtype=np.int64)
-        top = 65535 if img.mode.startswith("I;16") or arr.max(initial=0) > 255 else 255
-        arr = np.clip(arr * 255 // top, 0, 255).astype(np.uint8)
-        return Image.fromarray(arr, "L").convert("RGB")
+        return Image.fromarray(deep_to_l(img), "L").convert("RGB")
     if img.mode == "P" and "transparency" in img.info:
         img = img.convert("RGBA")
     if img.mode in ("RGBA", "LA", "PA", "RGBa", "La"):
