@@ -21,10 +21,10 @@ from service.core import ServiceCore, check_id, parse_flag, parse_pose
 from service.deps import BodyLimitMiddleware, authenticated, read_image_request
 from service.metrics import MetricsMiddleware
 from service.runtime import Runtime
-from service.schemas import (COMMON_ERRORS, ApiError, DeleteResponse, LabelsResponse, MapResponse, NodeResponse,
+from service.schemas import (COMMON_ERRORS, ID_PATTERN, ID_RE, ApiError, DeleteResponse, LabelsResponse, MapResponse, NodeResponse,
                              ReadyResponse, error_responses)
 from service.settings import Settings
-from service.store import BaseStore
+from service.store import ANONYMOUS, BaseStore
 
 log = logging.getLogger("scenepolicy.service")
 
@@ -35,17 +35,19 @@ _form_schema = {
     "type": "object",
     "required": ["robot_id", "image"],
     "properties": {
-        "robot_id": {"type": "string", "pattern": "^[A-Za-z0-9._-]{1,64}$", "example": "robot-1"},
+        "robot_id": {"type": "string", "pattern": ID_PATTERN, "example": "robot-1"},
         "image": {"type": "string", "format": "binary", "description": "JPEG or PNG (type read from the content)"},
-        "node_id": {"type": "string", "pattern": "^[A-Za-z0-9._-]{1,64}$", "example": "n7",
+        "node_id": {"type": "string", "pattern": ID_PATTERN, "example": "n7",
                     "description": "chosen by the robot; needed for idempotent retries (server picks n<k> otherwise)"},
         "pose": {"type": "string", "example": "1.5,-0.4,90", "description": "x,y,yaw (yaw in degrees), kept in the map"},
         "new_path": {"type": "boolean", "description": "this node starts a new path (never inherits); also restarts an expired session"},
         "abandon_pending": {"type": "boolean", "description": "label a node still awaiting its view from its initial image and go on"},
+        "session_id": {"type": "string", "pattern": ID_PATTERN, "description": "the session_id of the robot's previous answer: "
+                       "if the store lost that session, the answer is 410 session_lost instead of a new session"},
     },
 }
 _view_schema = {"type": "object", "required": ["robot_id", "image"],
-                "properties": {k: _form_schema["properties"][k] for k in ("robot_id", "image")}}
+                "properties": {k: _form_schema["properties"][k] for k in ("robot_id", "image", "session_id")}}
 _binary = {"schema": {"type": "string", "format": "binary"}}
 
 
@@ -105,12 +107,23 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
         core.metrics.errors.labels("internal_error").inc()
         return JSONResponse({"error": "internal_error", "detail": f"{type(e).__name__} (see the server log)"}, status_code=500)
 
+    def _session_id(fields: dict) -> str | None:
+        v = fields.get("session_id")
+        if v in (None, ""):
+            return None
+        if not ID_RE.fullmatch(v):
+            raise ApiError("invalid_parameter", f"session_id {v[:80]!r} is not a session id")
+        return v
+
+    def _owner(allowed) -> str:
+        return getattr(allowed, "owner", ANONYMOUS)
+
     def _answer(result: tuple[dict, bool]) -> JSONResponse:
         answer, replayed = result
         return JSONResponse(answer, headers={"Idempotent-Replay": "true" if replayed else "false"})
 
     node_errors = error_responses(*COMMON_ERRORS, *IMAGE_ERRORS, "invalid_node_id", "invalid_pose", "view_pending",
-                                  "node_exists", "session_expired", "session_limit", "robot_busy")
+                                  "node_exists", "session_expired", "session_lost", "session_limit", "robot_busy")
 
     @app.post("/v1/node", response_model=NodeResponse, responses=node_errors, openapi_extra=_body(_form_schema),
               summary="Send the initial image of a new node", tags=["nodes"])
@@ -122,6 +135,7 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
         pose: str | None = Query(None, description="x,y,yaw (degrees)", examples=["1.5,-0.4,90"]),
         new_path: str | None = Query(None, description="true: this node starts a new path"),
         abandon_pending: str | None = Query(None, description="true: label a pending node from its initial image first"),
+        session_id: str | None = Query(None, description="the session_id of the previous answer (raw body form)"),
     ):
         """Runs the policy on (previous node's cached initial image, this image). Answers
         `inherit` / `recognize` (done) or `rotate` with `status: awaiting_view`: turn by
@@ -129,17 +143,19 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
         `/v1/node/{node_id}/view`. The same robot + node_id + image bytes again returns the
         stored answer (header `Idempotent-Replay: true`) without advancing the session."""
         fields, data = await read_image_request(request, dict(robot_id=robot_id, node_id=node_id, pose=pose,
-                                                              new_path=new_path, abandon_pending=abandon_pending))
+                                                              new_path=new_path, abandon_pending=abandon_pending,
+                                                              session_id=session_id))
         rid = check_id(fields["robot_id"], "robot_id")
         core.auth.authorise(allowed, rid)
         nid = None if fields.get("node_id") in (None, "") else check_id(fields["node_id"], "node_id")
         p = parse_pose(fields.get("pose"))
         np_ = parse_flag(fields.get("new_path"), "new_path")
         ab = parse_flag(fields.get("abandon_pending"), "abandon_pending")
-        return _answer(await run_in_threadpool(core.node, rid, data, nid, p, np_, ab))
+        sid = _session_id(fields)
+        return _answer(await run_in_threadpool(core.node, rid, data, nid, p, np_, ab, sid, _owner(allowed)))
 
     view_errors = error_responses(*COMMON_ERRORS, *IMAGE_ERRORS, "invalid_node_id", "unknown_robot", "unknown_node",
-                                  "node_already_labelled", "session_expired", "robot_busy")
+                                  "node_already_labelled", "session_expired", "session_lost", "robot_busy")
 
     @app.post("/v1/node/{node_id}/view", response_model=NodeResponse, responses=view_errors,
               openapi_extra=_body(_view_schema), summary="Send the post-rotation view of a pending node", tags=["nodes"])
@@ -148,17 +164,18 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
         node_id: str,
         allowed=Depends(authenticated),
         robot_id: str | None = Query(None, description="robot id (raw body form)", examples=["robot-1"]),
+        session_id: str | None = Query(None, description="the session_id of the previous answer (raw body form)"),
     ):
         """The image after turning by the `angle_deg` of the `rotate` answer; classified, it gives
         the node's label and score. Retrying with the same image returns the stored answer."""
-        fields, data = await read_image_request(request, dict(robot_id=robot_id))
+        fields, data = await read_image_request(request, dict(robot_id=robot_id, session_id=session_id))
         for k in ("node_id", "pose", "new_path", "abandon_pending"):
             if fields.get(k) not in (None, ""):
                 raise ApiError("invalid_parameter", f"{k!r} does not belong to a view request")
         rid = check_id(fields["robot_id"], "robot_id")
         core.auth.authorise(allowed, rid)
         nid = check_id(node_id, "node_id")
-        return _answer(await run_in_threadpool(core.view, rid, nid, data))
+        return _answer(await run_in_threadpool(core.view, rid, nid, data, _session_id(fields)))
 
     robot_errors = error_responses(*COMMON_ERRORS, "invalid_robot_id", "unknown_robot", "session_expired")
 

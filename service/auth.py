@@ -46,6 +46,13 @@ def load_keys_file(path: Path) -> dict[str, list[str]]:
     return out
 
 
+class Grant(list):
+    """The robot patterns a key allows, and ``owner``: a short id of the key (never the key), by
+    which the store counts the sessions each key holds."""
+
+    owner: str = "-"
+
+
 class Auth:
     def __init__(self, api_keys: list[str] | None = None, keys: dict[str, list[str]] | None = None):
         self.keys: dict[str, list[str]] = {k: ["*"] for k in (api_keys or [])}
@@ -74,7 +81,11 @@ class Auth:
                 if hmac.compare_digest(k.encode(), key.encode()):
                     found = robots
             if found is not None:
-                return found
+                from service.store import owner_of_key
+
+                grant = Grant(found)
+                grant.owner = owner_of_key(key)
+                return grant
         raise ApiError("unauthorized", "missing or unknown API key", headers={"WWW-Authenticate": "Bearer"})
 
     @staticmethod

@@ -5,27 +5,33 @@ it in the thread pool."""
 from __future__ import annotations
 
 import logging
+import json
 import math
+import os
+import secrets
 import threading
 import time
+
+from PIL import Image
 
 from service.auth import Auth, load_keys_file
 from service.engine import Engine, SessionState, sha256
 from service.images import decode
 from service.metrics import Metrics
 from service.runtime import Runtime, default_concurrency
-from service.schemas import ID_RE, ApiError
+from service.schemas import ID_RE, ID_RULE, ApiError
 from service.settings import Settings
-from service.store import BaseStore, make_store
+from service import session
+from service.store import ANONYMOUS, BaseStore, make_store
 
 log = logging.getLogger("scenepolicy.service")
 
 
 def check_id(value: str | None, what: str) -> str:
     if value is None or value == "":
-        raise ApiError(f"invalid_{what}", f"{what} is required (1-64 characters of [A-Za-z0-9._-])")
-    if not isinstance(value, str) or not ID_RE.match(value):
-        raise ApiError(f"invalid_{what}", f"{what} {str(value)[:80]!r} must be 1-64 characters of [A-Za-z0-9._-]")
+        raise ApiError(f"invalid_{what}", f"{what} is required ({ID_RULE})")
+    if not isinstance(value, str) or not ID_RE.fullmatch(value):
+        raise ApiError(f"invalid_{what}", f"{what} {str(value)[:80]!r} must be {ID_RULE}")
     return value
 
 
@@ -63,15 +69,18 @@ class ServiceCore:
         if not self.runtime.ready:
             ms = self.runtime.warmup()
             log.info("warm-up inference done in %.1f ms; provider %s", ms, self.runtime.provider)
-        self.engine = Engine(self.runtime, settings.max_map_nodes, settings.max_stored_answers)
-        self.store = store or make_store(settings, on_evict=lambda robot: self.metrics.evictions.inc())
+        # the store trims the map (service.session), so the engine never does
+        self.engine = Engine(self.runtime, 2**62, settings.max_stored_answers)
         keys = load_keys_file(settings.keys_file) if settings.keys_file else None
         self.auth = Auth(settings.api_keys, keys)
+        self.store = store or make_store(settings, on_evict=lambda robot: self.metrics.evictions.inc(),
+                                         on_lost=self.metrics.store_lost.inc, n_keys=len(self.auth.keys))
         if not self.auth.enabled and not settings.host_is_loopback():
             log.warning("serving on %s without API keys: anyone who reaches the port can use every robot "
                         "(set --api-key or --keys-file on an edge box)", settings.host)
         n = settings.max_concurrent_inference or default_concurrency(settings.threads)
         self._inference = threading.BoundedSemaphore(n)
+        self._decoding = threading.BoundedSemaphore(settings.max_concurrent_decode or max(1, os.cpu_count() or 1))
         self.metrics.watch_sessions(self.store.count)
         self.metrics.ready.set(1)
         log.info("store %s (ttl %.0f s, max %d sessions); auth %s; %d inference calls at once",
@@ -79,21 +88,52 @@ class ServiceCore:
 
     # ---- node requests -----------------------------------------------------------------------------
     def _decode(self, data: bytes):
+        """Decode and resize/crop to the network's input, at most ``max_concurrent_decode`` at once,
+        before the robot's lock and the inference slot are taken (the engine's own crop of a
+        crop-sized image is a copy)."""
         t0 = time.perf_counter()
-        img = decode(data, self.settings.max_width, self.settings.max_height)
+        with self._decoding:
+            img = decode(data, self.settings.max_width, self.settings.max_height)
+            img = Image.fromarray(self.runtime.crop(img), "RGB")
         return img, (time.perf_counter() - t0) * 1000
 
-    def _load(self, txn, robot_id: str, new_path: bool = False, create: bool = False) -> SessionState | None:
+    def _fingerprint(self, data: bytes, pose: dict | None, new_path: bool) -> str:
+        """What a retry must repeat to be answered from the stored answer: the image bytes, and the
+        pose and new_path when given (a changed pose or new_path is another request: node_exists)."""
+        if pose is None and not new_path:
+            return sha256(data)
+        extra = json.dumps({"pose": pose, "new_path": bool(new_path)}, sort_keys=True).encode()
+        return sha256(data + b"\0" + extra)
+
+    def _load(self, txn, robot_id: str, new_path: bool = False, create: bool = False, session_id: str | None = None,
+              owner: str = ANONYMOUS) -> tuple[SessionState, bool]:
+        """(the robot's session, whether it is new). A request that names the session it continues
+        (``session_id``) gets ``session_lost`` when the store no longer has that session (memory
+        store restarted, Redis restarted without persistence): never a silent restart."""
         if txn.blob is not None:
-            return SessionState.from_bytes(txn.blob)
+            if session_id and txn.session_id and session_id != txn.session_id and not new_path:
+                raise ApiError("session_lost", f"robot {robot_id} now has another session than {session_id}; "
+                               "its map was lost. Send the next node with new_path=true (without session_id) to go on")
+            return session.load(txn), False
         if txn.expired and not new_path:
             raise ApiError("session_expired", f"the session of robot {robot_id} expired after {self.settings.ttl_s:.0f} s idle; "
                            "send the next node with new_path=true to start a new session, or DELETE the robot")
+        if session_id and not new_path:
+            raise ApiError("session_lost", f"the session {session_id} of robot {robot_id} is not in the store (the store "
+                           "lost its data); its map is gone. Send the next node with new_path=true to start a new session")
         if not create:
             raise ApiError("unknown_robot", f"no session for robot {robot_id}")
-        self.store.check_capacity(robot_id)
-        now = time.time()
-        return SessionState(robot_id=robot_id, created_at=now, updated_at=now)
+        self.store.check_capacity(robot_id, owner)
+        return session.new_session(txn, robot_id, time.time()), True
+
+    def _save(self, txn, state, sid: str, owner: str) -> None:
+        ts = time.perf_counter()
+        cut = len(state.nodes) - self.settings.max_map_nodes
+        if cut > 0:
+            state.dropped += cut
+        blob, records, ids = session.pack(state)
+        txn.save(blob, records, ids, session_id=sid, owner=owner)
+        self.metrics.stage_seconds.labels("store").observe(time.perf_counter() - ts)
 
     def _done(self, answer: dict, replayed: bool, events: list[str], t0: float) -> tuple[dict, bool]:
         if replayed:
@@ -107,48 +147,69 @@ class ServiceCore:
         self.metrics.observe_stages(answer["timings_ms"])
         return answer, False
 
+    @staticmethod
+    def _stamp(answer: dict, sid: str | None, created: bool) -> dict:
+        """The session fields of an answer, set in place: the engine keeps this same dict as the
+        stored answer, so a replay repeats them."""
+        answer.setdefault("session_id", sid)
+        answer.setdefault("new_session", created)
+        return answer
+
     def node(self, robot_id: str, data: bytes, node_id: str | None = None, pose: dict | None = None,
-             new_path: bool = False, abandon_pending: bool = False) -> tuple[dict, bool]:
+             new_path: bool = False, abandon_pending: bool = False, session_id: str | None = None,
+             owner: str = ANONYMOUS) -> tuple[dict, bool]:
         t0 = time.perf_counter()
         img, t_dec = self._decode(data)
-        sha = sha256(data)
+        sha = self._fingerprint(data, pose, new_path)
         with self.store.transaction(robot_id) as txn:
-            state = self._load(txn, robot_id, new_path=new_path, create=True)
+            state, created = self._load(txn, robot_id, new_path=new_path, create=True, session_id=session_id, owner=owner)
+            sid = secrets.token_hex(8) if created or not txn.session_id else txn.session_id
+            if node_id is not None:  # a retry of an initial image whose view is done: the node's final answer
+                stored = state.answers.get(node_id, {})
+                if stored.get("initial", {}).get("sha") == sha and "view" in stored:
+                    return self._done(self._stamp(dict(stored["view"]["response"]), sid, False), True, [], t0)
             with self._inference:
                 answer, replayed, events = self.engine.start(state, img, sha, node_id, pose, new_path, abandon_pending,
                                                              time.time(), t_dec, t0)
+            if replayed:
+                answer = dict(answer)
+            self._stamp(answer, sid, created)
             if not replayed:
-                ts = time.perf_counter()
-                txn.save(state.to_bytes())
-                self.metrics.stage_seconds.labels("store").observe(time.perf_counter() - ts)
+                self._save(txn, state, sid, owner)
+        log.info("robot %s node %s: %s%s", robot_id, answer["node_id"], answer["decision"], " (replay)" if replayed else "")
         return self._done(answer, replayed, events, t0)
 
-    def view(self, robot_id: str, node_id: str, data: bytes) -> tuple[dict, bool]:
+    def view(self, robot_id: str, node_id: str, data: bytes, session_id: str | None = None) -> tuple[dict, bool]:
         t0 = time.perf_counter()
         img, t_dec = self._decode(data)
         sha = sha256(data)
         with self.store.transaction(robot_id) as txn:
-            state = self._load(txn, robot_id)
+            state, _ = self._load(txn, robot_id, session_id=session_id)
+            sid = txn.session_id or secrets.token_hex(8)
             with self._inference:
                 answer, replayed, events = self.engine.view(state, node_id, img, sha, time.time(), t_dec, t0)
+            if replayed:
+                answer = dict(answer)
+            self._stamp(answer, sid, False)
             if not replayed:
-                txn.save(state.to_bytes())
+                self._save(txn, state, sid, txn.owner or ANONYMOUS)
+        log.info("robot %s node %s: view labelled %s%s", robot_id, node_id, answer.get("label"), " (replay)" if replayed else "")
         return self._done(answer, replayed, events, t0)
 
     # ---- reading and ending sessions ---------------------------------------------------------------
     def map(self, robot_id: str) -> dict:
-        blob, expired = self.store.peek(robot_id)
-        if blob is None:
-            if expired:
+        snap = self.store.snapshot(robot_id)
+        if snap.blob is None:
+            if snap.expired:
                 raise ApiError("session_expired", f"the session of robot {robot_id} expired after {self.settings.ttl_s:.0f} s idle")
             raise ApiError("unknown_robot", f"no session for robot {robot_id}")
-        return self.engine.map_of(SessionState.from_bytes(blob))
+        return dict(self.engine.map_of(session.full_state(snap.blob, snap.records, snap.legacy)), session_id=snap.session_id)
 
     def delete(self, robot_id: str) -> dict:
         with self.store.transaction(robot_id) as txn:
             if txn.blob is None and not txn.expired:
                 raise ApiError("unknown_robot", f"no session for robot {robot_id}")
-            nodes = len(SessionState.from_bytes(txn.blob).nodes) if txn.blob is not None else 0
+            nodes = len(session.load(txn).nodes) if txn.blob is not None else 0
             existed = txn.delete()
         log.info("session of robot %s deleted (%d nodes)", robot_id, nodes)
         return {"robot_id": robot_id, "deleted": existed, "nodes": nodes}

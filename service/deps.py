@@ -9,7 +9,7 @@ from service.core import ServiceCore
 from service.schemas import ApiError
 
 RAW_TYPES = ("image/jpeg", "image/png", "application/octet-stream")
-FIELDS = ("robot_id", "node_id", "pose", "new_path", "abandon_pending", "image")
+FIELDS = ("robot_id", "node_id", "pose", "new_path", "abandon_pending", "session_id", "image")
 
 
 def get_core(request: Request) -> ServiceCore:

@@ -30,6 +30,8 @@ class Metrics:
                                        ["stage"], buckets=STAGE_BUCKETS, registry=r)
         self.errors = Counter("scenepolicy_errors", "error answers by code", ["code"], registry=r)
         self.evictions = Counter("scenepolicy_session_evictions", "sessions expired after the idle TTL", registry=r)
+        self.store_lost = Counter("scenepolicy_store_data_lost", "times the session store was found empty (lost its data)",
+                                  registry=r)
         self.replays = Counter("scenepolicy_idempotent_replays", "repeated requests answered from the stored answer", registry=r)
         self.active_sessions = Gauge("scenepolicy_active_sessions", "live sessions in the store", registry=r)
         self.ready = Gauge("scenepolicy_ready", "1 when the bundle is loaded and warmed up", registry=r)

@@ -11,14 +11,17 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-ID_PATTERN = r"^[A-Za-z0-9._-]{1,64}$"
+# 1-64 characters of [A-Za-z0-9._-], not starting with a dot: "." and ".." would be rewritten by
+# HTTP clients as path segments (/v1/node/../view), so such a node could never get its view.
+ID_PATTERN = r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$"
+ID_RULE = "1-64 characters of [A-Za-z0-9._-], not starting with a dot"
 ID_RE = re.compile(ID_PATTERN)
 
 # code -> (HTTP status, meaning). Every error answer is {"error": code, "detail": ...}.
 ERRORS: dict[str, tuple[int, str]] = {
     "invalid_request": (422, "a parameter has the wrong type or is missing"),
-    "invalid_robot_id": (422, "robot_id must be 1-64 characters of [A-Za-z0-9._-]"),
-    "invalid_node_id": (422, "node_id must be 1-64 characters of [A-Za-z0-9._-]"),
+    "invalid_robot_id": (422, "robot_id must be 1-64 characters of [A-Za-z0-9._-], not starting with a dot"),
+    "invalid_node_id": (422, "node_id must be 1-64 characters of [A-Za-z0-9._-], not starting with a dot"),
     "invalid_pose": (422, "pose must be 'x,y,yaw' (three finite numbers; yaw in degrees)"),
     "invalid_parameter": (422, "a flag is not true/false, or a form field is repeated"),
     "missing_image": (422, "no image in the request (multipart field `image` or a raw body)"),
@@ -37,6 +40,8 @@ ERRORS: dict[str, tuple[int, str]] = {
     "node_exists": (409, "this node_id was already used with another image"),
     "node_already_labelled": (409, "this node was already labelled; its view cannot change"),
     "session_expired": (410, "the robot's session expired (idle longer than the TTL); start again with new_path=true or DELETE the robot"),
+    "session_lost": (410, "the store no longer has the session this request continues (the store lost its data); "
+                     "the map is gone: send the next node with new_path=true to start a new session"),
     "session_limit": (503, "too many live sessions; retry after Retry-After seconds"),
     "robot_busy": (503, "another request of this robot held its lock too long; retry"),
     "store_unavailable": (503, "the session store (Redis) cannot be reached; retry"),
@@ -152,6 +157,9 @@ class NodeResponse(BaseModel):
     q: list[float] = Field(description="the policy's Q values in action order (rotate_-60 .. rotate_+60, inherit), before masking")
     timings_ms: Timings
     bundle: BundleInfo
+    session_id: str | None = Field(None, description="the robot's session; send it with the next requests so that a "
+                                   "session the store lost is answered 410 session_lost instead of starting over")
+    new_session: bool = Field(False, description="true on the answer that started the robot's session")
 
 
 class MapNode(BaseModel):
@@ -196,6 +204,7 @@ class MapResponse(BaseModel):
     created_at: float
     updated_at: float
     bundle: BundleInfo
+    session_id: str | None = None
 
 
 class LabelsResponse(BaseModel):

@@ -24,6 +24,7 @@ class Settings(BaseSettings):
     store_prefix: str = Field("scenepolicy:", description="prefix of every Redis key")
     threads: int = Field(1, ge=1, le=256, description="ONNX Runtime intra-op threads per session (spinning off)")
     max_concurrent_inference: int = Field(0, ge=0, description="inference calls at once per process; 0 = cores // threads")
+    max_concurrent_decode: int = Field(0, ge=0, description="image decodes at once per process; 0 = cores")
     providers: list[str] | None = Field(
         None, description="execution providers in order of preference; default: TensorRT, CUDA, CPU, keeping those the machine has"
     )
@@ -39,8 +40,11 @@ class Settings(BaseSettings):
     max_height: int = Field(4096, ge=1)
     max_map_nodes: int = Field(5000, ge=10, description="nodes kept in a robot's map (oldest dropped first)")
     max_stored_answers: int = Field(64, ge=1, description="recent answers kept per robot for idempotent retries")
-    lock_timeout_s: float = Field(10.0, gt=0, description="how long a request waits for its robot's lock")
-    lock_lease_s: float = Field(30.0, gt=0, description="Redis lock lease (a crashed holder frees it after this)")
+    max_sessions_per_key: int = Field(0, ge=0, description="live sessions one API key may hold; 0 = max_sessions / number of keys")
+    lock_timeout_s: float = Field(2.0, gt=0, description="how long a request waits for its robot's lock (less than a client's timeout)")
+    lock_lease_s: float = Field(3.0, gt=0, description="Redis lock lease, renewed by the holder; a crashed holder frees it after this")
+    max_lock_waiters: int = Field(24, ge=1, description="requests of a process waiting for busy robots at once; more get robot_busy")
+    max_lock_waiters_per_robot: int = Field(8, ge=1, description="requests waiting for one busy robot at once; more get robot_busy")
     redis_socket_timeout_s: float = Field(0.5, gt=0)
     redis_retries: int = Field(1, ge=0, le=5)
     log_level: str = "info"

@@ -1,70 +1,175 @@
 """Per-robot session stores: in-memory (one process) and Redis (any number of workers/replicas).
 
-Both keep an opaque serialised state per robot with an idle TTL, serialise a robot's requests
-with a per-robot lock (different robots run in parallel), cap the number of live sessions
-(``session_limit`` -> 503 + Retry-After), remember expired sessions for ``tombstone_s`` so that
-a robot whose session expired gets ``session_expired`` instead of a silent restart, and log
-every eviction.
+Both keep per robot a state record (bounded: it never holds the map), the map as appended node
+records (``service.session``), the session's id and the API key that created it, with an idle
+TTL. A robot's requests are serialised by a per-robot lock (different robots run in parallel).
+The number of live sessions is capped globally (``max_sessions``) and per API key
+(``max_sessions_per_key``): ``session_limit`` -> 503 + Retry-After. Expired sessions are
+remembered for ``tombstone_s`` so that a robot whose session expired gets ``session_expired``
+instead of a silent restart; every eviction is logged.
 
-Redis layout (prefix ``scenepolicy:`` by default): ``s:<robot>`` state (PX ttl), ``seen:<robot>``
-tombstone (PX ttl + tombstone), ``live`` sorted set robot -> expiry (ms, Redis clock),
-``lock:<robot>`` lock token (PX lease). A save is one Lua script that checks the caller still
-holds the lock, drops expired members of ``live`` (returned, logged as evictions), enforces the
-session cap for a new robot, writes the state with its TTL, the tombstone and ``live``: one
-atomic step. Sockets time out after ``redis_socket_timeout_s`` with ``redis_retries`` quick
-retries, so a Redis outage answers 503 ``store_unavailable`` in about a second, not after many.
-The scripts touch several keys: use a single Redis (or Sentinel), not Redis Cluster.
+Locks: a request waits at most ``lock_timeout_s`` (shorter than a client's timeout) for its
+robot's lock, and at most ``max_lock_waiters`` requests of a process (``max_lock_waiters_per_robot``
+per robot) wait at once: the others get ``robot_busy`` at once, so waiting requests never take
+every worker thread. ``robot_busy`` carries ``Retry-After`` from the lock's remaining lease.
+
+Redis layout (prefix ``scenepolicy:`` by default): ``st:<robot>`` hash (``state``, ``sid``,
+``owner``, ``len``, ``seq``; PX ttl), ``m:<robot>`` list of node records and ``ids:<robot>`` sorted
+set node id -> sequence (same ttl), ``seen:<robot>`` tombstone (PX ttl + tombstone), ``live`` and
+``own:<key>`` sorted sets robot -> expiry (ms, Redis clock), ``lock:<robot>`` lock token with a
+short lease (``lock_lease_s``, 3 s) that the holder renews every third of it from a background
+thread: a crashed holder blocks its robot for at most the lease, a live one keeps it as long as it
+works. ``epoch``: a random value set when the store is first used; when it disappears Redis lost
+its data (a restart without persistence): logged, counted, and each robot that continues its
+session gets ``session_lost`` (the client sends its session id). A save is one Lua script that
+checks the caller still holds the lock, drops expired members of ``live``, enforces both caps for
+a new session, appends the new node records, trims the map to ``max_map_nodes``, and writes the
+state, TTLs, tombstone and live sets: one atomic step whose size does not grow with the map.
+Sockets time out after ``redis_socket_timeout_s`` with ``redis_retries`` quick retries, so a
+Redis outage answers 503 ``store_unavailable`` in about a second. The scripts touch several keys:
+use a single Redis (or Sentinel), not Redis Cluster.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import logging
+import math
 import secrets
 import threading
 import time
 from collections import OrderedDict
+from dataclasses import dataclass, field
 from typing import Iterator
 
 from service.schemas import ApiError
 
 log = logging.getLogger("scenepolicy.service")
 
+ANONYMOUS = "-"  # owner of sessions created without API keys
+
+
+def owner_of_key(key: str | None) -> str:
+    """A short stable id of an API key (never the key itself) for per-key session counts."""
+    if not key:
+        return ANONYMOUS
+    return hashlib.sha256(key.encode()).hexdigest()[:16]
+
 
 class Txn:
-    """A robot's state while its lock is held."""
+    """A robot's session while its lock is held."""
 
-    def __init__(self, store: "BaseStore", robot_id: str, blob: bytes | None, expired: bool, token: str = ""):
-        self.store, self.robot_id, self.blob, self.expired, self.token = store, robot_id, blob, expired, token
+    def __init__(self, store: "BaseStore", robot_id: str, token: str = ""):
+        self.store, self.robot_id, self.token = store, robot_id, token
+        self.blob: bytes | None = None
+        self.expired = False
+        self.session_id: str | None = None
+        self.owner: str | None = None
+        self.map_len = 0
+        self.legacy = False  # Redis: a state of the older layout (whole map inside the state)
 
-    def save(self, blob: bytes) -> None:
-        self.store._save(self, blob)
-        self.blob, self.expired = blob, False
+    def save(self, blob: bytes, records: list[bytes] = (), ids: list[str] = (), session_id: str | None = None,
+             owner: str | None = None) -> None:
+        self.store._save(self, blob, list(records), list(ids), session_id or self.session_id or "",
+                         self.owner or owner or ANONYMOUS)
+        self.blob, self.expired, self.legacy = blob, False, False
+        self.session_id = session_id or self.session_id
+        self.owner = self.owner or owner or ANONYMOUS
+        self.map_len = min(self.map_len + len(records), self.store.max_map_nodes)
 
     def delete(self) -> bool:
         return self.store._delete(self)
+
+    def has_node(self, node_id: str) -> bool:
+        return self.store._has_node(self, node_id)
+
+    def map_records(self) -> list[bytes]:
+        return self.store._records(self.robot_id)
+
+
+@dataclass
+class Snapshot:
+    """A robot's session read without its lock (map reads)."""
+
+    blob: bytes | None
+    expired: bool
+    session_id: str | None = None
+    records: list[bytes] = field(default_factory=list)
+    legacy: bool = False
 
 
 class BaseStore:
     name = "base"
 
     def __init__(self, ttl_s: float, max_sessions: int, tombstone_s: float, lock_timeout_s: float, retry_after_s: int,
-                 on_evict=None):
+                 on_evict=None, max_sessions_per_key: int = 0, max_map_nodes: int = 5000, max_lock_waiters: int = 24,
+                 max_lock_waiters_per_robot: int = 8, on_lost=None):
         self.ttl_s, self.max_sessions, self.tombstone_s = ttl_s, max_sessions, tombstone_s
+        self.max_sessions_per_key = max_sessions_per_key or max_sessions
+        self.max_map_nodes = max_map_nodes
         self.lock_timeout_s, self.retry_after_s = lock_timeout_s, retry_after_s
         self.on_evict = on_evict or (lambda robot_id: None)
+        self.on_lost = on_lost or (lambda: None)
+        self.max_lock_waiters, self.max_lock_waiters_per_robot = max_lock_waiters, max_lock_waiters_per_robot
+        self._waiters_guard = threading.Lock()
+        self._waiting: dict[str, int] = {}
+        self._waiting_total = 0
 
-    def _full(self) -> ApiError:
+    def _full(self, per_key: bool = False) -> ApiError:
+        if per_key:
+            return ApiError("session_limit", f"this API key holds its {self.max_sessions_per_key} live sessions; "
+                            "end one (DELETE) or retry later", headers={"Retry-After": str(self.retry_after_s)})
         return ApiError("session_limit", f"{self.max_sessions} live sessions; retry later",
                         headers={"Retry-After": str(self.retry_after_s)})
+
+    def _busy(self, robot_id: str, retry_after_s: float = 1.0, why: str = "is busy with another request") -> ApiError:
+        return ApiError("robot_busy", f"robot {robot_id} {why}; retry",
+                        headers={"Retry-After": str(max(1, math.ceil(retry_after_s)))})
 
     def _evicted(self, robot_ids) -> None:
         for r in robot_ids:
             log.info("session of robot %s evicted: idle longer than %.0f s", r, self.ttl_s)
             self.on_evict(r)
 
+    @contextlib.contextmanager
+    def _waiter(self, robot_id: str) -> Iterator[None]:
+        """Counts a request that waits for a busy robot's lock; refuses past the caps."""
+        with self._waiters_guard:
+            n = self._waiting.get(robot_id, 0)
+            if n >= self.max_lock_waiters_per_robot or self._waiting_total >= self.max_lock_waiters:
+                full = True
+            else:
+                full = False
+                self._waiting[robot_id] = n + 1
+                self._waiting_total += 1
+        if full:
+            raise self._busy(robot_id, self._lock_remaining_s(robot_id), "is busy and other requests already wait for it")
+        try:
+            yield
+        finally:
+            with self._waiters_guard:
+                self._waiting_total -= 1
+                if self._waiting[robot_id] <= 1:
+                    del self._waiting[robot_id]
+                else:
+                    self._waiting[robot_id] -= 1
+
+    def _lock_remaining_s(self, robot_id: str) -> float:
+        return 1.0
+
     def close(self) -> None:
         pass
+
+
+@dataclass
+class _Entry:
+    expires: float
+    blob: bytes
+    session_id: str
+    owner: str
+    records: list = field(default_factory=list)
+    ids: dict = field(default_factory=dict)  # node id -> how many records carry it (ids are unique in a map)
 
 
 class MemoryStore(BaseStore):
@@ -73,31 +178,42 @@ class MemoryStore(BaseStore):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self._guard = threading.Lock()
-        self._data: OrderedDict[str, tuple[float, bytes]] = OrderedDict()  # robot -> (expires, blob), by expiry
+        self._data: OrderedDict[str, _Entry] = OrderedDict()  # by expiry
+        self._owners: dict[str, int] = {}
         self._tombs: dict[str, float] = {}
         self._locks: dict[str, list] = {}
+
+    def _forget(self, robot: str) -> _Entry | None:  # under _guard
+        e = self._data.pop(robot, None)
+        if e is not None:
+            self._owners[e.owner] -= 1
+            if self._owners[e.owner] <= 0:
+                del self._owners[e.owner]
+        return e
 
     def _purge(self, now: float) -> None:  # under _guard
         gone = []
         while self._data:
-            robot, (exp, _) = next(iter(self._data.items()))
-            if exp > now:
+            robot, e = next(iter(self._data.items()))
+            if e.expires > now:
                 break
-            del self._data[robot]
-            self._tombs[robot] = exp + self.tombstone_s
+            self._forget(robot)
+            self._tombs[robot] = e.expires + self.tombstone_s
             gone.append(robot)
         if len(self._tombs) > 4 * self.max_sessions + 1000:
             self._tombs = {r: t for r, t in self._tombs.items() if t > now}
         self._evicted(gone)
 
-    def _get(self, robot_id: str) -> tuple[bytes | None, bool]:
+    def _fill(self, txn: Txn) -> None:
         now = time.monotonic()
         with self._guard:
             self._purge(now)
-            if robot_id in self._data:
-                return self._data[robot_id][1], False
-            t = self._tombs.get(robot_id)
-            return None, t is not None and t > now
+            e = self._data.get(txn.robot_id)
+            if e is not None:
+                txn.blob, txn.session_id, txn.owner, txn.map_len = e.blob, e.session_id, e.owner, len(e.records)
+                return
+            t = self._tombs.get(txn.robot_id)
+            txn.expired = t is not None and t > now
 
     @contextlib.contextmanager
     def transaction(self, robot_id: str) -> Iterator[Txn]:
@@ -105,11 +221,14 @@ class MemoryStore(BaseStore):
             entry = self._locks.setdefault(robot_id, [threading.Lock(), 0])
             entry[1] += 1
         try:
-            if not entry[0].acquire(timeout=self.lock_timeout_s):
-                raise ApiError("robot_busy", f"robot {robot_id} is busy with another request", headers={"Retry-After": "1"})
+            if not entry[0].acquire(blocking=False):
+                with self._waiter(robot_id):
+                    if not entry[0].acquire(timeout=self.lock_timeout_s):
+                        raise self._busy(robot_id)
             try:
-                blob, expired = self._get(robot_id)
-                yield Txn(self, robot_id, blob, expired)
+                txn = Txn(self, robot_id)
+                self._fill(txn)
+                yield txn
             finally:
                 entry[0].release()
         finally:
@@ -118,29 +237,72 @@ class MemoryStore(BaseStore):
                 if entry[1] == 0:
                     self._locks.pop(robot_id, None)
 
-    def _save(self, txn: Txn, blob: bytes) -> None:
+    def _save(self, txn: Txn, blob: bytes, records: list[bytes], ids: list[str], session_id: str, owner: str) -> None:
         now = time.monotonic()
         with self._guard:
             self._purge(now)
-            if txn.robot_id not in self._data and len(self._data) >= self.max_sessions:
-                raise self._full()
-            self._data.pop(txn.robot_id, None)
-            self._data[txn.robot_id] = (now + self.ttl_s, blob)  # all share one TTL: appending keeps expiry order
+            e = self._forget(txn.robot_id)
+            if e is None:
+                if len(self._data) >= self.max_sessions:
+                    raise self._full()
+                if self._owners.get(owner, 0) >= self.max_sessions_per_key:
+                    raise self._full(per_key=True)
+                e = _Entry(0.0, b"", session_id, owner)
+            e.expires, e.blob, e.session_id = now + self.ttl_s, blob, session_id
+            e.records.extend(records)
+            for i in ids:
+                e.ids[i] = e.ids.get(i, 0) + 1
+            cut = len(e.records) - self.max_map_nodes
+            if cut > 0:
+                import json
+                for rec in e.records[:cut]:
+                    i = json.loads(rec)["node"]["node_id"]
+                    e.ids[i] -= 1
+                    if e.ids[i] <= 0:
+                        del e.ids[i]
+                del e.records[:cut]
+            self._data[txn.robot_id] = e  # all share one TTL: appending keeps expiry order
+            self._owners[e.owner] = self._owners.get(e.owner, 0) + 1
             self._tombs.pop(txn.robot_id, None)
 
     def _delete(self, txn: Txn) -> bool:
         with self._guard:
             self._tombs.pop(txn.robot_id, None)
-            return self._data.pop(txn.robot_id, None) is not None
+            return self._forget(txn.robot_id) is not None
+
+    def _has_node(self, txn: Txn, node_id: str) -> bool:
+        with self._guard:
+            e = self._data.get(txn.robot_id)
+            return e is not None and node_id in e.ids
+
+    def _records(self, robot_id: str) -> list[bytes]:
+        with self._guard:
+            e = self._data.get(robot_id)
+            return list(e.records) if e is not None else []
+
+    def snapshot(self, robot_id: str) -> Snapshot:
+        now = time.monotonic()
+        with self._guard:
+            self._purge(now)
+            e = self._data.get(robot_id)
+            if e is not None:
+                return Snapshot(e.blob, False, e.session_id, list(e.records))
+            t = self._tombs.get(robot_id)
+            return Snapshot(None, t is not None and t > now)
 
     def peek(self, robot_id: str) -> tuple[bytes | None, bool]:
-        return self._get(robot_id)
+        s = self.snapshot(robot_id)
+        return (None if s.blob is None else s.blob + b"".join(s.records)), s.expired
 
-    def check_capacity(self, robot_id: str) -> None:
+    def check_capacity(self, robot_id: str, owner: str = ANONYMOUS) -> None:
         with self._guard:
             self._purge(time.monotonic())
-            if robot_id not in self._data and len(self._data) >= self.max_sessions:
+            if robot_id in self._data:
+                return
+            if len(self._data) >= self.max_sessions:
                 raise self._full()
+            if self._owners.get(owner, 0) >= self.max_sessions_per_key:
+                raise self._full(per_key=True)
 
     def count(self) -> int:
         with self._guard:
@@ -151,61 +313,133 @@ class MemoryStore(BaseStore):
         return True
 
 
-_SAVE = """
--- KEYS: state, seen, live, lock; ARGV: token, blob, ttl_ms, seen_ms, max, robot
-if redis.call('GET', KEYS[4]) ~= ARGV[1] then return {-1} end
+_NOW = """
 local t = redis.call('TIME')
 local now = tonumber(t[1]) * 1000 + math.floor(tonumber(t[2]) / 1000)
+"""
+
+_SAVE = """
+-- KEYS: state, seen, live, lock, map, ids, own, legacy
+-- ARGV: token, blob, ttl_ms, seen_ms, max, robot, sid, owner, max_owner, keep, n, records..., ids...
+if redis.call('GET', KEYS[4]) ~= ARGV[1] then return {-1} end
+""" + _NOW + """
 local evicted = redis.call('ZRANGEBYSCORE', KEYS[3], '-inf', now)
 if #evicted > 0 then redis.call('ZREMRANGEBYSCORE', KEYS[3], '-inf', now) end
+redis.call('ZREMRANGEBYSCORE', KEYS[7], '-inf', now)
 if redis.call('EXISTS', KEYS[1]) == 0 and redis.call('ZSCORE', KEYS[3], ARGV[6]) == false then
-  if redis.call('ZCARD', KEYS[3]) >= tonumber(ARGV[5]) then
-    table.insert(evicted, 1, -2)
+  local full = 0
+  if redis.call('ZCARD', KEYS[3]) >= tonumber(ARGV[5]) then full = -2
+  elseif redis.call('ZCARD', KEYS[7]) >= tonumber(ARGV[9]) then full = -3 end
+  if full ~= 0 then
+    table.insert(evicted, 1, full)
     return evicted
   end
+  redis.call('DEL', KEYS[5], KEYS[6])
 end
-redis.call('SET', KEYS[1], ARGV[2], 'PX', ARGV[3])
+local n = tonumber(ARGV[11])
+local seq = tonumber(redis.call('HGET', KEYS[1], 'seq') or '0')
+for i = 1, n do
+  redis.call('RPUSH', KEYS[5], ARGV[11 + i])
+  seq = seq + 1
+  redis.call('ZADD', KEYS[6], seq, ARGV[11 + n + i])
+end
+local len = redis.call('LLEN', KEYS[5])
+local keep = tonumber(ARGV[10])
+if len > keep then
+  redis.call('LTRIM', KEYS[5], len - keep, -1)
+  redis.call('ZREMRANGEBYRANK', KEYS[6], 0, len - keep - 1)
+  len = keep
+end
+redis.call('HSET', KEYS[1], 'state', ARGV[2], 'sid', ARGV[7], 'owner', ARGV[8], 'len', len, 'seq', seq)
+redis.call('PEXPIRE', KEYS[1], ARGV[3])
+if len > 0 then
+  redis.call('PEXPIRE', KEYS[5], ARGV[3])
+  redis.call('PEXPIRE', KEYS[6], ARGV[3])
+end
+redis.call('DEL', KEYS[8])
 redis.call('SET', KEYS[2], '1', 'PX', ARGV[4])
 redis.call('ZADD', KEYS[3], now + tonumber(ARGV[3]), ARGV[6])
+redis.call('ZADD', KEYS[7], now + tonumber(ARGV[3]), ARGV[6])
 table.insert(evicted, 1, 1)
 return evicted
 """
 
 _PRUNE = """
--- KEYS: live; ARGV: robot (or ''); returns {count, robot_is_live, evicted...}
-local t = redis.call('TIME')
-local now = tonumber(t[1]) * 1000 + math.floor(tonumber(t[2]) / 1000)
+-- KEYS: live, own; ARGV: robot (or ''); returns {count, robot_is_live, owner_count, evicted...}
+""" + _NOW + """
 local evicted = redis.call('ZRANGEBYSCORE', KEYS[1], '-inf', now)
 if #evicted > 0 then redis.call('ZREMRANGEBYSCORE', KEYS[1], '-inf', now) end
+redis.call('ZREMRANGEBYSCORE', KEYS[2], '-inf', now)
 local live = 0
 if ARGV[1] ~= '' and redis.call('ZSCORE', KEYS[1], ARGV[1]) ~= false then live = 1 end
+table.insert(evicted, 1, redis.call('ZCARD', KEYS[2]))
 table.insert(evicted, 1, live)
 table.insert(evicted, 1, redis.call('ZCARD', KEYS[1]))
 return evicted
 """
 
 _UNLOCK = "if redis.call('GET', KEYS[1]) == ARGV[1] then return redis.call('DEL', KEYS[1]) end return 0"
+_RENEW = "if redis.call('GET', KEYS[1]) == ARGV[1] then return redis.call('PEXPIRE', KEYS[1], ARGV[2]) end return 0"
 
 _DELETE = """
--- KEYS: state, seen, live, lock; ARGV: token, robot
+-- KEYS: state, seen, live, lock, map, ids, own, legacy; ARGV: token, robot
 if redis.call('GET', KEYS[4]) ~= ARGV[1] then return -1 end
-redis.call('DEL', KEYS[2])
+redis.call('DEL', KEYS[2], KEYS[5], KEYS[6])
 redis.call('ZREM', KEYS[3], ARGV[2])
-return redis.call('DEL', KEYS[1])
+redis.call('ZREM', KEYS[7], ARGV[2])
+return redis.call('DEL', KEYS[1], KEYS[8])
 """
+
+
+class _Renewer:
+    """Renews the leases of the locks this process holds, every third of the lease."""
+
+    def __init__(self, store: "RedisStore"):
+        self.store = store
+        self.held: dict[str, tuple[str, threading.Event]] = {}  # token -> (lock key, lost flag)
+        self.guard = threading.Lock()
+        self.wake = threading.Event()
+        self.thread: threading.Thread | None = None
+        self.stopped = False
+
+    def add(self, key: str, token: str) -> threading.Event:
+        lost = threading.Event()
+        with self.guard:
+            self.held[token] = (key, lost)
+            if self.thread is None or not self.thread.is_alive():
+                self.thread = threading.Thread(target=self._run, name="scenepolicy-lock-renewer", daemon=True)
+                self.thread.start()
+        return lost
+
+    def remove(self, token: str) -> None:
+        with self.guard:
+            self.held.pop(token, None)
+
+    def _run(self) -> None:
+        period = max(0.05, self.store.lease_ms / 3000)
+        while not self.stopped:
+            self.wake.wait(period)
+            with self.guard:
+                items = list(self.held.items())
+            for token, (key, lost) in items:
+                try:
+                    if not int(self.store._renew_script(keys=[key], args=[token, self.store.lease_ms])):
+                        lost.set()
+                except Exception as e:  # Redis unreachable: the lease runs out, the save then fails
+                    log.warning("could not renew the lock %s: %s", key, e)
 
 
 class RedisStore(BaseStore):
     name = "redis"
 
     def __init__(self, url: str, *args, prefix: str = "scenepolicy:", socket_timeout_s: float = 0.5, retries: int = 1,
-                 lock_lease_s: float = 30.0, **kwargs):
+                 lock_lease_s: float = 3.0, **kwargs):
         super().__init__(*args, **kwargs)
         import redis
         from redis.backoff import ConstantBackoff
         from redis.retry import Retry
 
-        self._redis_errors = (redis.ConnectionError, redis.TimeoutError)
+        self._redis_errors = (redis.ConnectionError, redis.TimeoutError, redis.BusyLoadingError)
         self.client = redis.Redis.from_url(
             url,
             socket_timeout=socket_timeout_s,
@@ -216,14 +450,39 @@ class RedisStore(BaseStore):
         )
         self.url_shown = url.split("@")[-1]
         self.p = prefix
-        self.lease_ms = int(lock_lease_s * 1000)
+        self.lease_ms = max(100, int(lock_lease_s * 1000))
         self._save_script = self.client.register_script(_SAVE)
         self._prune_script = self.client.register_script(_PRUNE)
         self._unlock_script = self.client.register_script(_UNLOCK)
+        self._renew_script = self.client.register_script(_RENEW)
         self._delete_script = self.client.register_script(_DELETE)
+        self._renewer = _Renewer(self)
+        self._epoch: bytes | None = None
+        self._epoch_guard = threading.Lock()
+        with contextlib.suppress(*self._redis_errors):
+            self._check_epoch(self.client.get(self.p + "epoch"))
 
-    def _keys(self, robot_id: str) -> list[str]:
-        return [f"{self.p}s:{robot_id}", f"{self.p}seen:{robot_id}", f"{self.p}live", f"{self.p}lock:{robot_id}"]
+    def _keys(self, robot_id: str, owner: str | None = None) -> list[str]:
+        p = self.p
+        return [f"{p}st:{robot_id}", f"{p}seen:{robot_id}", f"{p}live", f"{p}lock:{robot_id}", f"{p}m:{robot_id}",
+                f"{p}ids:{robot_id}", f"{p}own:{owner or ANONYMOUS}", f"{p}s:{robot_id}"]
+
+    def _check_epoch(self, value: bytes | None) -> None:
+        """``value``: the epoch key as just read. Missing: Redis lost its data (or is new)."""
+        if value is not None and value == self._epoch:
+            return
+        with self._epoch_guard:
+            if value is None:
+                mine = secrets.token_hex(8).encode()
+                self.client.set(self.p + "epoch", mine, nx=True)
+                value = self.client.get(self.p + "epoch")
+                if self._epoch is not None:
+                    log.warning("redis at %s lost its data (restarted without persistence?): sessions are gone; "
+                                "robots continuing a session get session_lost", self.url_shown)
+                    self.on_lost()
+            elif self._epoch is not None and value != self._epoch:
+                log.warning("redis at %s was reset by another process (new epoch)", self.url_shown)
+            self._epoch = value
 
     @contextlib.contextmanager
     def _guarded(self) -> Iterator[None]:
@@ -234,88 +493,149 @@ class RedisStore(BaseStore):
             raise ApiError("store_unavailable", f"session store unavailable ({type(e).__name__})",
                            headers={"Retry-After": "1"}) from None
 
-    def _read(self, robot_id: str) -> tuple[bytes | None, bool]:
-        k = self._keys(robot_id)
+    def _fill(self, txn: Txn) -> None:
+        k = self._keys(txn.robot_id)
         pipe = self.client.pipeline(transaction=False)
-        pipe.get(k[0])
+        pipe.hgetall(k[0])
         pipe.exists(k[1])
-        blob, seen = pipe.execute()
-        return blob, (blob is None and bool(seen))
+        pipe.get(self.p + "epoch")
+        pipe.get(k[7])
+        h, seen, epoch, legacy = pipe.execute()
+        self._check_epoch(epoch)
+        if h:
+            txn.blob, txn.session_id = h[b"state"], h.get(b"sid", b"").decode() or None
+            txn.owner, txn.map_len = h.get(b"owner", ANONYMOUS.encode()).decode(), int(h.get(b"len", 0))
+        elif legacy is not None:
+            txn.blob, txn.legacy = legacy, True
+        else:
+            txn.expired = bool(seen)
+
+    def _lock_remaining_s(self, robot_id: str) -> float:
+        try:
+            ms = self.client.pttl(self._keys(robot_id)[3])
+        except self._redis_errors:
+            return 1.0
+        return max(1.0, ms / 1000.0) if ms and ms > 0 else 1.0
 
     @contextlib.contextmanager
     def transaction(self, robot_id: str) -> Iterator[Txn]:
         k = self._keys(robot_id)
         token = secrets.token_hex(16)
         with self._guarded():
-            deadline = time.monotonic() + self.lock_timeout_s
-            delay = 0.002
-            while not self.client.set(k[3], token, nx=True, px=self.lease_ms):
-                if time.monotonic() > deadline:
-                    raise ApiError("robot_busy", f"robot {robot_id} is busy with another request", headers={"Retry-After": "1"})
-                time.sleep(delay)
-                delay = min(delay * 2, 0.05)
+            if not self.client.set(k[3], token, nx=True, px=self.lease_ms):
+                with self._waiter(robot_id):
+                    deadline = time.monotonic() + self.lock_timeout_s
+                    delay = 0.002
+                    while not self.client.set(k[3], token, nx=True, px=self.lease_ms):
+                        if time.monotonic() > deadline:
+                            raise self._busy(robot_id, self._lock_remaining_s(robot_id))
+                        time.sleep(delay)
+                        delay = min(delay * 2, 0.05)
+        self._renewer.add(k[3], token)
         try:
+            txn = Txn(self, robot_id, token)
             with self._guarded():
-                blob, expired = self._read(robot_id)
-            yield Txn(self, robot_id, blob, expired, token)
+                self._fill(txn)
+            yield txn
         finally:
+            self._renewer.remove(token)
             try:
                 self._unlock_script(keys=[k[3]], args=[token])
             except self._redis_errors as e:  # the lease frees it
                 log.warning("could not release the lock of robot %s: %s", robot_id, e)
 
-    def _save(self, txn: Txn, blob: bytes) -> None:
-        k = self._keys(txn.robot_id)
+    def _save(self, txn: Txn, blob: bytes, records: list[bytes], ids: list[str], session_id: str, owner: str) -> None:
+        k = self._keys(txn.robot_id, owner)
         ttl_ms = max(1, int(self.ttl_s * 1000))
         seen_ms = ttl_ms + max(1, int(self.tombstone_s * 1000))
+        args = [txn.token, blob, ttl_ms, seen_ms, self.max_sessions, txn.robot_id, session_id, owner,
+                self.max_sessions_per_key, self.max_map_nodes, len(records), *records, *ids]
         with self._guarded():
-            res = self._save_script(keys=k, args=[txn.token, blob, ttl_ms, seen_ms, self.max_sessions, txn.robot_id])
+            res = self._save_script(keys=k, args=args)
         status, evicted = int(res[0]), [e.decode() for e in res[1:]]
         self._evicted(evicted)
         if status == -1:
-            raise ApiError("robot_busy", f"the lock of robot {txn.robot_id} expired during the request; retry",
-                           headers={"Retry-After": "1"})
-        if status == -2:
-            raise self._full()
+            raise self._busy(txn.robot_id, 1, "lost its lock during the request (the store was unreachable too long)")
+        if status in (-2, -3):
+            raise self._full(per_key=status == -3)
 
     def _delete(self, txn: Txn) -> bool:
         with self._guarded():
-            res = int(self._delete_script(keys=self._keys(txn.robot_id), args=[txn.token, txn.robot_id]))
+            res = int(self._delete_script(keys=self._keys(txn.robot_id, txn.owner), args=[txn.token, txn.robot_id]))
         if res == -1:
-            raise ApiError("robot_busy", f"the lock of robot {txn.robot_id} expired during the request; retry")
+            raise self._busy(txn.robot_id, 1, "lost its lock during the request")
         return res > 0
 
+    def _has_node(self, txn: Txn, node_id: str) -> bool:
+        if txn.legacy:
+            return False
+        with self._guarded():
+            return self.client.zscore(self._keys(txn.robot_id)[5], node_id) is not None
+
+    def _records(self, robot_id: str) -> list[bytes]:
+        with self._guarded():
+            return self.client.lrange(self._keys(robot_id)[4], 0, -1)
+
+    def snapshot(self, robot_id: str) -> Snapshot:
+        k = self._keys(robot_id)
+        with self._guarded():
+            pipe = self.client.pipeline(transaction=True)
+            pipe.hgetall(k[0])
+            pipe.exists(k[1])
+            pipe.lrange(k[4], 0, -1)
+            pipe.get(k[7])
+            pipe.get(self.p + "epoch")
+            h, seen, records, legacy, epoch = pipe.execute()
+            self._check_epoch(epoch)
+        if h:
+            return Snapshot(h[b"state"], False, h.get(b"sid", b"").decode() or None, records)
+        if legacy is not None:
+            return Snapshot(legacy, False, None, [], legacy=True)
+        return Snapshot(None, bool(seen))
+
     def peek(self, robot_id: str) -> tuple[bytes | None, bool]:
-        with self._guarded():
-            return self._read(robot_id)
+        s = self.snapshot(robot_id)
+        return (None if s.blob is None else s.blob + b"".join(s.records)), s.expired
 
-    def _prune(self, robot_id: str = "") -> tuple[int, bool]:
+    def _prune(self, robot_id: str = "", owner: str = ANONYMOUS) -> tuple[int, bool, int]:
         with self._guarded():
-            res = self._prune_script(keys=[f"{self.p}live"], args=[robot_id])
-        self._evicted([e.decode() for e in res[2:]])
-        return int(res[0]), bool(int(res[1]))
+            res = self._prune_script(keys=[f"{self.p}live", f"{self.p}own:{owner}"], args=[robot_id])
+        self._evicted([e.decode() for e in res[3:]])
+        return int(res[0]), bool(int(res[1])), int(res[2])
 
-    def check_capacity(self, robot_id: str) -> None:
-        n, live = self._prune(robot_id)
-        if not live and n >= self.max_sessions:
+    def check_capacity(self, robot_id: str, owner: str = ANONYMOUS) -> None:
+        n, live, mine = self._prune(robot_id, owner)
+        if live:
+            return
+        if n >= self.max_sessions:
             raise self._full()
+        if mine >= self.max_sessions_per_key:
+            raise self._full(per_key=True)
 
     def count(self) -> int:
         return self._prune()[0]
 
     def ping(self) -> bool:
         try:
-            return bool(self.client.ping())
+            ok = bool(self.client.ping())
+            if ok:
+                self._check_epoch(self.client.get(self.p + "epoch"))
+            return ok
         except self._redis_errors:
             return False
 
     def close(self) -> None:
+        self._renewer.stopped = True
+        self._renewer.wake.set()
         self.client.close()
 
 
-def make_store(settings, on_evict=None) -> BaseStore:
+def make_store(settings, on_evict=None, on_lost=None, n_keys: int = 1) -> BaseStore:
+    per_key = settings.max_sessions_per_key or max(1, settings.max_sessions // max(1, n_keys))
     common = dict(ttl_s=settings.ttl_s, max_sessions=settings.max_sessions, tombstone_s=settings.tombstone_s,
-                  lock_timeout_s=settings.lock_timeout_s, retry_after_s=settings.retry_after_s, on_evict=on_evict)
+                  lock_timeout_s=settings.lock_timeout_s, retry_after_s=settings.retry_after_s, on_evict=on_evict,
+                  on_lost=on_lost, max_sessions_per_key=per_key, max_map_nodes=settings.max_map_nodes,
+                  max_lock_waiters=settings.max_lock_waiters, max_lock_waiters_per_robot=settings.max_lock_waiters_per_robot)
     if not settings.uses_redis:
         return MemoryStore(**common)
     return RedisStore(settings.store, prefix=settings.store_prefix, socket_timeout_s=settings.redis_socket_timeout_s,

@@ -185,7 +185,7 @@ def test_image_forms_give_the_same_answer(client, home):
     ref = answers["bytes"]
     for name, a in answers.items():
         assert (a.decision, a.angle_deg) == (ref.decision, ref.angle_deg), name
-        assert a.model_dump(exclude={"robot_id", "timings_ms"}) == ref.model_dump(exclude={"robot_id", "timings_ms"}), name
+        assert a.model_dump(exclude={"robot_id", "timings_ms", "session_id"}) == ref.model_dump(exclude={"robot_id", "timings_ms", "session_id"}), name
     with pytest.raises(TypeError, match="cannot send int"):
         client.node("forms-x", 42)
 
@@ -441,7 +441,7 @@ def test_label_node_sync_and_async(server, home):
         return out
 
     got_async = asyncio.run(go())
-    strip = lambda a: a.model_dump(exclude={"robot_id", "timings_ms"})  # noqa: E731
+    strip = lambda a: a.model_dump(exclude={"robot_id", "timings_ms", "session_id"})  # noqa: E731
     assert [strip(a) for a in got] == [strip(a) for a in expected] == [strip(a) for a in got_async]
     assert all(a.done for a in got)
 

@@ -78,7 +78,7 @@ def test_walk_survives_a_server_crash_mid_path(redis_server, shared_bundle, home
             restarter.join()
         server.stop()
 
-    strip = lambda a: a.model_dump(exclude={"timings_ms", "robot_id"})  # noqa: E731
+    strip = lambda a: a.model_dump(exclude={"timings_ms", "robot_id", "session_id"})  # noqa: E731
     assert [strip(a) for a in first] == [strip(a) for a in ref_first]
     assert [strip(a) for a in final] == [strip(a) for a in ref_final]
     assert strip(again) == strip(first[-1])

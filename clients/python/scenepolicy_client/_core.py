@@ -137,6 +137,7 @@ class Core:
             self.timeout = timeout if timeout is not None else httpx.Timeout(None)
         else:
             self.timeout = httpx.Timeout(timeout, connect=connect_timeout if connect_timeout is not None else timeout)
+        self.sessions: dict[str, str] = {}  # robot id -> session_id of its last answer
         self.image_format = image_format
         self.jpeg_quality = jpeg_quality
         self.headers = {"User-Agent": f"scenepolicy-client/{__version__}", "Accept": "application/json"}
@@ -167,10 +168,17 @@ class Core:
             data["new_path"] = "true"
         if abandon_pending:
             data["abandon_pending"] = "true"
+        sid = self.sessions.get(robot_id)
+        if sid:
+            data["session_id"] = sid
         return Request("POST", "/v1/node", data=data, files={"image": self._image_file(image)})
 
     def view_request(self, robot_id: str, node_id: str, image: Any) -> Request:
-        return Request("POST", f"/v1/node/{quote(node_id, safe='')}/view", data={"robot_id": robot_id},
+        data = {"robot_id": robot_id}
+        sid = self.sessions.get(robot_id)
+        if sid:
+            data["session_id"] = sid
+        return Request("POST", f"/v1/node/{quote(node_id, safe='')}/view", data=data,
                        files={"image": self._image_file(image)})
 
     @staticmethod
@@ -206,10 +214,23 @@ class Core:
     def finish(self, req: Request, resp: httpx.Response, attempt: int) -> Any:
         """The decoded answer, or raise its typed error."""
         if resp.is_success or resp.status_code in req.accept_status:
-            return self.body_of(resp)
+            body = self.body_of(resp)
+            self._track_session(req, body)
+            return body
         if req.missing_ok_on_retry and attempt > 0 and resp.status_code == 404:
             return None
         raise self.error_of(resp)
+
+
+    def _track_session(self, req: Request, body: Any) -> None:
+        """Remember each robot's session id (sent with its next requests, so that a session the
+        service lost is reported as SessionLost); forget it when the robot's session ends."""
+        if not isinstance(body, dict) or not isinstance(body.get("robot_id"), str):
+            return
+        if req.method == "DELETE":
+            self.sessions.pop(body["robot_id"], None)
+        elif req.method == "POST" and isinstance(body.get("session_id"), str):
+            self.sessions[body["robot_id"]] = body["session_id"]
 
 
 def labels_of(body: Any) -> list[str]:

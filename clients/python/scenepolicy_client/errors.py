@@ -173,6 +173,16 @@ class SessionExpired(ClientError):
     code = "session_expired"
 
 
+class SessionLost(ClientError):
+    """410: the service no longer has the robot's session (its store lost its data: a restart of
+    the in-memory store, or of Redis without persistence). The map built so far is gone. The
+    client sends each robot's session id, so this is reported instead of a silent restart; go on
+    with ``node(..., new_path=True)``, which starts a new session (``new_session`` is true on its
+    answer)."""
+
+    code = "session_lost"
+
+
 # --- 5xx ---------------------------------------------------------------------------------
 
 
@@ -225,7 +235,7 @@ for _cls in (
     InvalidRequest, InvalidRobotId, InvalidNodeId, InvalidPose, InvalidParameter, MissingImage, ImageCorrupt,
     UnsupportedMediaType, UnsupportedImageType, BodyTooLarge, ImageTooLarge, Unauthorized, Forbidden,
     UnknownRobot, UnknownNode, NotFound, MethodNotAllowed, ViewPending, NodeExists, NodeAlreadyLabelled,
-    SessionExpired, TooManySessions, RobotBusy, StoreUnavailable, NotReady, InternalError,
+    SessionExpired, SessionLost, TooManySessions, RobotBusy, StoreUnavailable, NotReady, InternalError,
 ):
     register(_cls)
 register(InvalidImage)
