@@ -1,0 +1,165 @@
+"""Helpers for the reliability tests: peak memory and time of one call measured in this process,
+and a corpus of bad (and awkward but valid) inputs generated here, each with its expected status.
+No tests here."""
+
+from __future__ import annotations
+
+import io
+import struct
+import threading
+import time
+import tracemalloc
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+_CLEAR_REFS = Path("/proc/self/clear_refs")
+_STATUS = Path("/proc/self/status")
+
+
+def _rss_kib(field: str) -> int | None:
+    try:
+        for line in _STATUS.read_text().splitlines():
+            if line.startswith(field + ":"):
+                return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+def measure(fn, *args, **kwargs):
+    """(result, seconds, peak extra MiB): the process's peak resident memory above its level at the
+    start (Linux: VmHWM reset through /proc/self/clear_refs, which counts what Pillow and ONNX
+    Runtime allocate too), else the tracemalloc peak (Python and numpy allocations only)."""
+    reset = False
+    try:
+        _CLEAR_REFS.write_text("5")
+        reset = _rss_kib("VmHWM") is not None
+    except OSError:
+        reset = False
+    start = _rss_kib("VmRSS") if reset else None
+    if not reset:
+        tracemalloc.start()
+    t0 = time.perf_counter()
+    try:
+        out = fn(*args, **kwargs)
+    finally:
+        took = time.perf_counter() - t0
+        if reset:
+            peak_mib = (_rss_kib("VmHWM") - start) / 1024
+        else:
+            peak_mib = tracemalloc.get_traced_memory()[1] / 2**20
+            tracemalloc.stop()
+    return out, took, peak_mib
+
+
+_guard = threading.Lock()
+
+
+def measure_serial(fn, *args, **kwargs):
+    """``measure`` for one call at a time (the peak is process-wide)."""
+    with _guard:
+        return measure(fn, *args, **kwargs)
+
+
+def png_bytes(img: Image.Image, **kw) -> bytes:
+    buf = io.BytesIO()
+    img.save(buf, "PNG", **kw)
+    return buf.getvalue()
+
+
+def jpeg_bytes(img: Image.Image, **kw) -> bytes:
+    buf = io.BytesIO()
+    img.save(buf, "JPEG", **kw)
+    return buf.getvalue()
+
+
+def _chunk(t: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + t + data + struct.pack(">I", zlib.crc32(t + data) & 0xFFFFFFFF)
+
+
+def png_header_claiming(width: int, height: int, bit_depth: int = 8, colour: int = 2) -> bytes:
+    ihdr = struct.pack(">IIBBBBB", width, height, bit_depth, colour, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", zlib.compress(b"\x00" * 1024)) + _chunk(b"IEND", b"")
+
+
+def png_zlib_bomb(width: int, height: int) -> bytes:
+    """A genuinely decodable PNG within the pixel limit whose IDAT inflates ~1000x (all zeros)."""
+    raw = b"\x00" * ((width * 3 + 1) * height)
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", zlib.compress(raw, 9)) + _chunk(b"IEND", b"")
+
+
+@dataclass
+class Case:
+    name: str
+    body: bytes
+    content_type: str
+    status: int  # expected status when sent as a node's initial image
+    code: str | None  # expected error code (None: accepted)
+
+
+def corpus() -> list[Case]:
+    """Bad inputs of every kind the service must refuse (with their documented codes) and awkward
+    valid ones it must accept, all generated here."""
+    rng = np.random.default_rng(5)
+    rgb = Image.fromarray((rng.random((48, 64, 3)) * 255).astype(np.uint8))
+    good_png, good_jpeg = png_bytes(rgb), jpeg_bytes(rgb)
+    cases = [
+        Case("zero_bytes", b"", "image/png", 422, "missing_image"),
+        Case("truncated_png", good_png[: len(good_png) // 2], "image/png", 422, "image_corrupt"),
+        Case("truncated_jpeg", good_jpeg[: len(good_jpeg) // 3], "image/jpeg", 422, "image_corrupt"),
+        Case("magic_only_png", b"\x89PNG\r\n\x1a\n", "image/png", 422, "image_corrupt"),
+        Case("magic_only_jpeg", b"\xff\xd8\xff", "image/jpeg", 422, "image_corrupt"),
+        Case("not_an_image", b"GIF89a" + bytes(200), "image/png", 415, "unsupported_image_type"),
+        Case("text_as_jpeg", b"hello world" * 10, "image/jpeg", 415, "unsupported_image_type"),
+        Case("bmp", _bmp(rgb), "image/png", 415, "unsupported_image_type"),
+        Case("header_bomb_100k", png_header_claiming(100_000, 100_000), "image/png", 413, "image_too_large"),
+        Case("header_bomb_wide", png_header_claiming(2**31 - 1, 1), "image/png", 413, "image_too_large"),
+        Case("header_zero_width", png_header_claiming(0, 10), "image/png", 422, "image_corrupt"),
+        Case("wrong_content_type_text", good_png, "text/plain", 415, "unsupported_media_type"),
+        Case("wrong_content_type_json", good_png, "application/json", 415, "unsupported_media_type"),
+        Case("no_content_type", good_png, "", 415, "unsupported_media_type"),
+        # awkward but valid: accepted and labelled
+        Case("png_rgb", good_png, "image/png", 200, None),
+        Case("jpeg_rgb", good_jpeg, "image/jpeg", 200, None),
+        Case("png_as_octet_stream", good_png, "application/octet-stream", 200, None),
+        Case("png_sent_as_jpeg", good_png, "image/jpeg", 200, None),
+        Case("cmyk_jpeg", jpeg_bytes(rgb.convert("CMYK")), "image/jpeg", 200, None),
+        Case("palette_png", png_bytes(rgb.convert("P")), "image/png", 200, None),
+        Case("palette_transparent_png", png_bytes(rgb.convert("P"), transparency=0), "image/png", 200, None),
+        Case("one_bit_png", png_bytes(rgb.convert("1")), "image/png", 200, None),
+        Case("grey_png", png_bytes(rgb.convert("L")), "image/png", 200, None),
+        Case("rgba_png", png_bytes(rgb.convert("RGBA")), "image/png", 200, None),
+        Case("grey16_png", png_bytes(Image.fromarray((rng.random((48, 64)) * 65535).astype(np.uint16))), "image/png", 200, None),
+        Case("animated_png", _apng(rgb), "image/png", 200, None),
+        Case("exif_rotated_jpeg", _exif_rotated(rgb), "image/jpeg", 200, None),
+        Case("wide_4096x1", png_bytes(Image.new("RGB", (4096, 1), (200, 10, 10))), "image/png", 200, None),
+        Case("tall_1x4096", png_bytes(Image.new("RGB", (1, 4096), (10, 200, 10))), "image/png", 200, None),
+        Case("tiny_1x1", png_bytes(Image.new("RGB", (1, 1), (9, 9, 9))), "image/png", 200, None),
+        Case("grey16_4096", png_bytes(Image.fromarray(np.full((4096, 4096), 40000, np.uint16))), "image/png", 200, None),
+        Case("zlib_bomb_4096", png_zlib_bomb(4096, 4096), "image/png", 200, None),
+    ]
+    return cases
+
+
+def _bmp(img: Image.Image) -> bytes:
+    buf = io.BytesIO()
+    img.save(buf, "BMP")
+    return buf.getvalue()
+
+
+def _apng(img: Image.Image) -> bytes:
+    buf = io.BytesIO()
+    frames = [img, img.transpose(Image.FLIP_LEFT_RIGHT)]
+    frames[0].save(buf, "PNG", save_all=True, append_images=frames[1:], duration=100, loop=0)
+    return buf.getvalue()
+
+
+def _exif_rotated(img: Image.Image) -> bytes:
+    exif = Image.Exif()
+    exif[0x0112] = 6
+    return jpeg_bytes(img, exif=exif.tobytes())
