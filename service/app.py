@@ -10,6 +10,7 @@ import contextlib
 import logging
 
 from fastapi import Depends, FastAPI, Query, Request
+from fastapi import Path as PathParam
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
@@ -17,11 +18,11 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from scenepolicy.actions import ACTIONS, ANGLES
 from service import mapsvg
-from service.core import ServiceCore, check_id, parse_flag, parse_pose
-from service.deps import BodyLimitMiddleware, authenticated, read_image_request
+from service.core import FLAG_FALSE, FLAG_TRUE, ServiceCore, check_id, parse_flag, parse_pose
+from service.deps import FIELDS, BodyLimitMiddleware, authenticated, read_image_request, read_raw_image
 from service.metrics import MetricsMiddleware
 from service.runtime import Runtime
-from service.schemas import (COMMON_ERRORS, ID_PATTERN, ID_RE, ApiError, DeleteResponse, LabelsResponse, MapResponse, NodeResponse,
+from service.schemas import (COMMON_ERRORS, ID_PATTERN, ID_RE, POSE_PATTERN, ApiError, DeleteResponse, LabelsResponse, MapResponse, NodeResponse,
                              ReadyResponse, error_responses)
 from service.settings import Settings
 from service.store import ANONYMOUS, BaseStore
@@ -31,29 +32,71 @@ log = logging.getLogger("scenepolicy.service")
 IMAGE_ERRORS = ("missing_image", "image_corrupt", "unsupported_media_type", "unsupported_image_type", "body_too_large",
                 "image_too_large", "invalid_robot_id", "invalid_parameter")
 
+def _or_empty(pattern: str) -> str:
+    return "^(?:" + pattern[1:-1] + ")?$"
+
+
 _form_schema = {
     "type": "object",
     "required": ["robot_id", "image"],
     "properties": {
         "robot_id": {"type": "string", "pattern": ID_PATTERN, "example": "robot-1"},
         "image": {"type": "string", "format": "binary", "description": "JPEG or PNG (type read from the content)"},
-        "node_id": {"type": "string", "pattern": ID_PATTERN, "example": "n7",
-                    "description": "chosen by the robot; needed for idempotent retries (server picks n<k> otherwise)"},
-        "pose": {"type": "string", "example": "1.5,-0.4,90", "description": "x,y,yaw (yaw in degrees), kept in the map"},
-        "new_path": {"type": "boolean", "description": "this node starts a new path (never inherits); also restarts an expired session"},
-        "abandon_pending": {"type": "boolean", "description": "label a node still awaiting its view from its initial image and go on"},
+        "node_id": {"type": "string", "pattern": _or_empty(ID_PATTERN), "example": "n7",
+                    "description": "chosen by the robot; needed for idempotent retries (empty or absent: the server picks n<k>)"},
+        "pose": {"type": "string", "pattern": _or_empty(POSE_PATTERN), "example": "1.5,-0.4,90",
+                 "description": "x,y,yaw (yaw in degrees; plain decimal numbers), kept in the map; empty = none"},
+        "new_path": {"type": "string", "enum": [*FLAG_TRUE, *FLAG_FALSE], "description": "this node starts a new path (never inherits); also restarts an expired session"},
+        "abandon_pending": {"type": "string", "enum": [*FLAG_TRUE, *FLAG_FALSE], "description": "label a node still awaiting its view from its initial image and go on"},
         "session_id": {"type": "string", "pattern": ID_PATTERN, "description": "the session_id of the robot's previous answer: "
                        "if the store lost that session, the answer is 410 session_lost instead of a new session"},
     },
+    "additionalProperties": False,
 }
-_view_schema = {"type": "object", "required": ["robot_id", "image"],
+_view_schema = {"type": "object", "required": ["robot_id", "image"], "additionalProperties": False,
                 "properties": {k: _form_schema["properties"][k] for k in ("robot_id", "image", "session_id")}}
 _binary = {"schema": {"type": "string", "format": "binary"}}
 
 
 def _body(schema: dict) -> dict:
-    return {"requestBody": {"required": True, "content": {"multipart/form-data": {"schema": schema},
-                                                          "image/jpeg": _binary, "image/png": _binary}}}
+    """/v1/node and its view: a multipart form (documented). A raw image body with the fields as
+    query parameters is still accepted there; /v1/robots/{robot_id}/nodes documents that form."""
+    return {"requestBody": {"required": True, "content": {"multipart/form-data": {"schema": schema}}}}
+
+
+def _raw_body() -> dict:
+    return {"requestBody": {"required": True, "description": "the image: JPEG or PNG (type read from the content)",
+                            "content": {"image/jpeg": _binary, "image/png": _binary, "application/octet-stream": _binary}}}
+
+
+_QUERY_CODES = {"robot_id": "invalid_robot_id", "node_id": "invalid_node_id", "pose": "invalid_pose"}
+
+
+UNAUTHENTICATED_ROUTES = ("/healthz", "/readyz", "/metrics")
+
+
+def _document_security(app: FastAPI) -> None:
+    """With API keys on, the schema says every route but the ops ones needs a key (so schema-driven
+    clients and fuzzers know it)."""
+    plain = app.openapi
+
+    def openapi():
+        if app.openapi_schema:
+            return app.openapi_schema
+        spec = plain()
+        spec.setdefault("components", {})["securitySchemes"] = {
+            "ApiKey": {"type": "apiKey", "in": "header", "name": "X-API-Key"},
+            "Bearer": {"type": "http", "scheme": "bearer"},
+        }
+        for path, ops in spec.get("paths", {}).items():
+            if path in UNAUTHENTICATED_ROUTES:
+                continue
+            for op in ops.values():
+                op["security"] = [{"ApiKey": []}, {"Bearer": []}]
+        app.openapi_schema = spec
+        return spec
+
+    app.openapi = openapi
 
 
 def _error_response(e: ApiError) -> JSONResponse:
@@ -81,6 +124,8 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
         lifespan=lifespan,
     )
     app.state.core = core
+    if core.auth.enabled:
+        _document_security(app)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=core.metrics)
 
@@ -91,9 +136,12 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, e: RequestValidationError):
-        core.metrics.errors.labels("invalid_request").inc()
-        return JSONResponse({"error": "invalid_request", "detail": [
-            {"loc": list(err.get("loc", ())), "msg": err.get("msg")} for err in e.errors()]}, status_code=422)
+        errs = e.errors()
+        name = str(errs[0].get("loc", ("", ""))[-1]) if errs else ""
+        code = _QUERY_CODES.get(name, "invalid_parameter" if errs and errs[0].get("loc", ("",))[0] == "query" else "invalid_request")
+        core.metrics.errors.labels(code).inc()
+        return JSONResponse({"error": code, "detail": [
+            {"loc": list(err.get("loc", ())), "msg": err.get("msg")} for err in errs]}, status_code=422)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, e: StarletteHTTPException):
@@ -125,27 +173,8 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
     node_errors = error_responses(*COMMON_ERRORS, *IMAGE_ERRORS, "invalid_node_id", "invalid_pose", "view_pending",
                                   "node_exists", "session_expired", "session_lost", "session_limit", "robot_busy")
 
-    @app.post("/v1/node", response_model=NodeResponse, responses=node_errors, openapi_extra=_body(_form_schema),
-              summary="Send the initial image of a new node", tags=["nodes"])
-    async def post_node(
-        request: Request,
-        allowed=Depends(authenticated),
-        robot_id: str | None = Query(None, description="robot id (raw body form; multipart sends it as a field)", examples=["robot-1"]),
-        node_id: str | None = Query(None, description="node id chosen by the robot"),
-        pose: str | None = Query(None, description="x,y,yaw (degrees)", examples=["1.5,-0.4,90"]),
-        new_path: str | None = Query(None, description="true: this node starts a new path"),
-        abandon_pending: str | None = Query(None, description="true: label a pending node from its initial image first"),
-        session_id: str | None = Query(None, description="the session_id of the previous answer (raw body form)"),
-    ):
-        """Runs the policy on (previous node's cached initial image, this image). Answers
-        `inherit` / `recognize` (done) or `rotate` with `status: awaiting_view`: turn by
-        `angle_deg` (negative = counter-clockwise) and POST the new image to
-        `/v1/node/{node_id}/view`. The same robot + node_id + image bytes again returns the
-        stored answer (header `Idempotent-Replay: true`) without advancing the session."""
-        fields, data = await read_image_request(request, dict(robot_id=robot_id, node_id=node_id, pose=pose,
-                                                              new_path=new_path, abandon_pending=abandon_pending,
-                                                              session_id=session_id))
-        rid = check_id(fields["robot_id"], "robot_id")
+    async def _node(request, allowed, fields: dict, data: bytes) -> JSONResponse:
+        rid = check_id(fields.get("robot_id"), "robot_id")
         core.auth.authorise(allowed, rid)
         nid = None if fields.get("node_id") in (None, "") else check_id(fields["node_id"], "node_id")
         p = parse_pose(fields.get("pose"))
@@ -154,28 +183,75 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
         sid = _session_id(fields)
         return _answer(await run_in_threadpool(core.node, rid, data, nid, p, np_, ab, sid, _owner(allowed)))
 
+    async def _view(request, allowed, robot_id, node_id: str, fields: dict, data: bytes) -> JSONResponse:
+        for k in ("node_id", "pose", "new_path", "abandon_pending"):
+            if fields.get(k) not in (None, ""):
+                raise ApiError("invalid_parameter", f"{k!r} does not belong to a view request")
+        rid = check_id(robot_id, "robot_id")
+        core.auth.authorise(allowed, rid)
+        nid = check_id(node_id, "node_id")
+        return _answer(await run_in_threadpool(core.view, rid, nid, data, _session_id(fields)))
+
+    def _query(request: Request, names) -> dict:
+        return {k: request.query_params.get(k) for k in names}
+
+    node_errors = error_responses(*COMMON_ERRORS, *IMAGE_ERRORS, "invalid_node_id", "invalid_pose", "view_pending",
+                                  "node_exists", "session_expired", "session_lost", "session_limit", "robot_busy")
+
+    @app.post("/v1/node", response_model=NodeResponse, responses=node_errors, openapi_extra=_body(_form_schema),
+              summary="Send the initial image of a new node", tags=["nodes"])
+    async def post_node(request: Request, allowed=Depends(authenticated)):
+        """Runs the policy on (previous node's cached initial image, this image). Answers
+        `inherit` / `recognize` (done) or `rotate` with `status: awaiting_view`: turn by
+        `angle_deg` (negative = counter-clockwise) and POST the new image to
+        `/v1/node/{node_id}/view`. The same robot + node_id + image bytes (+ pose and new_path)
+        again returns the stored answer (header `Idempotent-Replay: true`) without advancing the
+        session. A raw image body with the fields as query parameters is accepted too (see
+        `POST /v1/robots/{robot_id}/nodes`, which documents that form)."""
+        fields, data = await read_image_request(request, _query(request, FIELDS[:-1]))
+        return await _node(request, allowed, fields, data)
+
+    @app.post("/v1/robots/{robot_id}/nodes", response_model=NodeResponse, responses=node_errors,
+              openapi_extra=_raw_body(), summary="Send the initial image of a new node (raw image body)", tags=["nodes"])
+    async def post_robot_node(
+        request: Request,
+        robot_id: str = PathParam(pattern=ID_PATTERN, examples=["robot-1"]),
+        allowed=Depends(authenticated),
+        node_id: str | None = Query(None, pattern=ID_PATTERN, description="node id chosen by the robot (needed for retries)"),
+        pose: str | None = Query(None, pattern=POSE_PATTERN, description="x,y,yaw (degrees)", examples=["1.5,-0.4,90"]),
+        new_path: bool = Query(False, description="this node starts a new path"),
+        abandon_pending: bool = Query(False, description="label a pending node from its initial image first"),
+        session_id: str | None = Query(None, pattern=ID_PATTERN, description="the session_id of the previous answer"),
+    ):
+        """`POST /v1/node` with the image as the body and the robot in the path."""
+        data = await read_raw_image(request)
+        fields = dict(robot_id=robot_id, node_id=node_id, pose=pose, new_path=str(new_path), abandon_pending=str(abandon_pending),
+                      session_id=session_id)
+        return await _node(request, allowed, fields, data)
+
     view_errors = error_responses(*COMMON_ERRORS, *IMAGE_ERRORS, "invalid_node_id", "unknown_robot", "unknown_node",
                                   "node_already_labelled", "session_expired", "session_lost", "robot_busy")
 
     @app.post("/v1/node/{node_id}/view", response_model=NodeResponse, responses=view_errors,
               openapi_extra=_body(_view_schema), summary="Send the post-rotation view of a pending node", tags=["nodes"])
-    async def post_view(
-        request: Request,
-        node_id: str,
-        allowed=Depends(authenticated),
-        robot_id: str | None = Query(None, description="robot id (raw body form)", examples=["robot-1"]),
-        session_id: str | None = Query(None, description="the session_id of the previous answer (raw body form)"),
-    ):
+    async def post_view(request: Request, node_id: str = PathParam(pattern=ID_PATTERN), allowed=Depends(authenticated)):
         """The image after turning by the `angle_deg` of the `rotate` answer; classified, it gives
         the node's label and score. Retrying with the same image returns the stored answer."""
-        fields, data = await read_image_request(request, dict(robot_id=robot_id, session_id=session_id))
-        for k in ("node_id", "pose", "new_path", "abandon_pending"):
-            if fields.get(k) not in (None, ""):
-                raise ApiError("invalid_parameter", f"{k!r} does not belong to a view request")
-        rid = check_id(fields["robot_id"], "robot_id")
-        core.auth.authorise(allowed, rid)
-        nid = check_id(node_id, "node_id")
-        return _answer(await run_in_threadpool(core.view, rid, nid, data, _session_id(fields)))
+        fields, data = await read_image_request(request, _query(request, ("robot_id", "session_id")))
+        return await _view(request, allowed, fields.get("robot_id"), node_id, fields, data)
+
+    @app.post("/v1/robots/{robot_id}/nodes/{node_id}/view", response_model=NodeResponse, responses=view_errors,
+              openapi_extra=_raw_body(), summary="Send the post-rotation view of a pending node (raw image body)",
+              tags=["nodes"])
+    async def post_robot_view(
+        request: Request,
+        robot_id: str = PathParam(pattern=ID_PATTERN, examples=["robot-1"]),
+        node_id: str = PathParam(pattern=ID_PATTERN),
+        allowed=Depends(authenticated),
+        session_id: str | None = Query(None, pattern=ID_PATTERN, description="the session_id of the previous answer"),
+    ):
+        data = await read_raw_image(request)
+        return await _view(request, allowed, robot_id, node_id, {"session_id": session_id}, data)
 
     robot_errors = error_responses(*COMMON_ERRORS, "invalid_robot_id", "unknown_robot", "session_expired")
 
@@ -186,7 +262,7 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
 
     @app.get("/v1/robots/{robot_id}/map", response_model=MapResponse, responses=robot_errors, tags=["maps"],
              summary="The robot's topological semantic map (JSON)")
-    def get_map(robot_id: str, allowed=Depends(authenticated)):
+    def get_map(robot_id: str = PathParam(pattern=ID_PATTERN), allowed=Depends(authenticated)):
         """Nodes with label, label distribution, score, decision, inherited/recognised, pose and
         timestamps; edges between consecutive nodes of a path; the pending node if any. Reading
         does not refresh the session's TTL."""
@@ -195,12 +271,12 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
     @app.get("/v1/robots/{robot_id}/map.svg", responses={200: {"content": {"image/svg+xml": {}}, "description": "SVG picture"},
                                                            **robot_errors}, tags=["maps"], summary="The map as an SVG picture",
              response_class=Response)
-    def get_map_svg(robot_id: str, allowed=Depends(authenticated)):
+    def get_map_svg(robot_id: str = PathParam(pattern=ID_PATTERN), allowed=Depends(authenticated)):
         return Response(mapsvg.render(core.map(_robot(robot_id, allowed))), media_type="image/svg+xml")
 
     @app.delete("/v1/robots/{robot_id}", response_model=DeleteResponse, responses=error_responses(*COMMON_ERRORS,
                 "invalid_robot_id", "unknown_robot", "robot_busy"), tags=["maps"], summary="End the robot's session")
-    def delete_robot(robot_id: str, allowed=Depends(authenticated)):
+    def delete_robot(robot_id: str = PathParam(pattern=ID_PATTERN), allowed=Depends(authenticated)):
         return core.delete(_robot(robot_id, allowed))
 
     @app.get("/v1/labels", response_model=LabelsResponse, responses=error_responses("unauthorized"), tags=["info"])

@@ -19,7 +19,7 @@ from service.engine import Engine, SessionState, sha256
 from service.images import decode
 from service.metrics import Metrics
 from service.runtime import Runtime, default_concurrency
-from service.schemas import ID_RE, ID_RULE, ApiError
+from service.schemas import ID_RE, ID_RULE, POSE_RE, ApiError
 from service.settings import Settings
 from service import session
 from service.store import ANONYMOUS, BaseStore, make_store
@@ -38,23 +38,22 @@ def check_id(value: str | None, what: str) -> str:
 def parse_pose(value: str | None) -> dict | None:
     if value is None or value == "":
         return None
-    parts = [p.strip() for p in str(value).split(",")]
-    try:
-        nums = [float(p) for p in parts]
-    except ValueError:
-        nums = []
-    if len(nums) != 3 or not all(math.isfinite(v) for v in nums):
-        raise ApiError("invalid_pose", f"pose {str(value)[:80]!r} must be 'x,y,yaw' (three finite numbers, yaw in degrees)")
-    return {"x": nums[0], "y": nums[1], "yaw": nums[2]}
+    if not isinstance(value, str) or not POSE_RE.fullmatch(value):
+        raise ApiError("invalid_pose", f"pose {str(value)[:80]!r} must be 'x,y,yaw' (three plain decimal numbers, yaw in degrees)")
+    x, y, yaw = (float(p) for p in value.split(","))
+    return {"x": x, "y": y, "yaw": yaw}
+
+
+FLAG_TRUE = ("true", "True", "1", "yes", "on")
+FLAG_FALSE = ("false", "False", "0", "no", "off")
 
 
 def parse_flag(value: str | None, name: str) -> bool:
     if value is None or value == "":
         return False
-    v = str(value).strip().lower()
-    if v in ("1", "true", "yes", "on"):
+    if value in FLAG_TRUE:
         return True
-    if v in ("0", "false", "no", "off"):
+    if value in FLAG_FALSE:
         return False
     raise ApiError("invalid_parameter", f"{name} must be true or false, got {str(value)[:40]!r}")
 

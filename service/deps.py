@@ -42,7 +42,9 @@ async def read_image_request(request: Request, query: dict[str, str | None]) -> 
                 if key != "image":
                     if not isinstance(values[0], str):
                         raise ApiError("invalid_parameter", f"form field {key!r} must be text, not a file")
-                    if query.get(key) not in (None, values[0]):
+                    if values[0] == "" and key in ("new_path", "abandon_pending", "session_id"):
+                        raise ApiError("invalid_parameter", f"form field {key!r} is empty (leave it out instead)")
+                    if query.get(key) not in (None, "", values[0]):
                         raise ApiError("invalid_parameter", f"{key!r} given as a query parameter and a form field with different values")
                     fields[key] = values[0]
             upload = form.get("image")
@@ -58,6 +60,15 @@ async def read_image_request(request: Request, query: dict[str, str | None]) -> 
         return fields, await request.body()
     raise ApiError("unsupported_media_type",
                    f"Content-Type {ctype or '(none)'!r}: send multipart/form-data or a raw image/jpeg or image/png body")
+
+
+async def read_raw_image(request: Request) -> bytes:
+    """A raw image body (``image/jpeg``, ``image/png`` or ``application/octet-stream``)."""
+    ctype = (request.headers.get("content-type") or "").split(";")[0].strip().lower()
+    if ctype not in RAW_TYPES:
+        raise ApiError("unsupported_media_type",
+                       f"Content-Type {ctype or '(none)'!r}: send the image as a raw image/jpeg or image/png body")
+    return await request.body()
 
 
 class BodyLimitMiddleware:

@@ -14,6 +14,11 @@ from pydantic import BaseModel, ConfigDict, Field
 # 1-64 characters of [A-Za-z0-9._-], not starting with a dot: "." and ".." would be rewritten by
 # HTTP clients as path segments (/v1/node/../view), so such a node could never get its view.
 ID_PATTERN = r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$"
+# x,y,yaw: plain decimal numbers (ASCII digits, no "_" separators, at most 15 digits before and after
+# the point and a 2-digit exponent, so every match is finite), commas with optional spaces.
+_NUM = r"[+-]?(?:[0-9]{1,15}(?:\.[0-9]{0,15})?|\.[0-9]{1,15})(?:[eE][+-]?[0-9]{1,2})?"
+POSE_PATTERN = rf"^ *{_NUM} *, *{_NUM} *, *{_NUM} *$"
+POSE_RE = re.compile(POSE_PATTERN)
 ID_RULE = "1-64 characters of [A-Za-z0-9._-], not starting with a dot"
 ID_RE = re.compile(ID_PATTERN)
 

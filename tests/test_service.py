@@ -298,7 +298,9 @@ def test_openapi_documents_every_error(client):
             continue
         assert f'"{code}"' in text, code
     body = spec["paths"]["/v1/node"]["post"]["requestBody"]["content"]
-    assert {"multipart/form-data", "image/jpeg", "image/png"} <= set(body)
+    assert {"multipart/form-data"} == set(body)  # raw bodies: documented on /v1/robots/{robot_id}/nodes
+    raw = spec["paths"]["/v1/robots/{robot_id}/nodes"]["post"]["requestBody"]["content"]
+    assert {"image/jpeg", "image/png"} <= set(raw)
     assert "examples" in spec["components"]["schemas"]["NodeResponse"]
 
 

@@ -1,0 +1,57 @@
+"""Schemathesis (``st run``) against the app's own OpenAPI schema, over real HTTP (``scenepolicy
+serve`` on a free loopback port): every route, every built-in check (``--checks all``), all four
+phases (examples, coverage, fuzzing, stateful), positive and negative data; once without API keys
+and once with a keys file (the schema then declares the key, so ``ignored_auth`` checks that
+every route refuses a request without it). 0 failures expected. Settings: tests/schemathesis.toml;
+image strategies: tests/schemathesis_hooks.py."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from test_client_support import ServerProcess
+
+pytest.importorskip("schemathesis")
+TESTS = Path(__file__).resolve().parent
+ST = shutil.which("st", path=str(Path(sys.executable).parent)) or shutil.which("st")
+
+
+def run_st(url: str, seed: int, examples: int, *extra: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, SCHEMATHESIS_HOOKS="schemathesis_hooks",
+               PYTHONPATH=str(TESTS) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    cmd = [ST, "--config-file", str(TESTS / "schemathesis.toml"), "run", f"{url}/openapi.json", "--checks", "all",
+           "-n", str(examples), "--seed", str(seed), "--no-color", "--request-timeout", "20", *extra]
+    return subprocess.run(cmd, cwd=TESTS, env=env, capture_output=True, text=True, timeout=600)
+
+
+def summary(out: str) -> str:
+    lines = [ln for ln in out.splitlines() if ln.strip()]
+    return "\n".join(lines[-12:])
+
+
+@pytest.mark.parametrize("auth", [False, True], ids=["no-keys", "keys"])
+def test_schemathesis_all_checks_zero_failures(shared_bundle, tmp_path, auth):
+    assert ST, "schemathesis CLI (st) not installed: pip install -e '.[dev]'"
+    env, extra = {"SCENEPOLICY_MAX_SESSIONS": "1000000"}, []
+    if auth:
+        keys = tmp_path / "keys.json"
+        keys.write_text(json.dumps({"fuzz-key-123456": "*", "narrow-key-654321": ["only-this"]}))
+        env["SCENEPOLICY_KEYS_FILE"] = str(keys)
+        extra = ["-H", "X-API-Key: fuzz-key-123456"]
+    with ServerProcess(shared_bundle, tmp_path / "logs", env=env) as server:
+        res = run_st(server.url, 7, 40, *extra)
+        log = server.log_tail(20000)
+    out = res.stdout + res.stderr
+    assert res.returncode == 0, out[-6000:]
+    m = re.search(r"(\d+) generated, (\d+) passed", out)
+    assert m and int(m.group(1)) > 300 and m.group(1) == m.group(2), summary(out)
+    assert "failure" not in out.split("SUMMARY")[-1].lower(), summary(out)
+    assert "Traceback" not in log, log[-3000:]
