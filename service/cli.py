@@ -23,7 +23,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--store", help="'memory' (default) or redis://host:port/db")
     parser.add_argument("--threads", type=int, help="ONNX Runtime intra-op threads per graph (default 1)")
     parser.add_argument("--api-key", action="append", dest="api_keys", metavar="KEY",
-                        help="an API key allowed for every robot (repeatable)")
+                        help="an API key allowed for every robot (repeatable; at least 8 characters). A flag shows in "
+                             "`ps`: prefer --api-key-file, --keys-file or SCENEPOLICY_API_KEYS")
+    parser.add_argument("--api-key-file", metavar="FILE",
+                        help="a file with one API key per line, each allowed for every robot")
     parser.add_argument("--keys-file", help="JSON file {key: [robot ids or patterns] | '*'}")
     parser.add_argument("--ttl", type=float, dest="ttl_s", help="idle session TTL in seconds (default 3600)")
     parser.add_argument("--max-sessions", type=int, help="live sessions before new robots get 503 (default 10000)")
@@ -45,8 +48,18 @@ def run(args: argparse.Namespace) -> int:
         v = getattr(args, attr, None)
         if v is not None:
             os.environ["SCENEPOLICY_" + env] = str(v)
+    keys = list(args.api_keys or [])
     if args.api_keys:
-        os.environ["SCENEPOLICY_API_KEYS"] = json.dumps(args.api_keys)
+        logging.getLogger("scenepolicy.service").warning(
+            "API keys given as --api-key flags are visible to every user of this machine (ps); "
+            "use --api-key-file, --keys-file or SCENEPOLICY_API_KEYS")
+    if getattr(args, "api_key_file", None):
+        try:
+            keys += [ln.strip() for ln in open(args.api_key_file, encoding="utf-8") if ln.strip() and not ln.startswith("#")]
+        except OSError as e:
+            raise UserError(f"{args.api_key_file}: API key file unreadable ({e.strerror})") from None
+    if keys:
+        os.environ["SCENEPOLICY_API_KEYS"] = json.dumps(keys)
     if args.providers:
         os.environ["SCENEPOLICY_PROVIDERS"] = json.dumps([p.strip() for p in args.providers.split(",") if p.strip()])
     try:
@@ -61,11 +74,12 @@ def run(args: argparse.Namespace) -> int:
 
     if settings.workers == 1:
         app = create_app(settings)  # a corrupt bundle stops here with its message (exit 2)
-        uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level, timeout_graceful_shutdown=10)
+        uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level, timeout_graceful_shutdown=10,
+                    http="service.protocol:JsonErrorH11Protocol")
         return 0
     from service.runtime import Runtime
 
     Runtime(settings.bundle, threads=settings.threads, providers=settings.providers).warmup()  # check once before forking
     uvicorn.run("service.app:create_app", factory=True, host=settings.host, port=settings.port, workers=settings.workers,
-                log_level=settings.log_level, timeout_graceful_shutdown=10)
+                log_level=settings.log_level, timeout_graceful_shutdown=10, http="service.protocol:JsonErrorH11Protocol")
     return 0

@@ -49,6 +49,14 @@ class Settings(BaseSettings):
     redis_retries: int = Field(1, ge=0, le=5)
     log_level: str = "info"
 
+    @field_validator("api_keys")
+    @classmethod
+    def _keys(cls, v: list[str]) -> list[str]:
+        for k in v:
+            if len(k) < 8 or k != k.strip():
+                raise ValueError(f"API key {k[:2]!r}... must be at least 8 characters without surrounding spaces")
+        return v
+
     @field_validator("store")
     @classmethod
     def _store(cls, v: str) -> str:
