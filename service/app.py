@@ -9,6 +9,8 @@ from __future__ import annotations
 import contextlib
 import logging
 
+import anyio
+
 from fastapi import Depends, FastAPI, Query, Request
 from fastapi import Path as PathParam
 from fastapi.concurrency import run_in_threadpool
@@ -124,6 +126,7 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
         lifespan=lifespan,
     )
     app.state.core = core
+    ops_limiter = anyio.CapacityLimiter(2)
     if core.auth.enabled:
         _document_security(app)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
@@ -290,8 +293,9 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
 
     @app.get("/readyz", response_model=ReadyResponse, tags=["ops"], summary="Readiness: bundle loaded, warmed up, store reachable",
              responses={503: {"model": ReadyResponse, "description": "not ready (see detail)"}})
-    def readyz():
-        info = core.readiness()
+    async def readyz():
+        # its own small thread budget: requests waiting for busy robots never delay readiness probes
+        info = await anyio.to_thread.run_sync(core.readiness, limiter=ops_limiter)
         return JSONResponse(info, status_code=200 if info["ready"] else 503)
 
     @app.get("/metrics", tags=["ops"], summary="Prometheus metrics", response_class=Response)
