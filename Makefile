@@ -7,7 +7,7 @@ DATA ?= data/homes
 PLACES ?= ../shared/data/places5
 export OMP_NUM_THREADS ?= 2
 
-.PHONY: demo test venv data models serve clean
+.PHONY: demo test soak venv data models serve clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -22,6 +22,11 @@ venv: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# about 10 minutes (SOAK_SECONDS=600): load at a steady rate with faults on a schedule (scripts/soak.py)
+SOAK_SECONDS ?= 600
+soak: $(STAMP)
+	$(BIN)/python scripts/soak.py --seconds $(SOAK_SECONDS)
 
 data: $(STAMP)
 	$(BIN)/scenepolicy sim generate --split default --photos $(PLACES) --out $(DATA)

@@ -1,0 +1,262 @@
+"""`make soak`: a bounded soak of the service with faults injected on a schedule.
+
+Starts a redis-server (loopback, append-only persistence) and two `scenepolicy serve` processes
+sharing it, then drives ROBOTS robots through the SDK at a steady rate (each a thread: one node
+every 1/RATE s, the view when the policy rotates), alternating between the two servers. Faults on
+a schedule: SIGKILL of a server (restarted), Redis hung (SIGSTOP) for a few seconds, Redis killed
+and restarted with its data (AOF), and once, near the end, Redis restarted with its data wiped (a
+restart without persistence: every robot must be told session_lost, then starts a new path).
+After each fault every robot must get an answer again within RECOVER_S seconds ("survived").
+
+Prints: requests, answers by status and error code, transport errors, faults survived, nodes
+acknowledged, nodes lost (acknowledged but missing from the robot's map; sessions reported lost
+are counted apart), nodes duplicated, latency. Exit status 1 when a node was lost or duplicated,
+a fault was not survived, a lost session went unreported, or a server answered 500.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import os
+import random
+import signal
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import httpx
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT))
+
+from conftest import REDIS_BIN  # noqa: E402
+from test_client_support import ServerProcess  # noqa: E402
+from test_faults import PersistentRedis  # noqa: E402
+from test_service_helpers import candidates  # noqa: E402
+
+import scenepolicy_client as sc  # noqa: E402
+
+
+class Counting(httpx.HTTPTransport):
+    """Counts every HTTP answer by status and error code, and every transport error."""
+
+    def __init__(self, stats):
+        super().__init__()
+        self.stats = stats
+
+    def handle_request(self, request):
+        t0 = time.perf_counter()
+        try:
+            resp = super().handle_request(request)
+        except httpx.TransportError as e:
+            self.stats.add("transport_error:" + type(e).__name__, None)
+            raise
+        resp.read()
+        code = ""
+        if resp.status_code >= 400:
+            try:
+                code = ":" + str(resp.json().get("error"))
+            except ValueError:
+                code = ":non-json"
+        self.stats.add(f"{resp.status_code}{code}", time.perf_counter() - t0)
+        return resp
+
+
+class Stats:
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.answers = collections.Counter()
+        self.latency: list[float] = []
+
+    def add(self, key, seconds):
+        with self.lock:
+            self.answers[key] += 1
+            if seconds is not None:
+                self.latency.append(seconds)
+
+
+class Robot(threading.Thread):
+    def __init__(self, name, urls, stats, rate, images, stop):
+        super().__init__(daemon=True)
+        self.name_, self.urls, self.stats, self.period, self.images, self.stop = name, urls, stats, 1.0 / rate, images, stop
+        self.acked: list[str] = []  # node ids the service acknowledged in the current session
+        self.lost_sessions = 0
+        self.lost_nodes_reported = 0
+        self.failures: list[str] = []
+        self.last_ok = time.monotonic()
+        self.n = 0
+        self.new_path = True
+        self.rng = random.Random(name)
+
+    def client(self, url):
+        retry = sc.RetryPolicy(retries=30, backoff=0.1, backoff_max=1.0, retry_after_max=3.0)
+        return sc.Client(url, retry=retry, timeout=8.0, transport=Counting(self.stats))
+
+    def run(self):
+        clients = [self.client(u) for u in self.urls]
+        sessions: dict[str, str] = {}
+        while not self.stop.is_set():
+            t0 = time.monotonic()
+            c = clients[self.n % len(clients)]
+            c._core.sessions.update(sessions)  # one robot, whichever server it reaches
+            nid = f"{self.name_}-{self.n}"
+            img = self.images[self.rng.randrange(len(self.images))]
+            try:
+                a = c.node(self.name_, img, node_id=nid, new_path=self.new_path, abandon_pending=True)
+                if isinstance(a, sc.RotateRequest):
+                    c.view(self.name_, nid, self.images[self.rng.randrange(len(self.images))])
+                self.acked.append(nid)
+                self.new_path = False
+                self.last_ok = time.monotonic()
+                self.n += 1
+            except sc.SessionLost:
+                self.lost_sessions += 1
+                self.lost_nodes_reported += len(self.acked)
+                self.acked = []
+                self.new_path = True
+                c._core.sessions.pop(self.name_, None)
+            except sc.ScenePolicyError as e:
+                self.failures.append(f"{nid}: {e.code}: {str(e)[:200]}")
+                self.n += 1  # a fresh node id: the failed one may or may not be stored
+                self.new_path = False
+            sessions.update(c._core.sessions)
+            if self.name_ not in c._core.sessions:
+                sessions.pop(self.name_, None)
+            self.stop.wait(max(0.0, self.period - (time.monotonic() - t0)))
+        for cl in clients:
+            cl.close()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=float(os.environ.get("SOAK_SECONDS", 600)))
+    ap.add_argument("--robots", type=int, default=6)
+    ap.add_argument("--rate", type=float, default=2.0, help="nodes per second per robot")
+    ap.add_argument("--fault-every", type=float, default=45.0, help="seconds between faults")
+    ap.add_argument("--recover-s", type=float, default=15.0)
+    ap.add_argument("--bundle", help="bundle folder (default: a tiny bundle made here)")
+    args = ap.parse_args(argv)
+    if REDIS_BIN is None:
+        print("soak: redis-server not installed (apt-get install redis-server)")
+        return 2
+    work = Path(tempfile.mkdtemp(prefix="soak-"))
+    bundle = args.bundle
+    if bundle is None:
+        from export.tiny import make_tiny_bundle
+
+        bundle = make_tiny_bundle(work / "bundle", kind="shared_backbone", seed=8)
+    redis = PersistentRedis(work, aof=True).start()
+    servers = [ServerProcess(bundle, work / f"logs{i}", store=redis.url, env={"SCENEPOLICY_LOG_LEVEL": "warning"}).start()
+               for i in range(2)]
+    stats, stop = Stats(), threading.Event()
+    images = candidates(n_noise=10)
+    robots = [Robot(f"soak{i}", [s.url for s in servers], stats, args.rate, images, stop) for i in range(args.robots)]
+    t_start = time.monotonic()
+    for r in robots:
+        r.start()
+
+    def kill_server(i):
+        def f():
+            servers[i].stop(kill=True)
+            time.sleep(0.5)
+            servers[i].start()
+        return f
+
+    def hang_redis():
+        os.kill(redis.proc.pid, signal.SIGSTOP)
+        time.sleep(4.0)
+        os.kill(redis.proc.pid, signal.SIGCONT)
+
+    def restart_redis():
+        redis.kill()
+        time.sleep(1.0)
+        redis.start()
+
+    def wipe_redis():
+        redis.kill()
+        for f in work.glob("appendonly*"):
+            if f.is_dir():
+                for g in f.iterdir():
+                    g.unlink()
+            else:
+                f.unlink()
+        redis.start()
+
+    schedule = [("kill -9 server A", kill_server(0)), ("redis SIGSTOP 4 s", hang_redis), ("kill -9 server B", kill_server(1)),
+                ("redis kill + restart (AOF)", restart_redis)]
+    faults: list[tuple[str, bool, float]] = []
+    n_faults = max(1, int(args.seconds // args.fault_every) - 1)
+    plan = [schedule[k % len(schedule)] for k in range(n_faults)]
+    if args.seconds >= 4 * args.fault_every:
+        plan[-1] = ("redis restart without its data", wipe_redis)
+    lost_before_wipe = None
+    for k, (name, fn) in enumerate(plan):
+        target = t_start + (k + 1) * args.fault_every
+        time.sleep(max(0.0, target - time.monotonic()))
+        if name.startswith("redis restart without"):
+            lost_before_wipe = sum(r.lost_sessions for r in robots)
+        t_fault = time.monotonic()
+        fn()
+        deadline = t_fault + args.recover_s + 5
+        while time.monotonic() < deadline and not all(r.last_ok > t_fault for r in robots):
+            time.sleep(0.1)
+        ok = all(r.last_ok > t_fault for r in robots)
+        recovered = max(r.last_ok for r in robots) - t_fault if ok else float("nan")
+        faults.append((name, ok, max(0.0, min(recovered, args.recover_s + 5))))
+        print(f"  fault {k + 1}: {name}: {'survived' if ok else 'NOT survived'} (every robot answered again "
+              f"within {max(r.last_ok for r in robots) - t_fault:.1f} s of the fault's start)", flush=True)
+    time.sleep(max(0.0, t_start + args.seconds - time.monotonic()))
+    stop.set()
+    for r in robots:
+        r.join(30)
+    lost = dup = acked = 0
+    maps_ok = True
+    with httpx.Client(timeout=10) as h:
+        for r in robots:
+            acked += len(r.acked)
+            try:
+                m = h.get(f"{servers[0].url}/v1/robots/{r.name_}/map")
+                body = m.json()
+                ids = [n["node_id"] for n in body["nodes"]] + ([body["pending"]["node_id"]] if body["pending"] else [])
+            except (httpx.HTTPError, KeyError, ValueError):
+                maps_ok, ids = False, []
+            lost += len(set(r.acked) - set(ids))
+            dup += len(ids) - len(set(ids))
+    for s in servers:
+        s.stop()
+    redis.stop()
+    wall = time.monotonic() - t_start
+    total = sum(stats.answers.values())
+    lat = sorted(stats.latency)
+    unreported = 0
+    if lost_before_wipe is not None:
+        unreported = sum(1 for r in robots if r.lost_sessions == 0)
+    failures = [f for r in robots for f in r.failures]
+    print(f"soak: {wall:.0f} s, {args.robots} robots at {args.rate:g} nodes/s each, 2 servers, redis with AOF")
+    print(f"requests: {total} HTTP answers+errors ({total / wall:.1f}/s)")
+    for key, n in sorted(stats.answers.items(), key=lambda kv: (-kv[1], kv[0])):
+        print(f"  {key}: {n}")
+    if lat:
+        print(f"latency: p50 {statistics.median(lat) * 1000:.0f} ms, p99 {lat[int(0.99 * (len(lat) - 1))] * 1000:.0f} ms, "
+              f"max {lat[-1] * 1000:.0f} ms")
+    survived = sum(1 for _, ok, _ in faults if ok)
+    print(f"faults survived: {survived}/{len(faults)}")
+    print(f"nodes acknowledged in the final sessions: {acked}; nodes lost: {lost}; nodes duplicated: {dup}")
+    print(f"sessions reported lost (session_lost): {sum(r.lost_sessions for r in robots)}, "
+          f"{sum(r.lost_nodes_reported for r in robots)} nodes with them; robots not told of a wiped store: {unreported}")
+    print(f"requests that failed after the client's retries: {len(failures)}")
+    for f in failures[:10]:
+        print("  " + f)
+    bad = lost or dup or survived < len(faults) or unreported or not maps_ok or any(
+        k.startswith("500") for k in stats.answers)
+    print("soak: FAILED" if bad else "soak: passed")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
