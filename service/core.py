@@ -17,6 +17,7 @@ from PIL import Image
 from service.auth import Auth, load_keys_file
 from service.engine import Engine, SessionState, sha256
 from service.images import decode
+from service.memory import bound_large_allocations
 from service.metrics import Metrics
 from service.runtime import Runtime, default_concurrency
 from service.schemas import ID_RE, ID_RULE, POSE_RE, ApiError
@@ -61,6 +62,7 @@ def parse_flag(value: str | None, name: str) -> bool:
 class ServiceCore:
     def __init__(self, settings: Settings, runtime: Runtime | None = None, store: BaseStore | None = None):
         self.settings = settings
+        bound_large_allocations()
         self.metrics = Metrics()
         self.runtime = runtime or Runtime(settings.bundle, threads=settings.threads, providers=settings.providers,
                                           trt_cache_dir=settings.trt_cache_dir)

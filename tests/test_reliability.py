@@ -89,6 +89,17 @@ def test_sixteen_bit_decode_memory_is_bounded():
     assert peak < 200, peak  # the decoded image (32 MB), grey (16 MB), RGB (48 MB); was ~310 MB with int64
 
 
+def test_sixteen_large_sixteen_bit_images_at_once_stay_bounded(shared_bundle):
+    data = png_bytes(Image.fromarray(np.full((4096, 4096), 40000, np.uint16)))
+    with app_client(shared_bundle) as c:
+        def sixteen():
+            with ThreadPoolExecutor(16) as ex:
+                return list(ex.map(lambda i: post(c, f"deep-{i}", data).status_code, range(16)))
+        codes, took, peak = measure_serial(sixteen)
+    assert codes == [200] * 16
+    assert peak < 700, peak  # was 5.1 GB (int64 conversion, no decode cap); ~1.2 GB with freed blocks kept in arenas
+
+
 def test_decodes_run_at_most_max_concurrent_decode_at_once(shared_bundle, monkeypatch):
     import service.core as core_mod
 
