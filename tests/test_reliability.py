@@ -398,3 +398,27 @@ def test_waiters_for_a_busy_robot_are_capped(shared_bundle):
         finally:
             release.set()
             t.join()
+
+
+def test_sessions_of_the_older_redis_layout_are_read_and_converted(redis_server, shared_bundle):
+    """A state written whole (map inside) under s:<robot> by the previous version goes on."""
+    from service.engine import Engine, SessionState, sha256
+    from service.images import decode
+
+    r = redis_lib.Redis.from_url(redis_server.url)
+    with app_client(shared_bundle, store=redis_server.url, store_prefix="legacy:") as c:
+        eng = Engine(c.app.state.core.runtime, 5000, 64)
+        old = SessionState(robot_id="old", created_at=1.0, updated_at=1.0)
+        for i in range(4):
+            eng.start(old, decode(IMAGES[i]), sha256(IMAGES[i]), f"o{i}", None, False, True, 2.0)
+        r.set("legacy:s:old", old.to_bytes(), px=60_000)
+        m = c.get("/v1/robots/old/map").json()
+        want = eng.map_of(old)
+        assert [n["node_id"] for n in m["nodes"]] == [n["node_id"] for n in want["nodes"]] and m["edges"] == want["edges"]
+        nxt = post(c, "old", IMAGES[5], node_id="o4", abandon_pending="true")
+        assert nxt.status_code == 200 and nxt.json()["index"] == 5 and nxt.json()["first_node"] is False
+        assert_clean_error(post(c, "old", IMAGES[0], node_id="o1"), 409, "node_exists")  # old ids still known
+        assert r.exists("legacy:s:old") == 0 and r.llen("legacy:m:old") >= 4
+        m2 = c.get("/v1/robots/old/map").json()
+        ids = [n["node_id"] for n in m2["nodes"]] + ([m2["pending"]["node_id"]] if m2["pending"] else [])
+        assert ids == ["o0", "o1", "o2", "o3", "o4"]
