@@ -132,6 +132,31 @@ class Robot(threading.Thread):
             cl.close()
 
 
+def check_maps(url, robots) -> tuple[int, int, int, bool]:
+    """(acknowledged, lost, duplicated, every map readable): each robot's acknowledged nodes of its
+    current session against its map (acknowledgements read before the map, so a node acknowledged
+    meanwhile is not miscounted)."""
+    acked = lost = dup = 0
+    ok = True
+    with httpx.Client(timeout=10) as h:
+        for r in robots:
+            mine = list(r.acked)
+            try:
+                for _ in range(20):
+                    m = h.get(f"{url}/v1/robots/{r.name_}/map")
+                    if m.status_code != 503:
+                        break
+                    time.sleep(0.25)
+                body = m.json()
+                ids = [n["node_id"] for n in body["nodes"]] + ([body["pending"]["node_id"]] if body["pending"] else [])
+            except (httpx.HTTPError, KeyError, ValueError, TypeError):
+                ok, ids = False, []
+            acked += len(mine)
+            lost += len(set(mine) - set(ids))
+            dup += len(ids) - len(set(ids))
+    return acked, lost, dup, ok
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=float(os.environ.get("SOAK_SECONDS", 600)))
@@ -195,11 +220,14 @@ def main(argv=None) -> int:
     if args.seconds >= 4 * args.fault_every:
         plan[-1] = ("redis restart without its data", wipe_redis)
     lost_before_wipe = None
+    pre = (0, 0, 0, True)
     for k, (name, fn) in enumerate(plan):
         target = t_start + (k + 1) * args.fault_every
         time.sleep(max(0.0, target - time.monotonic()))
         if name.startswith("redis restart without"):
             lost_before_wipe = sum(r.lost_sessions for r in robots)
+            pre = check_maps(servers[0].url, robots)  # the nodes of the sessions about to be wiped
+            print(f"  before the wipe: {pre[0]} nodes acknowledged, {pre[1]} lost, {pre[2]} duplicated", flush=True)
         t_fault = time.monotonic()
         fn()
         deadline = t_fault + args.recover_s + 5
@@ -214,19 +242,9 @@ def main(argv=None) -> int:
     stop.set()
     for r in robots:
         r.join(30)
-    lost = dup = acked = 0
-    maps_ok = True
-    with httpx.Client(timeout=10) as h:
-        for r in robots:
-            acked += len(r.acked)
-            try:
-                m = h.get(f"{servers[0].url}/v1/robots/{r.name_}/map")
-                body = m.json()
-                ids = [n["node_id"] for n in body["nodes"]] + ([body["pending"]["node_id"]] if body["pending"] else [])
-            except (httpx.HTTPError, KeyError, ValueError):
-                maps_ok, ids = False, []
-            lost += len(set(r.acked) - set(ids))
-            dup += len(ids) - len(set(ids))
+    acked, lost, dup, maps_ok = check_maps(servers[0].url, robots)
+    if lost_before_wipe is not None:
+        acked, lost, dup, maps_ok = acked + pre[0], lost + pre[1], dup + pre[2], maps_ok and pre[3]
     for s in servers:
         s.stop()
     redis.stop()
@@ -246,7 +264,8 @@ def main(argv=None) -> int:
               f"max {lat[-1] * 1000:.0f} ms")
     survived = sum(1 for _, ok, _ in faults if ok)
     print(f"faults survived: {survived}/{len(faults)}")
-    print(f"nodes acknowledged in the final sessions: {acked}; nodes lost: {lost}; nodes duplicated: {dup}")
+    print(f"nodes acknowledged (checked against the maps before the wipe and at the end): {acked}; "
+          f"nodes lost: {lost}; nodes duplicated: {dup}")
     print(f"sessions reported lost (session_lost): {sum(r.lost_sessions for r in robots)}, "
           f"{sum(r.lost_nodes_reported for r in robots)} nodes with them; robots not told of a wiped store: {unreported}")
     print(f"requests that failed after the client's retries: {len(failures)}")
