@@ -180,6 +180,24 @@ class ServiceCore:
         log.info("robot %s node %s: %s%s", robot_id, answer["node_id"], answer["decision"], " (replay)" if replayed else "")
         return self._done(answer, replayed, events, t0)
 
+    @staticmethod
+    def _check_view_target(txn, state, node_id: str, sha: str) -> None:
+        """The engine's refusals of a view for a node that awaits none, answered from the node-id
+        index: the engine itself would read the whole stored map to tell them apart."""
+        p = state.pending
+        if p is not None and p["node_id"] == node_id:
+            return
+        if state.answers.get(node_id, {}).get("view", {}).get("sha") == sha:
+            return  # a retry: the engine answers it from the stored answer
+        if txn.legacy:
+            return
+        if txn.has_node(node_id):
+            raise ApiError("node_already_labelled", f"node {node_id} is already labelled; it awaits no view")
+        detail = f"robot {state.robot_id} has no node {node_id}"
+        if p is not None:
+            detail += f" awaiting a view (node {p['node_id']} does)"
+        raise ApiError("unknown_node", detail)
+
     def view(self, robot_id: str, node_id: str, data: bytes, session_id: str | None = None) -> tuple[dict, bool]:
         t0 = time.perf_counter()
         img, t_dec = self._decode(data)
@@ -187,6 +205,7 @@ class ServiceCore:
         with self.store.transaction(robot_id) as txn:
             state, _ = self._load(txn, robot_id, session_id=session_id)
             sid = txn.session_id or secrets.token_hex(8)
+            self._check_view_target(txn, state, node_id, sha)
             with self._inference:
                 answer, replayed, events = self.engine.view(state, node_id, img, sha, time.time(), t_dec, t0)
             if replayed:

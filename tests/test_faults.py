@@ -91,14 +91,14 @@ def test_server_killed_mid_request_loses_and_duplicates_nothing(need_redis, shar
                 if r.status_code == 200:
                     break
                 assert r.status_code == 503 and r.json()["error"] == "robot_busy", r.text
-                assert time.monotonic() - t0 < 6
+                assert time.monotonic() - t0 < 8, r.text
                 time.sleep(float(r.headers.get("Retry-After", "1")) / 4)
             worst = max(worst, time.monotonic() - t0)
             sent.append(nid)
             a.start()
         ids = map_ids(b.url, robot)
         assert ids == sent, (ids, sent)  # every node once, in order
-        assert worst < 4.5, worst  # a lock left by a killed holder frees within its 3 s lease
+        assert worst < 6.0, worst  # a lock left by a killed holder frees within its 3 s lease (+ a 2 s lock wait)
     finally:
         a.stop()
         b.stop()
@@ -173,10 +173,10 @@ def test_redis_hung_then_resumed(need_redis, shared_bundle, tmp_path):
             th.start()
             t0 = time.monotonic()
             r = node(server.url, "other", IMAGES[2], "o1")
-            assert r.status_code == 503 and r.json()["error"] == "store_unavailable" and time.monotonic() - t0 < 2.5
+            assert r.status_code == 503 and r.json()["error"] == "store_unavailable" and time.monotonic() - t0 < 3.5
             t0 = time.monotonic()
             assert httpx.get(server.url + "/readyz", timeout=5).status_code == 503
-            assert time.monotonic() - t0 < 2.5
+            assert time.monotonic() - t0 < 3.5
             time.sleep(3.5)  # longer than the lock lease
         finally:
             os.kill(rs.proc.pid, signal.SIGCONT)

@@ -422,3 +422,20 @@ def test_sessions_of_the_older_redis_layout_are_read_and_converted(redis_server,
         m2 = c.get("/v1/robots/old/map").json()
         ids = [n["node_id"] for n in m2["nodes"]] + ([m2["pending"]["node_id"]] if m2["pending"] else [])
         assert ids == ["o0", "o1", "o2", "o3", "o4"]
+
+
+def test_view_refusals_do_not_read_the_whole_map(redis_server, shared_bundle):
+    r = redis_lib.Redis.from_url(redis_server.url)
+
+    def lranges():
+        return r.info("commandstats").get("cmdstat_lrange", {}).get("calls", 0)
+
+    with app_client(shared_bundle, store=redis_server.url, store_prefix="viewerr:") as c:
+        _walk(c, "ve", 30)
+        m = c.get("/v1/robots/ve/map").json()
+        labelled = m["nodes"][0]["node_id"]
+        before = lranges()
+        for nid, code in (("nope", "unknown_node"), (labelled, "node_already_labelled")):
+            v = c.post(f"/v1/node/{nid}/view", params={"robot_id": "ve"}, content=IMAGES[0], headers={"content-type": "image/png"})
+            assert_clean_error(v, 404 if code == "unknown_node" else 409, code)
+        assert lranges() == before  # answered from the node-id index, not by reading the map
