@@ -203,7 +203,7 @@ def test_clients_hammering_a_stale_locked_robot_do_not_stall_the_others(need_red
     try:
         assert node(server.url, "stuck", IMAGES[0], "s1").status_code == 200
         assert node(server.url, "fine", IMAGES[0], "f0").status_code == 200
-        redis_lib.Redis.from_url(rs.url).set("scenepolicy:lock:stuck", "someone-gone", px=8000)
+        redis_lib.Redis.from_url(rs.url).set("scenepolicy:lock:stuck", "someone-gone", px=60_000)
         codes: list[int] = []
 
         def hammer(i):
