@@ -9,7 +9,7 @@ export OMP_NUM_THREADS ?= 2
 
 IMAGE ?= scenepolicy
 
-.PHONY: demo test venv data models serve bench clean image image-test image-test-arm64 fleet-test
+.PHONY: demo test soak venv data models serve bench clean image image-test image-test-arm64 fleet-test
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -24,6 +24,11 @@ venv: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# about 10 minutes (SOAK_SECONDS=600): load at a steady rate with faults on a schedule (scripts/soak.py)
+SOAK_SECONDS ?= 600
+soak: $(STAMP)
+	$(BIN)/python scripts/soak.py --seconds $(SOAK_SECONDS)
 
 data: $(STAMP)
 	$(BIN)/scenepolicy sim generate --split default --photos $(PLACES) --out $(DATA)
