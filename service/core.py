@@ -93,10 +93,13 @@ class ServiceCore:
         before the robot's lock and the inference slot are taken (the engine's own crop of a
         crop-sized image is a copy)."""
         t0 = time.perf_counter()
+        rt = self.runtime
         with self._decoding:
-            img = decode(data, self.settings.max_width, self.settings.max_height)
-            img = Image.fromarray(self.runtime.crop(img), "RGB")
-        return img, (time.perf_counter() - t0) * 1000
+            img = decode(data, self.settings.max_width, self.settings.max_height, draft_to=(rt.spec.width, rt.spec.height))
+            crop = Image.fromarray(rt.crop(img), "RGB")
+            if rt.kind == "gated":  # the gate reads the frame at its own size, resized from the original as in training
+                crop.info["gate_crop"] = rt.gate_crop(img)
+        return crop, (time.perf_counter() - t0) * 1000
 
     def _fingerprint(self, data: bytes, pose: dict | None, new_path: bool) -> str:
         """What a retry must repeat to be answered from the stored answer: the image bytes, and the

@@ -26,7 +26,10 @@ def sniff(data: bytes) -> str | None:
     return None
 
 
-def decode(data: bytes, max_width: int = 4096, max_height: int = 4096) -> Image.Image:
+def decode(data: bytes, max_width: int = 4096, max_height: int = 4096, draft_to: tuple[int, int] | None = None) -> Image.Image:
+    """The image, RGB. ``draft_to`` (w, h): a JPEG of at least twice that size is decoded at a
+    reduced scale (Pillow's draft mode: 1/2, 1/4 or 1/8 in the DCT) that still covers it, since
+    only a crop of that size is kept."""
     if not data:
         raise ApiError("missing_image", "the image is empty")
     fmt = sniff(data)
@@ -42,6 +45,8 @@ def decode(data: bytes, max_width: int = 4096, max_height: int = 4096) -> Image.
                 raise ApiError("image_too_large", f"image is {w}x{h}; the limit is {max_width}x{max_height}")
             if w < 1 or h < 1:
                 raise ApiError("image_corrupt", f"image has no pixels ({w}x{h})")
+            if draft_to is not None and fmt == "JPEG" and img.mode in ("RGB", "L") and min(w, h) >= 2 * min(draft_to):
+                img.draft(img.mode, draft_to)
             img.load()
             img = ImageOps.exif_transpose(img)
             return to_rgb(img)

@@ -143,10 +143,16 @@ class Runtime:
             return self._run("policy_backbone", "features", {"image": x[None]})[0]
         return backbone_features if backbone_features is not None else self.features(x)
 
+    def gate_crop(self, img: Image.Image) -> np.ndarray:
+        """The frame resized and centre-cropped to the gate's input, uint8 (h, w, 3)."""
+        return np.asarray(resize_crop(img, self.gate_spec.height, self.gate_spec.width), dtype=np.uint8)
+
     def gate(self, img: Image.Image) -> tuple[np.ndarray, np.ndarray]:
-        """The gate on one frame: (features, scene probabilities); the frame is read at the gate's size."""
+        """The gate on one frame: (features, scene probabilities). The frame is read at the gate's
+        size: the crop the service made from the original at decoding, else one made here."""
         spec = self.gate_spec
-        crop = np.asarray(resize_crop(img, spec.height, spec.width), dtype=np.float32)
+        crop = img.info.get("gate_crop")
+        crop = np.asarray(self.gate_crop(img) if crop is None else crop, dtype=np.float32)
         x = np.ascontiguousarray(((crop - np.asarray(spec.mean, np.float32)) / np.asarray(spec.std, np.float32)).transpose(2, 0, 1))
         f = self._run("gate_backbone", "features", {"image": x[None]})[0]
         return f, self._run("gate_head", "probs", {"features": f[None]})[0]

@@ -36,7 +36,11 @@ class RedisServer:
              "--save", "", "--appendonly", "no", "--daemonize", "no"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )
-        deadline = time.monotonic() + 10
+        return self.wait_ready()
+
+    def wait_ready(self, timeout: float = 10.0) -> "RedisServer":
+        """Return once the server answers PING; stop it and raise after ``timeout`` seconds."""
+        deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             try:
                 with socket.create_connection(("127.0.0.1", self.port), timeout=0.2) as s:
@@ -98,3 +102,24 @@ def gated_bundle(tmp_path_factory, shared_bundle) -> Path:
     from gated_fixture import make_tiny_gated_bundle
 
     return make_tiny_gated_bundle(tmp_path_factory.mktemp("bundles") / "gated", shared_bundle)
+
+
+# the three-room fixture home and a real server on the tiny shared bundle (SDK, conventions and ROS 2 tests;
+# a test module may define its own `home` / `server`)
+
+@pytest.fixture(scope="module")
+def home(tmp_path_factory):
+    from avd_fixture import write_avd_folder
+    from training.avd import load_home
+
+    root = tmp_path_factory.mktemp("homes")
+    return load_home(write_avd_folder(root, n_points=9, rooms=("kitchen", "living_room", "bedroom"), image_size=16))
+
+
+@pytest.fixture(scope="module")
+def server(shared_bundle, tmp_path_factory):
+    from test_client_support import ServerProcess
+
+    s = ServerProcess(shared_bundle, tmp_path_factory.mktemp("logs")).start()
+    yield s
+    s.stop()

@@ -245,3 +245,31 @@ def test_replay_counts_every_view_of_a_gated_node(gated_bundle, tmp_path):
     # the scripted head classifies two views at each path's first node and at the others (default price)
     assert rep["classifier_runs"] == 2 * rep["nodes"] and rep["nodes"] > 4
     assert rep["pooled"]["runs_per_node"] == pytest.approx(2.0)
+
+
+def test_service_gate_reads_the_frame_as_training_does(gated_bundle, tmp_path):
+    """The service's gate input is the original frame resized to the gate's size (what the gate's
+    training and the evaluation read), not a resize of the classifier's crop."""
+    from scenepolicy.preprocess import read_array
+    from service.core import ServiceCore
+    from training.gated_eval import BundleGate
+
+    f = tmp_path / "frame.jpg"
+    f.write_bytes(jpeg(11, size=60))  # under twice the input size: no draft decoding
+    core = ServiceCore(Settings(bundle=gated_bundle))
+    img, _ = core._decode(f.read_bytes())
+    served, _ = core.runtime.gate(img)
+    gate = BundleGate(load_bundle(gated_bundle))
+    offline = gate.features(read_array(f, gate.spec)[None])[0]
+    np.testing.assert_allclose(served, offline, atol=1e-5)
+    core.close()
+
+
+def test_large_jpeg_is_decoded_in_draft_mode_and_still_covers_the_input():
+    from service.images import decode
+
+    buf = io.BytesIO()
+    Image.fromarray(np.random.default_rng(0).integers(0, 255, (1600, 2000, 3), dtype=np.uint8)).save(buf, "JPEG")
+    img = decode(buf.getvalue(), draft_to=(260, 260))
+    assert img.size == (500, 400)  # 1/4 scale: the smallest that keeps both sides >= 260
+    assert decode(buf.getvalue()).size == (2000, 1600)

@@ -127,20 +127,6 @@ def test_bridge_module_does_not_import_rclpy():
 # ----------------------------------------------------------------------------- whole nodes
 
 
-@pytest.fixture(scope="module")
-def home(tmp_path_factory):
-    from avd_fixture import write_avd_folder
-    from training.avd import load_home
-
-    root = tmp_path_factory.mktemp("homes")
-    return load_home(write_avd_folder(root, n_points=9, rooms=("kitchen", "living_room", "bedroom"), image_size=16))
-
-
-@pytest.fixture(scope="module")
-def server(shared_bundle, tmp_path_factory):
-    s = ServerProcess(shared_bundle, tmp_path_factory.mktemp("logs")).start()
-    yield s
-    s.stop()
 
 
 class SimRobot:
