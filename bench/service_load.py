@@ -8,8 +8,9 @@ service asks for), bounded in count and time. It starts the server (and a redis-
     python bench/service_load.py --robots 4 --idle-sessions 2000 --json   # with idle sessions present
 
 Closed loop: each robot sends its next node as soon as it has its answer (maximum throughput).
-Open loop: robot k's node n is due at ``start + n / rate`` (a late answer does not delay the
-schedule of the next node, as with a fleet; the lag is reported). Reports labelled nodes/s, latency
+Open loop: robot k of K has node n due at ``start + (n + k / K) / rate`` (schedules spread over
+one period; a late answer does not delay the next node's schedule, as with a fleet; the lag is
+reported). Reports labelled nodes/s, latency
 p50/p95/p99 per request kind, errors by status, and the server's peak RSS (sampled from /proc).
 """
 
@@ -123,7 +124,8 @@ class Stats:
                 self.errors[key] = self.errors.get(key, 0) + 1
 
 
-def robot(url: str, rid: str, home, path, rate: float, t_end: float, t0: float, stats: Stats, max_nodes: int) -> None:
+def robot(url: str, rid: str, home, path, rate: float, t_end: float, t0: float, stats: Stats, max_nodes: int,
+          phase: float = 0.0) -> None:
     import httpx
 
     frames = {}
@@ -137,7 +139,7 @@ def robot(url: str, rid: str, home, path, rate: float, t_end: float, t0: float, 
         n = 0
         while time.monotonic() < t_end and n < max_nodes:
             if rate > 0:
-                due = t0 + n / rate
+                due = t0 + (n + phase) / rate
                 wait = due - time.monotonic()
                 if wait > 0:
                     time.sleep(wait)
@@ -215,7 +217,9 @@ def run(args) -> dict:
         for r in range(args.robots):
             h = homes[r % len(homes)]
             path = generate_paths(h, 1, home_seed(100 + r, h.name), 12, 12)[0]
-            threads.append(threading.Thread(target=robot, args=(server.url, f"robot-{r}", h, path, args.rate, t_end, t0, stats, args.max_nodes)))
+            # robots' schedules are spread over one period, as a fleet's are (not all at once)
+            threads.append(threading.Thread(target=robot, args=(server.url, f"robot-{r}", h, path, args.rate, t_end, t0, stats,
+                                                                args.max_nodes, r / args.robots)))
         for t in threads:
             t.start()
         while any(t.is_alive() for t in threads):
