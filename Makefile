@@ -44,6 +44,8 @@ bench: $(STAMP)
 	mkdir -p docs/bench
 	$(BIN)/python bench/node_cost.py --out docs/bench/node_cost.json
 	$(BIN)/python bench/scaling.py --out docs/bench
+	$(BIN)/python bench/service_load.py --robots 16 --rate 2 --seconds 30 --store memory
+	$(BIN)/python bench/service_load.py --robots 16 --rate 2 --seconds 30 --store redis
 
 serve: $(STAMP)
 	$(BIN)/scenepolicy serve --bundle models/default

@@ -70,8 +70,9 @@ def _parity(net, onnx_path: Path, state_dim: int, n: int, seed: int = 0) -> dict
 
 
 def run(args: argparse.Namespace) -> int:
-    from scenepolicy.bundle import load_bundle, write_manifest
+    from export.bundle_builder import _git_info
     from scenepolicy import gated_state as G
+    from scenepolicy.bundle import load_bundle, write_manifest
     from training.train_gated import load_gated_policy
 
     src = load_bundle(args.classifier_bundle)
@@ -121,11 +122,13 @@ def run(args: argparse.Namespace) -> int:
                        "price_units": ["reward per classifier run", "reward per 30 degrees turned"]},
             "labelling": {"kind": "bayes", "stay_prob": float(ck["config"]["stay_prob"])},
             "precision": m.get("precision", "fp32"), "opset": m.get("opset"), "graphs": g,
-            "parity": {"classifier": m.get("parity"), "lookaround_head": parity}, "quantization": m.get("quantization"),
+            "parity": {"passed": bool((m.get("parity") or {}).get("passed")), "classifier": m.get("parity"), "lookaround_head": parity},
+            "quantization": m.get("quantization"),
             "training": {"classifier": (m.get("training") or {}).get("classifier"), "gate": gate_info,
                          "policy": {"checkpoint": str(args.policy), "seed": ck.get("seed"), "step": ck.get("step"),
                                     "config": ck["config"], "val": ck.get("val"), "val_frontier": ck.get("val_frontier"),
-                                    "training_homes": ck.get("training_homes"), "validation_homes": ck.get("validation_homes")}},
+                                    "training_homes": ck.get("training_homes"), "validation_homes": ck.get("validation_homes")},
+                         "git_commit": _git_info().get("git_commit")},
             "exported_with": m.get("exported_with"),
         }
         write_manifest(tmp, manifest)

@@ -72,7 +72,7 @@ def test_label_node_rep103_sees_the_views_the_service_asked_for(server, home):
     assert any(a.decision == "rotate" for a in expected), "the path must make the robot turn"
 
     def strip(a):
-        return a.model_dump(exclude={"robot_id", "timings_ms"})
+        return a.model_dump(exclude={"robot_id", "timings_ms", "session_id", "new_session"})
 
     bot = Rep103Robot(home)
     got = []

@@ -207,8 +207,9 @@ def test_eval_vsm_checkpoint_next_to_bundle_is_timed_on_ort(world, bundle, capsy
         (["--data", "{w}/test", "--bundle", "{b}", "--methods", "srm-bayes", "--tune-on", "{w}/test"], "tuning homes are the test homes"),
     ],
 )
-def test_eval_bad_inputs_are_user_errors(world, bundle, capsys, tmp_path, argv, needle):
+def test_eval_bad_inputs_are_user_errors(world, bundle, capsys, tmp_path, monkeypatch, argv, needle):
     argv = [a.format(w=world, b=bundle) for a in argv]
+    monkeypatch.chdir(tmp_path)  # no models/default here: no model given means no model
     if "--paths" not in argv:
         argv += ["--paths", "3"]
     rc, cap = _eval(capsys, *argv, "--out", tmp_path / "o")

@@ -87,7 +87,9 @@ def pose_field(pose: PoseLike) -> str | None:
             raise ValueError(f"pose must be (x, y) or (x, y, yaw), got {pose!r}")
         x, y = vals[0], vals[1]
         yaw = vals[2] if len(vals) == 3 else 0.0
-    return f"{float(x)!r},{float(y)!r},{float(yaw)!r}"
+    # 9 significant digits (well under a micrometre or a micro-degree here): the service takes plain
+    # decimals of at most 15 digits after the point, which a float's repr can exceed
+    return f"{float(x):.9g},{float(y):.9g},{float(yaw):.9g}"
 
 
 @dataclass
