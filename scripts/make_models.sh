@@ -27,7 +27,7 @@ MIX=(--data "$PLACES/train" --sim-homes "$DATA/train" --sim-val-homes "$DATA/val
   --backbone "$BACKBONE" --mode partial --freeze-blocks "$FREEZE_BLOCKS" --aug-copies 0 --epochs 4 --lr 1e-4 --head-lr 1e-3
 # 2b. FULL_EPOCHS=N (default 0: off, as models/default was built): then the whole backbone is
 #     fine-tuned from 2's checkpoint on the same mix, with augmentation and BatchNorm's running
-#     statistics kept (about 25 min per epoch here for Lite2; RESULTS.md, issue 3)
+#     statistics kept (about 25 min per epoch here for Lite2; docs/experiments.md)
 FULL_EPOCHS=${FULL_EPOCHS:-0}
 FINE_TUNED=runs/classifier_sim/best.pt
 if [ "$FULL_EPOCHS" -gt 0 ]; then

@@ -42,7 +42,7 @@ class SplitPart:
 # train 5, val 2 (checkpoint selection and tuning only), test 5; scene numbers unique across the split.
 # The classifier homes add renders for the classifier's head only (`train head --extra-homes`):
 # the policy never walks them. More rendered homes for the head lifted single-view accuracy on
-# the test homes (issue #2), for about 80 s of rendering.
+# the test homes, for about 80 s of rendering.
 # Training homes hang photos from the classifier's training pool; validation and test homes only
 # photos it never trains on, so a panel cannot be recognised from memory.
 DEFAULT_SPLIT: tuple[SplitPart, ...] = (

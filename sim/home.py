@@ -30,7 +30,7 @@ class NoHomeError(UserError, RuntimeError):
 
 MOVES = {"forward": 0.0, "backward": 180.0, "left": -90.0, "right": 90.0}
 PHOTO_EXTS = (".jpg", ".jpeg", ".png")
-# Photo panels are large, like a view into a real room. Issue #2, test homes 8 and 9, one
+# Photo panels are large, like a view into a real room. On test homes 8 and 9, with one
 # classifier: 0.8-1.4 m frames at most 1 m high on 70% of the faces gave single views 0.528;
 # these sizes gave 0.554 on 70% and 0.603 on every face.
 PANEL_WIDTH = (1.4, 2.4)  # metres, capped by the face's length less 0.3 m

@@ -130,7 +130,7 @@ def walk_vsm(
     labels: Sequence[str] | None = None,
 ) -> list[NodeRecord]:
     """The VSM baseline: classify the initial view, pick a rotation (never inherit), classify the
-    new view, fuse both into the belief with ``rule`` (issue 5: the Bayes filter). ``rotate_0``
+    new view, fuse both into the belief with ``rule`` (the Bayes filter). ``rotate_0``
     re-classifies the initial view, which adds no information, so it is counted as one run."""
     truth = truth_indices(home, _labels_for(home, arrays, labels))
     feats, probs = arrays.features, arrays.probs
