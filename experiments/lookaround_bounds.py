@@ -32,7 +32,7 @@ def run(views, when, stay=0.95):
             b /= b.sum()
             correct += b.argmax() == V.truth[j, t]
             n += 1
-    return round(correct / n, 3), round(runs / n, 3)
+    return round(float(correct / n), 3), round(float(runs / n), 3)
 
 
 def change(j, t):
