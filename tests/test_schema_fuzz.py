@@ -27,7 +27,12 @@ ST = shutil.which("st", path=str(Path(sys.executable).parent)) or shutil.which("
 def run_st(url: str, seed: int, examples: int, *extra: str) -> subprocess.CompletedProcess:
     env = dict(os.environ, SCHEMATHESIS_HOOKS="schemathesis_hooks",
                PYTHONPATH=str(TESTS) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    # every check but ST302 (a resource "just created" by a node request not found by the next
+    # call): the inferred links carry the node id only, while the robot id of the follow-up request
+    # is drawn anew, so it often names another robot, for which 404 is the right answer. Views and
+    # maps of a robot's own nodes are covered by test_reliability.py and the session state machine.
     cmd = [ST, "--config-file", str(TESTS / "schemathesis.toml"), "run", f"{url}/openapi.json", "--checks", "all",
+           "--exclude-checks", "ensure_resource_availability",
            "-n", str(examples), "--seed", str(seed), "--no-color", "--request-timeout", "20", *extra]
     return subprocess.run(cmd, cwd=TESTS, env=env, capture_output=True, text=True, timeout=600)
 
