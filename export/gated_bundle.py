@@ -70,7 +70,7 @@ def _parity(net, onnx_path: Path, state_dim: int, n: int, seed: int = 0) -> dict
 
 
 def run(args: argparse.Namespace) -> int:
-    from export.bundle_builder import _git_info
+    from export.bundle_builder import _git_info, _prepare_out_dir, _swap_in
     from scenepolicy import gated_state as G
     from scenepolicy.bundle import load_bundle, write_manifest
     from training.train_gated import load_gated_policy
@@ -94,8 +94,10 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"{args.policy}: no validation frontier in the checkpoint (use the best.pt that train gated writes)")
         price[0] = pick_default_price(ck["val_frontier"], args.max_runs_per_node)
     out = Path(args.out)
-    with tempfile.TemporaryDirectory(dir=out.parent if out.parent.exists() else None) as tmp:
-        tmp = Path(tmp)
+    _prepare_out_dir(out)
+    parent = out.parent if out.parent.exists() else Path(".")
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.build-", dir=parent))
+    try:
         for role in ("backbone", "classifier_head"):
             shutil.copy2(src.graph_path(role), tmp / src.graph(role).file)
         shutil.copy2(gate_dir / "gate_backbone.onnx", tmp / GRAPH_FILES["gate_backbone"])
@@ -136,18 +138,10 @@ def run(args: argparse.Namespace) -> int:
         if notice.is_file():
             shutil.copy2(notice, tmp / "NOTICE")
         load_bundle(tmp)
-        final = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent if out.parent.exists() else "."))
-        for f in tmp.iterdir():
-            shutil.copy2(f, final / f.name)
-    if out.exists():
-        old = out.with_name(f".{out.name}.old")
-        shutil.rmtree(old, ignore_errors=True)
-        out.rename(old)
-        final.rename(out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        final.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    _swap_in(tmp, out)
     sizes = {f.name: round(f.stat().st_size / 1e6, 2) for f in sorted(out.iterdir()) if f.suffix == ".onnx"}
     print(f"wrote {out}: graphs {sizes} MB; policy head parity {parity}")
     return 0

@@ -104,6 +104,20 @@ def turn_hops(action, offset) -> np.ndarray:
     return np.where(action == ACCEPT, 0, np.abs(target - np.asarray(offset).reshape(-1)))
 
 
+def wrap_deg(deg):
+    """Angle difference in degrees, wrapped to [-180, 180)."""
+    return (np.asarray(deg) + 180.0) % 360.0 - 180.0
+
+
+def placeholder_state(gate_probs, price=DEFAULT_PRICE) -> np.ndarray:
+    """A first-node state with a uniform belief: the same work as a real one (warm-up, timed replay)."""
+    c = len(gate_probs)
+    u = np.full((1, c), 1.0 / c)
+    g = np.asarray(gate_probs, np.float32)[None]
+    return state_vector(u, u, g, g, [1.0], [0], np.zeros((1, len(ANGLE_HOPS))), [1], [0],
+                        pose_features([0.0], [0.0], [0.0], [0.0], [False]), [list(price)])
+
+
 def cosine(a, b) -> np.ndarray:
     a, b = np.asarray(a, np.float32), np.asarray(b, np.float32)
     na = np.linalg.norm(a, axis=-1) + 1e-8

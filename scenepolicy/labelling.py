@@ -51,6 +51,12 @@ def transition(belief: np.ndarray, stay_prob: float) -> np.ndarray:
     return prior / prior.sum(axis=-1, keepdims=True)
 
 
+def fuse(belief: np.ndarray, probs: np.ndarray) -> np.ndarray:
+    """Bayes update of a belief (or a batch, last axis) by a classified view's probabilities."""
+    post = np.asarray(belief, dtype=np.float64) * np.clip(np.asarray(probs, dtype=np.float64), 1e-9, None)
+    return post / post.sum(axis=-1, keepdims=True)
+
+
 def next_belief(rule: LabellingRule, prev_belief: np.ndarray | None, probs: np.ndarray | None) -> np.ndarray:
     """The node's label distribution.
 
@@ -66,8 +72,7 @@ def next_belief(rule: LabellingRule, prev_belief: np.ndarray | None, probs: np.n
     prior = uniform(len(probs)) if prev_belief is None else transition(np.asarray(prev_belief, np.float64), rule.stay_prob)
     if probs is None:
         return prior
-    post = prior * np.clip(np.asarray(probs, dtype=np.float64), 1e-9, None)
-    return post / post.sum()
+    return fuse(prior, probs)
 
 
 def label_and_score(belief: np.ndarray) -> tuple[int, float]:

@@ -152,11 +152,8 @@ class Engine:
                 })
             if p.get("gated"):  # the belief after the views seen so far labels it
                 look = p["look"]
-                belief = np.asarray(look["belief"])
                 node = dict(p["node"], view="initial_abandoned", recognized=look["n_views"] > 0, classifier_runs=look["n_views"])
-                self._finish(state, node, look["memory"], belief, now)
-                state.prev.update(gate_probs=look["gate_cur"], pose=node.get("pose"), since_run=0 if look["n_views"] else look["since_run"] + 1,
-                                  run_pose=node.get("pose") if look["n_views"] else look.get("run_pose"))
+                self.lookaround.finish(state, node, look, now)
             else:
                 t0 = time.perf_counter()
                 probs = self.rt.classify(self._classifier_features(p))
@@ -242,23 +239,23 @@ class Engine:
 
     def _close(self, state: SessionState, node_id: str, kind: str, sha: str, answer: dict, events: list[str], now: float,
                t_decode_ms: float, t_pol: float, t_cls: float, t_start: float | None) -> tuple[dict, bool, list[str]]:
-        events.append(answer["decision"] if kind == "initial" else "view")
+        if kind == "initial":
+            events.append(answer["decision"])
         answer["timings_ms"] = {"decode": round(t_decode_ms, 3), "policy": round(t_pol, 3), "classifier": round(t_cls, 3),
                                 "total": round((time.perf_counter() - (t_start or time.perf_counter())) * 1000, 3)}
         self._remember(state, node_id, kind, sha, answer)
         state.updated_at = now
-        return answer, False, [e for e in events if e != "view"]
+        return answer, False, events
 
     def view(self, state: SessionState, node_id: str, img, sha: str, now: float,
              t_decode_ms: float = 0.0, t_start: float | None = None) -> tuple[dict, bool, list[str]]:
         p = state.pending
         stored = state.answers.get(node_id, {}).get("view")
-        if p is not None and p.get("gated") and p["node_id"] == node_id and stored is not None and stored["sha"] == sha:
-            return stored["response"], True, []  # a retry of the last view while the node awaits the next one
-        if p is None or p["node_id"] != node_id:
-            stored = state.answers.get(node_id, {}).get("view")
-            if stored is not None and stored["sha"] == sha:
-                return stored["response"], True, []
+        awaited = p is not None and p["node_id"] == node_id
+        # a retry of the last view: of a node done, or of a gated node that now awaits its next view
+        if stored is not None and stored["sha"] == sha and (not awaited or p.get("gated")):
+            return stored["response"], True, []
+        if not awaited:
             if any(n["node_id"] == node_id for n in state.nodes):
                 raise ApiError("node_already_labelled", f"node {node_id} is already labelled; it awaits no view")
             detail = f"robot {state.robot_id} has no node {node_id}"

@@ -20,7 +20,7 @@ import numpy as np
 
 from scenepolicy import gated_state as G
 from scenepolicy.actions import ACTIONS
-from scenepolicy.labelling import transition, uniform
+from scenepolicy.labelling import fuse, transition, uniform
 from service.schemas import ApiError
 
 VIEW_STEP = 30
@@ -31,8 +31,8 @@ def _pose_part(pose: dict | None, prev: dict | None, run_pose: dict | None) -> l
         return [0.0] * len(G.POSE_PARTS)
     p, q = pose, prev["pose"]
     r = run_pose or q
-    f = G.pose_features([np.hypot(p["x"] - q["x"], p["y"] - q["y"])], [(p["yaw"] - q["yaw"] + 180) % 360 - 180],
-                        [np.hypot(p["x"] - r["x"], p["y"] - r["y"])], [(p["yaw"] - r["yaw"] + 180) % 360 - 180], [True])
+    f = G.pose_features([np.hypot(p["x"] - q["x"], p["y"] - q["y"])], [G.wrap_deg(p["yaw"] - q["yaw"])],
+                        [np.hypot(p["x"] - r["x"], p["y"] - r["y"])], [G.wrap_deg(p["yaw"] - r["yaw"])], [True])
     return [float(v) for v in f[0]]
 
 
@@ -44,7 +44,7 @@ class LookAroundSteps:
         self.rt = engine.rt
 
     def price_of(self, state) -> tuple[float, float]:
-        return tuple(state.price) if getattr(state, "price", None) else self.rt.default_price
+        return tuple(state.price) if state.price else self.rt.default_price
 
     def _q(self, look: dict, price) -> tuple[int, list[float]]:
         s = G.state_vector([look["prior"]], [look["belief"]], [look["gate_cur"]], [look["gate_prev"]], [look["similarity"]],
@@ -57,8 +57,7 @@ class LookAroundSteps:
         rt = self.rt
         t0 = time.perf_counter()
         probs = rt.classify(rt.features(rt.normalise(rt.crop(img))))
-        post = np.asarray(look["belief"]) * np.clip(probs, 1e-9, None)
-        look["belief"] = [float(v) for v in post / post.sum()]
+        look["belief"] = [float(v) for v in fuse(look["belief"], probs)]
         look["n_views"] += 1
         look["taken"][action] = True
         look["offset"] = int(G.ANGLE_HOPS[action])
@@ -82,10 +81,15 @@ class LookAroundSteps:
             return {"decision": "rotate", "action": ACTIONS[action], "angle_deg": turn, "status": "awaiting_view",
                     "classifier_runs": look["n_views"], "q": q, "views_deg": list(look["angles"])}, t_cls
 
-    def _accept(self, state, node: dict, look: dict, now: float, q) -> dict:
-        eng = self.engine
+    def finish(self, state, node: dict, look: dict, now: float) -> None:
+        """Label the node from the belief after its views and keep what the next node's state needs."""
         n = look["n_views"]
-        belief = np.asarray(look["belief"])
+        self.engine._finish(state, node, look["memory"], np.asarray(look["belief"]), now)
+        state.prev.update(gate_probs=look["gate_cur"], pose=node.get("pose"), since_run=0 if n else look["since_run"] + 1,
+                          run_pose=node.get("pose") if n else look.get("run_pose"))
+
+    def _accept(self, state, node: dict, look: dict, now: float, q) -> dict:
+        n = look["n_views"]
         if n == 0:
             decision, view, angle = "inherit", "none", None
         elif look["angles"] == [0]:
@@ -94,11 +98,7 @@ class LookAroundSteps:
             decision, view, angle = "rotate", "rotated", look["angles"][-1]
         node.update(decision=decision, angle_deg=angle, inherited=n == 0, recognized=n > 0, view=view, classifier_runs=n,
                     views_deg=list(look["angles"]))
-        eng._finish(state, node, look["memory"], belief, now)
-        prev = state.prev
-        prev.update(gate_probs=look["gate_cur"], pose=node.get("pose"),
-                    since_run=0 if n else look["since_run"] + 1,
-                    run_pose=node.get("pose") if n else look.get("run_pose"))
+        self.finish(state, node, look, now)
         state.pending = None
         return {"decision": decision, "action": ACTIONS[G.ACCEPT] if n == 0 else ACTIONS[int(np.argmax(look["taken"]))] if n == 1 else "accept",
                 "angle_deg": angle, "status": "done", "label": node["label"], "score": node["score"], "recognized": n > 0,

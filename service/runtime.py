@@ -129,10 +129,12 @@ class Runtime:
         """Resized, centre-cropped RGB uint8 (H, W, 3): what two-input sessions cache."""
         return np.asarray(resize_crop(img, self.spec.height, self.spec.width), dtype=np.uint8)
 
-    def normalise(self, crop: np.ndarray) -> np.ndarray:
-        """uint8 (H, W, 3) -> float32 (3, H, W), the same arithmetic as scenepolicy.preprocess.to_array."""
+    def normalise(self, crop: np.ndarray, spec: InputSpec | None = None) -> np.ndarray:
+        """uint8 (H, W, 3) -> float32 (3, H, W), the same arithmetic as scenepolicy.preprocess.to_array
+        (with the classifier's spec unless another is given)."""
+        spec = spec or self.spec
         arr = np.asarray(crop, dtype=np.float32)
-        arr = (arr - np.asarray(self.spec.mean, np.float32)) / np.asarray(self.spec.std, np.float32)
+        arr = (arr - np.asarray(spec.mean, np.float32)) / np.asarray(spec.std, np.float32)
         return np.ascontiguousarray(arr.transpose(2, 0, 1))
 
     def features(self, x: np.ndarray) -> np.ndarray:
@@ -150,10 +152,8 @@ class Runtime:
     def gate(self, img: Image.Image) -> tuple[np.ndarray, np.ndarray]:
         """The gate on one frame: (features, scene probabilities). The frame is read at the gate's
         size: the crop the service made from the original at decoding, else one made here."""
-        spec = self.gate_spec
         crop = img.info.get("gate_crop")
-        crop = np.asarray(self.gate_crop(img) if crop is None else crop, dtype=np.float32)
-        x = np.ascontiguousarray(((crop - np.asarray(spec.mean, np.float32)) / np.asarray(spec.std, np.float32)).transpose(2, 0, 1))
+        x = self.normalise(self.gate_crop(img) if crop is None else crop, self.gate_spec)
         f = self._run("gate_backbone", "features", {"image": x[None]})[0]
         return f, self._run("gate_head", "probs", {"features": f[None]})[0]
 
@@ -187,10 +187,8 @@ class Runtime:
             if self.kind == "gated":
                 from scenepolicy import gated_state as G
 
-                gf, gp = self.gate(Image.new("RGB", (self.spec.width, self.spec.height), (127, 127, 127)))
-                u = uniform(len(self.labels))[None]
-                q = self.lookaround_q(G.state_vector(u, u, gp[None], gp[None], [1.0], [0], np.zeros((1, 5)), [1], [0],
-                                                     G.pose_features([0], [0], [0], [0], [False]), [self.default_price]))
+                _, gp = self.gate(Image.new("RGB", (self.spec.width, self.spec.height), (127, 127, 127)))
+                q = self.lookaround_q(G.placeholder_state(gp, self.default_price))
             else:
                 pf = self.policy_features(x, f)
                 prev = pf if self.kind == "shared_backbone" else x

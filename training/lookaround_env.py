@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from scenepolicy import gated_state as G
-from scenepolicy.labelling import transition
+from scenepolicy.labelling import fuse, transition
 from training.homes import VIEWS_PER_POINT, Home
 
 
@@ -91,10 +91,6 @@ class PathSet:
                    home_of, [p for _, p in flat])
 
 
-def _wrap(deg: np.ndarray) -> np.ndarray:
-    return (deg + 180.0) % 360.0 - 180.0
-
-
 class LookAround:
     """One walker per path of ``paths`` (indices ``pids``), all stepping together."""
 
@@ -128,16 +124,13 @@ class LookAround:
         return c
 
     # --- what the policy sees -------------------------------------------------------------
-    def _at(self, a: np.ndarray) -> np.ndarray:
-        return a[self.pid, np.minimum(self.t, self.ps.length[self.pid] - 1)]
-
     def state(self) -> np.ndarray:
         ps, t = self.ps, np.minimum(self.t, self.ps.length[self.pid] - 1)
         prev = np.maximum(t - 1, 0)
         pos, prev_pos = ps.pos[self.pid, t], ps.pos[self.pid, prev]
         head, prev_head = ps.heading[self.pid, t], ps.heading[self.pid, prev]
-        pose = G.pose_features(np.linalg.norm(pos - prev_pos, axis=1), _wrap(head - prev_head),
-                               np.linalg.norm(pos - self.run_pos, axis=1), _wrap(head - self.run_head), self.present)
+        pose = G.pose_features(np.linalg.norm(pos - prev_pos, axis=1), G.wrap_deg(head - prev_head),
+                               np.linalg.norm(pos - self.run_pos, axis=1), G.wrap_deg(head - self.run_head), self.present)
         return G.state_vector(self.prior, self.belief, ps.gate_p[self.pid, t], ps.gate_p[self.pid, prev], ps.gate_sim[self.pid, t],
                               self.n_views, self.taken, t == 0, self.since_run, pose, self.price)
 
@@ -161,8 +154,7 @@ class LookAround:
             hops = G.ANGLE_HOPS[a[i]]
             t = self.t[i]
             row = ps.base[self.pid[i], t] + (ps.view[self.pid[i], t] + hops) % VIEWS_PER_POINT
-            post = self.belief[i] * np.clip(ps.probs[row], 1e-9, None)
-            self.belief[i] = post / post.sum(1, keepdims=True)
+            self.belief[i] = fuse(self.belief[i], ps.probs[row])
             reward[i] -= self.price[i, 0] + self.price[i, 1] * np.abs(hops - self.offset[i])
             self.offset[i] = hops
             self.taken[i, a[i]] = True

@@ -306,18 +306,6 @@ def home_arrays_for(home: Home, classifier, policy=None, cache_dir: str | Path |
 # --- timed replay ----------------------------------------------------------------------------
 
 
-def gated_state_like(gate_probs: np.ndarray, state_dim: int) -> np.ndarray:
-    """A state of the gated policy built as the service builds one (same work, placeholder values)."""
-    from scenepolicy import gated_state as G
-
-    c = len(gate_probs)
-    u = np.full((1, c), 1.0 / c)
-    s = G.state_vector(u, u, gate_probs[None], gate_probs[None], [1.0], [0], np.zeros((1, len(G.ANGLE_HOPS))), [0], [0],
-                       G.pose_features([0.0], [0.0], [0.0], [0.0], [False]), [G.DEFAULT_PRICE])
-    assert s.shape[1] == state_dim
-    return s
-
-
 def time_nodes(
     nodes: Sequence[tuple[Home, NodeResult]],
     classifier,
@@ -343,6 +331,7 @@ def time_nodes(
     n_labels = len(classifier.labels)
     parts = {"gate": 0.0, "backbone": 0.0, "classifier_head": 0.0, "policy": 0.0, "labelling": 0.0}
     gated = getattr(policy, "policy_kind", None) == "gated"
+    from scenepolicy.gated_state import placeholder_state
 
     def replay(home: Home, r: NodeResult, record: bool) -> tuple[float, float]:
         t0 = time.perf_counter()
@@ -372,7 +361,7 @@ def time_nodes(
             local["gate"] += time.perf_counter() - a
             a = time.perf_counter()
             for _ in range(r.policy_runs):
-                policy.q(gated_state_like(gp, policy.state_dim))
+                policy.q(placeholder_state(gp))
             local["policy"] += time.perf_counter() - a
         elif r.policy_runs and policy is not None:
             x = images[r.initial][None]

@@ -148,7 +148,7 @@ def train_seed(seed: int, train: PathSet, val: PathSet, cfg: GatedConfig, log) -
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
     dim = G.state_dim(train.n_labels)
-    net, target = QNet(dim, cfg.hidden), None
+    net = QNet(dim, cfg.hidden)
     target = copy.deepcopy(net)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     lo, hi = np.log(cfg.run_price_min), np.log(cfg.run_price_max)
@@ -311,10 +311,6 @@ def run(args: argparse.Namespace) -> int:
              "default_price": [price, cfg.turn_price], "training_homes": [str(h.home.root) for h in train_homes],
              "validation_homes": [str(h.home.root) for h in val_homes], "bundle": str(args.bundle), "gate": str(args.gate)}
     save_policy(out / "best.pt", net, cfg, labels, extra)
-    for seed in runs:  # every seed gets the same default price, so eval compares them at one price
-        n2, ck = load_gated_policy(out / f"seed_{seed}" / "best.pt")
-        save_policy(out / f"seed_{seed}" / "best.pt", n2, cfg, labels, {k: v for k, v in ck.items() if k in ("seed", "step", "val")}
-                    | {"default_price": [price, cfg.turn_price]})
     plot_curves(runs, out / "training_curves.png")
     summary = {"config": asdict(cfg), "best_seed": best_seed, "default_price": [price, cfg.turn_price],
                "seeds": {s: {"score": r["score"], "step": r["step"], "seconds": r["seconds"], "val": r["val"]} for s, r in runs.items()},
