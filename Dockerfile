@@ -58,7 +58,7 @@ COPY service ./service
 # pip and setuptools leave the environment once it is complete: the image installs nothing at run time.
 RUN /opt/venv/bin/pip install --no-cache-dir --no-deps . \
  && /opt/venv/bin/pip uninstall -q -y pip setuptools \
- && /opt/venv/bin/python -c "import importlib.util as u, onnxruntime, service.app; assert u.find_spec('torch') is None, 'torch in the image'; print('onnxruntime', onnxruntime.__version__, onnxruntime.get_available_providers())"
+ && /opt/venv/bin/python -c "import importlib.util as u, onnxruntime, scenepolicy.service.app; assert u.find_spec('torch') is None, 'torch in the image'; print('onnxruntime', onnxruntime.__version__, onnxruntime.get_available_providers())"
 
 FROM ${BASE}
 ENV PATH=/opt/venv/bin:$PATH \
@@ -82,7 +82,7 @@ EXPOSE 8000
 # --start-period: failures while the service starts do not count (a success counts at once);
 # a Jetson's first start builds TensorRT engines for minutes: `docker run --health-start-period 20m`.
 HEALTHCHECK --interval=10s --timeout=4s --start-period=300s --retries=3 \
-    CMD ["python", "-m", "service.healthcheck"]
+    CMD ["python", "-m", "scenepolicy.service.healthcheck"]
 STOPSIGNAL SIGTERM
 # Exec form: `scenepolicy serve` is PID 1 and runs uvicorn in-process, so SIGTERM reaches
 # uvicorn, which finishes in-flight requests and exits.

@@ -49,8 +49,8 @@ def paper_graphs(folder: Path) -> tuple[Path, Path]:
     """The paper's policy (2 x ResNet-18 -> 1024 -> 6) and a ResNet-18 classifier, fp32 ONNX (cached)."""
     import torch
 
-    from export.onnx_export import export_graph
-    from training.backbones.resnet import resnet
+    from scenepolicy.training.onnx_graphs import export_graph
+    from scenepolicy.training.backbones.resnet import resnet
 
     folder.mkdir(parents=True, exist_ok=True)
     pol, clf = folder / "paper_policy_resnet18x2.onnx", folder / "paper_classifier_resnet18.onnx"
@@ -83,12 +83,12 @@ def paper_graphs(folder: Path) -> tuple[Path, Path]:
 
 
 def decision_mix(bundle, homes_dir: str, cache: str, n_paths: int) -> dict:
-    from training import gated_eval as GE
-    from training.avd import load_homes
-    from training.baselines import truth_indices
-    from training.lookaround_env import PathSet
-    from training.onnx_models import OrtClassifier, home_arrays_for
-    from training.paths import generate_paths, home_seed
+    from scenepolicy.training import gated_eval as GE
+    from scenepolicy.data.avd import load_homes
+    from scenepolicy.training.baselines import truth_indices
+    from scenepolicy.training.lookaround_env import PathSet
+    from scenepolicy.training.onnx_models import OrtClassifier, home_arrays_for
+    from scenepolicy.data.paths import generate_paths, home_seed
 
     homes = load_homes(homes_dir)
     clf = OrtClassifier(bundle, threads=2)
@@ -120,7 +120,7 @@ def main() -> int:
     from scenepolicy import gated_state as G
     from scenepolicy.bundle import load_bundle
     from scenepolicy.preprocess import InputSpec, IMAGENET_MEAN, IMAGENET_STD, read_array
-    from training.onnx_models import ort_session
+    from scenepolicy.training.onnx_models import ort_session
 
     bundle = load_bundle(args.bundle)
     if bundle.policy_kind != "gated":

@@ -195,8 +195,8 @@ def pct(xs: list[float], q: float) -> float | None:
 
 
 def run(args) -> dict:
-    from training.avd import load_homes
-    from training.paths import generate_paths, home_seed
+    from scenepolicy.data.avd import load_homes
+    from scenepolicy.data.paths import generate_paths, home_seed
 
     homes = load_homes(args.homes)
     log_dir = Path(args.log_dir)

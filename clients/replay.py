@@ -6,8 +6,8 @@ when the service answers ``rotate`` by ``angle_deg`` the robot "turns" by readin
 of the same scan point from the data (+30 = clockwise = one ``rotate_cw`` hop = view index +1,
 ``Home.rotated``) and sends it as the view.
 
-Paths per home are ``training.paths.generate_paths(home, n_paths, home_seed(seed, home.name))``,
-the evaluation harness's generator and seed convention, and the figures are computed by ``training.metrics``
+Paths per home are ``scenepolicy.data.paths.generate_paths(home, n_paths, home_seed(seed, home.name))``,
+the evaluation harness's generator and seed convention, and the figures are computed by ``scenepolicy.data.metrics``
 (the harness's code): per home, the mean over homes (``average``, the paper's convention) and
 over all nodes (``pooled``). So the same homes and bundle give the same acc and re as
 ``scenepolicy eval``.
@@ -120,8 +120,8 @@ class NodeOutcome:
 
 
 def figures(outcomes: Sequence[NodeOutcome], home_order: Sequence[str]) -> dict[str, Any]:
-    """acc, re, ... per home, averaged over homes and pooled (``training.metrics``)."""
-    from training import metrics as M
+    """acc, re, ... per home, averaged over homes and pooled (``scenepolicy.data.metrics``)."""
+    from scenepolicy.data import metrics as M
 
     per_home_paths: dict[str, dict[int, list[NodeOutcome]]] = {h: {} for h in home_order}
     for o in sorted(outcomes, key=lambda o: (o.home, o.path, o.t)):
@@ -161,7 +161,7 @@ def latencies(outcomes: Sequence[NodeOutcome]) -> dict[str, dict]:
 
 
 def select_homes(data: Path, names: Sequence[str] | None) -> list:
-    from training.avd import load_homes
+    from scenepolicy.data.avd import load_homes
 
     homes = load_homes(data)
     if not homes:
@@ -178,9 +178,9 @@ def select_homes(data: Path, names: Sequence[str] | None) -> list:
 
 def paths_for(home, n_paths: int, seed: int) -> list[list[tuple[int, int]]]:
     """The home's paths, as the evaluation harness makes them: ``generate_paths`` with the
-    per-home seed ``training.paths.home_seed(seed, home.name)`` (independent of which other
+    per-home seed ``scenepolicy.data.paths.home_seed(seed, home.name)`` (independent of which other
     homes are loaded)."""
-    from training.paths import generate_paths, home_seed
+    from scenepolicy.data.paths import generate_paths, home_seed
 
     return [[(int(p), int(k)) for p, k in path] for path in generate_paths(home, n_paths, home_seed(seed, home.name))]
 

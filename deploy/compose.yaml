@@ -87,7 +87,7 @@ services:
       - redis
     # the image's HEALTHCHECK asks /readyz (service/healthcheck.py); the balancer checks /readyz itself
     healthcheck:
-      test: ["CMD", "python", "-m", "service.healthcheck"]
+      test: ["CMD", "python", "-m", "scenepolicy.service.healthcheck"]
       interval: 5s
       timeout: 4s
       retries: 3

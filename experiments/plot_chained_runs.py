@@ -7,7 +7,7 @@ import argparse
 import json
 from pathlib import Path
 
-from training.train_classifier import plot_curves
+from scenepolicy.training.train_classifier import plot_curves
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("runs", nargs="+", help="output folders of `scenepolicy train classifier`, in training order")

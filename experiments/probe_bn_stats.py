@@ -11,9 +11,9 @@ import numpy as np
 import torch
 
 from scenepolicy.preprocess import read_array
-from training.classifier import load_classifier
-from training.features import read_augmented
-from training.imagefolder import scan_image_folder
+from scenepolicy.training.classifier import load_classifier
+from scenepolicy.training.features import read_augmented
+from scenepolicy.data.imagefolder import scan_image_folder
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("checkpoint")

@@ -11,10 +11,10 @@ import time
 import numpy as np
 import torch
 
-from training.classifier import build_classifier
-from training.features import ort_backbone, run_batched
-from training.imagefolder import first_per_class, scan_image_folder
-from training.refit_head import accuracy, fit_linear_head
+from scenepolicy.training.classifier import build_classifier
+from scenepolicy.training.features import ort_backbone, run_batched
+from scenepolicy.data.imagefolder import first_per_class, scan_image_folder
+from scenepolicy.training.refit_head import accuracy, fit_linear_head
 
 LABELS = ("bathroom", "bedroom", "dining_room", "kitchen", "living_room")
 WEIGHT_DECAYS = (1e-3, 1e-2, 3e-2, 1e-1, 3e-1)

@@ -12,9 +12,9 @@ import time
 import numpy as np
 import torch
 
-from training.classifier import load_classifier
-from training.features import ort_backbone, run_batched
-from training.imagefolder import scan_image_folder
+from scenepolicy.training.classifier import load_classifier
+from scenepolicy.training.features import ort_backbone, run_batched
+from scenepolicy.data.imagefolder import scan_image_folder
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("models", nargs="+", help="classifier checkpoint, optionally @SIZE")

@@ -1,6 +1,6 @@
 """Inference cost of the exported graphs with ONNX Runtime on this CPU: ms per image.
 
-``python -m export.bench [--backbone efficientnet_lite0] [--calib DIR] [--images DIR]``
+``python -m scenepolicy.export.bench [--backbone efficientnet_lite0] [--calib DIR] [--images DIR]``
 
 Exports the backbone (pretrained weights where the project has them) and a classifier head,
 quantises the backbone to int8 (static QDQ, per-channel, calibrated on real frames from
@@ -40,10 +40,10 @@ def _time(sess, feeds: dict, repeats: int, warmup: int = 5) -> tuple[float, floa
 
 
 def _export(args, work: Path, images) -> tuple[dict[str, Path], object]:
-    from export.quantize import calibration_feeds, quantize_graph
+    from scenepolicy.export.quantize import calibration_feeds, quantize_graph
 
     if args.reuse and (work / "backbone.onnx").is_file() and (work / "classifier_head.onnx").is_file():
-        from training.backbones import input_spec
+        from scenepolicy.training.backbones import input_spec
 
         spec = input_spec(args.backbone)
         bb_path, head_path = work / "backbone.onnx", work / "classifier_head.onnx"
@@ -62,8 +62,8 @@ def _export(args, work: Path, images) -> tuple[dict[str, Path], object]:
 def _export_fp32(args, work: Path):
     import torch
 
-    from export.onnx_export import BackboneGraph, ClassifierHeadGraph, export_graph
-    from training.classifier import build_classifier
+    from scenepolicy.training.onnx_graphs import BackboneGraph, ClassifierHeadGraph, export_graph
+    from scenepolicy.training.classifier import build_classifier
 
     torch.manual_seed(0)
     try:
@@ -84,7 +84,7 @@ def _export_fp32(args, work: Path):
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m export.bench", description=__doc__.strip().splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m scenepolicy.export.bench", description=__doc__.strip().splitlines()[0])
     p.add_argument("--backbone", default="efficientnet_lite0", help="efficientnet_lite0 (default) or resnet18")
     p.add_argument("--calib", default=str(DEFAULT_CALIB), help="real frames to calibrate int8 on (default places5/train)")
     p.add_argument("--images", default=str(DEFAULT_IMAGES), help="held-out real frames to time and compare on (default places5/val)")
@@ -98,7 +98,7 @@ def main(argv=None) -> int:
     p.add_argument("--calibration", choices=("minmax", "percentile", "entropy"), default="minmax")
     args = p.parse_args(argv)
 
-    from export.parity import cosine, load_image_set, ort_session
+    from scenepolicy.export.parity import cosine, load_image_set, ort_session
 
     def images(src, n, spec):
         return load_image_set(src, spec, limit=n)

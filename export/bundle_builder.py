@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from export.onnx_export import (
+from scenepolicy.training.onnx_graphs import (
     OPSET,
     BackboneGraph,
     ClassifierHeadGraph,
@@ -41,8 +41,8 @@ from export.onnx_export import (
     TwoInputPolicyProbsGraph,
     export_graph,
 )
-from export.parity import ImageSet, check_parity, load_image_set
-from export.quantize import (
+from scenepolicy.export.parity import ImageSet, check_parity, load_image_set
+from scenepolicy.export.quantize import (
     FLOAT_FIRST_CONVS,
     QUANTISED_ROLES,
     calibration_feeds,

@@ -58,7 +58,7 @@ def _read_json(path: str | None, what: str) -> dict:
 
 def _peek_checkpoint(path: str, expected_kind: str, how: str) -> dict:
     """Read a checkpoint dict and check its kind, with a message that says what to pass instead."""
-    from training.checkpoints import read_torch_file
+    from scenepolicy.training.checkpoints import read_torch_file
 
     p = Path(path)
     ckpt = read_torch_file(p, f"{expected_kind} checkpoint", how)
@@ -103,9 +103,9 @@ def run(args: argparse.Namespace) -> int:
     evaluation = _read_json(args.evaluation, "--evaluation")
     extra = _read_json(args.training_info, "--training-info")
 
-    from export.bundle_builder import build_bundle
-    from training.classifier import load_classifier
-    from training.policy_model import load_policy
+    from scenepolicy.export.bundle_builder import build_bundle
+    from scenepolicy.training.classifier import load_classifier
+    from scenepolicy.training.policy_model import load_policy
 
     classifier = load_classifier(args.classifier)
     policy = load_policy(args.policy)

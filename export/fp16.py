@@ -1,6 +1,6 @@
 """fp16 bundles for GPUs (Jetson: TensorRT / CUDA execution providers), from an exported fp32 bundle:
 
-    python -m export.fp16 models/NAME-fp32 models/NAME-fp16 --frames data/homes/test ../shared/data/places5/val
+    python -m scenepolicy.export.fp16 models/NAME-fp32 models/NAME-fp16 --frames data/homes/test ../shared/data/places5/val
 
 Every graph's weights and arithmetic go to float16; inputs and outputs stay float32
 (``keep_io_types``), so the service feeds it as any bundle. A parity check then runs the fp32 and
@@ -47,7 +47,7 @@ def convert_graph(src: str | Path, dst: str | Path) -> dict:
 
 def compare(fp32_paths: Mapping[str, Path], fp16_paths: Mapping[str, Path], images, uses_prev_probs: bool) -> dict:
     """fp16 vs fp32 along the service's chain: label and action agreement, feature cosine, max diffs."""
-    from export.quantize import compare_precisions
+    from scenepolicy.export.quantize import compare_precisions
 
     rep = compare_precisions(fp32_paths, fp16_paths, images, uses_prev_probs)
     return {k.replace("int8", "fp16"): v for k, v in rep.items()}
@@ -70,7 +70,7 @@ def fp16_bundle(src: str | Path, out_dir: str | Path, frames: Any, *, n_frames: 
                 tolerances: Mapping[str, float] | None = None) -> tuple[Path, dict]:
     """Write the fp16 bundle of the fp32 bundle ``src`` into ``out_dir`` after the parity check on
     ``frames`` (folders of photos or homes, or preprocessed arrays). Returns (out_dir, agreement)."""
-    from export.parity import load_image_set
+    from scenepolicy.export.parity import load_image_set
 
     src, out_dir = Path(src), Path(out_dir)
     b = load_bundle(src)
@@ -113,7 +113,7 @@ def fp16_bundle(src: str | Path, out_dir: str | Path, frames: Any, *, n_frames: 
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m export.fp16", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m scenepolicy.export.fp16", description=__doc__.splitlines()[0])
     ap.add_argument("src", help="an fp32 bundle folder")
     ap.add_argument("out", help="the fp16 bundle folder to write")
     ap.add_argument("--frames", nargs="+", required=True, help="folders of real frames (photos by label folder, or homes)")

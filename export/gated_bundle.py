@@ -42,7 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _export_head(net, state_dim: int, path: Path) -> None:
     import torch
 
-    from export.onnx_export import export_graph
+    from scenepolicy.training.onnx_graphs import export_graph
 
     export_graph(net, [torch.zeros(2, state_dim)], ["state"], ["q"], path)
 
@@ -52,7 +52,7 @@ def _parity(net, onnx_path: Path, state_dim: int, n: int, seed: int = 0) -> dict
     import torch
 
     from scenepolicy import gated_state as G
-    from training.onnx_models import ort_session
+    from scenepolicy.training.onnx_models import ort_session
 
     rng = np.random.default_rng(seed)
     c = (state_dim - G.state_dim(0)) // 4
@@ -70,10 +70,10 @@ def _parity(net, onnx_path: Path, state_dim: int, n: int, seed: int = 0) -> dict
 
 
 def run(args: argparse.Namespace) -> int:
-    from export.bundle_builder import _git_info, _prepare_out_dir, _swap_in
+    from scenepolicy.export.bundle_builder import _git_info, _prepare_out_dir, _swap_in
     from scenepolicy import gated_state as G
     from scenepolicy.bundle import load_bundle, write_manifest
-    from training.train_gated import load_gated_policy
+    from scenepolicy.training.train_gated import load_gated_policy
 
     src = load_bundle(args.classifier_bundle)
     gate_dir = Path(args.gate)
@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"{args.policy}: state of {ck['state_dim']} values, this build's state has {G.state_dim(len(src.labels))}: retrain it")
     price = [float(v) for v in ck["default_price"]]
     if args.max_runs_per_node is not None:
-        from training.train_gated import pick_default_price
+        from scenepolicy.training.train_gated import pick_default_price
 
         if not ck.get("val_frontier"):
             raise UserError(f"{args.policy}: no validation frontier in the checkpoint (use the best.pt that train gated writes)")

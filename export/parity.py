@@ -76,7 +76,7 @@ def _labelled_files(folder: Path) -> list[tuple[Path, str | None]]:
     """(image, label name or None): every view of a home (or folder of homes) with its scene
     label, else every image under the folder labelled by its parent folder's name."""
     try:
-        from training.avd import is_home_dir, load_homes
+        from scenepolicy.data.avd import is_home_dir, load_homes
     except ImportError:  # a serving-only install: photo folders still work
         is_home_dir = None
     if is_home_dir is not None and folder.is_dir():
@@ -160,7 +160,7 @@ def ort_runner(paths: Mapping[str, str | Path], threads: int = 1) -> Runner:
 
 
 def torch_runner(modules: Mapping[str, "object"]) -> Runner:
-    """``modules``: role -> graph wrapper module (``export.onnx_export``), inputs in graph order."""
+    """``modules``: role -> graph wrapper module (``scenepolicy.training.onnx_graphs``), inputs in graph order."""
     import inspect
 
     import torch

@@ -22,7 +22,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from export.parity import ImageSet, _argmax_agreement, cosine, ort_runner, run_chain
+from scenepolicy.export.parity import ImageSet, _argmax_agreement, cosine, ort_runner, run_chain
 from scenepolicy.errors import UserError
 
 log = logging.getLogger("scenepolicy.export")

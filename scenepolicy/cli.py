@@ -14,18 +14,18 @@ CliError = UserError  # the name command modules raise
 
 # name -> (module, help). Each module provides add_arguments(parser) and run(args) -> int.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "sim": ("sim.cli", "simulated homes: generate, paths, contact sheets"),
-    "train": ("training.cli", "train the classifier or the policy"),
-    "eval": ("training.evaluate", "evaluate methods on homes (`eval classifier` scores a classifier on photos)"),
-    "import": ("training.import_cli", "import external checkpoints (places365)"),
-    "export": ("export.cli", "export trained models to an ONNX bundle"),
-    "serve": ("service.cli", "run the HTTP service"),
-    "replay": ("clients.replay", "replay paths of AVD-format homes through a live server"),
+    "sim": ("scenepolicy.sim.cli", "simulated homes: generate, paths, contact sheets"),
+    "train": ("scenepolicy.training.cli", "train the classifier or the policy"),
+    "eval": ("scenepolicy.training.evaluate", "evaluate methods on homes (`eval classifier` scores a classifier on photos)"),
+    "import": ("scenepolicy.training.import_cli", "import external checkpoints (places365)"),
+    "export": ("scenepolicy.export.cli", "export trained models to an ONNX bundle"),
+    "serve": ("scenepolicy.service.cli", "run the HTTP service"),
+    "replay": ("scenepolicy.clients.replay", "replay paths of AVD-format homes through a live server"),
 }
 
 # `scenepolicy eval classifier ...` is its own command with its own arguments.
-SUBCOMMANDS: dict[tuple[str, str], str] = {("eval", "classifier"): "training.classifier_eval",
-                                           ("export", "gated"): "export.gated_bundle"}
+SUBCOMMANDS: dict[tuple[str, str], str] = {("eval", "classifier"): "scenepolicy.training.classifier_eval",
+                                           ("export", "gated"): "scenepolicy.export.gated_bundle"}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -8,8 +8,8 @@ import sys
 import time
 
 from scenepolicy.bundle import load_bundle
-from training.avd import load_homes
-from training.onnx_models import OrtClassifier, home_arrays_for
+from scenepolicy.data.avd import load_homes
+from scenepolicy.training.onnx_models import OrtClassifier, home_arrays_for
 
 bundle = load_bundle(sys.argv[1])
 clf = OrtClassifier(bundle, threads=2)

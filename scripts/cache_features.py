@@ -7,9 +7,9 @@ import time
 
 import torch
 
-from training.avd import load_homes
-from training.classifier import load_classifier
-from training.features import home_features
+from scenepolicy.data.avd import load_homes
+from scenepolicy.training.classifier import load_classifier
+from scenepolicy.training.features import home_features
 
 torch.set_num_threads(1)
 clf = load_classifier(sys.argv[1])

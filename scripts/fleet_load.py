@@ -4,7 +4,7 @@
     python scripts/fleet_load.py --server http://127.0.0.1:8080 --data cache/fleet/homes \\
         --robots 16 --paths 3 [--api-key-file F] [--fault 0.3='docker kill X' ...] [--json out.json]
 
-Each robot walks its own paths (``training.paths.generate_paths`` of the homes, seeded); at each
+Each robot walks its own paths (``scenepolicy.data.paths.generate_paths`` of the homes, seeded); at each
 node it sends ``POST /v1/node`` (robot_id, node_id, image; ``new_path`` on a path's first node)
 and, while the answer says ``status: awaiting_view`` with ``angle_deg``, "turns" by reading the
 rotated view of the same scan point and sends it to ``POST /v1/node/{node_id}/view``, until
@@ -206,8 +206,8 @@ def run_faults(faults: list[tuple[float, str]], stats: Stats, total: int, log: l
 
 
 def plan(data: Path, robots: int, paths_per_robot: int, seed: int):
-    from training.avd import load_homes
-    from training.paths import generate_paths, home_seed
+    from scenepolicy.data.avd import load_homes
+    from scenepolicy.data.paths import generate_paths, home_seed
 
     homes = load_homes(data)
     if not homes:

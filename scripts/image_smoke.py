@@ -85,8 +85,8 @@ class Local:
             warnings.simplefilter("ignore")
             from fastapi.testclient import TestClient
 
-        from service.app import create_app
-        from service.settings import Settings
+        from scenepolicy.service.app import create_app
+        from scenepolicy.service.settings import Settings
 
         self.client = TestClient(create_app(Settings(bundle=bundle, threads=1)))
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from training.frontier_plot import frontier_figure, frontier_table  # noqa: E402
+from scenepolicy.training.frontier_plot import frontier_figure, frontier_table  # noqa: E402
 
 
 def main() -> int:

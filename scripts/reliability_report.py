@@ -29,9 +29,9 @@ def main() -> int:
     import redis
     from fastapi.testclient import TestClient
 
-    from export.tiny import make_tiny_bundle
-    from service.app import create_app
-    from service.settings import Settings
+    from tiny_bundle import make_tiny_bundle
+    from scenepolicy.service.app import create_app
+    from scenepolicy.service.settings import Settings
 
     work = Path(tempfile.mkdtemp(prefix="relreport-"))
     bundle = make_tiny_bundle(work / "b", kind="shared_backbone", seed=8)

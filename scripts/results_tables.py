@@ -11,7 +11,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from training.frontier_plot import BASELINES, frontier_check  # noqa: E402
+from scenepolicy.training.frontier_plot import BASELINES, frontier_check  # noqa: E402
 
 ORDER = ("srm", "srm-bayes", "srm-bayes-k2", "srm-bayes-k3", "threshold", "vsm", "faithful", "random", "ours",
          "oracle-confident", "oracle-best")

@@ -172,7 +172,7 @@ def main(argv=None) -> int:
     work = Path(tempfile.mkdtemp(prefix="soak-"))
     bundle = args.bundle
     if bundle is None:
-        from export.tiny import make_tiny_bundle
+        from tiny_bundle import make_tiny_bundle
 
         bundle = make_tiny_bundle(work / "bundle", kind="shared_backbone", seed=8)
     redis = PersistentRedis(work, aof=True).start()

@@ -1,7 +1,7 @@
 """The HTTP API. Routes are thin: parse, authorise, then run the blocking work
 (decode, ONNX Runtime, store) in the thread pool, never on the event loop.
 
-Run with ``scenepolicy serve --bundle DIR`` or ``uvicorn --factory service.app:create_app``
+Run with ``scenepolicy serve --bundle DIR`` or ``uvicorn --factory scenepolicy.service.app:create_app``
 (settings from ``SCENEPOLICY_*`` environment variables)."""
 
 from __future__ import annotations
@@ -20,16 +20,16 @@ from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from scenepolicy.actions import ACTIONS, ANGLES
-from service import mapsvg
-from service.core import FLAG_FALSE, FLAG_TRUE, ServiceCore, check_id, parse_flag, parse_pose
-from service.deps import FIELDS, BodyLimitMiddleware, authenticated, read_image_request, read_raw_image
-from service.lookaround import parse_price
-from service.metrics import MetricsMiddleware
-from service.runtime import Runtime
-from service.schemas import (COMMON_ERRORS, ID_PATTERN, ID_RE, POSE_PATTERN, ApiError, DeleteResponse, LabelsResponse, MapResponse, NodeResponse,
+from scenepolicy.service import mapsvg
+from scenepolicy.service.core import FLAG_FALSE, FLAG_TRUE, ServiceCore, check_id, parse_flag, parse_pose
+from scenepolicy.service.deps import FIELDS, BodyLimitMiddleware, authenticated, read_image_request, read_raw_image
+from scenepolicy.service.lookaround import parse_price
+from scenepolicy.service.metrics import MetricsMiddleware
+from scenepolicy.service.runtime import Runtime
+from scenepolicy.service.schemas import (COMMON_ERRORS, ID_PATTERN, ID_RE, POSE_PATTERN, ApiError, DeleteResponse, LabelsResponse, MapResponse, NodeResponse,
                              ReadyResponse, error_responses)
-from service.settings import Settings
-from service.store import ANONYMOUS, BaseStore
+from scenepolicy.service.settings import Settings
+from scenepolicy.service.store import ANONYMOUS, BaseStore
 
 log = logging.getLogger("scenepolicy.service")
 

@@ -18,7 +18,7 @@ import json
 from pathlib import Path
 
 from scenepolicy.errors import UserError
-from service.schemas import ApiError
+from scenepolicy.service.schemas import ApiError
 
 
 class KeysFileError(UserError):
@@ -81,7 +81,7 @@ class Auth:
                 if hmac.compare_digest(k.encode(), key.encode()):
                     found = robots
             if found is not None:
-                from service.store import owner_of_key
+                from scenepolicy.service.store import owner_of_key
 
                 grant = Grant(found)
                 grant.owner = owner_of_key(key)

@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
     from pydantic import ValidationError
 
-    from service.settings import Settings
+    from scenepolicy.service.settings import Settings
 
     for attr, env in _ENV.items():  # flags -> env, so worker processes read the same settings
         v = getattr(args, attr, None)
@@ -70,16 +70,16 @@ def run(args: argparse.Namespace) -> int:
     if settings.workers > 1 and not settings.uses_redis:
         raise UserError(f"--workers {settings.workers} needs --store redis://...: with the in-memory store each worker "
                         "would keep its own sessions")
-    from service.app import create_app
+    from scenepolicy.service.app import create_app
 
     if settings.workers == 1:
         app = create_app(settings)  # a corrupt bundle stops here with its message (exit 2)
         uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level, timeout_graceful_shutdown=10,
-                    http="service.protocol:JsonErrorH11Protocol")
+                    http="scenepolicy.service.protocol:JsonErrorH11Protocol")
         return 0
-    from service.runtime import Runtime
+    from scenepolicy.service.runtime import Runtime
 
     Runtime(settings.bundle, threads=settings.threads, providers=settings.providers).warmup()  # check once before forking
-    uvicorn.run("service.app:create_app", factory=True, host=settings.host, port=settings.port, workers=settings.workers,
-                log_level=settings.log_level, timeout_graceful_shutdown=10, http="service.protocol:JsonErrorH11Protocol")
+    uvicorn.run("scenepolicy.service.app:create_app", factory=True, host=settings.host, port=settings.port, workers=settings.workers,
+                log_level=settings.log_level, timeout_graceful_shutdown=10, http="scenepolicy.service.protocol:JsonErrorH11Protocol")
     return 0

@@ -14,16 +14,16 @@ import time
 
 from PIL import Image
 
-from service.auth import Auth, load_keys_file
-from service.engine import Engine, SessionState, sha256
-from service.images import decode
-from service.memory import bound_large_allocations
-from service.metrics import Metrics
-from service.runtime import Runtime, default_concurrency
-from service.schemas import ID_RE, ID_RULE, POSE_RE, ApiError
-from service.settings import Settings
-from service import session
-from service.store import ANONYMOUS, BaseStore, make_store
+from scenepolicy.service.auth import Auth, load_keys_file
+from scenepolicy.service.engine import Engine, SessionState, sha256
+from scenepolicy.service.images import decode
+from scenepolicy.service.memory import bound_large_allocations
+from scenepolicy.service.metrics import Metrics
+from scenepolicy.service.runtime import Runtime, default_concurrency
+from scenepolicy.service.schemas import ID_RE, ID_RULE, POSE_RE, ApiError
+from scenepolicy.service.settings import Settings
+from scenepolicy.service import session
+from scenepolicy.service.store import ANONYMOUS, BaseStore, make_store
 
 log = logging.getLogger("scenepolicy.service")
 

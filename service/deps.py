@@ -5,8 +5,8 @@ from __future__ import annotations
 from fastapi import Request
 from starlette.datastructures import UploadFile
 
-from service.core import ServiceCore
-from service.schemas import ApiError
+from scenepolicy.service.core import ServiceCore
+from scenepolicy.service.schemas import ApiError
 
 RAW_TYPES = ("image/jpeg", "image/png", "application/octet-stream")
 FIELDS = ("robot_id", "node_id", "pose", "new_path", "abandon_pending", "session_id", "price", "turn_price", "image")

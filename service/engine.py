@@ -21,7 +21,7 @@ import numpy as np
 
 from scenepolicy.actions import ACTIONS, ANGLES, INHERIT, ROTATE_0
 from scenepolicy.labelling import label_and_score, masked_argmax, next_belief, uniform
-from service.schemas import ApiError
+from scenepolicy.service.schemas import ApiError
 
 STATE_VERSION = 1
 
@@ -86,7 +86,7 @@ class Engine:
         self.max_map_nodes = max_map_nodes
         self.max_answers = max_answers
         if runtime.kind == "gated":
-            from service.lookaround import LookAroundSteps
+            from scenepolicy.service.lookaround import LookAroundSteps
 
             self.lookaround = LookAroundSteps(self)
 

@@ -1,4 +1,4 @@
-"""Container healthcheck: ``python -m service.healthcheck`` exits 0 when the running service is
+"""Container healthcheck: ``python -m scenepolicy.service.healthcheck`` exits 0 when the running service is
 ready (``GET /readyz`` answers 200), 1 otherwise, with one line saying why.
 
 The port and host are those the service was started with: ``--port``/``--host`` flags on the

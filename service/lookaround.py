@@ -21,7 +21,7 @@ import numpy as np
 from scenepolicy import gated_state as G
 from scenepolicy.actions import ACTIONS
 from scenepolicy.labelling import fuse, transition, uniform
-from service.schemas import ApiError
+from scenepolicy.service.schemas import ApiError
 
 VIEW_STEP = 30
 
@@ -113,7 +113,7 @@ class LookAroundSteps:
         prev = None if first else state.prev
         n = len(rt.labels)
         prior = uniform(n) if prev is None else transition(np.asarray(prev["belief"], np.float64), rt.rule.stay_prob)
-        from service.engine import dec, enc
+        from scenepolicy.service.engine import dec, enc
 
         look = {"prior": [float(v) for v in prior], "belief": [float(v) for v in prior], "gate_cur": [float(v) for v in gp],
                 "gate_prev": [float(v) for v in (gp if prev is None else prev["gate_probs"])],

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 from typing import Iterator
 
-from service.engine import SessionState
+from scenepolicy.service.engine import SessionState
 
 
 class StoredMap:

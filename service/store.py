@@ -43,7 +43,7 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Iterator
 
-from service.schemas import ApiError
+from scenepolicy.service.schemas import ApiError
 
 log = logging.getLogger("scenepolicy.service")
 

@@ -15,8 +15,8 @@ import numpy as np
 import scipy.io
 
 from scenepolicy.actions import DEFAULT_LABELS
-from sim.home import VIEWS, HomeModel
-from sim.render import Camera
+from scenepolicy.sim.home import VIEWS, HomeModel
+from scenepolicy.sim.render import Camera
 
 STRUCT_FIELDS = (
     "image_name", "t", "R", "world_pos", "direction", "quat", "scaled_world_pos", "image_id",

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import importlib
+
 import time
 from pathlib import Path
 
+from scenepolicy.data import paths as data_paths
 from scenepolicy.errors import UserError
 
 
@@ -54,21 +55,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     h.add_argument("--seed", type=int, default=0, help="seed of the hold-out split (default 0, the classifier's)")
     h.add_argument("--out", required=True, type=Path, help="folder to write (links only)")
 
-    p = sub.add_parser("paths", help="path statistics of homes (training.paths)", add_help=True)
-    try:  # training/paths.py owns the arguments; imported only when the sim command runs
-        paths = importlib.import_module("training.paths")
-        add = paths.paths_add_arguments
-    except ModuleNotFoundError as e:
-        if e.name not in ("training", "training.paths"):
-            raise
-        add = None
-    except AttributeError:
-        add = None
-    if add is None:
-        p.add_argument("--data", type=Path, help="home folder(s)")
-        p.set_defaults(_paths_missing=True)
-    else:
-        add(p)
+    p = sub.add_parser("paths", help="path statistics of homes (scenepolicy.data.paths)", add_help=True)
+    data_paths.paths_add_arguments(p)
 
 
 def _fraction_or_range(text: str) -> float | tuple[float, float]:
@@ -92,8 +80,8 @@ def _rooms_points(text: str) -> tuple[int, int]:
 
 
 def _check_photo_tree(folder: Path) -> None:
-    from sim.home import list_photos
-    from sim.plan import SCENE_TYPES
+    from scenepolicy.sim.home import list_photos
+    from scenepolicy.sim.plan import SCENE_TYPES
 
     found = list_photos(folder, SCENE_TYPES)
     empty = [k for k, v in found.items() if not v]
@@ -103,9 +91,9 @@ def _check_photo_tree(folder: Path) -> None:
 
 
 def _gen_config(args: argparse.Namespace):
-    from sim.generate import DEFAULT_SPLIT_PHOTO_PANELS, GenConfig, split_photo_dirs
-    from sim.home import HomeConfig
-    from sim.render import Camera
+    from scenepolicy.sim.generate import DEFAULT_SPLIT_PHOTO_PANELS, GenConfig, split_photo_dirs
+    from scenepolicy.sim.home import HomeConfig
+    from scenepolicy.sim.render import Camera
 
     if args.photo_panels is None:
         args.photo_panels = DEFAULT_SPLIT_PHOTO_PANELS if args.split and args.photos is not None else 0.0
@@ -139,7 +127,7 @@ def _gen_config(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     if args.action == "generate":
-        from sim.generate import generate, generate_split
+        from scenepolicy.sim.generate import generate, generate_split
 
         cfg = _gen_config(args)
         t0 = time.perf_counter()
@@ -159,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {len(paths)} homes to {args.out} in {time.perf_counter() - t0:.0f} s")
         return 0
     if args.action == "contact-sheet":
-        from sim.contact_sheet import point_sheet, showcase
+        from scenepolicy.sim.contact_sheet import point_sheet, showcase
 
         if args.tile < 32:
             raise UserError(f"--tile {args.tile}: use at least 32 pixels")
@@ -169,13 +157,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {out} ({out.stat().st_size // 1024} KB)")
         return 0
     if args.action == "photo-pool":
-        from sim.photo_pool import write_holdout_pool
+        from scenepolicy.sim.photo_pool import write_holdout_pool
 
         counts = write_holdout_pool(args.photos, args.out, args.holdout, args.seed)
         print(f"linked {sum(counts.values())} photos into {args.out} ({', '.join(f'{k}: {v}' for k, v in counts.items())})")
         return 0
     if args.action == "paths":
-        if getattr(args, "_paths_missing", False):
-            raise UserError("`sim paths` needs training/paths.py with paths_add_arguments/paths_run, which is not installed yet")
-        return int(importlib.import_module("training.paths").paths_run(args) or 0)
+        return int(data_paths.paths_run(args) or 0)
     raise UserError(f"unknown action {args.action!r}")

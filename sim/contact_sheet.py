@@ -9,7 +9,7 @@ from pathlib import Path
 from PIL import Image, ImageDraw, ImageFont
 
 from scenepolicy.errors import UserError
-from sim.home import VIEWS
+from scenepolicy.sim.home import VIEWS
 
 CAPTION = 30
 
@@ -29,7 +29,7 @@ def _read(home_dir: Path) -> tuple[dict, list[list[str]]]:
     if not hj.is_file():
         raise UserError(f"{hj}: missing; contact sheets need a simulated home (written by `scenepolicy sim generate`)")
     plan = json.loads(hj.read_text())
-    from sim.avd_writer import image_name
+    from scenepolicy.sim.avd_writer import image_name
 
     names = [[image_name(plan["scene"], p["index"], k) for k in range(VIEWS)] for p in plan["points"]]
     return plan, names

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim import textures as tx
-from sim.plan import Plan, Room
+from scenepolicy.sim import textures as tx
+from scenepolicy.sim.plan import Plan, Room
 
 REQUIRED: dict[str, tuple[tuple[str, ...], ...]] = {
     "bedroom": (("bed",), ("nightstand",), ("wardrobe",)),

@@ -15,10 +15,10 @@ from pathlib import Path
 from PIL import Image
 
 from scenepolicy.errors import UserError
-from sim.avd_writer import write_home
-from sim.home import VIEWS, HomeConfig, HomeModel, build_home, panel_density
-from sim.plan import SCENE_TYPES
-from sim.render import Camera, Renderer, bounding_boxes
+from scenepolicy.sim.avd_writer import write_home
+from scenepolicy.sim.home import VIEWS, HomeConfig, HomeModel, build_home, panel_density
+from scenepolicy.sim.plan import SCENE_TYPES
+from scenepolicy.sim.render import Camera, Renderer, bounding_boxes
 
 JPEG_QUALITY = 90
 

@@ -16,11 +16,11 @@ import numpy as np
 from PIL import Image
 
 from scenepolicy.errors import UserError
-from sim import textures as tx
-from sim.furniture import Box, Mats, Obj, PlacementError, furnish
-from sim.materials import Palette, make_palette
-from sim.plan import DOOR_MARGIN, Plan, make_plan
-from sim.scene import Panel, Scene, compile_scene
+from scenepolicy.sim import textures as tx
+from scenepolicy.sim.furniture import Box, Mats, Obj, PlacementError, furnish
+from scenepolicy.sim.materials import Palette, make_palette
+from scenepolicy.sim.plan import DOOR_MARGIN, Plan, make_plan
+from scenepolicy.sim.scene import Panel, Scene, compile_scene
 
 VIEWS = 12
 

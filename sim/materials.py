@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim import textures as tx
+from scenepolicy.sim import textures as tx
 
 
 @dataclass(frozen=True)

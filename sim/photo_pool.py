@@ -1,7 +1,7 @@
 """A folder of links to the photos a classifier held out of its training: panels for homes the
 policy trains on, so that the classifier meets them as it meets unseen photos in test homes.
 
-The held-out photos are the ones ``training.imagefolder.holdout_split`` picks for the
+The held-out photos are the ones ``scenepolicy.data.imagefolder.holdout_split`` picks for the
 classifier's fine-tune (``photo_holdout`` in the bundle's training record: fraction and seed of
 the same folder), so no photo is copied: the folder holds symbolic links only.
 """
@@ -12,8 +12,8 @@ import os
 from pathlib import Path
 
 from scenepolicy.errors import UserError
-from sim.plan import SCENE_TYPES
-from training.imagefolder import holdout_split, scan_image_folder
+from scenepolicy.sim.plan import SCENE_TYPES
+from scenepolicy.data.imagefolder import holdout_split, scan_image_folder
 
 
 def write_holdout_pool(photos: str | Path, out: str | Path, fraction: float, seed: int) -> dict[str, int]:

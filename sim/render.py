@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.scene import RASTER_RES, Scene
+from scenepolicy.sim.scene import RASTER_RES, Scene
 
 NEAR = 0.03
 

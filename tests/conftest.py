@@ -83,7 +83,7 @@ def redis_server(tmp_path_factory):
 @pytest.fixture(scope="session")
 def shared_bundle(tmp_path_factory) -> Path:
     """Tiny shared-backbone bundle whose policy picks inherit and rotations (seed 8)."""
-    from export.tiny import make_tiny_bundle
+    from tiny_bundle import make_tiny_bundle
 
     return make_tiny_bundle(tmp_path_factory.mktemp("bundles") / "shared", kind="shared_backbone", seed=8)
 
@@ -91,7 +91,7 @@ def shared_bundle(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def two_input_bundle(tmp_path_factory) -> Path:
     """Tiny two-input bundle whose policy picks inherit, rotate_0 and rotations (seed 8)."""
-    from export.tiny import make_tiny_bundle
+    from tiny_bundle import make_tiny_bundle
 
     return make_tiny_bundle(tmp_path_factory.mktemp("bundles") / "two", kind="two_input", seed=8)
 
@@ -110,7 +110,7 @@ def gated_bundle(tmp_path_factory, shared_bundle) -> Path:
 @pytest.fixture(scope="module")
 def home(tmp_path_factory):
     from avd_fixture import write_avd_folder
-    from training.avd import load_home
+    from scenepolicy.data.avd import load_home
 
     root = tmp_path_factory.mktemp("homes")
     return load_home(write_avd_folder(root, n_points=9, rooms=("kitchen", "living_room", "bedroom"), image_size=16))

@@ -37,7 +37,7 @@ class _TinyGate(torch.nn.Module):
 
 
 def _scripted_head(n_labels: int) -> torch.nn.Module:
-    from training.train_gated import QNet
+    from scenepolicy.training.train_gated import QNet
 
     layout = G.state_layout(n_labels)
     offsets, o = {}, 0
@@ -68,10 +68,10 @@ def _scripted_head(n_labels: int) -> torch.nn.Module:
 
 
 def make_tiny_gated_bundle(out: Path, shared_bundle: Path, default_price=(0.25, 0.02)) -> Path:
-    from export import gated_bundle
-    from export.onnx_export import export_graph
+    from scenepolicy.export import gated_bundle
+    from scenepolicy.training.onnx_graphs import export_graph
     from scenepolicy.bundle import load_bundle
-    from training.train_gated import GatedConfig, save_policy
+    from scenepolicy.training.train_gated import GatedConfig, save_policy
 
     src = load_bundle(shared_bundle)
     n = len(src.labels)

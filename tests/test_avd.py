@@ -11,8 +11,8 @@ import pytest
 import scipy.io as sio
 
 from scenepolicy.errors import UserError
-from training.avd import AVDError, load_home, load_homes
-from training.homes import VIEWS_PER_POINT
+from scenepolicy.data.avd import AVDError, load_home, load_homes
+from scenepolicy.data.homes import VIEWS_PER_POINT
 
 try:
     from avd_fixture import FIELDS, fixture_cluster_id, fixture_point_xy, fixture_view_name, write_avd_folder

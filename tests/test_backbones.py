@@ -11,9 +11,9 @@ import torch
 
 from scenepolicy.errors import UserError
 from scenepolicy.preprocess import LITE_MEAN, LITE_STD, load_array
-from training.backbones import build_backbone, input_spec
-from training.backbones.lite0 import EfficientNetLite, SamePadConv2d, efficientnet_lite, package_weights_path
-from training.backbones.resnet import ResNet, resnet
+from scenepolicy.training.backbones import build_backbone, input_spec
+from scenepolicy.training.backbones.lite0 import EfficientNetLite, SamePadConv2d, efficientnet_lite, package_weights_path
+from scenepolicy.training.backbones.resnet import ResNet, resnet
 
 PLACES5 = Path(os.environ.get("PLACES5", Path(__file__).resolve().parents[2] / "shared" / "data" / "places5"))
 

@@ -7,9 +7,9 @@ import pytest
 
 from scenepolicy.actions import INHERIT, ROTATE_0
 from scenepolicy.labelling import LabellingRule
-from training import baselines as B
-from training.homes import Home, ScanPoint
-from training.metrics import home_metrics
+from scenepolicy.training import baselines as B
+from scenepolicy.data.homes import Home, ScanPoint
+from scenepolicy.data.metrics import home_metrics
 
 LABELS = ("bathroom", "bedroom", "kitchen")
 

@@ -19,7 +19,7 @@ DEFAULT_BUNDLE = ROOT / "models" / "default"
 
 @pytest.fixture(scope="module")
 def tiny_root(tmp_path_factory) -> Path:
-    from export.tiny import make_tiny_bundle
+    from tiny_bundle import make_tiny_bundle
 
     return make_tiny_bundle(tmp_path_factory.mktemp("tiny") / "bundle")
 
@@ -134,7 +134,7 @@ def test_missing_folder_or_manifest_is_a_user_error(tmp_path):
 
 
 def test_tiny_bundle_is_deterministic_and_copies(tiny_root, tmp_path):
-    from export.tiny import make_tiny_bundle
+    from tiny_bundle import make_tiny_bundle
 
     again = load_bundle(make_tiny_bundle(tmp_path / "again"))
     first = load_bundle(tiny_root)

@@ -13,8 +13,8 @@ from PIL import Image
 
 from scenepolicy.cli import main as cli_main
 from scenepolicy.errors import UserError
-from training.classifier import build_classifier, load_classifier, read_labels_arg, save_classifier
-from training.imagefolder import scan_image_folder
+from scenepolicy.training.classifier import build_classifier, load_classifier, read_labels_arg, save_classifier
+from scenepolicy.data.imagefolder import scan_image_folder
 
 LABELS = ("bathroom", "kitchen")
 
@@ -35,7 +35,7 @@ def _images(root: Path, n: int = 6, size: int = 48, labels=LABELS) -> Path:
 
 
 def _args(**kw) -> argparse.Namespace:
-    from training import train_classifier
+    from scenepolicy.training import train_classifier
 
     p = argparse.ArgumentParser()
     train_classifier.add_arguments(p)
@@ -51,7 +51,7 @@ def _args(**kw) -> argparse.Namespace:
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
-    from training import train_classifier
+    from scenepolicy.training import train_classifier
 
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("cls")
@@ -79,7 +79,7 @@ def test_tiny_partial_run_lowers_loss_and_writes_outputs(tiny_run):
 
 
 def test_tiny_full_run_lowers_loss_with_a_cosine_schedule(tmp_path):
-    from training import train_classifier
+    from scenepolicy.training import train_classifier
 
     torch.set_num_threads(1)
     data = _images(tmp_path / "data", n=6, size=40)
@@ -197,8 +197,8 @@ def test_bad_inputs_give_user_errors(tiny_run, tmp_path, capsys):
 def test_eval_on_homes_single_and_most_confident_view(tiny_run, tmp_path, capsys):
     from avd_fixture import write_avd_folder
 
-    from training.avd import load_home
-    from training.features import home_arrays
+    from scenepolicy.data.avd import load_home
+    from scenepolicy.training.features import home_arrays
 
     data, out = tiny_run
     hdir = write_avd_folder(tmp_path / "homes", n_points=4, rooms=LABELS, image_size=24)
@@ -217,8 +217,8 @@ def test_eval_on_homes_single_and_most_confident_view(tiny_run, tmp_path, capsys
 def test_eval_on_simulated_homes_splits_single_view_by_what_a_view_shows(tiny_run, tmp_path, capsys):
     from avd_fixture import write_avd_folder
 
-    from training.avd import load_home
-    from training.features import home_arrays
+    from scenepolicy.data.avd import load_home
+    from scenepolicy.training.features import home_arrays
 
     data, out = tiny_run
     hdir = write_avd_folder(tmp_path / "homes", n_points=4, rooms=LABELS, image_size=24)
@@ -249,7 +249,7 @@ def _fine_tune_args(data, init, out, **kw) -> argparse.Namespace:
 
 
 def test_init_starts_from_a_checkpoint_and_refuses_conflicting_flags(tiny_run, tmp_path):
-    from training import train_classifier
+    from scenepolicy.training import train_classifier
 
     data, out = tiny_run
     start = load_classifier(out / "best.pt")
@@ -276,7 +276,7 @@ def test_init_starts_from_a_checkpoint_and_refuses_conflicting_flags(tiny_run, t
 
 
 def test_shuffle_seed_draws_new_batches_on_the_same_hold_out_split(tiny_run, tmp_path):
-    from training import train_classifier
+    from scenepolicy.training import train_classifier
 
     data, out = tiny_run
     heads = {}

@@ -31,7 +31,7 @@ BUNDLE_SEED = 8
 @pytest.fixture(scope="module")
 def home(tmp_path_factory):
     from avd_fixture import write_avd_folder
-    from training.avd import load_home
+    from scenepolicy.data.avd import load_home
 
     root = tmp_path_factory.mktemp("homes")
     return load_home(write_avd_folder(root, n_points=9, rooms=("kitchen", "living_room", "bedroom"), image_size=16))
@@ -94,7 +94,7 @@ def client(request, server):
 
 
 def path_of(home, seed=3):
-    from training.paths import generate_paths
+    from scenepolicy.data.paths import generate_paths
 
     return [(int(p), int(k)) for p, k in generate_paths(home, 1, seed, min_nodes=6, max_nodes=9)[0]]
 

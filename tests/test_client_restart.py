@@ -14,7 +14,7 @@ from test_client_support import ServerProcess
 @pytest.fixture(scope="module")
 def home(tmp_path_factory):
     from avd_fixture import write_avd_folder
-    from training.avd import load_home
+    from scenepolicy.data.avd import load_home
 
     root = tmp_path_factory.mktemp("homes")
     return load_home(write_avd_folder(root, n_points=9, rooms=("bathroom", "kitchen", "bedroom"), image_size=16))
@@ -22,7 +22,7 @@ def home(tmp_path_factory):
 
 def _walk_plan(home):
     """Three paths one after another: (view, new_path) per node."""
-    from training.paths import generate_paths
+    from scenepolicy.data.paths import generate_paths
 
     return [((int(p), int(k)), t == 0) for path in generate_paths(home, 3, 7, min_nodes=4, max_nodes=6)
             for t, (p, k) in enumerate(path)]

@@ -71,7 +71,7 @@ class ServerProcess:
             cmd = [sys.executable, "-m", "scenepolicy.cli", "serve", "--bundle", str(self.bundle),
                    "--host", "127.0.0.1", "--port", str(self.port), "--store", self.store, *self.args]
         else:  # before `scenepolicy serve` exists: the same app under uvicorn, settings from the environment
-            cmd = [sys.executable, "-m", "uvicorn", "--factory", "service.app:create_app",
+            cmd = [sys.executable, "-m", "uvicorn", "--factory", "scenepolicy.service.app:create_app",
                    "--host", "127.0.0.1", "--port", str(self.port), *self.args]
         log = open(self.log_path, "wb")
         self.proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)

@@ -85,7 +85,7 @@ def test_core_imports_without_torch():
     code = (
         "import sys; sys.modules['torch'] = None\n"
         "import scenepolicy.bundle, scenepolicy.labelling, scenepolicy.preprocess, scenepolicy.cli\n"
-        "import training.homes\n"
+        "import scenepolicy.data.homes\n"
         "print('ok')\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)

@@ -61,7 +61,7 @@ def test_no_frontend_pull():
 
 def test_healthcheck_uses_readiness_module_and_no_fixed_port():
     (hc,) = [a for i, a in INSTR if i == "HEALTHCHECK"]
-    assert '"-m", "service.healthcheck"' in hc
+    assert '"-m", "scenepolicy.service.healthcheck"' in hc
     assert "healthz" not in hc and "8000" not in hc
     assert (ROOT / "service" / "healthcheck.py").exists()
 

@@ -27,7 +27,7 @@ def world(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def bundle(world):
-    from export.tiny import make_tiny_bundle
+    from tiny_bundle import make_tiny_bundle
 
     return make_tiny_bundle(world / "bundle", size=32, labelling={"kind": "bayes", "stay_prob": 0.9})
 
@@ -44,8 +44,8 @@ def _ort_reference(home_dir, bundle_dir, paths, rule):
 
     from scenepolicy.bundle import load_bundle
     from scenepolicy.preprocess import load_array
-    from training.avd import load_home
-    from training.walk import walk_path
+    from scenepolicy.data.avd import load_home
+    from scenepolicy.training.walk import walk_path
 
     b = load_bundle(bundle_dir)
     s = {r: ort.InferenceSession(str(b.graph_path(r)), providers=["CPUExecutionProvider"]) for r in ("backbone", "classifier_head", "policy_head")}
@@ -97,8 +97,8 @@ def test_eval_bundle_end_to_end(world, bundle, capsys, tmp_path):
     assert m["srm"]["mct"]["parts_ms"]["policy"] == 0.0 and m["oracle-best"]["mct"]["parts_ms"]["policy"] == 0.0
     assert m["ours"]["mct"]["parts_ms"]["policy"] > 0 and m["ours"]["mct"]["parts_ms"]["backbone"] > 0
     # Ours is the bundle's policy with the bundle's labelling rule, walked as training.walk does
-    from training.paths import generate_paths, home_seed
-    from training.avd import load_home
+    from scenepolicy.data.paths import generate_paths, home_seed
+    from scenepolicy.data.avd import load_home
 
     h0 = load_home(world / "test" / homes[0])
     paths = generate_paths(h0, 15, home_seed(3, h0.name), 4, 12)
@@ -106,8 +106,8 @@ def test_eval_bundle_end_to_end(world, bundle, capsys, tmp_path):
     assert m["ours"]["per_home"][homes[0]]["acc"] == pytest.approx(acc)
     assert m["ours"]["params"]["labelling"] == {"kind": "bayes", "stay_prob": 0.9}
     # SRM from the same per-view probabilities
-    from training.baselines import srm, truth_indices
-    from training.metrics import home_metrics
+    from scenepolicy.training.baselines import srm, truth_indices
+    from scenepolicy.data.metrics import home_metrics
 
     assert m["srm"]["per_home"][homes[0]]["acc"] == pytest.approx(home_metrics(srm(paths, probs, truth_indices(h0, LABELS)))["acc"])
     md = (out / "results.md").read_text()
@@ -115,9 +115,9 @@ def test_eval_bundle_end_to_end(world, bundle, capsys, tmp_path):
 
 
 def _checkpoints(tmp: Path):
-    from training.backbones import build_backbone
-    from training.classifier import SceneClassifier, save_classifier
-    from training.policy_model import HeadConfig, SiamesePolicy, save_policy
+    from scenepolicy.training.backbones import build_backbone
+    from scenepolicy.training.classifier import SceneClassifier, save_classifier
+    from scenepolicy.training.policy_model import HeadConfig, SiamesePolicy, save_policy
     from scenepolicy.preprocess import InputSpec
     import torch
 
@@ -178,7 +178,7 @@ def test_eval_faithful_reference_row(world, capsys, tmp_path):
 def test_eval_vsm_checkpoint_next_to_bundle_is_timed_on_ort(world, bundle, capsys, tmp_path):
     import torch
 
-    from training.policy_model import HeadConfig, SiamesePolicy, save_policy
+    from scenepolicy.training.policy_model import HeadConfig, SiamesePolicy, save_policy
 
     torch.manual_seed(4)
     vsm = SiamesePolicy(HeadConfig(feature_dim=16, n_labels=5, n_outputs=5))
@@ -219,7 +219,7 @@ def test_eval_bad_inputs_are_user_errors(world, bundle, capsys, tmp_path, monkey
 
 def test_eval_two_input_bundle(world, capsys, tmp_path):
     """The paper's two-input policy: the walk feeds it images (previous node's and this one's)."""
-    from export.tiny import make_tiny_bundle
+    from tiny_bundle import make_tiny_bundle
 
     b = make_tiny_bundle(tmp_path / "b2", kind="two_input", size=32, uses_prev_probs=False, labelling={"kind": "overwrite"})
     rc, cap = _eval(capsys, "--data", world / "test" / "Home_011_1", "--bundle", b, "--methods", "srm,ours",
@@ -233,7 +233,7 @@ def test_eval_two_input_bundle(world, capsys, tmp_path):
 def test_eval_policy_trained_on_another_classifier_is_a_user_error(world, bundle, capsys, tmp_path):
     import torch
 
-    from training.policy_model import HeadConfig, SiamesePolicy, save_policy
+    from scenepolicy.training.policy_model import HeadConfig, SiamesePolicy, save_policy
 
     torch.manual_seed(0)
     p = save_policy(tmp_path / "p1280.pt", SiamesePolicy(HeadConfig(feature_dim=1280, n_labels=5)), variant="siamese",

@@ -13,9 +13,9 @@ pytest.importorskip("onnxscript")
 ort = pytest.importorskip("onnxruntime")
 onnx = pytest.importorskip("onnx")
 
-from export.bundle_builder import build_bundle, quantize_bundle  # noqa: E402
-from export.parity import ParityError, check_parity, load_image_set, ort_session  # noqa: E402
-from export.tiny import synthetic_frames, tiny_models  # noqa: E402
+from scenepolicy.export.bundle_builder import build_bundle, quantize_bundle  # noqa: E402
+from scenepolicy.export.parity import ParityError, check_parity, load_image_set, ort_session  # noqa: E402
+from tiny_bundle import synthetic_frames, tiny_models  # noqa: E402
 from scenepolicy.actions import DEFAULT_LABELS, N_ACTIONS  # noqa: E402
 from scenepolicy.bundle import load_bundle  # noqa: E402
 from scenepolicy.cli import main as cli_main  # noqa: E402
@@ -189,7 +189,7 @@ def test_int8_quantises_convolutions_but_keeps_pooling_and_heads_float(bundles, 
 
 def test_parity_check_catches_graphs_that_differ_from_torch(bundles):
     case, cls, pol, b = bundles("shared_fp32")
-    from export.bundle_builder import _graph_modules
+    from scenepolicy.export.bundle_builder import _graph_modules
 
     mods = _graph_modules(cls, pol, case["kind"], case["uses_prev_probs"])
     paths = {r: b.graph_path(r) for r in b.manifest["graphs"]}
@@ -298,8 +298,8 @@ def test_cli_refuses_missing_and_wrong_checkpoints(tmp_path, capsys):
 
 def test_cli_exports_real_training_checkpoints(tmp_path, capsys):
     """``scenepolicy export --int8`` on checkpoints written by the training code (ResNet-18 at 32 px)."""
-    classifier_mod = pytest.importorskip("training.classifier")
-    policy_mod = pytest.importorskip("training.policy_model")
+    classifier_mod = pytest.importorskip("scenepolicy.training.classifier")
+    policy_mod = pytest.importorskip("scenepolicy.training.policy_model")
     torch.manual_seed(0)
     cls = classifier_mod.build_classifier("resnet18", DEFAULT_LABELS, pretrained=False, size=SIZE)
     cls.eval()

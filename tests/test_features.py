@@ -7,9 +7,9 @@ import torch
 
 from avd_fixture import write_avd_folder
 from scenepolicy.preprocess import load_array
-from training.avd import load_home
-from training.classifier import build_classifier
-from training.features import extract_features, home_arrays
+from scenepolicy.data.avd import load_home
+from scenepolicy.training.classifier import build_classifier
+from scenepolicy.training.features import extract_features, home_arrays
 
 
 def test_home_arrays_rows_follow_flat_index_and_cache(tmp_path):
@@ -43,7 +43,7 @@ def test_ort_backbone_exports_one_graph_per_input_size(tmp_path):
     """The exported graph's SAME padding is fixed for its input size: one cache dir, two sizes, two graphs."""
     import dataclasses
 
-    from training.features import ort_backbone
+    from scenepolicy.training.features import ort_backbone
 
     torch.set_num_threads(1)
     clf = build_classifier("efficientnet_lite0", ("a", "b"), pretrained=None, size=33).eval()

@@ -10,8 +10,8 @@ import numpy as np
 import onnx
 import pytest
 
-from export.fp16 import Fp16Error, fp16_bundle, main
-from export.tiny import synthetic_frames
+from scenepolicy.export.fp16 import Fp16Error, fp16_bundle, main
+from tiny_bundle import synthetic_frames
 from scenepolicy.bundle import load_bundle
 from scenepolicy.errors import UserError
 
@@ -45,7 +45,7 @@ def test_fp16_bundle_graphs_and_manifest(fp16, shared_bundle):
 
 
 def test_service_serves_the_fp16_bundle_like_the_fp32_one(fp16, shared_bundle, frames):
-    from service.runtime import Runtime
+    from scenepolicy.service.runtime import Runtime
 
     r32, r16 = Runtime(shared_bundle), Runtime(fp16[0])
     r32.warmup(), r16.warmup()

@@ -12,7 +12,7 @@ from scenepolicy.labelling import LabellingRule
 
 
 def _env(tmp_path, **kw):
-    from training.gym_env import SceneLabelEnv
+    from scenepolicy.training.gym_env import SceneLabelEnv
 
     home = synthetic_home("Home_960_1", rows=3, cols=4, rooms=(0, 0, 3, 3), root=tmp_path / "Home_960_1")
     (home.root / "jpg_rgb").mkdir(parents=True)

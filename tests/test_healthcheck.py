@@ -7,7 +7,7 @@ import threading
 
 import pytest
 
-from service import healthcheck as hc
+from scenepolicy.service import healthcheck as hc
 
 
 @pytest.mark.parametrize("argv, env, expected", [
@@ -33,7 +33,7 @@ def test_is_serve_command():
     assert hc.is_serve_command(["/opt/venv/bin/python", "/opt/venv/bin/scenepolicy", "serve", "--port", "1"])
     assert hc.is_serve_command(["python", "-m", "scenepolicy.cli", "serve"])
     assert not hc.is_serve_command(["scenepolicy", "eval", "--data", "serve"])
-    assert not hc.is_serve_command(["python", "-m", "service.healthcheck"])
+    assert not hc.is_serve_command(["python", "-m", "scenepolicy.service.healthcheck"])
     assert not hc.is_serve_command([])
 
 

@@ -13,8 +13,8 @@ from PIL import Image
 from scenepolicy import gated_state as G
 from scenepolicy.actions import INHERIT
 from scenepolicy.bundle import load_bundle
-from service.app import create_app
-from service.settings import Settings
+from scenepolicy.service.app import create_app
+from scenepolicy.service.settings import Settings
 
 
 def jpeg(seed: int, size: int = 48) -> bytes:
@@ -54,8 +54,8 @@ def test_mask_first_node_taken_angles_and_view_limit():
 
 def _toy_paths(n_points: int = 6):
     """One home of ``n_points`` points in two rooms; the classifier is right only on view 3."""
-    from training.homes import Home, ScanPoint
-    from training.lookaround_env import HomeArrays, PathSet
+    from scenepolicy.data.homes import Home, ScanPoint
+    from scenepolicy.training.lookaround_env import HomeArrays, PathSet
 
     pts = [ScanPoint(i, str(i), tuple(f"{i}_{k}" for k in range(12)), (float(i), 0.0), "kitchen" if i < 3 else "bedroom")
            for i in range(n_points)]
@@ -70,7 +70,7 @@ def _toy_paths(n_points: int = 6):
 
 
 def test_walk_counts_views_and_inherits_as_the_policy_says():
-    from training.lookaround_env import walk_all, walk_metrics
+    from scenepolicy.training.lookaround_env import walk_all, walk_metrics
 
     ps, _ = _toy_paths()
 
@@ -94,7 +94,7 @@ def test_walk_counts_views_and_inherits_as_the_policy_says():
 
 def test_all_action_outcomes_match_the_step_taken():
     """clone() + step(a) gives what stepping the walker itself with a gives (the training targets)."""
-    from training.lookaround_env import LookAround
+    from scenepolicy.training.lookaround_env import LookAround
 
     ps, _ = _toy_paths()
     env = LookAround(ps, np.array([0]), np.array([[0.3, 0.05]]), np.array([True]), 0.9)
@@ -251,8 +251,8 @@ def test_service_gate_reads_the_frame_as_training_does(gated_bundle, tmp_path):
     """The service's gate input is the original frame resized to the gate's size (what the gate's
     training and the evaluation read), not a resize of the classifier's crop."""
     from scenepolicy.preprocess import read_array
-    from service.core import ServiceCore
-    from training.gated_eval import BundleGate
+    from scenepolicy.service.core import ServiceCore
+    from scenepolicy.training.gated_eval import BundleGate
 
     f = tmp_path / "frame.jpg"
     f.write_bytes(jpeg(11, size=60))  # under twice the input size: no draft decoding
@@ -266,7 +266,7 @@ def test_service_gate_reads_the_frame_as_training_does(gated_bundle, tmp_path):
 
 
 def test_large_jpeg_is_decoded_in_draft_mode_and_still_covers_the_input():
-    from service.images import decode
+    from scenepolicy.service.images import decode
 
     buf = io.BytesIO()
     Image.fromarray(np.random.default_rng(0).integers(0, 255, (1600, 2000, 3), dtype=np.uint8)).save(buf, "JPEG")

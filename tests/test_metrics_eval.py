@@ -5,7 +5,7 @@ import math
 import pytest
 
 from scenepolicy.actions import INHERIT, ROTATE_0
-from training.metrics import NodeResult, as_result, average, home_metrics, mean_std
+from scenepolicy.data.metrics import NodeResult, as_result, average, home_metrics, mean_std
 
 
 def node(correct, inherited, action, runs):
@@ -53,7 +53,7 @@ def test_mean_std():
 def test_as_result_from_walk_like_record():
     import numpy as np
 
-    from training.walk import NodeRecord
+    from scenepolicy.training.walk import NodeRecord
 
     rec = NodeRecord(3, 5, ROTATE_0, ((3, 5),), 1, 0.8, np.ones(5) / 5, 1, True, False, 1)
     r = as_result(rec)

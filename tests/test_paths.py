@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
-from training.avd import AVDError, load_home
-from training.homes import Home
-from training.paths import (
+from scenepolicy.data.avd import AVDError, load_home
+from scenepolicy.data.homes import Home
+from scenepolicy.data.paths import (
     PathError,
     generate_paths,
     path_picture,
@@ -233,10 +233,10 @@ class Block:
         if name == "torch" or name.startswith("torch."):
             raise ImportError("torch blocked")
 sys.meta_path.insert(0, Block())
-import training.avd, training.paths
+import scenepolicy.data.avd, scenepolicy.data.paths
 assert "matplotlib" not in sys.modules and "scipy" not in sys.modules
-home = training.avd.load_home({str(home)!r})
-paths = training.paths.generate_paths(home, 5, seed=0)
+home = scenepolicy.data.avd.load_home({str(home)!r})
+paths = scenepolicy.data.paths.generate_paths(home, 5, seed=0)
 assert len(paths) == 5 and "torch" not in sys.modules
 print("ok")
 """

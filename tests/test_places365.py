@@ -8,9 +8,9 @@ import torch
 
 from scenepolicy.cli import main as cli_main
 from scenepolicy.errors import UserError
-from training.backbones.resnet import ResNet
-from training.classifier import load_classifier
-from training.places365 import DEFAULT_MAPPING, import_places365, read_categories
+from scenepolicy.training.backbones.resnet import ResNet
+from scenepolicy.training.classifier import load_classifier
+from scenepolicy.training.places365 import DEFAULT_MAPPING, import_places365, read_categories
 
 # a few real entries of categories_places365.txt; the rest are filled with placeholder names
 REAL = {45: "/b/bathroom", 51: "/b/bedchamber", 52: "/b/bedroom", 120: "/d/dining_hall", 121: "/d/dining_room",

@@ -12,7 +12,7 @@ from avd_fixture import write_avd_folder
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
     torch = pytest.importorskip("torch")
-    from training.classifier import build_classifier, save_classifier
+    from scenepolicy.training.classifier import build_classifier, save_classifier
 
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("policy_cli")
@@ -29,7 +29,7 @@ def setup(tmp_path_factory):
 
 def test_train_policy_command(setup, tmp_path):
     from scenepolicy.cli import main
-    from training.policy_model import load_policy
+    from scenepolicy.training.policy_model import load_policy
 
     out = tmp_path / "out"
     rc = main(["train", "policy", "--data", str(setup / "train"), "--val", str(setup / "val"), "--classifier", str(setup / "clf.pt"),

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import onnxruntime as ort
 import pytest
 
-from service import runtime
+from scenepolicy.service import runtime
 
 JETSON = ["TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider"]
 CUDA_ONLY = ["CUDAExecutionProvider", "CPUExecutionProvider"]

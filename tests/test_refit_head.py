@@ -9,10 +9,10 @@ from PIL import Image
 
 from avd_fixture import write_avd_folder
 from scenepolicy.cli import main
-from training.avd import load_home, load_homes
-from training.classifier import build_classifier, load_classifier, save_classifier
-from training.features import home_arrays, out_of_fold_path, state_hash
-from training.imagefolder import holdout_split, scan_image_folder
+from scenepolicy.data.avd import load_home, load_homes
+from scenepolicy.training.classifier import build_classifier, load_classifier, save_classifier
+from scenepolicy.training.features import home_arrays, out_of_fold_path, state_hash
+from scenepolicy.data.imagefolder import holdout_split, scan_image_folder
 
 LABELS = ("kitchen", "living_room")
 

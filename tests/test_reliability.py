@@ -19,9 +19,9 @@ from PIL import Image
 
 from reliability_support import corpus, measure_serial, png_bytes
 from scenepolicy.preprocess import resize_crop
-from service.app import create_app
-from service.schemas import ERRORS
-from service.settings import Settings
+from scenepolicy.service.app import create_app
+from scenepolicy.service.schemas import ERRORS
+from scenepolicy.service.settings import Settings
 from test_service_helpers import candidates
 
 IMAGES = candidates(n_noise=6)
@@ -80,7 +80,7 @@ def test_extreme_aspect_ratio_resize_is_bounded_and_normal_images_keep_the_exact
 
 
 def test_sixteen_bit_decode_memory_is_bounded():
-    from service.images import decode
+    from scenepolicy.service.images import decode
 
     data = png_bytes(Image.fromarray(np.full((4096, 4096), 40000, np.uint16)))
     assert len(data) < 200_000
@@ -101,7 +101,7 @@ def test_sixteen_large_sixteen_bit_images_at_once_stay_bounded(shared_bundle):
 
 
 def test_decodes_run_at_most_max_concurrent_decode_at_once(shared_bundle, monkeypatch):
-    import service.core as core_mod
+    import scenepolicy.service.core as core_mod
 
     real, lock, now, most = core_mod.decode, threading.Lock(), [0], [0]
 
@@ -304,8 +304,8 @@ def test_bytes_written_per_node_do_not_grow_with_the_map(redis_server, shared_bu
 @pytest.mark.parametrize("store", ["memory", "redis"])
 def test_trimmed_map_equals_the_engines_own_trimming(store, shared_bundle, request):
     """The store keeps the last max_map_nodes nodes; the answer equals a session kept whole by the engine."""
-    from service.engine import Engine, SessionState, sha256
-    from service.images import decode
+    from scenepolicy.service.engine import Engine, SessionState, sha256
+    from scenepolicy.service.images import decode
 
     extra = {}
     if store == "redis":
@@ -352,7 +352,7 @@ def test_stale_redis_lock_blocks_briefly_and_says_how_long(redis_server, shared_
 
 
 def test_lock_lease_is_renewed_while_the_holder_works(redis_server, shared_bundle):
-    from service.store import RedisStore
+    from scenepolicy.service.store import RedisStore
 
     st = RedisStore(redis_server.url, ttl_s=60, max_sessions=10, tombstone_s=60, lock_timeout_s=0.3, retry_after_s=1,
                     prefix="renew:", lock_lease_s=0.6)
@@ -402,8 +402,8 @@ def test_waiters_for_a_busy_robot_are_capped(shared_bundle):
 
 def test_sessions_of_the_older_redis_layout_are_read_and_converted(redis_server, shared_bundle):
     """A state written whole (map inside) under s:<robot> by the previous version goes on."""
-    from service.engine import Engine, SessionState, sha256
-    from service.images import decode
+    from scenepolicy.service.engine import Engine, SessionState, sha256
+    from scenepolicy.service.images import decode
 
     r = redis_lib.Redis.from_url(redis_server.url)
     with app_client(shared_bundle, store=redis_server.url, store_prefix="legacy:") as c:

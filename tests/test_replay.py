@@ -59,8 +59,8 @@ def replayed(server, data):
 
 def independent_walk(server, data):
     """Walk the same paths with the SDK and count per home: nodes, correct, runs, decisions."""
-    from training.avd import load_homes
-    from training.paths import generate_paths, home_seed
+    from scenepolicy.data.avd import load_homes
+    from scenepolicy.data.paths import generate_paths, home_seed
 
     per_home, decisions, actions, labels = {}, Counter(), Counter(), {}
     with Client(server.url) as c:

@@ -13,9 +13,9 @@ from fastapi.testclient import TestClient
 from PIL import Image
 
 from scenepolicy.labelling import next_belief, uniform
-from service.app import create_app
-from service.schemas import ERRORS
-from service.settings import Settings
+from scenepolicy.service.app import create_app
+from scenepolicy.service.schemas import ERRORS
+from scenepolicy.service.settings import Settings
 from test_service_helpers import candidates, encode, find_walk, png_bomb
 
 IMAGES = candidates()
@@ -64,7 +64,7 @@ def test_first_node_never_inherits(two_input_bundle):
     """A two-input bundle whose unmasked argmax is inherit for some first node: the service masks it."""
     with make_client(two_input_bundle) as c:
         rt = c.app.state.core.runtime
-        from service.images import decode
+        from scenepolicy.service.images import decode
         hits = 0
         for i, img in enumerate(IMAGES):
             x = rt.normalise(rt.crop(decode(img)))
@@ -305,7 +305,7 @@ def test_openapi_documents_every_error(client):
 
 
 def test_image_modes_and_exif():
-    from service.images import decode
+    from scenepolicy.service.images import decode
     grey = decode(encode(np.full((10, 20), 100, np.uint8)))
     assert grey.mode == "RGB" and grey.getpixel((0, 0)) == (100, 100, 100)
     rgba = np.zeros((10, 20, 4), np.uint8)

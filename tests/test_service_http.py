@@ -20,8 +20,8 @@ from fastapi.testclient import TestClient
 from conftest import RedisServer, free_port
 from scenepolicy.actions import ACTIONS
 from scenepolicy.bundle import BundleError, load_bundle, write_manifest
-from service.app import create_app
-from service.settings import Settings
+from scenepolicy.service.app import create_app
+from scenepolicy.service.settings import Settings
 from test_service_helpers import candidates
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -167,7 +167,7 @@ def test_redis_down_answers_503_quickly(tmp_path, shared_bundle, redis_server):
 @pytest.fixture(scope="module")
 def home(tmp_path_factory):
     from avd_fixture import write_avd_folder
-    from training.avd import load_home
+    from scenepolicy.data.avd import load_home
 
     root = write_avd_folder(tmp_path_factory.mktemp("home"), n_points=9, rooms=("kitchen", "living_room", "bedroom"),
                             image_size=24, seed=3)
@@ -176,9 +176,9 @@ def home(tmp_path_factory):
 
 @pytest.mark.parametrize("kind", ["shared_backbone", "two_input"])
 def test_whole_paths_equal_the_evaluation_harness(kind, home, shared_bundle, two_input_bundle):
-    from training.onnx_models import OrtClassifier, OrtPolicy, home_arrays_for
-    from training.paths import generate_paths
-    from training.walk import rotated_ref, walk_path
+    from scenepolicy.training.onnx_models import OrtClassifier, OrtPolicy, home_arrays_for
+    from scenepolicy.data.paths import generate_paths
+    from scenepolicy.training.walk import rotated_ref, walk_path
 
     bundle_dir = shared_bundle if kind == "shared_backbone" else two_input_bundle
     bundle = load_bundle(bundle_dir)
@@ -248,8 +248,8 @@ def test_server_never_imports_torch(shared_bundle):
 import sys
 sys.modules['torch'] = None  # any `import torch` now raises ImportError
 from fastapi.testclient import TestClient
-from service.app import create_app
-from service.settings import Settings
+from scenepolicy.service.app import create_app
+from scenepolicy.service.settings import Settings
 import io, numpy as np
 from PIL import Image
 buf = io.BytesIO(); Image.fromarray(np.full((20, 20, 3), 50, np.uint8)).save(buf, 'PNG')

@@ -13,10 +13,10 @@ from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, rule
 
-from service.core import ServiceCore
-from service.runtime import Runtime
-from service.schemas import ApiError
-from service.settings import Settings
+from scenepolicy.service.core import ServiceCore
+from scenepolicy.service.runtime import Runtime
+from scenepolicy.service.schemas import ApiError
+from scenepolicy.service.settings import Settings
 from test_service_helpers import candidates
 
 IMAGES = candidates(n_noise=4)

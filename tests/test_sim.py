@@ -14,12 +14,12 @@ import pytest
 import scipy.io
 
 from scenepolicy.cli import main
-from sim.avd_writer import STRUCT_FIELDS, image_name
-from sim.furniture import REQUIRED
-from sim.generate import GenConfig, generate
-from sim.home import VIEWS, HomeConfig, build_home
-from sim.plan import SCENE_TYPES
-from sim.render import Camera, Renderer
+from scenepolicy.sim.avd_writer import STRUCT_FIELDS, image_name
+from scenepolicy.sim.furniture import REQUIRED
+from scenepolicy.sim.generate import GenConfig, generate
+from scenepolicy.sim.home import VIEWS, HomeConfig, build_home
+from scenepolicy.sim.plan import SCENE_TYPES
+from scenepolicy.sim.render import Camera, Renderer
 
 TINY = GenConfig(home=HomeConfig(spacing=0.8, rooms=(3, 3), points=(100, 200)), camera=Camera(width=64, height=64), workers=1)
 
@@ -244,7 +244,7 @@ def test_contact_sheets(tiny_home, tmp_path):
 
 
 def test_loader_reads_generated_home(tiny_home):
-    avd = pytest.importorskip("training.avd")
+    avd = pytest.importorskip("scenepolicy.data.avd")
     home = avd.load_home(tiny_home)
     plan = json.loads((tiny_home / "home.json").read_text())
     assert len(home.points) == len(plan["points"])
@@ -271,7 +271,7 @@ def test_split_hangs_each_part_its_own_photo_pool(tmp_path):
     from dataclasses import replace
 
     from scenepolicy.errors import UserError
-    from sim.generate import SplitPart, generate_split
+    from scenepolicy.sim.generate import SplitPart, generate_split
 
     _photo_tree(tmp_path / "ph" / "train", "from_train.jpg")
     _photo_tree(tmp_path / "ph" / "val", "from_val.jpg")
@@ -297,7 +297,7 @@ def test_split_photo_root_needs_train_and_val(tmp_path, capsys):
 
 def test_photo_panel_density_drawn_per_home_keeps_layouts(tmp_path):
     """--photo-panels MIN-MAX: each home draws its own share of panelled faces; the layout does not move."""
-    from sim.home import HomeConfig, build_home, panel_density
+    from scenepolicy.sim.home import HomeConfig, build_home, panel_density
 
     ph = tmp_path / "ph"
     for lab in ("bathroom", "bedroom", "dining_room", "kitchen", "living_room"):

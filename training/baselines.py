@@ -1,7 +1,7 @@
 """Baselines and oracles of the evaluation (the paper's Tables II and III and cheap extras).
 
 Every method walks the same paths (lists of ``(point, arrival view)``) of a home and returns, per
-path, a list of ``training.metrics.NodeResult``. They all read the cached per-view class
+path, a list of ``scenepolicy.data.metrics.NodeResult``. They all read the cached per-view class
 probabilities ``probs[Home.flat_index(view)]`` (float ``[n_points * 12, C]``, columns in the
 classifier's label order), so accuracy figures are cheap; compute time is measured separately
 by replaying sampled nodes on the real graphs (``training.onnx_models``).
@@ -38,9 +38,9 @@ import numpy as np
 
 from scenepolicy.actions import INHERIT, N_ACTIONS, ROTATE_0, view_hops
 from scenepolicy.labelling import LabellingRule, label_and_score, next_belief
-from training.homes import VIEWS_PER_POINT, Home, ViewRef
-from training.metrics import NodeResult, count
-from training.walk import truth_indices  # noqa: F401  (re-exported for callers)
+from scenepolicy.data.homes import VIEWS_PER_POINT, Home, ViewRef
+from scenepolicy.data.metrics import NodeResult, count
+from scenepolicy.training.walk import truth_indices  # noqa: F401  (re-exported for callers)
 
 Path = Sequence[ViewRef]
 

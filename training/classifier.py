@@ -16,9 +16,9 @@ import torch.nn as nn
 from scenepolicy.actions import DEFAULT_LABELS
 from scenepolicy.errors import UserError
 from scenepolicy.preprocess import InputSpec
-from training.backbones import BACKBONES, build_backbone
-from training.backbones import input_spec as backbone_input_spec
-from training.checkpoints import read_torch_file
+from scenepolicy.training.backbones import BACKBONES, build_backbone
+from scenepolicy.training.backbones import input_spec as backbone_input_spec
+from scenepolicy.training.checkpoints import read_torch_file
 
 
 class FeatureBackbone(nn.Module):

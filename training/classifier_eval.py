@@ -18,7 +18,7 @@ import numpy as np
 
 from scenepolicy.errors import UserError
 from scenepolicy.preprocess import InputSpec
-from training.imagefolder import scan_image_folder
+from scenepolicy.data.imagefolder import scan_image_folder
 
 
 def confusion_matrix(y_true: Sequence[int], y_pred: Sequence[int], n: int) -> np.ndarray:
@@ -85,7 +85,7 @@ def _batched_probs(fn: Callable[[np.ndarray], np.ndarray], paths: list[Path], sp
 def checkpoint_predictor(path: str | Path):
     import torch
 
-    from training.classifier import load_classifier
+    from scenepolicy.training.classifier import load_classifier
 
     model = load_classifier(path)
 
@@ -166,7 +166,7 @@ def evaluate_homes(fn, labels: Sequence[str], spec: InputSpec, root: str | Path,
     """Single-view accuracy (every view against its point's label), accuracy of the most
     confident of the 12 views per point and of the mean of the 12 views' probabilities; for
     simulated homes also the single-view accuracy by what a view shows (``by_view_kind``)."""
-    from training.avd import load_homes
+    from scenepolicy.data.avd import load_homes
 
     homes = load_homes(root)
     if not homes:
@@ -243,7 +243,7 @@ def run(args: argparse.Namespace) -> int:
         fn, labels, spec = bundle_predictor(args.bundle, args.threads)
         src = args.bundle
     if args.labels:
-        from training.classifier import read_labels_arg
+        from scenepolicy.training.classifier import read_labels_arg
 
         want = read_labels_arg(args.labels)
         if set(want) != set(labels) or len(want) != len(labels):

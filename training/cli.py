@@ -6,11 +6,11 @@ import argparse
 import importlib
 
 TRAINERS = {
-    "classifier": "training.train_classifier",
-    "policy": "training.train_policy",
-    "head": "training.refit_head",
-    "gate": "training.gate",
-    "gated": "training.train_gated",
+    "classifier": "scenepolicy.training.train_classifier",
+    "policy": "scenepolicy.training.train_policy",
+    "head": "scenepolicy.training.refit_head",
+    "gate": "scenepolicy.training.gate",
+    "gated": "scenepolicy.training.train_gated",
 }
 
 

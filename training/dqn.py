@@ -32,10 +32,10 @@ import torch.nn.functional as F
 
 from scenepolicy.actions import INHERIT, N_ACTIONS, view_hops
 from scenepolicy.labelling import LabellingRule
-from training.homes import VIEWS_PER_POINT, Home, ViewRef
-from training.policy_model import HeadConfig, SiamesePolicy, TwoInputPolicy, head_q_fn
-from training.reward import reward_vectors
-from training.walk import beliefs_next, truth_indices, walk_batch
+from scenepolicy.data.homes import VIEWS_PER_POINT, Home, ViewRef
+from scenepolicy.training.policy_model import HeadConfig, SiamesePolicy, TwoInputPolicy, head_q_fn
+from scenepolicy.training.reward import reward_vectors
+from scenepolicy.training.walk import beliefs_next, truth_indices, walk_batch
 
 # --------------------------------------------------------------------------------------------
 # 1. Config: Table I of the paper, then what our variants change.
@@ -228,7 +228,7 @@ class HomeSet:
 
 
 def make_paths(homes: Sequence[Home], per_home: int, seed: int, min_nodes: int, max_nodes: int) -> list[tuple[int, list[ViewRef]]]:
-    from training.paths import generate_paths
+    from scenepolicy.data.paths import generate_paths
 
     out = []
     for h, home in enumerate(homes):

@@ -6,7 +6,7 @@
 
 Accuracy figures come from per-view arrays (features and softmax of every view, computed once
 per home and cached); every method walks the same seeded paths of a home
-(``training.paths.generate_paths`` with ``home_seed(seed, home)``), so the numbers compare.
+(``scenepolicy.data.paths.generate_paths`` with ``home_seed(seed, home)``), so the numbers compare.
 ``mct`` comes from replaying a seeded sample of node positions (the same positions for every
 method) with the real models on one backend (``training.onnx_models.time_nodes``): ONNX Runtime
 with ``--bundle`` (fp32 or int8, as the bundle says), torch eager with checkpoints; policy
@@ -37,8 +37,8 @@ import numpy as np
 from scenepolicy.actions import ROTATE_0
 from scenepolicy.errors import UserError
 from scenepolicy.labelling import LabellingRule
-from training import baselines as B
-from training.metrics import NodeResult, as_result, average, count, mean_std, pooled
+from scenepolicy.training import baselines as B
+from scenepolicy.data.metrics import NodeResult, as_result, average, count, mean_std, pooled
 
 METHODS = ("srm", "srm-bayes", "srm-bayes-k2", "srm-bayes-k3", "threshold", "vsm", "none", "random", "faithful", "ours", "oracle")
 ORACLES = ("oracle-confident", "oracle-best", "oracle-any")
@@ -132,7 +132,7 @@ class Models:
     """The classifier and policies, as runners for the walk (accuracy) and the timed replay."""
 
     def __init__(self, args: argparse.Namespace, methods: Sequence[str], out: Path):
-        from training import onnx_models as O
+        from scenepolicy.training import onnx_models as O
 
         self.notes: list[str] = []
         self.bundle = None
@@ -157,7 +157,7 @@ class Models:
             self.classifier = O.OrtClassifier(self.bundle, args.threads)
             self.bulk = O.OrtClassifier(self.bundle, args.bulk_threads)
             if need_policy and not ckpts and self.bundle.policy_kind == "gated":
-                from training.gated_eval import GatedPolicy
+                from scenepolicy.training.gated_eval import GatedPolicy
 
                 pol = GatedPolicy.from_bundle(self.bundle, args.threads)
                 self.ours.append({"name": pol.name, "walk": pol, "timed": pol})
@@ -171,7 +171,7 @@ class Models:
             first = args.policy or (_split(args.seeds_policies) or [None])[0]
             clf_path = args.classifier
             if clf_path is None:
-                from training.policy_model import load_policy
+                from scenepolicy.training.policy_model import load_policy
 
                 _no_onnx(first, "--policy")
                 ref = load_policy(first).classifier_ref
@@ -179,7 +179,7 @@ class Models:
                     raise UserError(f"{first}: the policy checkpoint does not name its classifier file: pass --classifier CKPT")
                 clf_path = ref
             _no_onnx(clf_path, "--classifier")
-            from training.classifier import load_classifier
+            from scenepolicy.training.classifier import load_classifier
 
             clf = load_classifier(clf_path)
             self.classifier = O.TorchClassifier(clf, args.threads)
@@ -205,9 +205,9 @@ class Models:
                 self.vsm.append(self._policy_ckpt(c, out, "vsm"))
 
     def _policy_ckpt(self, path: str, out: Path, role: str) -> dict:
-        from training import onnx_models as O
-        from training.gated_eval import GatedPolicy, is_gated_checkpoint
-        from training.policy_model import load_policy
+        from scenepolicy.training import onnx_models as O
+        from scenepolicy.training.gated_eval import GatedPolicy, is_gated_checkpoint
+        from scenepolicy.training.policy_model import load_policy
 
         _no_onnx(path, "--vsm" if role == "vsm" else "--policy")
         if role == "policy" and is_gated_checkpoint(path):
@@ -241,7 +241,7 @@ def _log(args, msg: str) -> None:
 
 
 def _homes(path: str, what: str):
-    from training.avd import load_homes
+    from scenepolicy.data.avd import load_homes
 
     p = Path(path)
     if not p.exists():
@@ -250,13 +250,13 @@ def _homes(path: str, what: str):
 
 
 def _paths(home, n: int, seed: int, args) -> list:
-    from training.paths import generate_paths, home_seed
+    from scenepolicy.data.paths import generate_paths, home_seed
 
     return generate_paths(home, n, home_seed(seed, home.name), args.min_nodes, args.max_nodes)
 
 
 def _arrays(homes, models: Models, cache: Path, policy=None):
-    from training import onnx_models as O
+    from scenepolicy.training import onnx_models as O
 
     return [O.home_arrays_for(h, models.bulk, policy, cache) for h in homes]
 
@@ -388,7 +388,7 @@ def evaluate(args: argparse.Namespace) -> dict:
         return [(homes[h], res[h][i][t]) for h, i, t in positions]
 
     def timed(res, policy=None, rule=B.OVERWRITE) -> dict:
-        from training.onnx_models import time_nodes
+        from scenepolicy.training.onnx_models import time_nodes
 
         return {**time_nodes(sample(res), models.classifier, policy, rule, repeats=args.timing_repeats).to_dict(),
                 "repeats": args.timing_repeats}
@@ -437,7 +437,7 @@ def evaluate(args: argparse.Namespace) -> dict:
 
     figures = write_figures(out, homes, results, models.labels)
     if results.get("ours", {}).get("frontier"):
-        from training.frontier_plot import frontier_figure
+        from scenepolicy.training.frontier_plot import frontier_figure
 
         figures["frontier"] = frontier_figure([(data_dir.name, {"methods": results})], out / "frontier.png").name
     report = {
@@ -466,8 +466,8 @@ def evaluate(args: argparse.Namespace) -> dict:
 
 
 def policy_method(m, models: Models, homes, paths, arrays, stay, timed, cache) -> dict:
-    from training import onnx_models as O
-    from training.walk import walk_path, walk_vsm
+    from scenepolicy.training import onnx_models as O
+    from scenepolicy.training.walk import walk_path, walk_vsm
 
     entries = {"ours": models.ours, "vsm": models.vsm, "faithful": models.faithful}[m]
     if m == "ours" and entries and getattr(entries[0]["walk"], "policy_kind", None) == "gated":
@@ -512,8 +512,8 @@ def policy_method(m, models: Models, homes, paths, arrays, stay, timed, cache) -
 def gated_method(models: Models, entries, homes, paths, arrays, timed, cache) -> dict:
     """Ours as the gated look-around policy: every seed at its default price (pose sent), the
     same without pose, and the first seed's frontier over ``--prices``."""
-    from training import gated_eval as GE
-    from training.lookaround_env import PathSet
+    from scenepolicy.training import gated_eval as GE
+    from scenepolicy.training.lookaround_env import PathSet
 
     first = entries[0]["walk"]
     truths = [B.truth_indices(h, models.labels) for h in homes]
@@ -558,7 +558,7 @@ def _mean_per_home(seeds: list[dict]) -> dict:
 
 
 def write_figures(out: Path, homes, results: dict, labels) -> dict:
-    from training import figures as F
+    from scenepolicy.training import figures as F
 
     key = "ours" if "ours" in results else next(iter(results))
     res = results[key]["_res"]
@@ -649,7 +649,7 @@ def markdown(report: dict) -> str:
     lines.append("")
     ours = report["methods"].get("ours") or {}
     if ours.get("frontier"):
-        from training.frontier_plot import frontier_table
+        from scenepolicy.training.frontier_plot import frontier_table
 
         lines += ["## Ours across prices (one model, mean over seeds)", "", "| run price | acc | runs/node | re |", "|---|---|---|---|"]
         lines += [f"| {f['run_price']:g} | {_fmt(f['acc'])} ± {_fmt(f.get('acc_std'))} | {_fmt(f['runs_per_node'], 3)} | {_fmt(f['re'], 3)} |"

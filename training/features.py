@@ -24,8 +24,8 @@ from PIL import Image, ImageEnhance, UnidentifiedImageError
 
 from scenepolicy.errors import UserError
 from scenepolicy.preprocess import InputSpec, read_array, to_array
-from training import array_cache
-from training.homes import VIEWS_PER_POINT, Home
+from scenepolicy.training import array_cache
+from scenepolicy.data.homes import VIEWS_PER_POINT, Home
 
 
 def augment(img: Image.Image, spec: InputSpec, rng: np.random.Generator) -> np.ndarray:

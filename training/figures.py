@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Sequence
 
 from scenepolicy.actions import ACTIONS, INHERIT
-from training.homes import Home
-from training.metrics import NodeResult
+from scenepolicy.data.homes import Home
+from scenepolicy.data.metrics import NodeResult
 
 COLOURS = {"error": "#d62728", "classified": "#1f77b4", "inherited": "#2ca02c"}
 

@@ -31,8 +31,8 @@ import torch
 
 from scenepolicy.errors import UserError
 from scenepolicy.preprocess import LITE_MEAN, LITE_STD, InputSpec, read_array
-from training import array_cache
-from training.homes import VIEWS_PER_POINT, Home
+from scenepolicy.training import array_cache
+from scenepolicy.data.homes import VIEWS_PER_POINT, Home
 
 DEFAULT_SIZE = 128
 WEIGHT_DECAYS = (1e-4, 1e-3, 1e-2)
@@ -63,8 +63,8 @@ class _Head(torch.nn.Module):
 
 def export_gate_backbone(size: int, path: Path) -> Path:
     """Lite0 (package ImageNet weights) at ``size`` px as an ONNX graph ``image -> features``."""
-    from export.onnx_export import export_graph
-    from training.backbones.lite0 import efficientnet_lite
+    from scenepolicy.training.onnx_graphs import export_graph
+    from scenepolicy.training.backbones.lite0 import efficientnet_lite
 
     net = efficientnet_lite("efficientnet_lite0", pretrained=True).eval()
     export_graph(_Features(net), [torch.zeros(2, 3, size, size)], ["image"], ["features"], path)
@@ -72,7 +72,7 @@ def export_gate_backbone(size: int, path: Path) -> Path:
 
 
 def export_gate_head(lin: torch.nn.Linear, path: Path) -> Path:
-    from export.onnx_export import export_graph
+    from scenepolicy.training.onnx_graphs import export_graph
 
     export_graph(_Head(lin), [torch.zeros(2, lin.in_features)], ["features"], ["probs"], path)
     return path
@@ -82,7 +82,7 @@ class GateRunner:
     """The gate's two ONNX graphs on ONNX Runtime: ``features(images)``, ``probs(features)``."""
 
     def __init__(self, backbone: str | Path, head: str | Path | None, spec: InputSpec, threads: int = 1):
-        from training.onnx_models import ort_session
+        from scenepolicy.training.onnx_models import ort_session
 
         self.spec = spec
         self.threads = threads
@@ -125,7 +125,7 @@ def home_gate_features(home: Home, gate: GateRunner, cache_dir: str | Path | Non
 
 
 def _photo_set(folder: str, gate: GateRunner, cache_dir: Path, exclude_holdout: tuple[float, int] | None):
-    from training.imagefolder import holdout_split, scan_image_folder
+    from scenepolicy.data.imagefolder import holdout_split, scan_image_folder
 
     items = scan_image_folder(folder, LABELS)
     key = hashlib.sha256(("".join(str(p) for p, _ in items) + gate.cache_tag).encode()).hexdigest()[:16]
@@ -144,7 +144,7 @@ def _photo_set(folder: str, gate: GateRunner, cache_dir: Path, exclude_holdout: 
 
 
 def _home_set(folder: str, gate: GateRunner, cache_dir: Path):
-    from training.avd import load_homes
+    from scenepolicy.data.avd import load_homes
 
     xs, ys = [], []
     for h in load_homes(folder):
@@ -171,7 +171,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from training.refit_head import accuracy, fit_linear_head
+    from scenepolicy.training.refit_head import accuracy, fit_linear_head
 
     if not 64 <= args.size <= 260 or args.size % 2:
         raise UserError(f"--size {args.size}: use an even size from 64 to 260 pixels")

@@ -16,15 +16,15 @@ from pathlib import Path
 import numpy as np
 
 from scenepolicy.errors import UserError
-from training.lookaround_env import HomeArrays, PathSet, walk_all
-from training.metrics import NodeResult
+from scenepolicy.training.lookaround_env import HomeArrays, PathSet, walk_all
+from scenepolicy.data.metrics import NodeResult
 
 
 class BundleGate:
     """The bundle's gate graphs (features and scene probabilities of a frame)."""
 
     def __init__(self, bundle, threads: int = 1):
-        from training.gate import GateRunner
+        from scenepolicy.training.gate import GateRunner
 
         self.runner = GateRunner(bundle.graph_path("gate_backbone"), bundle.graph_path("gate_head"), bundle.gate_spec, threads)
         self.spec = bundle.gate_spec
@@ -55,7 +55,7 @@ class GatedPolicy:
 
     @classmethod
     def from_bundle(cls, bundle, threads: int = 1) -> "GatedPolicy":
-        from training.onnx_models import ort_session
+        from scenepolicy.training.onnx_models import ort_session
 
         sess = ort_session(bundle.graph_path("lookaround_head"), threads)
         fn = lambda s: sess.run(None, {"state": np.ascontiguousarray(s, np.float32)})[0]  # noqa: E731
@@ -66,7 +66,7 @@ class GatedPolicy:
     def from_checkpoint(cls, path: str, bundle, threads: int = 1) -> "GatedPolicy":
         import torch
 
-        from training.train_gated import load_gated_policy, q_fn
+        from scenepolicy.training.train_gated import load_gated_policy, q_fn
 
         if bundle is None or bundle.policy_kind != "gated":
             raise UserError(f"{path}: a gated policy checkpoint is evaluated next to a gated bundle's gate: pass --bundle DIR "
@@ -89,7 +89,7 @@ def is_gated_checkpoint(path: str) -> bool:
 
 
 def home_arrays(homes, arrays, gate: BundleGate, truths, cache: Path) -> list[HomeArrays]:
-    from training.gate import home_gate_features
+    from scenepolicy.training.gate import home_gate_features
 
     out = []
     for h, a, tr in zip(homes, arrays, truths):

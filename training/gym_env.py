@@ -23,7 +23,7 @@ from PIL import Image
 from scenepolicy.actions import ACTIONS, N_ACTIONS
 from scenepolicy.errors import UserError
 from scenepolicy.labelling import LabellingRule
-from training.homes import Home, ViewRef
+from scenepolicy.data.homes import Home, ViewRef
 
 
 class SceneLabelEnv(gym.Env):
@@ -43,7 +43,7 @@ class SceneLabelEnv(gym.Env):
         with_prev_probs: bool = False,
         path_seed: int = 0,
     ):
-        from training.dqn import DQNConfig, HomeSet, make_paths
+        from scenepolicy.training.dqn import DQNConfig, HomeSet, make_paths
 
         if obs not in ("images", "features"):
             raise ValueError("obs must be 'images' or 'features'")
@@ -105,7 +105,7 @@ class SceneLabelEnv(gym.Env):
         return self._obs(), {"path": i, "first_node": True}
 
     def step(self, action):
-        from training.dqn import node_outcome
+        from scenepolicy.training.dqn import node_outcome
 
         a = int(action)
         if not 0 <= a < N_ACTIONS:

@@ -17,8 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from training.classifier import save_classifier
-    from training.places365 import import_places365
+    from scenepolicy.training.classifier import save_classifier
+    from scenepolicy.training.places365 import import_places365
 
     model = import_places365(args.checkpoint, args.categories, args.mapping, args.all_classes)
     path = save_classifier(args.out, model)

@@ -18,7 +18,7 @@ import numpy as np
 
 from scenepolicy import gated_state as G
 from scenepolicy.labelling import fuse, transition
-from training.homes import VIEWS_PER_POINT, Home
+from scenepolicy.data.homes import VIEWS_PER_POINT, Home
 
 
 @dataclass

@@ -32,9 +32,9 @@ from scenepolicy.bundle import Bundle
 from scenepolicy.errors import UserError
 from scenepolicy.labelling import LabellingRule, next_belief
 from scenepolicy.preprocess import InputSpec, load_array, read_array
-from training import array_cache
-from training.homes import VIEWS_PER_POINT, Home
-from training.metrics import NodeResult, Timing
+from scenepolicy.training import array_cache
+from scenepolicy.data.homes import VIEWS_PER_POINT, Home
+from scenepolicy.data.metrics import NodeResult, Timing
 
 
 def ort_session(path: str | Path, threads: int = 1):
@@ -96,7 +96,7 @@ class TorchClassifier:
         self.labels = tuple(classifier.labels)
         self.input_spec = classifier.input_spec
         self.backend = "torch fp32 (eager)"
-        from training.features import state_hash
+        from scenepolicy.training.features import state_hash
 
         self.cache_tag = "torch-" + state_hash(classifier)
 
@@ -240,7 +240,7 @@ def export_vsm_head(policy, path: Path) -> Path:
     with the bundle's ``policy_head`` tensor names, so it is timed on the same backend."""
     import torch
 
-    from export.onnx_export import PolicyHeadGraph, PolicyHeadProbsGraph, export_graph
+    from scenepolicy.training.onnx_graphs import PolicyHeadGraph, PolicyHeadProbsGraph, export_graph
 
     d = policy.head.cfg.feature_dim
     c = policy.head.cfg.n_labels

@@ -22,9 +22,9 @@ import torch
 
 from scenepolicy.errors import UserError
 from scenepolicy.preprocess import IMAGENET_MEAN, IMAGENET_STD, InputSpec
-from training.backbones.resnet import ResNet
-from training.classifier import FeatureBackbone, GroupedHead, SceneClassifier
-from training.checkpoints import read_torch_file
+from scenepolicy.training.backbones.resnet import ResNet
+from scenepolicy.training.classifier import FeatureBackbone, GroupedHead, SceneClassifier
+from scenepolicy.training.checkpoints import read_torch_file
 
 N_CLASSES = 365
 DEFAULT_MAPPING: dict[str, list[int]] = {

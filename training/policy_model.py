@@ -27,7 +27,7 @@ from torch import nn
 from scenepolicy.actions import INHERIT, N_ACTIONS
 from scenepolicy.errors import UserError
 from scenepolicy.labelling import LabellingRule
-from training.checkpoints import read_torch_file
+from scenepolicy.training.checkpoints import read_torch_file
 
 HEAD_PARTS = ("prev", "cur", "absdiff", "prod", "prev_probs")
 MASKED_Q = -1.0e4  # constant Q of an action a head cannot take (VSM: inherit)
@@ -147,7 +147,7 @@ class SiamesePolicy(nn.Module):
 def resnet18_features(weights: str | Path | None = None) -> nn.Module:
     """ResNet-18 trunk, (N, 3, H, W) -> (N, 512), torchvision key names; ``weights``: a
     torchvision ``resnet18-*.pth``. None trains from scratch (no ImageNet ResNet-18 ships offline)."""
-    from training.backbones.resnet import resnet
+    from scenepolicy.training.backbones.resnet import resnet
 
     model = resnet("resnet18", weights)
     model.fc = nn.Identity()  # forward() = fc(forward_features(x)) = the pooled 512-d features
@@ -227,8 +227,8 @@ def save_policy(
 
 def _build_backbone(name: str | None) -> nn.Module:
     """An untrained copy of the classifier's backbone architecture (weights come from the checkpoint)."""
-    from training.backbones import build_backbone
-    from training.classifier import FeatureBackbone
+    from scenepolicy.training.backbones import build_backbone
+    from scenepolicy.training.classifier import FeatureBackbone
 
     return FeatureBackbone(build_backbone(name or "efficientnet_lite0", False))
 

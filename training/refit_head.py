@@ -19,11 +19,11 @@ import numpy as np
 import torch
 
 from scenepolicy.errors import UserError
-from training import array_cache
-from training.avd import load_homes
-from training.classifier import load_classifier, save_classifier
-from training.features import ort_backbone, run_batched, state_hash
-from training.imagefolder import holdout_split, scan_image_folder
+from scenepolicy.training import array_cache
+from scenepolicy.data.avd import load_homes
+from scenepolicy.training.classifier import load_classifier, save_classifier
+from scenepolicy.training.features import ort_backbone, run_batched, state_hash
+from scenepolicy.data.imagefolder import holdout_split, scan_image_folder
 
 WEIGHT_DECAYS = (1e-3, 1e-2, 3e-2, 1e-1, 3e-1, 1.0)
 
@@ -76,7 +76,7 @@ def _photo_features(clf, folder: str, cache: Path) -> tuple[np.ndarray, np.ndarr
 
 def _home_features(clf, folder: str, cache: Path) -> list[tuple]:
     """Per home: (home, all rows' features, labels per row (-1 = no image), rows to use)."""
-    from training.features import home_features
+    from scenepolicy.training.features import home_features
 
     out = []
     for home in load_homes(folder):
@@ -182,7 +182,7 @@ def _write_out_of_fold(args, clf, parts, sim_homes, extra_homes, weight, norm, w
     held_out = pool if args.extra_out_of_fold else sim_homes
     if not held_out or len(pool) < 2:
         return
-    from training.features import out_of_fold_path
+    from scenepolicy.training.features import out_of_fold_path
 
     final_hash = state_hash(load_classifier(args.out))
     photos = [k for k in ("photos",) if k in parts]

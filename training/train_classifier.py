@@ -33,8 +33,8 @@ from typing import Sequence
 import numpy as np
 
 from scenepolicy.errors import UserError
-from training.backbones import BACKBONES, LITE
-from training.imagefolder import first_per_class, holdout_split, scan_image_folder
+from scenepolicy.training.backbones import BACKBONES, LITE
+from scenepolicy.data.imagefolder import first_per_class, holdout_split, scan_image_folder
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -83,7 +83,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def sim_items(root: str | Path, labels: tuple[str, ...], views_per_point: int) -> list[tuple[Path, int]]:
-    from training.avd import load_homes
+    from scenepolicy.data.avd import load_homes
 
     homes = load_homes(root)
     if not homes:
@@ -172,7 +172,7 @@ def _initial_model(args: argparse.Namespace):
     """The model training starts from (a fresh backbone + head, or the --init checkpoint, whose
     backbone, labels and input size then rule: a conflicting flag is an error, not ignored) and
     where its weights first came from ("package", a --pretrained path, or None from scratch)."""
-    from training.classifier import build_classifier, load_classifier, read_labels_arg
+    from scenepolicy.training.classifier import build_classifier, load_classifier, read_labels_arg
 
     if args.init:
         model = load_classifier(args.init)
@@ -207,10 +207,10 @@ def run(args: argparse.Namespace) -> int:
     import torch.nn.functional as F
     from tqdm import tqdm
 
-    from training.classifier import save_classifier
-    from training.classifier_eval import plot_confusion, summary
+    from scenepolicy.training.classifier import save_classifier
+    from scenepolicy.training.classifier_eval import plot_confusion, summary
     from scenepolicy.preprocess import read_array
-    from training.features import activation_cache, read_augmented
+    from scenepolicy.training.features import activation_cache, read_augmented
 
     torch.set_num_threads(max(1, args.threads))
     torch.manual_seed(args.seed)
@@ -413,9 +413,9 @@ def _report(args, ckpt: Path, upto: int, cache_dir: Path | None, progress: bool)
     activation cache, which gives the same numbers as a full forward pass."""
     import torch
 
-    from training.classifier import load_classifier
-    from training.classifier_eval import format_summary, plot_confusion, summary
-    from training.features import activation_cache, run_batched
+    from scenepolicy.training.classifier import load_classifier
+    from scenepolicy.training.classifier_eval import format_summary, plot_confusion, summary
+    from scenepolicy.training.features import activation_cache, run_batched
 
     model = load_classifier(ckpt)
     items = scan_image_folder(args.report_dir, model.labels)
@@ -439,7 +439,7 @@ def _report(args, ckpt: Path, upto: int, cache_dir: Path | None, progress: bool)
     return s
 
 
-if __name__ == "__main__":  # python -m training.train_classifier ... (same as `scenepolicy train classifier`)
+if __name__ == "__main__":  # python -m scenepolicy.training.train_classifier ... (same as `scenepolicy train classifier`)
     from scenepolicy.errors import UserError as _UE
 
     _p = argparse.ArgumentParser(prog="scenepolicy train classifier", description=__doc__)

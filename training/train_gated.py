@@ -36,7 +36,7 @@ import torch
 
 from scenepolicy import gated_state as G
 from scenepolicy.errors import UserError
-from training.lookaround_env import HomeArrays, LookAround, PathSet, walk_all, walk_metrics
+from scenepolicy.training.lookaround_env import HomeArrays, LookAround, PathSet, walk_all, walk_metrics
 
 
 @dataclass
@@ -107,10 +107,10 @@ def q_fn(net: QNet):
 
 def load_home_arrays(folders, bundle_dir: str, gate_dir: str, cache: str) -> list[HomeArrays]:
     from scenepolicy.bundle import load_bundle
-    from training.avd import load_homes
-    from training.baselines import truth_indices
-    from training.gate import home_gate_features, load_gate
-    from training.onnx_models import OrtClassifier, home_arrays_for
+    from scenepolicy.data.avd import load_homes
+    from scenepolicy.training.baselines import truth_indices
+    from scenepolicy.training.gate import home_gate_features, load_gate
+    from scenepolicy.training.onnx_models import OrtClassifier, home_arrays_for
 
     bundle = load_bundle(bundle_dir)
     clf = OrtClassifier(bundle, threads=2)
@@ -128,7 +128,7 @@ def load_home_arrays(folders, bundle_dir: str, gate_dir: str, cache: str) -> lis
 
 
 def path_set(homes: list[HomeArrays], n: int, seed: int, cfg: GatedConfig) -> PathSet:
-    from training.paths import generate_paths, home_seed
+    from scenepolicy.data.paths import generate_paths, home_seed
 
     return PathSet.build(homes, [generate_paths(h.home, n, home_seed(seed, h.home.name), cfg.min_nodes, cfg.max_nodes) for h in homes])
 

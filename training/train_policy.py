@@ -43,7 +43,7 @@ def _seeds(value: str) -> tuple[int, ...]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from training.dqn import VARIANTS
+    from scenepolicy.training.dqn import VARIANTS
 
     parser.add_argument("--data", required=True, nargs="+", metavar="DIR",
                         help="training homes: one or more folders of home folders (AVD layout)")
@@ -77,7 +77,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _load_homes(path: str, what: str):
-    from training.avd import load_homes
+    from scenepolicy.data.avd import load_homes
 
     p = Path(path)
     if not p.exists():
@@ -92,9 +92,9 @@ def build_homeset(homes, classifier, cache: str, progress: bool, out_of_fold: bo
     """Per-view arrays of homes; training homes take out-of-fold probabilities when the
     classifier's head was fitted on them (see training/refit_head.py). A bundle's classifier
     (``training.onnx_models.OrtClassifier``) gives the arrays the evaluation itself uses."""
-    from training.dqn import HomeSet
-    from training.features import home_arrays
-    from training.onnx_models import OrtClassifier, home_arrays_for
+    from scenepolicy.training.dqn import HomeSet
+    from scenepolicy.training.features import home_arrays
+    from scenepolicy.training.onnx_models import OrtClassifier, home_arrays_for
 
     if isinstance(classifier, OrtClassifier):
         arrays = [home_arrays_for(h, classifier, None, cache) for h in homes]
@@ -105,7 +105,7 @@ def build_homeset(homes, classifier, cache: str, progress: bool, out_of_fold: bo
 
 def tune_stay_prob(data, paths) -> dict:
     """SRM-Bayes stay probability with the best accuracy on the given (training/validation) paths."""
-    from training.baselines import tune_stay_prob as tune
+    from scenepolicy.training.baselines import tune_stay_prob as tune
 
     by_home = {}
     for h, p in paths:
@@ -133,9 +133,9 @@ def _std(values) -> float:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from training.classifier import load_classifier
-    from training.dqn import SeedResult, Validator, make_paths, plot_reward_curve, selection_key, train_seed, variant_config
-    from training.policy_model import save_policy
+    from scenepolicy.training.classifier import load_classifier
+    from scenepolicy.training.dqn import SeedResult, Validator, make_paths, plot_reward_curve, selection_key, train_seed, variant_config
+    from scenepolicy.training.policy_model import save_policy
 
     torch.set_num_threads(max(1, torch.get_num_threads()))
     progress = not args.no_progress
@@ -160,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.bundle:
         from scenepolicy.bundle import load_bundle
-        from training.onnx_models import OrtClassifier
+        from scenepolicy.training.onnx_models import OrtClassifier
 
         if cfg.freeze_backbone is False:
             raise UserError("--bundle gives frozen features only: drop --no-freeze-backbone or pass --classifier CKPT")

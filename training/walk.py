@@ -24,7 +24,7 @@ import numpy as np
 from scenepolicy.actions import ACTIONS, INHERIT, N_ACTIONS, view_hops
 from scenepolicy.errors import UserError
 from scenepolicy.labelling import LabellingRule, label_and_score, masked_argmax, next_belief, uniform
-from training.homes import Home, ViewRef
+from scenepolicy.data.homes import Home, ViewRef
 
 PolicyFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 

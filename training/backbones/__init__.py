@@ -19,11 +19,11 @@ BACKBONES = LITE + RESNETS
 def build_backbone(name: str, pretrained: bool | str | Path | None = True):
     """``pretrained``: True = the package weights (Lite only), a path = that file, False/None = random."""
     if name in LITE:
-        from training.backbones.lite0 import efficientnet_lite
+        from scenepolicy.training.backbones.lite0 import efficientnet_lite
 
         return efficientnet_lite(name, pretrained=pretrained if pretrained else False)
     if name in RESNETS:
-        from training.backbones.resnet import resnet
+        from scenepolicy.training.backbones.resnet import resnet
 
         if pretrained is True:
             pretrained = None  # no ImageNet ResNet weights ship with the project
@@ -33,7 +33,7 @@ def build_backbone(name: str, pretrained: bool | str | Path | None = True):
 
 def input_spec(name: str, size: int | None = None) -> InputSpec:
     if name in LITE:
-        from training.backbones.lite0 import input_spec as lite_spec
+        from scenepolicy.training.backbones.lite0 import input_spec as lite_spec
 
         spec = lite_spec(name)
     elif name in RESNETS:

@@ -22,7 +22,7 @@ import torch.nn.functional as F
 
 from scenepolicy.errors import UserError
 from scenepolicy.preprocess import LITE_MEAN, LITE_STD, InputSpec
-from training.checkpoints import read_torch_file
+from scenepolicy.training.checkpoints import read_torch_file
 
 BN_EPS = 1e-3
 BN_MOMENTUM = 0.01

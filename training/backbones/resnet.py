@@ -12,7 +12,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from scenepolicy.errors import UserError
-from training.checkpoints import read_torch_file
+from scenepolicy.training.checkpoints import read_torch_file
 
 
 class BasicBlock(nn.Module):

@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from scenepolicy.errors import UserError
-from training.homes import VIEWS_PER_POINT, Home, ViewRef
+from scenepolicy.data.homes import VIEWS_PER_POINT, Home, ViewRef
 
 Path_ = list[ViewRef]  # one path: its nodes in order
 
@@ -417,7 +417,7 @@ def paths_add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def paths_run(args: argparse.Namespace) -> int:
-    from training.avd import load_homes
+    from scenepolicy.data.avd import load_homes
 
     if args.paths < 1:
         raise PathError(f"--paths must be at least 1, got {args.paths}")

@@ -30,7 +30,10 @@ from scenepolicy.labelling import LabellingRule
 from scenepolicy.preprocess import InputSpec
 
 FEATURE_DIM = 16
-_SOURCES = ("tiny.py", "bundle_builder.py", "onnx_export.py", "parity.py", "quantize.py")
+# the files whose code shapes the bundle: a change to any of them rebuilds the cached one
+_ROOT = Path(__file__).resolve().parents[1]
+_SOURCES = ("tests/tiny_bundle.py", "export/bundle_builder.py", "training/onnx_graphs.py", "export/parity.py",
+            "export/quantize.py", "scenepolicy/bundle.py")
 
 
 def tiny_models(kind: str = "shared_backbone", labels=DEFAULT_LABELS, size: int = 32, seed: int = 0,
@@ -145,10 +148,8 @@ def _cache_key(params: dict) -> str:
             h.update(f"{dist}={version(dist)}|".encode())
         except PackageNotFoundError:
             h.update(f"{dist}=none|".encode())
-    here = Path(__file__).resolve().parent
     for name in _SOURCES:
-        h.update((here / name).read_bytes())
-    h.update((here.parent / "scenepolicy" / "bundle.py").read_bytes())
+        h.update((_ROOT / name).read_bytes())
     return h.hexdigest()[:24]
 
 
@@ -193,7 +194,7 @@ def make_tiny_bundle(
         if (src / "manifest.json").is_file():
             return _copy_bundle(src, out_dir)
 
-    from export.bundle_builder import build_bundle
+    from scenepolicy.export.bundle_builder import build_bundle
 
     classifier, policy = tiny_models(kind, labels, size, seed, uses_prev_probs, rule)
     frames = synthetic_frames(24, size, seed=seed + 1)

@@ -1,4 +1,4 @@
-"""Read home folders in the Active Vision Dataset (AVD) layout into :class:`training.homes.Home`.
+"""Read home folders in the Active Vision Dataset (AVD) layout into :class:`scenepolicy.data.homes.Home`.
 
 Real AVD scenes and the simulator's homes share one layout (``docs/FORMATS.md``) and are read
 by the same code:
@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from scenepolicy.errors import UserError
-from training.homes import VIEWS_PER_POINT, Home, ScanPoint, ViewRef
+from scenepolicy.data.homes import VIEWS_PER_POINT, Home, ScanPoint, ViewRef
 
 MOVES: tuple[str, ...] = ("forward", "backward", "left", "right", "rotate_ccw", "rotate_cw")
 LABELS_FILE = "scene_labels.json"

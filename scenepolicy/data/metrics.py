@@ -31,7 +31,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Iterable, Sequence
 
 from scenepolicy.actions import ANGLES, INHERIT, VIEW_STEP_DEG
-from training.homes import ViewRef
+from scenepolicy.data.homes import ViewRef
 
 
 @dataclass
