@@ -52,7 +52,7 @@ RUN set -e; \
     || { echo "Dockerfile: python3 -m venv failed: the base image needs python3's venv module (Debian/Ubuntu: python3-venv)" >&2; exit 1; }; \
     /opt/venv/bin/pip install --no-cache-dir -r deploy/requirements-serve.txt; \
     if [ "$ORT_PREINSTALLED" != 1 ]; then /opt/venv/bin/pip install --no-cache-dir -r deploy/requirements-onnxruntime.txt; fi
-COPY pyproject.toml README.md ./
+COPY pyproject.toml setup.py README.md ./
 COPY scenepolicy ./scenepolicy
 COPY service ./service
 # pip and setuptools leave the environment once it is complete: the image installs nothing at run time.
