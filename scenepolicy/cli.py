@@ -9,6 +9,7 @@ import importlib
 import sys
 
 from scenepolicy.errors import UserError
+from scenepolicy.helptext import PlainFormatter, description, epilog, make_plain
 
 CliError = UserError  # the name command modules raise
 
@@ -28,6 +29,16 @@ SUBCOMMANDS: dict[tuple[str, str], str] = {("eval", "classifier"): "scenepolicy.
                                            ("export", "gated"): "scenepolicy.export.gated_bundle"}
 
 
+def command_parser(name: str, module) -> argparse.ArgumentParser:
+    """The parser of ``scenepolicy NAME``: the module's arguments; its docstring's first paragraph
+    as the description and the rest as the epilog, all as plain text (``scenepolicy.helptext``)."""
+    doc = module.__doc__
+    sp = argparse.ArgumentParser(prog=f"scenepolicy {name}", description=description(doc), epilog=epilog(doc),
+                                 formatter_class=PlainFormatter)
+    module.add_arguments(sp)
+    return make_plain(sp)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] in (["--version"], ["-V"]):
@@ -38,11 +49,13 @@ def main(argv: list[str] | None = None) -> int:
         except PackageNotFoundError:
             print("scenepolicy (not installed as a package)")
         return 0
-    parser = argparse.ArgumentParser(prog="scenepolicy", description=__doc__)
+    parser = argparse.ArgumentParser(prog="scenepolicy", description=description(__doc__), epilog=epilog(__doc__),
+                                     formatter_class=PlainFormatter)
     parser.add_argument("-V", "--version", action="store_true", help="print the version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_, help_) in COMMANDS.items():
         sub.add_parser(name, help=help_, add_help=False)
+    make_plain(parser)
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
         if argv and argv[0] not in ("-h", "--help"):
             parser.print_usage(sys.stderr)
@@ -65,9 +78,7 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
-    sp = argparse.ArgumentParser(prog=f"scenepolicy {name}", description=(module.__doc__ or "").strip())
-    module.add_arguments(sp)
-    args = sp.parse_args(argv[1:])
+    args = command_parser(name, module).parse_args(argv[1:])
     try:
         return int(module.run(args) or 0)
     except UserError as e:

@@ -1,63 +1,226 @@
-"""The semantic map as an SVG picture: nodes coloured by label, recognised nodes filled with a
-dark outline, inherited nodes drawn as a coloured ring with a dashed outline, the pending node
-grey, edges between consecutive nodes of a path. Uses the poses when every node has one,
-else lays the nodes out in rows in their order."""
+"""The semantic map as a self-contained SVG picture.
+
+What it draws:
+
+- every node at its pose (``x``, ``y`` in metres, y up), the picture's ``viewBox`` fitted to the
+  poses with a scale bar; when some node has no pose, the nodes are laid out in rows in their
+  order instead (and the picture says so);
+- the path: an arrow from each node to the next one of its path, the first node of each path
+  marked "start";
+- nodes coloured by label: filled with a dark outline where the classifier ran (recognised),
+  a coloured ring with a dashed outline where the label was inherited;
+- the label written on the picture beside the first node of each run of one label along a path
+  (every node's label, score and decision also in its hover tooltip);
+- optionally the ground truth (``truth``: node id -> label, or a ``truth`` field on the nodes):
+  a square in the true label's colour behind each node, a red cross on nodes labelled wrong,
+  and the count of right nodes in the caption;
+- a legend of the label colours and the marks, the pending node if one waits for a view.
+"""
 
 from __future__ import annotations
 
 import math
+from typing import Mapping
 from xml.sax.saxutils import escape
 
 PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
+WRONG = "#d62728"
+MAP_PX = 560.0  # the longer side of the drawn map area, in pixels
+MIN_W = 460.0  # narrowest picture (room for the legend)
 
 
-def render(m: dict) -> str:
-    labels = m["labels"]
+def _attr(text: str) -> str:
+    return escape(text, {'"': "&quot;"})
+
+
+def _text_w(text: str, size: float, bold: bool = True) -> float:
+    """About how wide ``text`` is in a sans-serif font (no font metrics in a self-contained SVG)."""
+    return len(text) * size * (0.64 if bold else 0.56)
+
+
+def _overlap(a: tuple[float, float, float, float], b: tuple[float, float, float, float]) -> float:
+    return max(0.0, min(a[2], b[2]) - max(a[0], b[0])) * max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+
+
+def _nice_metres(target: float) -> float:
+    """1, 2 or 5 times a power of ten, close below ``target``."""
+    if target <= 0:
+        return 1.0
+    p = 10 ** math.floor(math.log10(target))
+    return max(m * p for m in (1, 2, 5) if m * p <= target)
+
+
+def _layout(nodes: list[dict]) -> tuple[dict[str, tuple[float, float]], float, float, float | None]:
+    """Node positions in picture pixels (map area from (0, 0)), the area's size, and pixels per
+    metre (None for the row layout)."""
+    pad = 34.0  # room for the labels written beside the outer nodes
+    poses = [n.get("pose") for n in nodes]
+    pos: dict[str, tuple[float, float]] = {}
+    if nodes and all(p is not None for p in poses):
+        xs = [float(p["x"]) for p in poses]
+        ys = [float(p["y"]) for p in poses]
+        span = max(max(xs) - min(xs), max(ys) - min(ys))
+        s = min(120.0, MAP_PX / span) if span > 1e-9 else 60.0  # px per metre; never more than 120
+        for n, x, y in zip(nodes, xs, ys):  # y up in the world, down in SVG
+            pos[n["node_id"]] = (pad + (x - min(xs)) * s, pad + (max(ys) - y) * s)
+        return pos, 2 * pad + (max(xs) - min(xs)) * s, 2 * pad + (max(ys) - min(ys)) * s, s
+    per_row = max(1, min(12, int(math.ceil(math.sqrt(max(1, len(nodes)) * 1.5)))))
+    step_x, step_y = 76.0, 64.0  # room for a label between nodes
+    for i, n in enumerate(nodes):
+        r, c = divmod(i, per_row)
+        c = c if r % 2 == 0 else per_row - 1 - c  # serpentine
+        pos[n["node_id"]] = (pad + c * step_x, pad + r * step_y)
+    rows = (len(nodes) - 1) // per_row + 1 if nodes else 1
+    return pos, 2 * pad + (min(per_row, max(1, len(nodes))) - 1) * step_x, 2 * pad + (rows - 1) * step_y, None
+
+
+def render(m: dict, truth: Mapping[str, str] | None = None) -> str:
+    """The SVG text of map ``m`` (the ``GET /v1/robots/{id}/map`` answer). ``truth``: optional
+    ground-truth label per node id (nodes may also carry a ``truth`` field)."""
+    labels = list(m["labels"])
     colour = {lab: PALETTE[i % len(PALETTE)] for i, lab in enumerate(labels)}
     nodes = list(m["nodes"])
+    truth = dict(truth or {})
+    for n in nodes:
+        if n.get("truth") is not None and n["node_id"] not in truth:
+            truth[n["node_id"]] = n["truth"]
+    truth = {k: v for k, v in truth.items() if any(n["node_id"] == k for n in nodes)}
     pending = m.get("pending")
-    items = [(n["node_id"], n.get("pose")) for n in nodes]
-    W, H, pad, legend_h = 640, 480, 30, 22 * ((len(labels) + 3) // 4) + 30
-    pos: dict[str, tuple[float, float]] = {}
-    if items and all(p is not None for _, p in items):
-        xs = [p["x"] for _, p in items]
-        ys = [p["y"] for _, p in items]
-        span = max(max(xs) - min(xs), max(ys) - min(ys), 1e-6)
-        s = min(W - 2 * pad, H - 2 * pad) / span
-        for nid, p in items:  # y up in the world, down in SVG
-            pos[nid] = (pad + (p["x"] - min(xs)) * s, pad + (max(ys) - p["y"]) * s)
-    else:
-        per_row = max(1, int(math.sqrt(max(1, len(items))) * 1.5))
-        step = (W - 2 * pad) / max(1, per_row - 1) if per_row > 1 else 0
-        for i, (nid, _) in enumerate(items):
-            r, c = divmod(i, per_row)
-            c = c if r % 2 == 0 else per_row - 1 - c  # serpentine
-            pos[nid] = (pad + c * step, pad + r * 40)
-        H = max(H, pad * 2 + 40 * ((len(items) - 1) // per_row + 1))
-    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H + legend_h}" viewBox="0 0 {W} {H + legend_h}" font-family="sans-serif" font-size="11">',
-           f'<title>{escape("semantic map of " + m["robot_id"])}</title>',
+    pos, map_w, map_h, px_per_m = _layout(nodes)
+
+    n_paths = len({n.get("path") for n in nodes})
+    head = f'semantic map of {m["robot_id"]}: {len(nodes)} node{"s" * (len(nodes) != 1)}, {n_paths} path{"s" * (n_paths != 1)}'
+    sub = ("positions: the poses sent (x right, y up)" if px_per_m else
+           "no poses sent: nodes laid out in rows in their order")
+    if truth:
+        right = sum(1 for n in nodes if truth.get(n["node_id"]) == n["label"])
+        sub += f"; {right}/{len(truth)} right against the ground truth"
+    if m.get("dropped_nodes"):
+        sub += f'; {m["dropped_nodes"]} oldest nodes dropped'
+    title_h = 40.0
+    W = max(MIN_W, map_w, 20 + _text_w(head, 14), 20 + _text_w(sub, 11, bold=False))
+    x_off = (W - map_w) / 2
+    pos = {k: (x + x_off, y + title_h) for k, (x, y) in pos.items()}
+    legend_rows = (len(labels) + 3) // 4
+    legend_h = 22.0 * legend_rows + 22.0 * 2 + (22.0 if truth else 0.0) + (20.0 if pending else 0.0) + 16.0
+    H = title_h + map_h + legend_h
+
+    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{W:.0f}" height="{H:.0f}" viewBox="0 0 {W:.1f} {H:.1f}" '
+           'font-family="sans-serif" font-size="11">',
+           f'<title>{escape("semantic map of " + str(m["robot_id"]))}</title>',
+           '<defs><marker id="arrow" viewBox="0 0 10 10" refX="10" refY="5" markerWidth="7" markerHeight="7" '
+           'orient="auto-start-reverse"><path d="M 0 0 L 10 5 L 0 10 z" fill="#888"/></marker></defs>',
            '<rect width="100%" height="100%" fill="white"/>']
+
+    out.append(f'<text x="10" y="18" font-size="14" font-weight="bold">{escape(head)}</text>')
+    out.append(f'<text x="10" y="33" fill="#555">{escape(sub)}</text>')
+    out.append(f'<rect x="{x_off:.1f}" y="{title_h:.1f}" width="{map_w:.1f}" height="{map_h:.1f}" fill="#fafafa" stroke="#ddd"/>')
+
+    # the path: arrows between consecutive nodes
     for e in m["edges"]:
         if e["source"] in pos and e["target"] in pos:
             (x1, y1), (x2, y2) = pos[e["source"]], pos[e["target"]]
-            out.append(f'<line x1="{x1:.1f}" y1="{y1:.1f}" x2="{x2:.1f}" y2="{y2:.1f}" stroke="#999" stroke-width="2"/>')
+            d = math.hypot(x2 - x1, y2 - y1)
+            if d < 1e-6:
+                continue
+            ux, uy = (x2 - x1) / d, (y2 - y1) / d
+            r = min(12.0, d / 2)
+            out.append(f'<line x1="{x1 + ux * r:.1f}" y1="{y1 + uy * r:.1f}" x2="{x2 - ux * r:.1f}" y2="{y2 - uy * r:.1f}" '
+                       'stroke="#888" stroke-width="1.6" marker-end="url(#arrow)" class="edge"/>')
+
+    # ground truth behind the nodes
+    for n in nodes:
+        t = truth.get(n["node_id"])
+        if t is not None:
+            x, y = pos[n["node_id"]]
+            out.append(f'<rect x="{x - 13:.1f}" y="{y - 13:.1f}" width="26" height="26" rx="4" fill="{colour.get(t, "#000")}" '
+                       f'fill-opacity="0.35" stroke="{colour.get(t, "#000")}" class="truth"><title>{escape("truth: " + t)}</title></rect>')
+
+    starts = set()
+    seen_paths = set()
+    for n in nodes:
+        if n.get("path") not in seen_paths:
+            seen_paths.add(n.get("path"))
+            starts.add(n["node_id"])
     for n in nodes:
         x, y = pos[n["node_id"]]
         c = colour.get(n["label"], "#000")
-        tip = escape(f'{n["node_id"]}: {n["label"]} {n["score"]:.2f} ({n["decision"]}{"" if n["angle_deg"] is None else " %+d" % n["angle_deg"]})')
+        angle = "" if n.get("angle_deg") is None else " %+d" % n["angle_deg"]
+        tip = escape(f'{n["node_id"]}: {n["label"]} {n["score"]:.2f} ({n["decision"]}{angle})'
+                     + (f'; truth {truth[n["node_id"]]}' if n["node_id"] in truth else ""))
         if n["inherited"]:
             out.append(f'<circle cx="{x:.1f}" cy="{y:.1f}" r="8" fill="white" stroke="{c}" stroke-width="4" class="inherited"><title>{tip}</title></circle>')
             out.append(f'<circle cx="{x:.1f}" cy="{y:.1f}" r="11" fill="none" stroke="#333" stroke-dasharray="3,2"/>')
         else:
-            out.append(f'<circle cx="{x:.1f}" cy="{y:.1f}" r="10" fill="{c}" stroke="#111" stroke-width="2" class="recognized"><title>{tip}</title></circle>')
-    if pending is not None:
-        out.append(f'<text x="{pad}" y="{H - 8}" fill="#666">{escape("pending: " + pending["node_id"] + " awaits a %+d deg view" % pending["angle_deg"])}</text>')
-    y0 = H + 10
+            out.append(f'<circle cx="{x:.1f}" cy="{y:.1f}" r="9" fill="{c}" stroke="#111" stroke-width="2" class="recognized"><title>{tip}</title></circle>')
+        t = truth.get(n["node_id"])
+        if t is not None and t != n["label"]:
+            out.append(f'<path d="M {x - 5:.1f} {y - 5:.1f} L {x + 5:.1f} {y + 5:.1f} M {x - 5:.1f} {y + 5:.1f} L {x + 5:.1f} {y - 5:.1f}" '
+                       f'stroke="{WRONG}" stroke-width="2.5" class="wrong"/>')
+        if n["node_id"] in starts:
+            out.append(f'<text x="{x:.1f}" y="{y + 24:.1f}" text-anchor="middle" font-size="10" fill="#333">start</text>')
+
+    # labels on the picture: at the first node of each run of one label along a path, each put
+    # where it overlaps no other label and no node (else where it overlaps least)
+    obstacles = [(x - 12, y - 12, x + 12, y + 12) for x, y in pos.values()]
+    obstacles += [(pos[k][0] - 14, pos[k][1] + 14, pos[k][0] + 14, pos[k][1] + 26) for k in starts]
+    placed: list[tuple[float, float, float, float]] = []
+    area = (x_off, title_h, x_off + map_w, title_h + map_h)
+    prev: dict[object, str] = {}
+    for n in nodes:
+        key = n.get("path")
+        if prev.get(key) != n["label"]:
+            x, y = pos[n["node_id"]]
+            w, h = _text_w(n["label"], 12), 13.0
+            best = None
+            for dx, dy, anchor in ((13, -9, "start"), (13, 17, "start"), (-13, -9, "end"), (-13, 17, "end"),
+                                   (0, -16, "middle"), (0, 28, "middle"), (15, 4, "start"), (-15, 4, "end")):
+                x0 = x + dx - (w if anchor == "end" else w / 2 if anchor == "middle" else 0)
+                box = (x0, y + dy - h + 2, x0 + w, y + dy + 2)
+                cost = sum(_overlap(box, o) for o in placed) * 3 + sum(_overlap(box, o) for o in obstacles)
+                cost += 1e4 * (box[0] < area[0] or box[2] > area[2] or box[1] < area[1] or box[3] > area[3])
+                if best is None or cost < best[0]:
+                    best = (cost, dx, dy, anchor, box)
+                if cost == 0:
+                    break
+            _, dx, dy, anchor, box = best
+            placed.append(box)
+            out.append(f'<text x="{x + dx:.1f}" y="{y + dy:.1f}" text-anchor="{anchor}" font-size="12" font-weight="bold" '
+                       f'fill="{colour.get(n["label"], "#000")}" stroke="white" stroke-width="3" paint-order="stroke" '
+                       f'class="label">{escape(n["label"])}</text>')
+        prev[key] = n["label"]
+
+    # scale bar
+    if px_per_m:
+        metres = _nice_metres(min(map_w * 0.3, 160.0) / px_per_m)
+        bar = metres * px_per_m
+        bx, by = x_off + map_w - bar - 10, title_h + map_h - 10
+        out.append(f'<path d="M {bx:.1f} {by - 4:.1f} V {by:.1f} H {bx + bar:.1f} V {by - 4:.1f}" stroke="#333" fill="none" stroke-width="1.5"/>')
+        out.append(f'<text x="{bx + bar / 2:.1f}" y="{by - 6:.1f}" text-anchor="middle" font-size="10">{metres:g} m</text>')
+
+    # legend
+    y0 = title_h + map_h + 16
     for i, lab in enumerate(labels):
         r, c = divmod(i, 4)
-        x, y = pad + c * 150, y0 + r * 22
-        out.append(f'<circle cx="{x}" cy="{y + 6}" r="6" fill="{colour[lab]}"/><text x="{x + 12}" y="{y + 10}">{escape(lab)}</text>')
-    yl = y0 + 22 * ((len(labels) + 3) // 4)
-    out.append(f'<text x="{pad}" y="{yl + 4}">filled: recognised (classifier ran); ring, dashed: inherited</text>')
+        x, y = 14 + c * ((W - 20) / 4), y0 + r * 22
+        out.append(f'<circle cx="{x + 6:.1f}" cy="{y + 6:.1f}" r="6" fill="{colour[lab]}"/><text x="{x + 16:.1f}" y="{y + 10:.1f}">{escape(lab)}</text>')
+    y = y0 + 22 * legend_rows
+    out.append(f'<circle cx="20" cy="{y + 6}" r="6" fill="#777" stroke="#111" stroke-width="2"/>'
+               f'<text x="32" y="{y + 10}">recognised (classifier ran)</text>'
+               f'<circle cx="216" cy="{y + 6}" r="5" fill="white" stroke="#777" stroke-width="3"/>'
+               f'<circle cx="216" cy="{y + 6}" r="7.5" fill="none" stroke="#333" stroke-dasharray="3,2"/>'
+               f'<text x="230" y="{y + 10}">inherited (no classifier run)</text>')
+    y += 22
+    out.append(f'<line x1="14" y1="{y + 6}" x2="34" y2="{y + 6}" stroke="#888" stroke-width="1.6" marker-end="url(#arrow)"/>'
+               f'<text x="40" y="{y + 10}">path, in the order the nodes came</text>')
+    if truth:
+        y += 22
+        out.append(f'<rect x="14" y="{y}" width="12" height="12" rx="2" fill="#777" fill-opacity="0.35" stroke="#777"/>'
+                   f'<text x="32" y="{y + 10}">square: ground-truth label</text>'
+                   f'<path d="M 211 {y + 1} L 221 {y + 11} M 211 {y + 11} L 221 {y + 1}" stroke="{WRONG}" stroke-width="2.5"/>'
+                   f'<text x="230" y="{y + 10}">labelled wrong</text>')
+    if pending is not None:
+        y += 20
+        out.append(f'<text x="14" y="{y + 10}" fill="#666">{escape("pending: " + str(pending["node_id"]) + " awaits a %+d deg view" % pending["angle_deg"])}</text>')
     out.append("</svg>")
     return "\n".join(out)

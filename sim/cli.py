@@ -145,6 +145,10 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"--first-scene {args.first_scene}: scene numbers must stay within 0..999")
         paths = generate(args.out, args.homes, args.seed, cfg, args.first_scene)
         print(f"wrote {len(paths)} homes to {args.out} in {time.perf_counter() - t0:.0f} s")
+        if args.photos is None:
+            print("note: no --photos, so these homes have no photo panels; the bundle in models/default was trained on "
+                  "homes with them and labels bare homes less well (for like homes: --photos DIR --photo-panels 1, "
+                  "e.g. --photos ../shared/data/places5/val)")
         return 0
     if args.action == "contact-sheet":
         from scenepolicy.sim.contact_sheet import point_sheet, showcase

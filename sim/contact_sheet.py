@@ -11,8 +11,7 @@ from PIL import Image, ImageDraw, ImageFont
 from scenepolicy.errors import UserError
 from scenepolicy.sim.home import VIEWS
 
-CAPTION = 30
-
+NBSP = "\u00a0"
 
 def _font(size: int = 13):
     try:
@@ -21,41 +20,92 @@ def _font(size: int = 13):
         return ImageFont.load_default()
 
 
+def _json(path: Path, what: str):
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UserError(f"{path}: missing; {what}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise UserError(f"{path}: cannot read this file ({e}); regenerate the home with `scenepolicy sim generate`") from None
+
+
 def _read(home_dir: Path) -> tuple[dict, list[list[str]]]:
     home_dir = Path(home_dir)
     if not home_dir.is_dir():
         raise UserError(f"{home_dir}: home folder not found (make one with `scenepolicy sim generate`)")
-    hj = home_dir / "home.json"
-    if not hj.is_file():
-        raise UserError(f"{hj}: missing; contact sheets need a simulated home (written by `scenepolicy sim generate`)")
-    plan = json.loads(hj.read_text())
+    plan = _json(home_dir / "home.json", "contact sheets need a simulated home (written by `scenepolicy sim generate`)")
     from scenepolicy.sim.avd_writer import image_name
 
     names = [[image_name(plan["scene"], p["index"], k) for k in range(VIEWS)] for p in plan["points"]]
     return plan, names
 
 
-def _tile(path: Path, caption: str, size: int) -> Image.Image:
+def _image(path: Path, size: int) -> Image.Image:
     if not path.is_file():
-        raise UserError(f"{path}: image missing (regenerate the home)")
-    with Image.open(path) as im:
-        img = im.convert("RGB").resize((size, size), Image.BILINEAR)
-    tile = Image.new("RGB", (size, size + CAPTION), (250, 250, 250))
-    tile.paste(img, (0, 0))
-    d = ImageDraw.Draw(tile)
+        raise UserError(f"{path}: image missing (regenerate the home with `scenepolicy sim generate`)")
+    try:
+        with Image.open(path) as im:
+            return im.convert("RGB").resize((size, size), Image.BILINEAR)
+    except (OSError, SyntaxError, ValueError) as e:  # PIL: unidentified, truncated or corrupt image data
+        detail = str(e).replace(f" {str(path)!r}", "") or type(e).__name__
+        raise UserError(f"{path}: cannot read this image ({detail}); regenerate the home with `scenepolicy sim generate` "
+                        "or replace the file") from None
+
+
+def _wrap(text: str, font, width: int) -> list[str]:
+    """Caption lines that fit ``width`` pixels. Words wrap at plain spaces (a no-break space,
+    ``\\u00a0``, keeps "view 3" together); a word too long on its own is cut with an ellipsis,
+    which only happens for tiles under about 60 px."""
+    lines: list[str] = []
+    for para in text.split("\n"):
+        line = ""
+        for word in (w for w in para.split(" ") if w):
+            cand = f"{line} {word}".strip()
+            if not line or font.getlength(cand) <= width:
+                line = cand
+            else:
+                lines.append(line)
+                line = word
+        lines.append(line)
+    out = []
+    for ln in lines:
+        ln = ln.replace(NBSP, " ")
+        while font.getlength(ln) > width and len(ln) > 1:
+            ln = ln[:-2] + "\u2026"
+        out.append(ln)
+    return out
+
+
+def _tiles(items: list[tuple[Path, str]], size: int) -> list[Image.Image]:
+    """One tile per (image, caption); every caption wrapped to the tile width, and every tile as
+    tall as the longest caption needs, so no caption is clipped."""
     f = _font(12 if size >= 160 else 10)
-    for i, line in enumerate(caption.split("\n")[:2]):
-        d.text((4, size + 2 + i * 13), line, fill=(20, 20, 20), font=f)
-    return tile
+    line_h = (f.getbbox("Ag")[3] - f.getbbox("Ag")[1]) + 4
+    wrapped = [_wrap(cap, f, size - 8) for _, cap in items]
+    cap_h = max(len(w) for w in wrapped) * line_h + 6
+    out = []
+    for (path, _), lines in zip(items, wrapped):
+        tile = Image.new("RGB", (size, size + cap_h), (250, 250, 250))
+        tile.paste(_image(path, size), (0, 0))
+        d = ImageDraw.Draw(tile)
+        for i, line in enumerate(lines):
+            d.text((4, size + 3 + i * line_h), line, fill=(20, 20, 20), font=f)
+        out.append(tile)
+    return out
 
 
 def _grid(tiles: list[Image.Image], cols: int, title: str) -> Image.Image:
     w, h = tiles[0].size
     rows = (len(tiles) + cols - 1) // cols
-    sheet = Image.new("RGB", (cols * w + (cols + 1) * 4, rows * h + (rows + 1) * 4 + 22), (255, 255, 255))
-    ImageDraw.Draw(sheet).text((6, 4), title, fill=(0, 0, 0), font=_font(14))
+    f = _font(14)
+    title_lines = _wrap(title, f, max(cols * w, 200) - 8)
+    top = 8 + 18 * len(title_lines)
+    sheet = Image.new("RGB", (cols * w + (cols + 1) * 4, rows * h + (rows + 1) * 4 + top), (255, 255, 255))
+    d = ImageDraw.Draw(sheet)
+    for i, line in enumerate(title_lines):
+        d.text((6, 4 + 18 * i), line, fill=(0, 0, 0), font=f)
     for i, t in enumerate(tiles):
-        sheet.paste(t, (4 + (i % cols) * (w + 4), 26 + (i // cols) * (h + 4)))
+        sheet.paste(t, (4 + (i % cols) * (w + 4), top + 4 + (i // cols) * (h + 4)))
     return sheet
 
 
@@ -73,12 +123,13 @@ def point_sheet(home_dir: Path, point: int, out: Path, size: int = 160, max_kb: 
     if not 0 <= point < len(names):
         raise UserError(f"--point {point}: the home has points 0..{len(names) - 1}")
     p = plan["points"][point]
-    tiles = []
+    items = []
     for k in range(VIEWS):
         v = p["views"][k]
         seen = plan["rooms"][v["center_room"]]["type"] if v["through_door"] else ""
-        cap = f"view {k}  yaw {30 * k} deg\n{p['label']}" + (f" (sees {seen})" if seen else "")
-        tiles.append(_tile(Path(home_dir) / "jpg_rgb" / names[point][k], cap, size))
+        cap = f"view{NBSP}{k}, yaw{NBSP}{30 * k}{NBSP}deg\n{p['label']}" + (f" (sees{NBSP}{seen})" if seen else "")
+        items.append((Path(home_dir) / "jpg_rgb" / names[point][k], cap))
+    tiles = _tiles(items, size)
     title = f"{Path(home_dir).name} point {point} ({p['label']}) at x={p['position'][0]:.2f} z={p['position'][1]:.2f}: views clockwise"
     return _save(_grid(tiles, 6, title), out, max_kb)
 
@@ -92,7 +143,7 @@ def showcase(home_dirs: list[Path], out: Path, size: int = 160, max_kb: int = 50
     picks: list[tuple[Path, str, str]] = []
     done: set[str] = set()
     for root, plan, names in homes:
-        ann = json.loads((root / "annotations.json").read_text())
+        ann = _json(root / "annotations.json", "regenerate the home with `scenepolicy sim generate`")
         room_of = {f["id"]: f["room"] for f in plan["furniture"]}
 
         n_px = plan["camera"]["width"] * plan["camera"]["height"]
@@ -111,7 +162,7 @@ def showcase(home_dirs: list[Path], out: Path, size: int = 160, max_kb: int = 50
             if best:
                 _, point, k = best
                 done.add(t)
-                picks.append((root, names[point][k], f"{t}\n{root.name} point {point} view {k}"))
+                picks.append((root, names[point][k], f"{t}\n{root.name} point{NBSP}{point}, view{NBSP}{k}"))
     root, plan, names = homes[0]
     rooms = plan["rooms"]
     wall = min(((v["center_depth"], p["index"], k) for p in plan["points"] for k, v in enumerate(p["views"]) if v["objects"] == 0),
@@ -125,6 +176,6 @@ def showcase(home_dirs: list[Path], out: Path, size: int = 160, max_kb: int = 50
         p = plan["points"][door[1]]
         v = p["views"][door[2]]
         picks.append((root, names[door[1]][door[2]], f"doorway: in {p['label']}\nsees {rooms[v['center_room']]['type']}"))
-    tiles = [_tile(r / "jpg_rgb" / name, cap, size) for r, name, cap in picks]
+    tiles = _tiles([(r / "jpg_rgb" / name, cap) for r, name, cap in picks], size)
     title = "simulated homes: caption = label (the room the camera stands in)"
     return _save(_grid(tiles, min(4, len(tiles)), title), out, max_kb)

@@ -116,7 +116,7 @@ def render_home(home: HomeModel, cam: Camera, workers: int, progress=None) -> li
 def generate(out: Path, n_homes: int, seed: int, cfg: GenConfig, first_scene: int = 1, desc: str = "homes",
              homes: list[HomeModel] | None = None) -> list[Path]:
     """Write ``n_homes`` homes (home i from ``(seed, i)``) under ``out``; returns their folders."""
-    from tqdm import tqdm
+    from scenepolicy.progress import progress_bar
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -124,7 +124,7 @@ def generate(out: Path, n_homes: int, seed: int, cfg: GenConfig, first_scene: in
         homes = build_homes([(seed, i) for i in range(n_homes)], cfg)
     total = sum(h.n_points for h in homes) * VIEWS
     paths = []
-    with tqdm(total=total, desc=f"rendering {desc}", unit="view", smoothing=0.1) as bar:
+    with progress_bar(total=total, desc=f"rendering {desc}", unit="views", smoothing=0.1) as bar:
         for i, h in enumerate(homes):
             views = render_home(h, cfg.camera, cfg.workers, bar)
             extra = {"generator": {"seed": h.seed, "home_index": h.index, "photo_panels": round(panel_density(h.seed, h.index, cfg.home), 4),

@@ -255,3 +255,70 @@ def test_error_broken_mat(home_dir: Path):
     (home_dir / "image_structs.mat").write_bytes(b"MATLAB 5.0 MAT-file garbage" * 3)
     with pytest.raises(AVDError, match="image_structs.mat"):
         load_home(home_dir)
+
+
+# --------------------------------------------------------------------------- flat scene_labels.json
+
+
+def _flat(home_dir: Path, entries: dict) -> None:
+    (home_dir / "scene_labels.json").write_text(json.dumps(entries))
+
+
+EXPECTED = ["kitchen", "kitchen", "living_room"] * 2  # write_avd_folder(n_points=6): rooms by column
+
+
+def test_flat_labels_by_image_name(home_dir: Path):
+    _flat(home_dir, {fixture_view_name(p, 7): EXPECTED[p] for p in range(6)})
+    home = load_home(home_dir)
+    assert [p.label for p in home.points] == EXPECTED
+    assert home.labels == ("kitchen", "living_room")  # no declared set: the labels used
+
+
+def test_flat_labels_by_cluster_id_and_mixed_keys(home_dir: Path):
+    _flat(home_dir, {str(fixture_cluster_id(p)): EXPECTED[p] for p in range(6)})
+    assert [p.label for p in load_home(home_dir).points] == EXPECTED
+    # cluster ids and image names (with or without .jpg) in one flat file
+    mixed = {str(fixture_cluster_id(p)): EXPECTED[p] for p in range(3)}
+    mixed.update({fixture_view_name(p, 0)[:-4]: EXPECTED[p] for p in range(3, 6)})
+    _flat(home_dir, mixed)
+    assert [p.label for p in load_home(home_dir).points] == EXPECTED
+
+
+def test_flat_labels_every_image_must_agree(home_dir: Path):
+    entries = {fixture_view_name(p, k): EXPECTED[p] for p in range(6) for k in range(12)}
+    _flat(home_dir, entries)
+    assert [p.label for p in load_home(home_dir).points] == EXPECTED
+    entries[fixture_view_name(0, 5)] = "bedroom"
+    _flat(home_dir, entries)
+    with pytest.raises(AVDError, match="disagree") as e:
+        load_home(home_dir)
+    assert "scene_labels.json" in str(e.value)
+
+
+@pytest.mark.parametrize(
+    "content, needles",
+    [
+        ('["kitchen", "bedroom"]', ["expected a JSON object, got list", '{"<image name>": "kitchen"', "docs/FORMATS.md"]),
+        ("{}", ["empty", "docs/FORMATS.md"]),
+        ('{"101": {"label": "kitchen"}}', ["key '101' has a dict value", 'label string such as "kitchen"', "docs/FORMATS.md"]),
+        ('{"101": 3}', ["key '101' has a int value"]),
+        ('{"labels": ["kitchen"], "101": "kitchen"}', ["mixes the structured form ('labels')", "flat entries (101)", "use one form"]),
+        ('{"9999": "kitchen"}', ["match no scan point", "9999"]),
+        ('{"101": ""}', ["entry '101' has label ''", "non-empty string"]),
+    ],
+)
+def test_flat_labels_errors_name_the_file_and_the_fix(home_dir: Path, content: str, needles: list[str]):
+    (home_dir / "scene_labels.json").write_text(content)
+    with pytest.raises(AVDError) as e:
+        load_home(home_dir)
+    msg = str(e.value)
+    assert str(home_dir / "scene_labels.json") in msg and "\n" not in msg, msg
+    for n in needles:
+        assert n in msg, msg
+
+
+def test_flat_labels_missing_points_named(home_dir: Path):
+    _flat(home_dir, {str(fixture_cluster_id(p)): EXPECTED[p] for p in range(4)})
+    with pytest.raises(AVDError, match=r"2 of 6 scan points have no label: .*\(e\.g\. \"\d+\": \"kitchen\"\)") as e:
+        load_home(home_dir)
+    assert 'to "points"' not in str(e.value)  # the fix is given in the file's own (flat) form

@@ -201,7 +201,6 @@ def test_eval_vsm_checkpoint_next_to_bundle_is_timed_on_ort(world, bundle, capsy
         (["--data", "{w}/test", "--bundle", "{w}/no_bundle"], "no_bundle: bundle folder not found"),
         (["--data", "{w}/test", "--policy", "{w}/missing.pt", "--classifier", "{w}/missing_clf.pt"], "missing_clf.pt: classifier checkpoint not found"),
         (["--data", "{w}/test", "--policy", "{w}/p.onnx", "--classifier", "{w}/c.onnx"], "pass the bundle folder"),
-        (["--data", "{w}/test", "--bundle", "{b}", "--methods", "vsm"], "--vsm CKPT"),
         (["--data", "{w}/test", "--bundle", "{b}", "--classifier", "{w}/c.pt"], "not both"),
         (["--data", "{w}/test", "--bundle", "{b}", "--paths", "0"], "--paths must be >= 1"),
         (["--data", "{w}/test", "--bundle", "{b}", "--methods", "srm-bayes", "--tune-on", "{w}/test"], "tuning homes are the test homes"),
@@ -241,3 +240,70 @@ def test_eval_policy_trained_on_another_classifier_is_a_user_error(world, bundle
     rc, cap = _eval(capsys, "--data", world / "test" / "Home_011_1", "--bundle", bundle, "--policy", p,
                     "--methods", "ours", "--out", tmp_path / "o", "--paths", 3)
     assert rc == 2 and "1280-d features but the classifier gives 16-d" in cap.err, cap.err
+
+
+def test_eval_vsm_without_checkpoint_is_a_one_line_note(world, bundle, capsys, tmp_path):
+    """`eval --methods vsm` without --vsm: a note, exit 0; with other methods they still run."""
+    rc = main(["eval", "--data", str(world / "test"), "--bundle", str(bundle), "--methods", "vsm", "--out", str(tmp_path / "o"),
+               "--paths", "3", "--quiet"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    lines = cap.out.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("note: vsm skipped: no VSM checkpoint given") and "--vsm CKPT" in lines[0]
+    assert cap.err == ""
+    rc, cap = _eval(capsys, "--data", world / "test" / "Home_011_1", "--bundle", bundle, "--methods", "srm,vsm",
+                    "--out", tmp_path / "o2", "--paths", 3, "--timed-nodes", 3)
+    assert rc == 0, cap.err
+    rep = json.loads(cap.out)  # with --json the note goes to stderr: stdout stays one JSON document
+    assert set(rep["methods"]) == {"srm"} and "vsm" in rep["skipped"] and "note: vsm skipped" in cap.err
+    assert "vsm skipped" in (tmp_path / "o2" / "results.md").read_text()
+
+
+def test_eval_warnings_on_stdout_and_progress_lines_on_stderr(world, bundle, capsys, tmp_path, monkeypatch):
+    """Untuned baselines warn on stdout; progress on stderr is whole lines (no carriage returns)
+    when stderr is not a terminal, as under pytest."""
+    monkeypatch.delenv("SCENEPOLICY_PROGRESS", raising=False)
+    home = world / "test" / "Home_012_1"  # its parent has no val/ sibling: nothing to tune on
+    rc = main(["eval", "--data", str(home), "--bundle", str(bundle), "--methods", "srm,srm-bayes,threshold", "--out",
+               str(tmp_path / "o"), "--paths", "4", "--timed-nodes", "3", "--bulk-threads", "1"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    warn = [ln for ln in cap.out.splitlines() if ln.startswith("warning: ")]
+    assert len(warn) == 1 and "srm-bayes, threshold untuned" in warn[0] and "--tune-on DIR" in warn[0]
+    assert "\r" not in cap.err
+    assert "features of 1 home(s): 0/192 views (0%)" in cap.err and "features of 1 home(s): 192/192 views (100%) in" in cap.err
+    assert "[3/3] threshold" in cap.err and "walks: 3/3 methods (100%)" in cap.err
+    assert "untuned" in (tmp_path / "o" / "results.md").read_text()
+
+
+def test_panel_warning_for_homes_unlike_the_bundles(world, tmp_path):
+    """Simulated homes without photo panels, a bundle trained on homes with them: a warning."""
+    import shutil
+    from types import SimpleNamespace
+
+    from scenepolicy.data.avd import load_homes
+    from scenepolicy.training.evaluate import panel_warnings
+
+    shutil.copytree(world / "test" / "Home_011_1", tmp_path / "h" / "Home_011_1")
+    (tmp_path / "h" / "Home_011_1" / "home.json").write_text(json.dumps({"photo_panels": []}))
+    homes = load_homes(tmp_path / "h")
+    trained = SimpleNamespace(manifest={"training": {"classifier": {"data": "places5/train", "sim_homes": "with --photos"}}},
+                              policy_kind="shared_backbone")
+    (w,) = panel_warnings(homes, trained)
+    assert "Home_011_1 have no photo panels" in w and "--photos" in w and "`" not in w
+    assert panel_warnings(homes, SimpleNamespace(manifest={}, policy_kind="shared_backbone")) == []
+    (tmp_path / "h" / "Home_011_1" / "home.json").write_text(json.dumps({"photo_panels": [[0, "a.jpg"]]}))
+    assert panel_warnings(load_homes(tmp_path / "h"), trained) == []
+
+
+def test_eval_help_opens_short_and_plain(capsys):
+    import pytest as _pytest
+
+    with _pytest.raises(SystemExit) as e:
+        main(["eval", "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    head = out.split("\n\n")[1]  # the paragraph after the usage lines
+    assert head.startswith("Evaluate labelling methods on test homes") and len(head.splitlines()) <= 4
+    assert out.index("options:") < out.index("Accuracy figures come from")  # the long prose comes after the options
+    assert "`" not in out

@@ -1,4 +1,5 @@
-"""The Gymnasium env: spaces, Algorithm 1 rewards, and Stable-Baselines3's DQN runs on it."""
+"""The Gymnasium env: spaces, Algorithm 1 rewards, Stable-Baselines3's DQN runs on it, and
+`gymnasium.make("scenepolicy/NodeLabelling-v0", homes=DIR, bundle=DIR)` builds it from folders."""
 
 from __future__ import annotations
 
@@ -66,3 +67,99 @@ def test_features_observation(tmp_path):
     env = _env(tmp_path, obs="features", with_prev_probs=True)
     obs, _ = env.reset(seed=0)
     assert obs.shape == env.observation_space.shape == (16 * 2 + 5,)
+    space = env.observation_space
+    assert np.isfinite(space.low).all() and np.isfinite(space.high).all()
+    np.testing.assert_array_equal(space.low[-5:], 0.0)
+    np.testing.assert_array_equal(space.high[-5:], 1.0)
+    for _ in range(5):
+        assert space.contains(obs)
+        obs, _, term, _, _ = env.step(env.action_space.sample())
+        if term:
+            obs, _ = env.reset()
+
+
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory):
+    """Two small AVD-layout homes and a tiny bundle, as a user has them: folders on disk."""
+    from avd_fixture import write_avd_folder
+    from tiny_bundle import make_tiny_bundle
+
+    root = tmp_path_factory.mktemp("gym")
+    for i, name in enumerate(("Home_021_1", "Home_022_1")):
+        write_avd_folder(root / "homes", n_points=12, name=name, scene=21 + i, cols=4, image_size=16,
+                         rooms=("bathroom", "kitchen"), seed=i)
+    return root / "homes", make_tiny_bundle(root / "bundle", size=32)
+
+
+@pytest.mark.parametrize("obs", ["images", "features"])
+def test_gym_make_from_a_homes_folder_and_a_bundle(folders, obs, tmp_path):
+    import warnings
+
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    import scenepolicy.training  # noqa: F401  (registers the id)
+
+    homes, bundle = folders
+    env = gym.make("scenepolicy/NodeLabelling-v0", homes=str(homes), bundle=str(bundle), obs=obs, with_prev_probs=True,
+                   render_mode="rgb_array", n_paths_per_home=10, render_path=str(tmp_path / "human.png"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # every checker warning fails the test
+        check_env(env.unwrapped)  # renders too: rgb_array, and human through the spec
+    assert (tmp_path / "human.png").is_file()
+    spaces = env.observation_space.spaces.values() if obs == "images" else [env.observation_space]
+    for sp in spaces:
+        assert np.isfinite(sp.low).all() and np.isfinite(sp.high).all()
+    inner = env.unwrapped
+    assert [h.name for h in inner.data.homes] == ["Home_021_1", "Home_022_1"]
+    assert inner.rule.to_dict() == {"kind": "bayes", "stay_prob": 0.9}  # the bundle's labelling rule
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3 and frame.shape[1] > frame.shape[0]
+    env.step(0)
+    assert not np.array_equal(env.render(), frame)  # the picture follows the walk
+    env.close()
+
+
+def test_human_render_writes_a_png(folders, tmp_path):
+    import gymnasium as gym
+
+    import scenepolicy.training  # noqa: F401
+
+    homes, bundle = folders
+    png = tmp_path / "frame.png"
+    env = gym.make("scenepolicy/NodeLabelling-v0", homes=str(homes / "Home_021_1"), bundle=str(bundle), render_mode="human",
+                   render_path=str(png))
+    env.reset(seed=2)
+    assert png.is_file()
+    first = png.read_bytes()
+    assert env.render() is None
+    env.step(5)
+    assert png.read_bytes() != first
+    with Image.open(png) as im:
+        assert im.mode == "RGB" and im.size[0] > 200
+
+
+def test_make_env_needs_both_folders(folders):
+    from scenepolicy.errors import UserError
+    from scenepolicy.training.gym_env import make_env
+
+    homes, _ = folders
+    with pytest.raises(UserError, match="bundle=DIR"):
+        make_env(homes, None)
+    with pytest.raises(UserError, match="bundle folder not found"):
+        make_env(homes, homes / "no_bundle")
+
+
+def test_registered_on_import_and_declared_as_plugin():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import gymnasium, scenepolicy.training; "
+            "spec = gymnasium.spec('scenepolicy/NodeLabelling-v0'); print(spec.entry_point)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "scenepolicy.training.gym_env:make_env"
+    text = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
+    section = text.split('[project.entry-points."gymnasium.envs"]')[1].split("\n[")[0]
+    assert '__root__ = "scenepolicy.training:register_envs"' in section

@@ -243,6 +243,35 @@ def test_contact_sheets(tiny_home, tmp_path):
     assert main(["sim", "contact-sheet", str(tiny_home), "--point", "9999", "--out", str(tmp_path / "x.png")]) == 2
 
 
+@pytest.mark.parametrize("damage", ["garbage", "truncated"])
+def test_contact_sheet_of_a_corrupt_jpeg_is_a_one_line_error(tiny_home, tmp_path, capsys, damage):
+    import shutil
+
+    home = tmp_path / tiny_home.name
+    shutil.copytree(tiny_home, home)
+    first = sorted((home / "jpg_rgb").iterdir())[0]
+    data = first.read_bytes()
+    first.write_bytes(b"not a jpeg" if damage == "garbage" else data[: len(data) // 3])
+    assert main(["sim", "contact-sheet", str(home), "--point", "0", "--out", str(tmp_path / "p.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith("scenepolicy sim: ") and str(first) in err and "cannot read this image" in err
+
+
+def test_contact_sheet_captions_fit_their_tiles(tiny_home, tmp_path):
+    """Captions wrap inside the tile (no text cut at the tile's edge) and the tiles grow to hold them."""
+    from PIL import ImageFont
+
+    from scenepolicy.sim.contact_sheet import _font, _wrap
+
+    f = _font(10)
+    lines = _wrap("Home_007_1 point\u00a0123, view\u00a011\nliving_room (sees\u00a0dining_room)", f, 64 - 8)
+    assert len(lines) >= 3 and all(f.getlength(ln) <= 56 for ln in lines)
+    assert "view 11" in lines or any(ln.endswith("view 11") for ln in lines)
+    assert isinstance(f, (ImageFont.FreeTypeFont, ImageFont.ImageFont))
+    assert main(["sim", "contact-sheet", str(tiny_home), "--showcase", "--tile", "64", "--out", str(tmp_path / "s.png")]) == 0
+
+
 def test_loader_reads_generated_home(tiny_home):
     avd = pytest.importorskip("scenepolicy.data.avd")
     home = avd.load_home(tiny_home)

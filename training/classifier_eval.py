@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -71,12 +70,12 @@ def plot_confusion(cm: np.ndarray | list, labels: Sequence[str], path: str | Pat
 
 
 def _batched_probs(fn: Callable[[np.ndarray], np.ndarray], paths: list[Path], spec: InputSpec, batch: int) -> np.ndarray:
-    from tqdm import tqdm
+    from scenepolicy.progress import progress_bar
 
     from scenepolicy.preprocess import read_array
 
     out = []
-    for i in tqdm(range(0, len(paths), batch), desc="eval", unit="batch", file=sys.stderr, mininterval=5.0):
+    for i in progress_bar(range(0, len(paths), batch), desc="eval", unit="batches", mininterval=5.0):
         x = np.stack([read_array(p, spec) for p in paths[i : i + batch]])
         out.append(fn(x))
     return np.concatenate(out)

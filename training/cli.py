@@ -1,9 +1,11 @@
-"""``scenepolicy train classifier|policy|head|gate|gated``: dispatch to the trainer modules."""
+"""Train the scene classifier, its head, the gate, or a policy: ``scenepolicy train WHAT --help`` for each."""
 
 from __future__ import annotations
 
 import argparse
 import importlib
+
+from scenepolicy.helptext import PlainFormatter, description, epilog, summary
 
 TRAINERS = {
     "classifier": "scenepolicy.training.train_classifier",
@@ -18,7 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="what", required=True, metavar="WHAT")
     for name, module_name in TRAINERS.items():
         module = importlib.import_module(module_name)
-        module.add_arguments(sub.add_parser(name, help=(module.__doc__ or "").strip().splitlines()[0]))
+        doc = module.__doc__
+        module.add_arguments(sub.add_parser(name, help=summary(doc), description=description(doc), epilog=epilog(doc),
+                                            formatter_class=PlainFormatter))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -433,7 +433,7 @@ def train_seed(
     max_steps: int | None = None,
     on_checkpoint: Callable[[int, torch.nn.Module, dict | None], None] | None = None,
 ) -> SeedResult:
-    from tqdm import tqdm
+    from scenepolicy.progress import progress_bar
 
     t0 = time.time()
     rng = np.random.default_rng(seed)
@@ -470,7 +470,7 @@ def train_seed(
         writer.writerow(["step", "epoch", "home", "point", "view", "action", "random", "reward", "loss"])
     step = 0
     copies: list[int] = []
-    bar = tqdm(total=total, desc=f"{cfg.variant} seed {seed}", unit="step", disable=not progress, mininterval=2.0)
+    bar = progress_bar(total=total, desc=f"{cfg.variant} seed {seed}", unit="steps", enabled=progress, mininterval=2.0)
     try:
         for epoch in range(cfg.epochs):
             for pi in rng.permutation(len(train_paths)):

@@ -1,8 +1,17 @@
-"""``scenepolicy eval``: walk seeded test paths with every method and report the paper's metrics.
+"""Evaluate labelling methods on test homes: every method walks the same seeded paths, and the
+report gives accuracy, classifier runs and compute per node (the paper's Tables II and III).
 
-    scenepolicy eval --data DIR (--bundle DIR | --policy CKPT --classifier CKPT) --out DIR
-        [--methods srm,srm-bayes,srm-bayes-k2,srm-bayes-k3,threshold,vsm,none,random,ours,oracle]
-        [--json] [--paths N] [--seed S] [--tune-on DIR] [--vsm CKPT] [--seeds-policies CKPT,...]
+Example (the bundle defaults to models/default)::
+
+    scenepolicy eval --data data/homes/test --out runs/eval
+    scenepolicy eval --data DIR --out DIR --policy CKPT [--classifier CKPT] --methods srm,srm-bayes,ours
+        [--vsm CKPT] [--seeds-policies CKPT,...] [--tune-on DIR] [--paths N] [--seed S] [--json]
+
+Writes ``results.json``, ``results.md`` (Table II and Table III shaped tables),
+``fig6_paths.png`` (path instances) and ``fig7_path.png`` (one path: views, actions, labels).
+Progress goes to stderr (a bar on a terminal, one line per stage or per 10% elsewhere);
+warnings (untuned baselines, homes unlike the bundle's training homes) and notes (a method
+skipped) go to stdout, or to stderr with ``--json``.
 
 Accuracy figures come from per-view arrays (features and softmax of every view, computed once
 per home and cached); every method walks the same seeded paths of a home
@@ -16,10 +25,10 @@ to ONNX first so they are timed on the same backend. Image decoding is timed apa
 Tuned parameters (SRM-Bayes stay probability, shared by its every-k variants and VSM's fusion;
 the threshold baseline's tau and rule) are chosen on ``--tune-on`` homes (training / validation
 homes, never the test homes); without ``--tune-on`` a sibling ``val`` folder of ``--data`` is
-used when it exists, else documented defaults (marked untuned).
+used when it exists, else documented defaults (marked untuned, with a warning).
 
-Writes ``results.json``, ``results.md`` (Table II and Table III shaped tables),
-``fig6_paths.png`` (path instances) and ``fig7_path.png`` (one path: views, actions, labels).
+The VSM row needs a VSM policy checkpoint (``--vsm``, trained with ``scenepolicy train policy
+--variant vsm``); the bundle ships none, so without ``--vsm`` the row is skipped with a note.
 """
 
 from __future__ import annotations
@@ -66,7 +75,7 @@ DEFAULT_BUNDLE = "models/default"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, help="folder of test homes (AVD layout), or one home folder")
-    p.add_argument("--bundle", help="model bundle folder (ONNX Runtime): classifier + policy (default models/default "
+    p.add_argument("--bundle", help=f"model bundle folder (ONNX Runtime): classifier + policy (default {DEFAULT_BUNDLE} "
                                     "when no --policy, --classifier or --seeds-policies is given)")
     p.add_argument("--policy", help="policy checkpoint (.pt) when not using --bundle")
     p.add_argument("--classifier", help="classifier checkpoint (.pt); default: the one the policy checkpoint names")
@@ -81,7 +90,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tune-on", help="training/validation homes to tune SRM-Bayes and the threshold on (never test homes)")
     p.add_argument("--tune-paths", type=int, default=200, help="paths per tuning home")
     p.add_argument("--budget", type=float, default=0.40, help="classifier runs per node allowed to the threshold baseline when tuning tau")
-    p.add_argument("--vsm", help="VSM policy checkpoint(s) (variant 'vsm'), comma-separated for several seeds")
+    p.add_argument("--vsm", help="VSM policy checkpoint(s) (variant 'vsm'), comma-separated for several seeds; "
+                                 "without it the vsm row is skipped with a note")
     p.add_argument("--seeds-policies", help="several policy checkpoints (training seeds) for 'ours': mean and std")
     p.add_argument("--faithful", help="paper-faithful policy checkpoint(s), comma-separated seeds: the reference row 'faithful'")
     p.add_argument("--threads", type=int, default=1, help="intra-op threads for the timed replay (default 1)")
@@ -91,7 +101,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cache", help="cache folder for per-view arrays (default OUT/cache)")
     p.add_argument("--prices", default="0.05,0.08,0.12,0.18,0.25,0.3,0.35,0.5,0.7",
                    help="run prices at which the gated policy's frontier is drawn (default 0.05,...,0.7)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress output and no per-method lines (warnings stay)")
 
 
 # --------------------------------------------------------------------------------------------
@@ -167,7 +177,8 @@ class Models:
             self.backend = self.classifier.backend
         else:
             if not (args.policy or args.classifier or _split(args.seeds_policies)):
-                raise UserError("give the models: --bundle DIR, or --policy CKPT (with --classifier CKPT)")
+                raise UserError(f"give the models: --bundle DIR, or --policy CKPT (with --classifier CKPT); the default "
+                                f"bundle {DEFAULT_BUNDLE} is not in {Path.cwd()} (run from the repository root, or pass --bundle)")
             first = args.policy or (_split(args.seeds_policies) or [None])[0]
             clf_path = args.classifier
             if clf_path is None:
@@ -240,6 +251,18 @@ def _log(args, msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
 
+def _say(args, kind: str, msg: str) -> None:
+    """A warning or note for the user: on stdout (where the 'wrote ...' line goes), on stderr
+    with --json so that stdout stays one JSON document."""
+    print(f"{kind}: {msg}", file=sys.stderr if getattr(args, "json", False) else sys.stdout, flush=True)
+
+
+def _bar(args, total: int, desc: str, unit: str, **kw):
+    from scenepolicy.progress import progress_bar
+
+    return progress_bar(total=total, desc=desc, unit=unit, enabled=not args.quiet, **kw)
+
+
 def _homes(path: str, what: str):
     from scenepolicy.data.avd import load_homes
 
@@ -255,10 +278,13 @@ def _paths(home, n: int, seed: int, args) -> list:
     return generate_paths(home, n, home_seed(seed, home.name), args.min_nodes, args.max_nodes)
 
 
-def _arrays(homes, models: Models, cache: Path, policy=None):
+def _arrays(homes, models: Models, cache: Path, policy=None, args=None, desc: str = "features"):
+    """Per-view arrays of ``homes``, with a progress bar over their views (``args.quiet``: none)."""
     from scenepolicy.training import onnx_models as O
 
-    return [O.home_arrays_for(h, models.bulk, policy, cache) for h in homes]
+    total = sum(len(h.all_views()) for h in homes)
+    with _bar(args or argparse.Namespace(quiet=True), total, desc, "views", mininterval=1.0) as bar:
+        return [O.home_arrays_for(h, models.bulk, policy, cache, progress=bar) for h in homes]
 
 
 def _figures_of(results: list[list[list[NodeResult]]], homes) -> dict:
@@ -303,8 +329,22 @@ def panel_warnings(homes, bundle) -> list[str]:
                 bare.append(h.name)
     if not bare:
         return []
-    return [f"homes {', '.join(bare)} have no photo panels, but the bundle was trained on homes with them "
-            "(`scenepolicy sim generate --photos DIR --photo-panels F`): expect lower accuracy than the bundle's figures"]
+    return [f"homes {', '.join(bare)} have no photo panels, but the bundle was trained on homes with them: expect lower "
+            "accuracy than the bundle's figures (make homes like its training homes with: scenepolicy sim generate "
+            "--photos DIR --photo-panels F, e.g. --photos ../shared/data/places5/val --photo-panels 1)"]
+
+
+VSM_SKIPPED = ("vsm skipped: no VSM checkpoint given (the bundle ships none); train one with "
+               "'scenepolicy train policy --variant vsm' and pass --vsm CKPT")
+
+
+def untuned_warning(tuned: dict, methods: Sequence[str]) -> str | None:
+    tuned_methods = [m for m in methods if m in ("srm-bayes", "srm-bayes-k2", "srm-bayes-k3", "threshold", "vsm")]
+    if not tuned or tuned.get("source") or not tuned_methods:
+        return None
+    return (f"{', '.join(tuned_methods)} untuned: no --tune-on homes and no val/ folder beside --data, so they use the "
+            f"defaults stay_prob={DEFAULT_STAY}, tau={DEFAULT_TAU}; pass --tune-on DIR (training or validation homes) for "
+            "tuned baselines")
 
 
 def tune(args, models: Models, data_dir: Path, cache: Path) -> dict:
@@ -322,7 +362,7 @@ def tune(args, models: Models, data_dir: Path, cache: Path) -> dict:
         raise UserError(f"--tune-on {src}: the tuning homes are the test homes; tune on training or validation homes")
     homes = _homes(src, "--tune-on")
     tune_set = []
-    for h, a in zip(homes, _arrays(homes, models, cache)):
+    for h, a in zip(homes, _arrays(homes, models, cache, args=args, desc=f"features of the tuning homes ({Path(src).name})")):
         tune_set.append((_paths(h, args.tune_paths, args.seed + 7919, args), a.probs, B.truth_indices(h, models.labels)))
     stay = B.tune_stay_prob(tune_set)
     thr = B.tune_threshold(tune_set, args.budget, rules=(B.OVERWRITE, LabellingRule("bayes", stay["stay_prob"])))
@@ -347,6 +387,10 @@ def evaluate(args: argparse.Namespace) -> dict:
     t_start = time.perf_counter()
     default = ",".join(m for m in METHODS if m != "faithful" or getattr(args, "faithful", None))
     methods = parse_methods(args.methods or default)
+    skipped: dict[str, str] = {}
+    if "vsm" in methods and not _split(args.vsm):
+        methods.remove("vsm")
+        skipped["vsm"] = VSM_SKIPPED
     data_dir = Path(args.data)
     if not data_dir.exists():
         raise UserError(f"{data_dir}: --data folder not found (make data writes data/homes/test)")
@@ -354,24 +398,34 @@ def evaluate(args: argparse.Namespace) -> dict:
         raise UserError(f"--paths must be >= 1, got {args.paths}")
     if args.threads < 1 or args.bulk_threads < 1:
         raise UserError("--threads and --bulk-threads must be >= 1")
+    if not methods:
+        for note in skipped.values():
+            _say(args, "note", note)
+        return {"methods": {}, "skipped": skipped}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cache = Path(args.cache) if args.cache else out / "cache"
     homes = _homes(args.data, "--data")
     models = Models(args, methods, out)
+    for note in skipped.values():
+        _say(args, "note", note)
     for w in panel_warnings(homes, models.bundle):
         models.notes.append(w)
-        print(f"warning: {w}", flush=True)
+        _say(args, "warning", w)
     if models.bundle is None:
         import torch
 
         torch.set_num_threads(args.bulk_threads)
     _log(args, f"eval: {len(homes)} homes, methods {', '.join(methods)}, backend {models.backend}")
-    arrays = _arrays(homes, models, cache)
+    arrays = _arrays(homes, models, cache, args=args, desc=f"features of {len(homes)} home(s)")
     truths = [B.truth_indices(h, models.labels) for h in homes]
     paths = [_paths(h, args.paths, args.seed, args) for h in homes]
     tuned = tune(args, models, data_dir, cache) if any(m in methods for m in ("srm-bayes", "srm-bayes-k2", "srm-bayes-k3", "threshold", "vsm")) else {}
     stay = tuned.get("stay_prob", DEFAULT_STAY)
+    w = untuned_warning(tuned, methods)
+    if w:
+        models.notes.append(w)
+        _say(args, "warning", w)
     t_arrays = time.perf_counter() - t_start
     if models.bundle is None:  # torch: arrays were computed with --bulk-threads, the timed replay uses --threads
         import torch
@@ -399,8 +453,10 @@ def evaluate(args: argparse.Namespace) -> dict:
 
     bayes = LabellingRule("bayes", stay)
     results: dict[str, dict] = {}
-    for m in methods:
+    walks = _bar(args, len(methods), "walks", "methods", step_pct=200)  # lines: start, end; the method lines between
+    for i, m in enumerate(methods):
         t0 = time.perf_counter()
+        walks.set_description(f"walks ({m})")
         if m in ("srm",):
             r = simple(B.srm)
         elif m == "none":
@@ -426,14 +482,19 @@ def evaluate(args: argparse.Namespace) -> dict:
             r = simple(B.oracle_any_view)
             r["note"] = "INFLATED: a node counts as right when any of its 12 views is classified right; near-random guessing passes it"
         elif m in ("ours", "vsm", "faithful"):
-            r = policy_method(m, models, homes, paths, arrays, stay, timed, cache)
+            r = policy_method(m, models, homes, paths, arrays, stay, timed, cache, args)
         else:  # pragma: no cover - parse_methods guards
             raise UserError(f"unknown method {m}")
         r["name"] = DISPLAY[m]
         r["wall_s"] = time.perf_counter() - t0
         results[m] = r
-        _log(args, f"  {m:18s} acc {_fmt(r['avg']['acc'])}  re {_fmt(r['avg']['re'])}  runs/node {_fmt(r['avg']['runs_per_node'])}  "
-                   f"mct {r['mct']['ms_per_node']:.2f} ms  ({r['wall_s']:.1f} s)")
+        walks.update(1)
+        if not args.quiet:
+            walks.write(f"  [{i + 1}/{len(methods)}] {m:18s} acc {_fmt(r['avg']['acc'])}  re {_fmt(r['avg']['re'])}  "
+                        f"runs/node {_fmt(r['avg']['runs_per_node'])}  mct {r['mct']['ms_per_node']:.2f} ms  ({r['wall_s']:.1f} s)",
+                        file=sys.stderr)
+    walks.set_description("walks")
+    walks.close()
 
     figures = write_figures(out, homes, results, models.labels)
     if results.get("ours", {}).get("frontier"):
@@ -454,7 +515,8 @@ def evaluate(args: argparse.Namespace) -> dict:
         "tuning": tuned,
         "action_set": "{-60, -30, 0, +30, +60} degrees + inherit: AVD-layout homes only have 30-degree view steps "
                       "(the paper's VSM used {-30, -15, 0, +15, +30})",
-        "notes": models.notes,
+        "notes": models.notes + list(skipped.values()),
+        "skipped": skipped,
         "methods": {m: {k: v for k, v in r.items() if not k.startswith("_")} for m, r in results.items()},
         "figures": figures,
         "timing_s": {"arrays_and_tuning": t_arrays, "total": time.perf_counter() - t_start},
@@ -465,7 +527,7 @@ def evaluate(args: argparse.Namespace) -> dict:
     return report
 
 
-def policy_method(m, models: Models, homes, paths, arrays, stay, timed, cache) -> dict:
+def policy_method(m, models: Models, homes, paths, arrays, stay, timed, cache, args=None) -> dict:
     from scenepolicy.training import onnx_models as O
     from scenepolicy.training.walk import walk_path, walk_vsm
 
@@ -478,7 +540,7 @@ def policy_method(m, models: Models, homes, paths, arrays, stay, timed, cache) -
         rule = LabellingRule("bayes", stay) if m == "vsm" else pol.labelling
         arr = arrays
         if pol.policy_kind == "two_input" or pol.has_backbone:
-            arr = [O.home_arrays_for(h, models.bulk, pol, cache) for h in homes]
+            arr = _arrays(homes, models, cache, pol, args=args, desc=f"features for {e['name']}")
         cfg = getattr(getattr(getattr(pol, "model", None), "head", None), "cfg", None)
         if cfg is not None and pol.policy_kind == "shared_backbone" and not pol.has_backbone and cfg.feature_dim != arr[0].features.shape[1]:
             raise UserError(f"{e['name']}: the policy head takes {cfg.feature_dim}-d features but the classifier gives "
@@ -674,6 +736,6 @@ def run(args: argparse.Namespace) -> int:
     report = evaluate(args)
     if args.json:
         print(json.dumps(report, indent=2))
-    else:
+    elif report["methods"]:
         print(f"wrote {Path(args.out) / 'results.json'} and results.md")
     return 0

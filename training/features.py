@@ -65,9 +65,9 @@ def _batches(n: int, batch: int):
 
 
 def _progress(total: int, desc: str, enabled: bool = True):
-    from tqdm import tqdm
+    from scenepolicy.progress import progress_bar
 
-    return tqdm(total=total, desc=desc, unit="img", disable=not enabled, mininterval=5.0)
+    return progress_bar(total=total, desc=desc, unit="images", enabled=enabled, mininterval=5.0)
 
 
 @torch.no_grad()

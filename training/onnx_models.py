@@ -255,9 +255,12 @@ def export_vsm_head(policy, path: Path) -> Path:
 # --- per-view arrays -------------------------------------------------------------------------
 
 
-def home_arrays_for(home: Home, classifier, policy=None, cache_dir: str | Path | None = None, batch: int = 16):
+def home_arrays_for(home: Home, classifier, policy=None, cache_dir: str | Path | None = None, batch: int = 16,
+                    progress=None):
     """``HomeArrays(features, probs)`` of every view of ``home``, computed with the runners above
-    (cached as ``.npy`` under ``cache_dir``, keyed by the models and the home's files)."""
+    (cached as ``.npy`` under ``cache_dir``, keyed by the models and the home's files).
+    ``progress``: an object with ``update(n)`` (``scenepolicy.progress.progress_bar``), told
+    the views done, all at once when the arrays come from the cache."""
     from types import SimpleNamespace
 
     n = len(home.points) * VIEWS_PER_POINT
@@ -287,6 +290,8 @@ def home_arrays_for(home: Home, classifier, policy=None, cache_dir: str | Path |
             probs_l.append(classifier.head(f))
             if own:
                 pfeats_l.append(policy.backbone(x))
+            if progress is not None:
+                progress.update(len(x))
         rows = np.array([home.flat_index(r) for r in refs])
         feats = np.full((n, feats_l[0].shape[1]), np.nan, np.float32)
         probs = np.full((n, probs_l[0].shape[1]), np.nan, np.float32)
@@ -298,6 +303,8 @@ def home_arrays_for(home: Home, classifier, policy=None, cache_dir: str | Path |
         if f_path is not None and not own:
             array_cache.save(f_path, feats)
             array_cache.save(p_path, probs)
+    elif progress is not None:
+        progress.update(len(home.all_views()))
     if two:
         feats = np.arange(n, dtype=np.float32).reshape(-1, 1)
     return SimpleNamespace(features=feats, probs=probs, labels=tuple(classifier.labels))

@@ -103,30 +103,39 @@ def sim_items(root: str | Path, labels: tuple[str, ...], views_per_point: int) -
 # ------------------------------------------------------------------ plots
 
 
-def plot_curves(history: list[dict], path: Path, marks: Sequence[int] = ()) -> None:
-    """Loss and accuracy per epoch; ``marks``: epochs where a continued run starts (dotted lines)."""
+VAL_NAMES = {"sim": "validation: simulated homes' views", "photo": "validation: held-out photos"}
+
+
+def plot_curves(history: list[dict], path: Path, marks: Sequence[int] = (), title: str = "", best_epoch: int | None = None) -> None:
+    """Loss and accuracy per epoch, every line named in a legend: training batches (augmented,
+    the running mean over the epoch), the validation photos, and each extra validation set
+    (``val_acc_<name>``: simulated homes' views). ``marks``: epochs where a continued run starts
+    (dotted lines); ``best_epoch``: the selected epoch (a grey band)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     ep = [h["epoch"] for h in history]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
-    a.plot(ep, [h["train_loss"] for h in history], "o-", label="train")
-    a.plot(ep, [h["val_loss"] for h in history], "o-", label="validation")
-    a.set_xlabel("epoch")
-    a.set_ylabel("cross-entropy")
-    a.legend()
-    b.plot(ep, [h["train_acc"] for h in history], "o-", label="train")
-    b.plot(ep, [h["val_acc"] for h in history], "o-", label="validation")
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4.2))
+    a.plot(ep, [h["train_loss"] for h in history], "o-", label="training batches (augmented, mean over the epoch)")
+    a.plot(ep, [h["val_loss"] for h in history], "o-", label=VAL_NAMES["photo"])
+    a.set(title="loss", xlabel="epoch", ylabel="cross-entropy")
+    b.plot(ep, [h["train_acc"] for h in history], "o-", label="training batches (augmented, mean over the epoch)")
+    b.plot(ep, [h["val_acc"] for h in history], "o-", label=VAL_NAMES["photo"])
     for key in sorted({k for h in history for k in h if k.startswith("val_acc_")}):
-        b.plot(ep, [h.get(key) for h in history], "o--", label=key[4:])
-    b.set_xlabel("epoch")
-    b.set_ylabel("accuracy")
-    b.legend()
+        name = key[len("val_acc_"):]
+        b.plot(ep, [h.get(key) for h in history], "o--", label=VAL_NAMES.get(name, f"validation: {name}"))
+    b.set(title="accuracy", xlabel="epoch", ylabel="accuracy")
     for ax in (a, b):
-        for m in marks:
-            ax.axvline(m - 0.5, color="grey", linestyle=":")
+        for i, m in enumerate(marks):
+            ax.axvline(m - 0.5, color="grey", linestyle=":", label="a continued run starts" if i == 0 else None)
+        if best_epoch is not None:
+            ax.axvspan(best_epoch - 0.15, best_epoch + 0.15, color="0.85", zorder=0, label="selected epoch")
+        ax.xaxis.get_major_locator().set_params(integer=True)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title or "Scene classifier training: loss and accuracy per epoch", fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -205,7 +214,7 @@ def _initial_model(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     import torch
     import torch.nn.functional as F
-    from tqdm import tqdm
+    from scenepolicy.progress import progress_bar
 
     from scenepolicy.training.classifier import save_classifier
     from scenepolicy.training.classifier_eval import plot_confusion, summary
@@ -356,7 +365,7 @@ def run(args: argparse.Namespace) -> int:
         _set_train(model, args.mode, upto, True, args.bn_stats)
         te = time.time()
         tl, tc, tn = 0.0, 0, 0
-        bar = tqdm(total=steps_per_epoch, desc=f"epoch {epoch}/{args.epochs}", unit="step", disable=not progress, mininterval=5.0, file=sys.stderr)
+        bar = progress_bar(total=steps_per_epoch, desc=f"epoch {epoch}/{args.epochs}", unit="steps", enabled=progress, mininterval=5.0)
         for step, (x, y) in enumerate(train_batches()):
             if step >= steps_per_epoch:
                 break
@@ -395,7 +404,8 @@ def run(args: argparse.Namespace) -> int:
               + "".join(f" | {k} {v:.4f}" for k, v in h.items() if k.startswith("val_acc_")) + f" | {h['seconds']:.0f} s"
               + (" *best" if best[1] == epoch else ""), file=sys.stderr, flush=True)
         (out / "history.json").write_text(json.dumps({"history": history, "best_epoch": best[1], "cache_seconds": cache_s}, indent=1))
-        plot_curves(history, out / "curves.png")
+        plot_curves(history, out / "curves.png", title=f"Scene classifier training ({args.mode}): loss and accuracy per epoch",
+                    best_epoch=best[1])
     for name, (_, s) in best_res.items():
         plot_confusion(s["confusion"], labels, out / ("confusion.png" if name == "photo" else f"confusion_{name}.png"),
                        f"{name} selection set, epoch {best[1]}: acc {s['accuracy']:.3f}")

@@ -325,6 +325,40 @@ def _point_key(point_views: tuple[str, ...], cluster: str | None) -> str:
     return cluster if cluster is not None else min(point_views)
 
 
+_SECTIONS = ("labels", "points", "images")
+_FORMS = ('either flat, {"<image name>": "kitchen", ...} or {"<cluster_id>": "kitchen", ...}, or structured, '
+          '{"labels": [...], "points": {"<cluster_id or image name>": "kitchen"}, "images": {"<image name>": "kitchen"}}')
+
+
+def _structured_labels(path: Path, data: Any) -> dict[str, Any]:
+    """``scene_labels.json`` in its structured form. The flat form (every key an image name or a
+    cluster id, every value a label) becomes ``{"points": ...}`` for cluster ids and
+    ``{"images": ...}`` for image names (which image of a point gets which key does not matter:
+    the lookup below tells cluster ids from image names by the home's own ids and names)."""
+    if not isinstance(data, dict):
+        raise AVDError(f"{path}: expected a JSON object, got {type(data).__name__}; write it {_FORMS} (see {FORMATS_DOC})")
+    if not data:
+        raise AVDError(f"{path}: empty; give a label per scan point, {_FORMS} (see {FORMATS_DOC})")
+    known = [k for k in data if k in _SECTIONS]
+    others = [k for k in data if k not in _SECTIONS]
+    if known and not others:
+        return data
+    if known and others:
+        raise AVDError(
+            f"{path}: mixes the structured form ({', '.join(repr(k) for k in known)}) with flat entries ({_few(others)}); "
+            f"use one form: move the flat entries into \"points\" (cluster ids) or \"images\" (image names) (see {FORMATS_DOC})"
+        )
+    bad = [k for k, v in data.items() if not isinstance(v, str)]
+    if bad:
+        k = bad[0]
+        raise AVDError(
+            f"{path}: key {k!r} has a {type(data[k]).__name__} value, {data[k]!r:.60}; in the flat form every value is a label "
+            f"string such as \"kitchen\", keyed by an image name or a cluster id; else write it structured, "
+            f'{{"labels": [...], "points": {{...}}, "images": {{...}}}} (see {FORMATS_DOC})'
+        )
+    return {"flat": dict(data)}
+
+
 def load_labels(
     path: str | Path,
     points: list[tuple[tuple[str, ...], list[str]]],
@@ -340,15 +374,11 @@ def load_labels(
         examples = [_point_key(v, c[0] if c else None) for v, c in points[:3]]
         raise AVDError(
             f"{path}: missing; AVD folders have no scene labels, so write this file with one entry per scan "
-            f'point, e.g. {{"points": {{"{examples[0] if examples else "<cluster_id>"}": "kitchen", ...}}}} '
+            f'point, e.g. {{"{examples[0] if examples else "<cluster_id>"}": "kitchen", ...}} '
             f"(keys: cluster_id from image_structs.mat or any image name of the point; see {FORMATS_DOC})"
         )
     data = _read_json(path, "scene labels")
-    if not isinstance(data, dict):
-        raise AVDError(f"{path}: expected a JSON object with 'points' and/or 'images' (see {FORMATS_DOC}), got {type(data).__name__}")
-    unknown_top = sorted(set(data) - {"labels", "points", "images"})
-    if unknown_top:
-        raise AVDError(f"{path}: unknown key(s) {unknown_top}; use 'labels', 'points' and 'images' (see {FORMATS_DOC})")
+    data = _structured_labels(path, data)
 
     declared: tuple[str, ...] = ()
     if "labels" in data:
@@ -386,10 +416,20 @@ def load_labels(
             raise AVDError(f"{path}: {key!r} must be an object {{key: label}}, got {type(value).__name__}")
         return value
 
+    flat = "flat" in data
+
+    def where(key: str, sec: str) -> str:
+        return f"entry {key!r}" if flat else f"{sec}[{key!r}]"
+
+    points_section, images_section = section("points"), section("images")
+    if flat:  # the flat form: cluster ids as "points", image names as "images"
+        points_section = {k: v for k, v in data["flat"].items() if k in by_cluster or k not in by_name}
+        images_section = {k: v for k, v in data["flat"].items() if k not in points_section}
+
     from_points: dict[int, tuple[str, str]] = {}  # point -> (label, key)
     unmatched: list[str] = []
-    for key, label in section("points").items():
-        label = check_label(f"points[{key!r}]", label)
+    for key, label in points_section.items():
+        label = check_label(where(key, "points"), label)
         targets = by_cluster.get(key) or ([by_name[key]] if key in by_name else [])
         if not targets:
             unmatched.append(key)
@@ -397,14 +437,14 @@ def load_labels(
         for i in targets:
             if i in from_points and from_points[i][0] != label:
                 raise AVDError(
-                    f"{path}: points[{from_points[i][1]!r}] = {from_points[i][0]!r} and points[{key!r}] = {label!r} "
+                    f"{path}: {where(from_points[i][1], 'points')} = {from_points[i][0]!r} and {where(key, 'points')} = {label!r} "
                     f"name the same scan point; keep one"
                 )
             from_points[i] = (label, key)
 
     from_images: dict[int, tuple[str, str]] = {}  # point -> (label, image)
-    for name, label in section("images").items():
-        label = check_label(f"images[{name!r}]", label)
+    for name, label in images_section.items():
+        label = check_label(where(name, "images"), label)
         if name not in by_name:
             unmatched.append(name)
             continue
@@ -434,9 +474,9 @@ def load_labels(
             missing.append(_point_key(views, clusters[0] if clusters else None))
     if missing:
         raise AVDError(
-            f"{path}: {len(missing)} of {n} scan points have no label: {_few(missing)}; add an entry per point to "
-            f'"points" (e.g. "{missing[0]}": "kitchen"), keyed by cluster_id or any image name of the point '
-            f"(see {FORMATS_DOC})"
+            f"{path}: {len(missing)} of {n} scan points have no label: {_few(missing)}; add an entry per point"
+            + (f' (e.g. "{missing[0]}": "kitchen")' if flat else f' to "points" (e.g. "{missing[0]}": "kitchen")')
+            + f", keyed by cluster_id or any image name of the point (see {FORMATS_DOC})"
         )
     return labels, declared
 
