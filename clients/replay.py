@@ -261,7 +261,10 @@ async def replay(server: str, homes: Sequence, n_paths: int, seed: int, robots: 
     jobs = make_jobs(homes, n_paths, seed)
     robot_ids = [f"replay-{k}" for k in range(min(robots, len(jobs)))]
     token = uuid.uuid4().hex[:8]
-    async with AsyncClient(server, api_key=api_key, timeout=timeout, retry=RetryPolicy(retries=retries),
+    # a batch tool, not a control loop: no overall deadline, --timeout per attempt, --retries of
+    # connection errors and 502/503/504 (a Retry-After up to 10 s is waited for)
+    async with AsyncClient(server, api_key=api_key, timeout=timeout, deadline=None,
+                           retry=RetryPolicy(retries=retries, retry_after_max=10.0),
                            limits=httpx.Limits(max_connections=len(robot_ids) + 2)) as client:
         try:
             ready = await client.wait_ready(timeout=wait)

@@ -95,7 +95,8 @@ class Robot(threading.Thread):
 
     def client(self, url):
         retry = sc.RetryPolicy(retries=30, backoff=0.1, backoff_max=1.0, retry_after_max=3.0)
-        return sc.Client(url, retry=retry, timeout=8.0, transport=Counting(self.stats))
+        # no overall deadline: the retries carry the robot over the scheduled faults
+        return sc.Client(url, retry=retry, timeout=8.0, deadline=None, transport=Counting(self.stats))
 
     def run(self):
         clients = [self.client(u) for u in self.urls]

@@ -249,8 +249,8 @@ def test_protocol_errors(client, home):
     assert isinstance(first, RotateRequest), "seed 8: the first node of a path rotates"
     with pytest.raises(sc.ViewPending) as e:
         client.node(robot, img(1, 0), node_id="b")
-    assert e.value.status == 409 and e.value.pending["node_id"] == "a"
-    assert e.value.pending["angle_deg"] == first.angle_deg
+    assert e.value.status == 409 and e.value.pending is not None and e.value.pending.node_id == "a"
+    assert e.value.pending.angle_deg == first.angle_deg
     with pytest.raises(sc.UnknownNode) as e:
         client.view(robot, "zzz", img(0, 1))
     assert e.value.status == 404
@@ -312,10 +312,15 @@ def test_auth_session_limit_and_expiry(bundle, tmp_path, home):
         with Client(s.url, api_key="Bearer admin-key-123", api_key_header="Authorization") as b:
             assert b.map("robot-a").pending is not None
 
+        # by default a Retry-After over the policy's retry_after_max (3 s) is not waited for: raised at once
         slept: list[float] = []
-        with Client(s.url, api_key="admin-key-123", retry=RetryPolicy(retries=2, backoff=0.1, jitter=0.0),
-                    sleep=slept.append) as c:
-            with pytest.raises(sc.TooManySessions) as e:
+        with Client(s.url, api_key="admin-key-123", sleep=slept.append) as c:
+            with pytest.raises(sc.SessionLimit) as e:
+                c.node("robot-c", img, new_path=True)
+            assert e.value.retry_after == 7.0 and slept == []
+        with Client(s.url, api_key="admin-key-123", sleep=slept.append, deadline=None,
+                    retry=RetryPolicy(retries=2, backoff=0.1, jitter=0.0, retry_after_max=10.0)) as c:
+            with pytest.raises(sc.SessionLimit) as e:
                 c.node("robot-c", img, new_path=True)
             err = e.value
             assert err.status == 503 and err.code == "session_limit" and err.retry_after == 7.0
@@ -383,10 +388,22 @@ def test_unknown_codes_fall_back_by_status():
     assert type(e) is sc.ClientError and e.code == "teapot" and e.status == 418
     e = sc.error_for(503, "plain text from a proxy")
     assert type(e) is sc.ServiceUnavailable and e.code == "http_503" and e.detail == "plain text from a proxy"
-    # every code the service documents has its own class
-    schemas = Path(__file__).resolve().parents[1] / "service" / "schemas.py"
-    codes = re.findall(r'^    "([a-z_]+)": \(\d{3},', schemas.read_text(), flags=re.M)
-    assert codes and all(c in sc.ERRORS and sc.ERRORS[c].code == c for c in codes), set(codes) - set(sc.ERRORS)
+
+
+def test_one_class_per_service_error_code_with_one_name():
+    """ERRORS maps exactly the service's codes, each to the class named after it (session_limit ->
+    SessionLimit), and no class is exported under a second name."""
+    from scenepolicy.service.schemas import ERRORS as SERVICE_ERRORS
+
+    assert set(sc.ERRORS) == set(SERVICE_ERRORS)
+    for code, cls in sc.ERRORS.items():
+        assert cls.code == code and cls.__name__ == "".join(w.capitalize() for w in code.split("_")), (code, cls)
+        assert getattr(sc, cls.__name__) is cls
+        e = sc.error_for(SERVICE_ERRORS[code][0], {"error": code, "detail": "x"})
+        assert type(e) is cls and e.status == SERVICE_ERRORS[code][0]
+    classes = [getattr(sc, n) for n in sc.__all__ if isinstance(getattr(sc, n), type)]
+    assert len(classes) == len(set(classes)), "a class is exported under two names"
+    assert not hasattr(sc, "TooManySessions")
 
 
 # --------------------------------------------------------------------------- label_node

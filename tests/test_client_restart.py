@@ -52,7 +52,7 @@ def test_walk_survives_a_server_crash_mid_path(redis_server, shared_bundle, home
     restarter = None
     try:
         retry = RetryPolicy(retries=60, backoff=0.05, backoff_max=0.5)
-        with Client(server.url, retry=retry) as c:
+        with Client(server.url, retry=retry, deadline=60.0) as c:  # the restart takes seconds
             # the reference: robot "ref" walks the plan while the server stays up
             ref_first, ref_final = _walk(c, "ref", home, plan)
             ref_map = c.map("ref")

@@ -9,17 +9,65 @@
         print(r.label, r.score)
 
 Depends on httpx and pydantic only; PIL images and numpy arrays are accepted when those are
-installed (they are never imported by the SDK itself).
+installed (they are never imported by the SDK itself). Typed (``py.typed``): mypy and pyright
+see every call's arguments and answers.
 """
 
 __version__ = "0.1.0"
 
-from scenepolicy_client._core import RetryPolicy, new_node_id  # noqa: E402
-from scenepolicy_client.client import AsyncClient, Client  # noqa: E402
-from scenepolicy_client import errors as _errors  # noqa: E402
-from scenepolicy_client.errors import *  # noqa: E402,F401,F403
-from scenepolicy_client.errors import ERRORS, ScenePolicyError  # noqa: E402
+from scenepolicy_client._core import (  # noqa: E402
+    DEFAULT_CONNECT_TIMEOUT,
+    DEFAULT_DEADLINE,
+    DEFAULT_TIMEOUT,
+    RetryEvent,
+    RetryHook,
+    RetryPolicy,
+    new_node_id,
+)
+from scenepolicy_client.client import AsyncCapture, AsyncClient, Capture, Client, Rotate  # noqa: E402
+from scenepolicy_client.conventions import REP103, SERVICE, Convention, ConventionLike, get_convention  # noqa: E402
+from scenepolicy_client.errors import (  # noqa: E402
+    ERRORS,
+    BodyTooLarge,
+    ClientError,
+    Conflict,
+    DeadlineExceeded,
+    Forbidden,
+    ImageCorrupt,
+    ImageTooLarge,
+    InternalError,
+    InvalidImage,
+    InvalidNodeId,
+    InvalidParameter,
+    InvalidPose,
+    InvalidRequest,
+    InvalidRobotId,
+    MethodNotAllowed,
+    MissingImage,
+    NodeAlreadyLabelled,
+    NodeExists,
+    NotFound,
+    NotReady,
+    RobotBusy,
+    ScenePolicyError,
+    ServerError,
+    ServiceUnavailable,
+    SessionExpired,
+    SessionLimit,
+    SessionLost,
+    StoreUnavailable,
+    TransportError,
+    Unauthorized,
+    UnknownNode,
+    UnknownRobot,
+    UnsupportedImageType,
+    UnsupportedMediaType,
+    ViewPending,
+    error_for,
+)
+from scenepolicy_client.images import ImageLike  # noqa: E402
 from scenepolicy_client.models import (  # noqa: E402
+    AbandonedNode,
     BundleInfo,
     Edge,
     Ended,
@@ -31,6 +79,7 @@ from scenepolicy_client.models import (  # noqa: E402
     NodeResult,
     PendingInfo,
     Pose,
+    PoseLike,
     Ready,
     Recognized,
     RotateRequest,
@@ -38,11 +87,25 @@ from scenepolicy_client.models import (  # noqa: E402
     parse_answer,
 )
 
-from scenepolicy_client.conventions import REP103, SERVICE, Convention, get_convention  # noqa: E402
-
 __all__ = [
-    "Convention", "REP103", "SERVICE", "get_convention",
-    "AsyncClient", "Client", "RetryPolicy", "new_node_id", "ERRORS", "ScenePolicyError",
-    "BundleInfo", "Edge", "Ended", "PendingInfo", "Ready", "Inherit", "Labelled", "MapNode", "NodeAnswer", "NodeMap", "NodeResult", "Pose", "Recognized",
-    "RotateRequest", "Timings", "parse_answer",
-] + [n for n in _errors.__all__ if n not in ("ERRORS", "ScenePolicyError")]
+    "__version__",
+    # clients and their settings
+    "Client", "AsyncClient", "RetryPolicy", "RetryEvent", "RetryHook",
+    "DEFAULT_TIMEOUT", "DEFAULT_CONNECT_TIMEOUT", "DEFAULT_DEADLINE", "new_node_id",
+    # what label_node / node take
+    "Capture", "AsyncCapture", "Rotate", "ImageLike", "PoseLike",
+    "Convention", "ConventionLike", "REP103", "SERVICE", "get_convention",
+    # answers
+    "NodeResult", "Labelled", "NodeAnswer", "Inherit", "Recognized", "RotateRequest", "AbandonedNode",
+    "Timings", "BundleInfo", "Pose", "NodeMap", "MapNode", "Edge", "PendingInfo", "Ended", "Ready",
+    "parse_answer",
+    # errors: the base, the client's own, then one class per service error code
+    "ScenePolicyError", "ClientError", "ServerError", "TransportError", "DeadlineExceeded",
+    "ERRORS", "error_for",
+    "InvalidRequest", "InvalidRobotId", "InvalidNodeId", "InvalidPose", "InvalidParameter",
+    "InvalidImage", "MissingImage", "ImageCorrupt", "UnsupportedImageType", "ImageTooLarge",
+    "UnsupportedMediaType", "BodyTooLarge", "Unauthorized", "Forbidden",
+    "NotFound", "UnknownRobot", "UnknownNode", "MethodNotAllowed",
+    "Conflict", "ViewPending", "NodeExists", "NodeAlreadyLabelled", "SessionExpired", "SessionLost",
+    "InternalError", "ServiceUnavailable", "SessionLimit", "RobotBusy", "StoreUnavailable", "NotReady",
+]

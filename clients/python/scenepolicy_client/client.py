@@ -6,26 +6,44 @@ from __future__ import annotations
 import asyncio
 import inspect
 import time
-from typing import Any, Awaitable, Callable, Mapping
+from typing import Any, Awaitable, Callable, Mapping, Union
 
 import httpx
 
-from scenepolicy_client._core import (DEFAULT_MAX_IMAGE_BYTES, DEFAULT_URL, Core, PoseLike, Request, RetryPolicy,
-                                      labels_of, new_node_id)
+from scenepolicy_client._core import (DEFAULT_CONNECT_TIMEOUT, DEFAULT_DEADLINE, DEFAULT_MAX_IMAGE_BYTES, DEFAULT_TIMEOUT,
+                                      DEFAULT_URL, Attempts, Core, Deadline, Request, RetryHook, RetryPolicy,
+                                      cap_timeout, labels_of, new_node_id)
 from scenepolicy_client.conventions import ConventionLike, get_convention
 from scenepolicy_client.errors import ScenePolicyError
-from scenepolicy_client.models import (Ended, Labelled, NodeMap, NodeResult, Ready, Recognized, RotateRequest,
+from scenepolicy_client.images import ImageLike
+from scenepolicy_client.models import (Ended, Labelled, NodeMap, NodeResult, PoseLike, Ready, Recognized, RotateRequest,
                                       parse_answer)
 
-__all__ = ["Client", "AsyncClient"]
+__all__ = ["Client", "AsyncClient", "Capture", "Rotate", "AsyncCapture"]
+
+# label_node's callbacks: capture() gives an image; rotate(angle) turns the robot in place (degrees,
+# clockwise positive, an int, in the service convention; radians, counter-clockwise positive, with
+# "rep103") and returns when done. AsyncClient also takes coroutine functions.
+Capture = Callable[[], ImageLike]
+Rotate = Callable[[float], object]
+AsyncCapture = Callable[[], Union[ImageLike, Awaitable[ImageLike]]]
 
 _DOC_ARGS = """
     Args:
         base_url: the service, e.g. ``http://edge-box:8000``.
         api_key: sent as the ``X-API-Key`` header (``api_key_header`` to change it).
-        timeout: seconds per request (or an ``httpx.Timeout``); ``connect_timeout`` for connecting.
-        retry: a :class:`RetryPolicy` or a number of retries (0 = none). Connection errors and
-            502/503/504 answers are retried with exponential backoff.
+        timeout: seconds per attempt (or an ``httpx.Timeout``), default 5; ``connect_timeout``
+            for connecting, default 2.
+        retry: a :class:`RetryPolicy` or a number of retries (0 = none); default 3 retries of
+            connection errors, timeouts and 502/503/504 answers, with exponential backoff from
+            0.25 s up to 2 s, and a ``Retry-After`` honoured up to 3 s (a longer one is raised at
+            once, with ``.retry_after``).
+        deadline: seconds one call may take in all, attempts and waits included (default 10;
+            None for none); each method also takes ``deadline=``, and ``label_node``'s covers the
+            whole node. Past it the call raises :class:`DeadlineExceeded`.
+        on_retry: called with a :class:`RetryEvent` before each retry's wait (each retry is also
+            logged on the ``scenepolicy_client`` logger at WARNING); an exception it raises ends
+            the call. ``AsyncClient`` awaits it when it returns an awaitable.
         image_format: how PIL images / numpy arrays are encoded: ``"jpeg"`` (``jpeg_quality``) or
             lossless ``"png"``. Bytes and files are sent as they are.
         max_image_bytes: images over this size raise :class:`BodyTooLarge` before sending
@@ -38,19 +56,25 @@ _DOC_ARGS = """
             ``label_node``'s ``rotate`` callback and every ``pose=`` use it.
 """
 
+# a node never asks for more views than this (the gated policy's limit is 3); a guard against a loop
+MAX_VIEWS_PER_NODE = 8
+
 
 class Client:
     __doc__ = "Synchronous client of the scenepolicy service.\n" + _DOC_ARGS
 
     def __init__(self, base_url: str = DEFAULT_URL, *, api_key: str | None = None, api_key_header: str = "X-API-Key",
-                 timeout: float | httpx.Timeout | None = 10.0, connect_timeout: float | None = 3.0,
-                 retry: RetryPolicy | int | None = None, image_format: str = "jpeg", jpeg_quality: int = 95,
+                 timeout: float | httpx.Timeout | None = DEFAULT_TIMEOUT,
+                 connect_timeout: float | None = DEFAULT_CONNECT_TIMEOUT,
+                 retry: RetryPolicy | int | None = None, deadline: float | None = DEFAULT_DEADLINE,
+                 on_retry: RetryHook | None = None, image_format: str = "jpeg", jpeg_quality: int = 95,
                  headers: Mapping[str, str] | None = None, transport: httpx.BaseTransport | None = None,
                  max_image_bytes: int | None = DEFAULT_MAX_IMAGE_BYTES,
                  sleep: Callable[[float], None] = time.sleep, convention: ConventionLike = "service") -> None:
         self._core = Core(base_url, api_key=api_key, api_key_header=api_key_header, timeout=timeout,
                           connect_timeout=connect_timeout, retry=retry, image_format=image_format,
-                          jpeg_quality=jpeg_quality, headers=headers, max_image_bytes=max_image_bytes)
+                          jpeg_quality=jpeg_quality, headers=headers, max_image_bytes=max_image_bytes,
+                          deadline=deadline, on_retry=on_retry)
         self._http = httpx.Client(base_url=self._core.base_url, headers=self._core.headers,
                                   timeout=self._core.timeout, transport=transport)
         self._sleep = sleep
@@ -64,41 +88,43 @@ class Client:
     def retry(self) -> RetryPolicy:
         return self._core.retry
 
+    @property
+    def deadline(self) -> float | None:
+        """The default deadline of a call, seconds (None: none)."""
+        return self._core.deadline
+
     # --- plumbing ---
 
-    def _send(self, req: Request) -> Any:
-        core = self._core
-        attempt = 0
+    def _send(self, req: Request, deadline: float | None | Deadline = None) -> object:
+        att = Attempts(self._core, req, self._core.deadline_for(req, deadline))
         while True:
+            timeout = att.timeout()
             try:
-                resp = self._http.request(req.method, req.path, **req.kwargs())
+                resp = self._http.request(req.method, req.path, timeout=timeout, **req.kwargs())
             except httpx.TransportError as exc:
-                if not core.should_retry_exc(exc, attempt):
-                    raise core.transport_error(req, exc, attempt + 1) from exc
-                self._sleep(core.retry.delay(attempt))
-                attempt += 1
-                continue
-            if core.should_retry_status(resp, attempt):
-                err = core.error_of(resp)
-                self._sleep(core.retry.delay(attempt, err.retry_after))
-                attempt += 1
-                continue
-            return core.finish(req, resp, attempt)
+                event = att.failed(exc)
+            else:
+                retry = att.answered(resp)
+                if retry is None:
+                    return self._core.finish(req, resp, att.sent - 1)
+                event = retry
+            self._core.announce(event)
+            self._sleep(event.wait_s)
 
     def close(self) -> None:
         self._http.close()
 
-    def __enter__(self) -> "Client":
+    def __enter__(self) -> Client:
         return self
 
-    def __exit__(self, *exc: Any) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     # --- the protocol ---
 
-    def node(self, robot_id: str, image: Any, node_id: str | None = None, pose: PoseLike = None,
+    def node(self, robot_id: str, image: ImageLike, node_id: str | None = None, pose: PoseLike = None,
              new_path: bool = False, *, abandon_pending: bool = False, price: float | None = None,
-             turn_price: float | None = None) -> NodeResult:
+             turn_price: float | None = None, deadline: float | None = None) -> NodeResult:
         """Send a new node's initial image. Returns :class:`Inherit` or :class:`Recognized` (done),
         or :class:`RotateRequest` (turn by ``.angle_deg`` and send :meth:`view`).
 
@@ -111,50 +137,61 @@ class Client:
         ``price`` / ``turn_price`` (gated bundles): what a classifier run and a 30-degree turn cost
         this robot, in the policy's reward units (a correct label is worth 1). Higher prices mean
         fewer runs and turns; the service keeps them as the robot's setting for its next nodes.
-        """
-        pose = self.convention.pose_to_service(pose)
-        body = self._send(self._core.node_request(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price))
-        return parse_answer(body)
 
-    def view(self, robot_id: str, node_id: str, image: Any) -> Recognized | RotateRequest:
+        ``deadline``: seconds this call may take in all (default: the client's); past it
+        :class:`DeadlineExceeded`. Every method takes it.
+        """
+        return self._node(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price, deadline)
+
+    def _node(self, robot_id: str, image: ImageLike, node_id: str | None, pose: PoseLike, new_path: bool,
+              abandon_pending: bool, price: float | None, turn_price: float | None,
+              deadline: float | None | Deadline) -> NodeResult:
+        pose = self.convention.pose_to_service(pose)
+        req = self._core.node_request(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price)
+        return parse_answer(self._send(req, deadline))
+
+    def view(self, robot_id: str, node_id: str, image: ImageLike, *,
+             deadline: float | None = None) -> Recognized | RotateRequest:
         """Send the post-rotation image of a node the service asked to rotate. A gated bundle may
         answer with another :class:`RotateRequest` (look further around; ``angle_deg`` is relative
         to the heading the robot has now)."""
-        return parse_answer(self._send(self._core.view_request(robot_id, node_id, image)))  # type: ignore[return-value]
+        return _view_answer(self._send(self._core.view_request(robot_id, node_id, image), deadline))
 
-    def map(self, robot_id: str) -> NodeMap:
+    def map(self, robot_id: str, *, deadline: float | None = None) -> NodeMap:
         """The robot's topological semantic map so far."""
-        return NodeMap.model_validate(self._send(Request("GET", self._core.robot_path(robot_id, "/map"))))
+        return NodeMap.model_validate(self._send(Request("GET", self._core.robot_path(robot_id, "/map")), deadline))
 
-    def map_svg(self, robot_id: str) -> str:
+    def map_svg(self, robot_id: str, *, deadline: float | None = None) -> str:
         """The map as an SVG picture."""
-        return self._send(Request("GET", self._core.robot_path(robot_id, "/map.svg")))
+        return _text(self._send(Request("GET", self._core.robot_path(robot_id, "/map.svg")), deadline))
 
-    def end(self, robot_id: str) -> Ended:
+    def end(self, robot_id: str, *, deadline: float | None = None) -> Ended:
         """End the robot's session and forget its map (``DELETE /v1/robots/{robot_id}``).
         Raises :class:`UnknownRobot` when there is no such session."""
-        return _ended(robot_id, self._send(Request("DELETE", self._core.robot_path(robot_id), missing_ok_on_retry=True)))
+        req = Request("DELETE", self._core.robot_path(robot_id), missing_ok_on_retry=True)
+        return _ended(robot_id, self._send(req, deadline))
 
-    def labels(self) -> list[str]:
+    def labels(self, *, deadline: float | None = None) -> list[str]:
         """The label set of the served bundle, in the classifier's order."""
-        return labels_of(self._send(Request("GET", "/v1/labels")))
+        return labels_of(self._send(Request("GET", "/v1/labels"), deadline))
 
-    def health(self) -> dict:
+    def health(self, *, deadline: float | None = None) -> dict[str, Any]:
         """``GET /healthz``: the process is alive."""
-        return self._send(Request("GET", "/healthz"))
+        return _json_object(self._send(Request("GET", "/healthz"), deadline))
 
-    def ready(self) -> Ready:
+    def ready(self, *, deadline: float | None = None) -> Ready:
         """``GET /readyz`` (a 503 "not ready" is answered, not raised): whether the bundle is
         loaded and warmed up (``.ready``) and which execution provider runs it."""
-        return Ready.model_validate(self._send(Request("GET", "/readyz", accept_status=(503,))))
+        return Ready.model_validate(self._send(Request("GET", "/readyz", accept_status=(503,)), deadline))
 
     def wait_ready(self, timeout: float = 30.0, interval: float = 0.2) -> Ready:
         """Poll :meth:`ready` until the service is ready; raise TimeoutError after ``timeout`` s."""
         deadline = time.monotonic() + timeout
-        last: Any = None
+        last: object = None
         while True:
             try:
-                last = self._send_once(Request("GET", "/readyz", accept_status=(503,)))
+                left = max(0.05, deadline - time.monotonic())
+                last = self._send_once(Request("GET", "/readyz", accept_status=(503,)), left)
                 if _is_ready(last):
                     return Ready.model_validate(last)
             except httpx.TransportError as exc:
@@ -163,41 +200,62 @@ class Client:
                 raise TimeoutError(f"{self.base_url} not ready after {timeout:g} s (last: {last!r})")
             self._sleep(interval)
 
-    def _send_once(self, req: Request) -> Any:
-        resp = self._http.request(req.method, req.path, **req.kwargs())
+    def _send_once(self, req: Request, left: float) -> object:
+        resp = self._http.request(req.method, req.path, timeout=cap_timeout(self._core.timeout, left), **req.kwargs())
         return self._core.finish(req, resp, 0)
 
-    def label_node(self, robot_id: str, capture: Callable[[], Any], rotate: Callable[[int], Any], *,
+    def label_node(self, robot_id: str, capture: Capture, rotate: Rotate, *,
                    node_id: str | None = None, pose: PoseLike = None, new_path: bool = False,
                    turn_back: bool = False, abandon_pending: bool = False, price: float | None = None,
-                   turn_price: float | None = None) -> Labelled:
+                   turn_price: float | None = None, deadline: float | None = None) -> Labelled:
         """Label the node the robot stands at: the whole exchange of one node.
 
-        ``capture()`` returns an image (anything :meth:`node` takes); ``rotate(angle_deg)`` turns
-        the robot in place (negative = counter-clockwise, positive = clockwise seen from above;
-        with ``convention="rep103"`` radians, positive = counter-clockwise) and returns when the
-        turn is done. The initial image is sent; when the service asks to
-        rotate, the robot turns, captures again and the view is sent. With ``turn_back=True`` the
-        robot turns back to its initial heading afterwards. Returns the node's
-        :class:`Inherit` or :class:`Recognized`.
+        ``capture()`` returns an image (anything :meth:`node` takes); ``rotate(angle)`` turns
+        the robot in place (degrees, negative = counter-clockwise, positive = clockwise seen from
+        above; with ``convention="rep103"`` radians, positive = counter-clockwise) and returns when
+        the turn is done. The initial image is sent; when the service asks to rotate, the robot
+        turns, captures again and the view is sent. With ``turn_back=True`` the robot turns back
+        to its initial heading afterwards. Returns the node's :class:`Inherit` or
+        :class:`Recognized`.
+
+        ``deadline`` (default: the client's) covers the whole node: every request with its
+        retries, and the time ``capture`` and ``rotate`` take (the SDK cannot interrupt them; it
+        checks after each). Past it :class:`DeadlineExceeded` (``.node_id``; ``.pending`` when the
+        service still awaits the node's view). The turn back, once the label is in, is not cut.
         """
         node_id = node_id or new_node_id()
-        answer = self.node(robot_id, capture(), node_id=node_id, pose=pose, new_path=new_path,
-                           abandon_pending=abandon_pending, price=price, turn_price=turn_price)
+        dl = _node_deadline(self._core, robot_id, node_id, deadline)
+        image = capture()
+        _check(dl, "capture()")
+        answer = self._node(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price, dl)
         turned = 0
         for _ in range(MAX_VIEWS_PER_NODE):
             if not isinstance(answer, RotateRequest):
                 break
-            rotate(self.convention.turn(answer.angle_deg))
+            dl.pending = True
+            turn = self.convention.turn(answer.angle_deg)
+            rotate(turn)
             turned += answer.angle_deg
-            answer = self.view(robot_id, answer.node_id, capture())
+            _check(dl, f"rotate({turn:g})")
+            image = capture()
+            _check(dl, "capture() after the turn")
+            answer = _view_answer(self._send(self._core.view_request(robot_id, answer.node_id, image), dl))
+            dl.pending = False
         if turn_back and turned:
             rotate(self.convention.turn(-turned))
         return _labelled(answer)
 
 
-# a node never asks for more views than this (the gated policy's limit is 3); a guard against a loop
-MAX_VIEWS_PER_NODE = 8
+def _node_deadline(core: Core, robot_id: str, node_id: str, deadline: float | None) -> Deadline:
+    dl = Deadline(core.deadline if deadline is None else deadline, f"label_node({robot_id!r}, node {node_id!r})")
+    dl.node_id = node_id
+    return dl
+
+
+def _check(dl: Deadline, waiting_on: str) -> None:
+    """Raise DeadlineExceeded when ``label_node``'s deadline ran out during ``waiting_on``."""
+    if dl.remaining() <= 0:
+        raise dl.exceeded(waiting_on)
 
 
 def _labelled(result: NodeResult) -> Labelled:
@@ -207,35 +265,64 @@ def _labelled(result: NodeResult) -> Labelled:
     return result
 
 
-def _is_ready(body: Any) -> bool:
+def _view_answer(body: object) -> Recognized | RotateRequest:
+    answer = parse_answer(body)
+    if isinstance(answer, (Recognized, RotateRequest)):
+        return answer
+    raise ScenePolicyError(f"the service answered a view with decision {answer.decision!r}, expected "
+                           "recognize or rotate", code="unexpected_answer", body=answer.model_dump())
+
+
+def _is_ready(body: object) -> bool:
     return isinstance(body, dict) and body.get("ready") is True
 
 
-def _ended(robot_id: str, body: Any) -> Ended:
+def _ended(robot_id: str, body: object) -> Ended:
     if body is None:  # a retried DELETE whose first attempt went through
         return Ended(robot_id=robot_id, deleted=True, nodes=0)
     return Ended.model_validate(body)
 
 
-async def _maybe_await(value: Any) -> Any:
+def _text(body: object) -> str:
+    return body if isinstance(body, str) else str(body)
+
+
+def _json_object(body: object) -> dict[str, Any]:
+    if not isinstance(body, dict):
+        raise ScenePolicyError(f"expected a JSON object from the service, got {body!r}", code="unexpected_answer",
+                               body=body)
+    return {str(k): v for k, v in body.items()}
+
+
+async def _maybe_await(value: object) -> object:
     if inspect.isawaitable(value):
         return await value
     return value
+
+
+async def _capture(capture: AsyncCapture) -> ImageLike:
+    image = capture()
+    if inspect.isawaitable(image):
+        return await image
+    return image
 
 
 class AsyncClient:
     __doc__ = "Asynchronous client of the scenepolicy service (methods are coroutines).\n" + _DOC_ARGS
 
     def __init__(self, base_url: str = DEFAULT_URL, *, api_key: str | None = None, api_key_header: str = "X-API-Key",
-                 timeout: float | httpx.Timeout | None = 10.0, connect_timeout: float | None = 3.0,
-                 retry: RetryPolicy | int | None = None, image_format: str = "jpeg", jpeg_quality: int = 95,
+                 timeout: float | httpx.Timeout | None = DEFAULT_TIMEOUT,
+                 connect_timeout: float | None = DEFAULT_CONNECT_TIMEOUT,
+                 retry: RetryPolicy | int | None = None, deadline: float | None = DEFAULT_DEADLINE,
+                 on_retry: RetryHook | None = None, image_format: str = "jpeg", jpeg_quality: int = 95,
                  headers: Mapping[str, str] | None = None, transport: httpx.AsyncBaseTransport | None = None,
                  limits: httpx.Limits | None = None, max_image_bytes: int | None = DEFAULT_MAX_IMAGE_BYTES,
                  sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
                  convention: ConventionLike = "service") -> None:
         self._core = Core(base_url, api_key=api_key, api_key_header=api_key_header, timeout=timeout,
                           connect_timeout=connect_timeout, retry=retry, image_format=image_format,
-                          jpeg_quality=jpeg_quality, headers=headers, max_image_bytes=max_image_bytes)
+                          jpeg_quality=jpeg_quality, headers=headers, max_image_bytes=max_image_bytes,
+                          deadline=deadline, on_retry=on_retry)
         kw: dict[str, Any] = {"limits": limits} if limits is not None else {}
         self._http = httpx.AsyncClient(base_url=self._core.base_url, headers=self._core.headers,
                                        timeout=self._core.timeout, transport=transport, **kw)
@@ -250,71 +337,89 @@ class AsyncClient:
     def retry(self) -> RetryPolicy:
         return self._core.retry
 
-    async def _send(self, req: Request) -> Any:
-        core = self._core
-        attempt = 0
+    @property
+    def deadline(self) -> float | None:
+        """The default deadline of a call, seconds (None: none)."""
+        return self._core.deadline
+
+    async def _send(self, req: Request, deadline: float | None | Deadline = None) -> object:
+        att = Attempts(self._core, req, self._core.deadline_for(req, deadline))
         while True:
+            timeout = att.timeout()
             try:
-                resp = await self._http.request(req.method, req.path, **req.kwargs())
+                resp = await self._http.request(req.method, req.path, timeout=timeout, **req.kwargs())
             except httpx.TransportError as exc:
-                if not core.should_retry_exc(exc, attempt):
-                    raise core.transport_error(req, exc, attempt + 1) from exc
-                await self._sleep(core.retry.delay(attempt))
-                attempt += 1
-                continue
-            if core.should_retry_status(resp, attempt):
-                err = core.error_of(resp)
-                await self._sleep(core.retry.delay(attempt, err.retry_after))
-                attempt += 1
-                continue
-            return core.finish(req, resp, attempt)
+                event = att.failed(exc)
+            else:
+                retry = att.answered(resp)
+                if retry is None:
+                    return self._core.finish(req, resp, att.sent - 1)
+                event = retry
+            await _maybe_await(self._core.announce(event))
+            await self._sleep(event.wait_s)
 
     async def aclose(self) -> None:
         await self._http.aclose()
 
-    async def __aenter__(self) -> "AsyncClient":
+    async def __aenter__(self) -> AsyncClient:
         return self
 
-    async def __aexit__(self, *exc: Any) -> None:
+    async def __aexit__(self, *exc: object) -> None:
         await self.aclose()
 
-    async def node(self, robot_id: str, image: Any, node_id: str | None = None, pose: PoseLike = None,
+    async def node(self, robot_id: str, image: ImageLike, node_id: str | None = None, pose: PoseLike = None,
                    new_path: bool = False, *, abandon_pending: bool = False, price: float | None = None,
-                   turn_price: float | None = None) -> NodeResult:
+                   turn_price: float | None = None, deadline: float | None = None) -> NodeResult:
         """See :meth:`Client.node`."""
+        return await self._node(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price, deadline)
+
+    async def _node(self, robot_id: str, image: ImageLike, node_id: str | None, pose: PoseLike, new_path: bool,
+                    abandon_pending: bool, price: float | None, turn_price: float | None,
+                    deadline: float | None | Deadline) -> NodeResult:
         pose = self.convention.pose_to_service(pose)
-        return parse_answer(await self._send(
-            self._core.node_request(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price)))
+        req = self._core.node_request(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price)
+        return parse_answer(await self._send(req, deadline))
 
-    async def view(self, robot_id: str, node_id: str, image: Any) -> Recognized | RotateRequest:
+    async def view(self, robot_id: str, node_id: str, image: ImageLike, *,
+                   deadline: float | None = None) -> Recognized | RotateRequest:
         """See :meth:`Client.view`."""
-        return parse_answer(await self._send(self._core.view_request(robot_id, node_id, image)))  # type: ignore[return-value]
+        return _view_answer(await self._send(self._core.view_request(robot_id, node_id, image), deadline))
 
-    async def map(self, robot_id: str) -> NodeMap:
-        return NodeMap.model_validate(await self._send(Request("GET", self._core.robot_path(robot_id, "/map"))))
+    async def map(self, robot_id: str, *, deadline: float | None = None) -> NodeMap:
+        """See :meth:`Client.map`."""
+        return NodeMap.model_validate(await self._send(Request("GET", self._core.robot_path(robot_id, "/map")),
+                                                       deadline))
 
-    async def map_svg(self, robot_id: str) -> str:
-        return await self._send(Request("GET", self._core.robot_path(robot_id, "/map.svg")))
+    async def map_svg(self, robot_id: str, *, deadline: float | None = None) -> str:
+        """See :meth:`Client.map_svg`."""
+        return _text(await self._send(Request("GET", self._core.robot_path(robot_id, "/map.svg")), deadline))
 
-    async def end(self, robot_id: str) -> Ended:
-        return _ended(robot_id, await self._send(Request("DELETE", self._core.robot_path(robot_id), missing_ok_on_retry=True)))
+    async def end(self, robot_id: str, *, deadline: float | None = None) -> Ended:
+        """See :meth:`Client.end`."""
+        req = Request("DELETE", self._core.robot_path(robot_id), missing_ok_on_retry=True)
+        return _ended(robot_id, await self._send(req, deadline))
 
-    async def labels(self) -> list[str]:
-        return labels_of(await self._send(Request("GET", "/v1/labels")))
+    async def labels(self, *, deadline: float | None = None) -> list[str]:
+        """See :meth:`Client.labels`."""
+        return labels_of(await self._send(Request("GET", "/v1/labels"), deadline))
 
-    async def health(self) -> dict:
-        return await self._send(Request("GET", "/healthz"))
+    async def health(self, *, deadline: float | None = None) -> dict[str, Any]:
+        """See :meth:`Client.health`."""
+        return _json_object(await self._send(Request("GET", "/healthz"), deadline))
 
-    async def ready(self) -> Ready:
-        return Ready.model_validate(await self._send(Request("GET", "/readyz", accept_status=(503,))))
+    async def ready(self, *, deadline: float | None = None) -> Ready:
+        """See :meth:`Client.ready`."""
+        return Ready.model_validate(await self._send(Request("GET", "/readyz", accept_status=(503,)), deadline))
 
     async def wait_ready(self, timeout: float = 30.0, interval: float = 0.2) -> Ready:
+        """See :meth:`Client.wait_ready`."""
         deadline = time.monotonic() + timeout
-        last: Any = None
+        last: object = None
         while True:
             try:
                 req = Request("GET", "/readyz", accept_status=(503,))
-                resp = await self._http.request(req.method, req.path)
+                left = max(0.05, deadline - time.monotonic())
+                resp = await self._http.request(req.method, req.path, timeout=cap_timeout(self._core.timeout, left))
                 last = self._core.finish(req, resp, 0)
                 if _is_ready(last):
                     return Ready.model_validate(last)
@@ -324,23 +429,30 @@ class AsyncClient:
                 raise TimeoutError(f"{self.base_url} not ready after {timeout:g} s (last: {last!r})")
             await self._sleep(interval)
 
-    async def label_node(self, robot_id: str, capture: Callable[[], Any], rotate: Callable[[int], Any], *,
+    async def label_node(self, robot_id: str, capture: AsyncCapture, rotate: Rotate, *,
                          node_id: str | None = None, pose: PoseLike = None, new_path: bool = False,
                          turn_back: bool = False, abandon_pending: bool = False, price: float | None = None,
-                         turn_price: float | None = None) -> Labelled:
+                         turn_price: float | None = None, deadline: float | None = None) -> Labelled:
         """See :meth:`Client.label_node`; ``capture`` and ``rotate`` may be plain functions or
         coroutine functions."""
         node_id = node_id or new_node_id()
-        answer = await self.node(robot_id, await _maybe_await(capture()), node_id=node_id, pose=pose,
-                                 new_path=new_path, abandon_pending=abandon_pending, price=price, turn_price=turn_price)
+        dl = _node_deadline(self._core, robot_id, node_id, deadline)
+        image = await _capture(capture)
+        _check(dl, "capture()")
+        answer = await self._node(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price, dl)
         turned = 0
         for _ in range(MAX_VIEWS_PER_NODE):
             if not isinstance(answer, RotateRequest):
                 break
-            await _maybe_await(rotate(self.convention.turn(answer.angle_deg)))
+            dl.pending = True
+            turn = self.convention.turn(answer.angle_deg)
+            await _maybe_await(rotate(turn))
             turned += answer.angle_deg
-            answer = await self.view(robot_id, answer.node_id, await _maybe_await(capture()))
+            _check(dl, f"rotate({turn:g})")
+            image = await _capture(capture)
+            _check(dl, "capture() after the turn")
+            answer = _view_answer(await self._send(self._core.view_request(robot_id, answer.node_id, image), dl))
+            dl.pending = False
         if turn_back and turned:
             await _maybe_await(rotate(self.convention.turn(-turned)))
         return _labelled(answer)
-

@@ -24,7 +24,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence, Union
+from typing import Mapping, Sequence, Union, overload
+
+from scenepolicy_client.models import Pose, PoseLike
 
 __all__ = ["Convention", "SERVICE", "REP103", "CONVENTIONS", "get_convention", "ConventionLike"]
 
@@ -59,7 +61,7 @@ class Convention:
         """The turn to make for a rotate answer's ``angle_deg``."""
         return self.from_service_angle(angle_deg)
 
-    def pose_to_service(self, pose: Any) -> tuple[float, float, float] | Any:
+    def pose_to_service(self, pose: PoseLike) -> PoseLike:
         """A pose of this convention as the service's ``(x, y, yaw_deg)``.
 
         Takes ``(x, y)`` / ``(x, y, yaw)``, a mapping with ``x``, ``y`` (``yaw`` optional) or an
@@ -73,13 +75,22 @@ class Convention:
             if len(pose) not in (2, 3):
                 raise ValueError(f"pose must be (x, y) or (x, y, yaw), got {pose!r}")
             x, y, yaw = pose[0], pose[1], (pose[2] if len(pose) == 3 else 0.0)
-        elif all(hasattr(pose, a) for a in ("x", "y", "yaw")):
-            x, y, yaw = pose.x, pose.y, pose.yaw
+        elif all(hasattr(pose, a) for a in ("x", "y", "yaw")):  # a Pose, a ROS message...
+            x, y, yaw = getattr(pose, "x"), getattr(pose, "y"), getattr(pose, "yaw")
         else:
             raise ValueError(f"pose must be (x, y[, yaw]), a mapping or an object with x, y, yaw; got {type(pose).__name__}")
         return float(x), float(y), self.to_service_angle(yaw)
 
-    def pose_from_service(self, pose: Any) -> tuple[float, float, float] | None:
+    @overload
+    def pose_from_service(self, pose: None) -> None: ...
+
+    @overload
+    def pose_from_service(self, pose: Pose | Mapping[str, float]) -> tuple[float, float, float]: ...
+
+    @overload
+    def pose_from_service(self, pose: Pose | Mapping[str, float] | None) -> tuple[float, float, float] | None: ...
+
+    def pose_from_service(self, pose: Pose | Mapping[str, float] | None) -> tuple[float, float, float] | None:
         """A pose the service returned (a map node's ``pose``: mapping or object with x, y, yaw
         in the service's degrees) as ``(x, y, yaw)`` of this convention."""
         if pose is None:

@@ -12,20 +12,26 @@ from __future__ import annotations
 
 from typing import Any
 
+from scenepolicy_client.models import PendingInfo
+
 
 class ScenePolicyError(Exception):
     """Base of every error the client raises."""
 
     code: str = "error"
 
-    def __init__(self, detail: Any = None, *, code: str | None = None, status: int | None = None,
-                 body: Any = None, retry_after: float | None = None) -> None:
+    def __init__(self, detail: object = None, *, code: str | None = None, status: int | None = None,
+                 body: object = None, retry_after: float | None = None) -> None:
         self.code = code or type(self).code
         self.status = status
-        self.detail = detail
-        self.body = body
-        self.retry_after = retry_after
+        self.detail: Any = detail  # the answer's "detail": a string, or an object for some codes
+        self.body: Any = body  # the whole decoded answer (JSON, or text)
+        self.retry_after = retry_after  # seconds, from a Retry-After header
         super().__init__(self._message())
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # pickled as built (message and attributes), not rebuilt from the message
+        return (_restore, (type(self), self.args, self.__dict__))
 
     def _message(self) -> str:
         where = f" (HTTP {self.status})" if self.status is not None else ""
@@ -35,6 +41,13 @@ class ScenePolicyError(Exception):
 
             detail = json.dumps(detail, sort_keys=True)
         return f"{self.code}{where}: {detail}" if detail not in (None, "") else f"{self.code}{where}"
+
+
+def _restore(cls: type[ScenePolicyError], args: tuple[Any, ...], state: dict[str, Any]) -> ScenePolicyError:
+    err = cls.__new__(cls)
+    err.args = args
+    err.__dict__.update(state)
+    return err
 
 
 class ClientError(ScenePolicyError):
@@ -49,6 +62,42 @@ class TransportError(ScenePolicyError):
     """The service could not be reached (connection refused, reset, timed out), retries spent."""
 
     code = "transport_error"
+
+
+class DeadlineExceeded(ScenePolicyError, TimeoutError):
+    """A call's ``deadline`` (seconds, overall: every attempt, every wait between attempts and,
+    for ``label_node``, the robot's captures and turns) ran out, or the next wait would run past
+    it. Raised by the client, never by the service (``.status`` is None); also a built-in
+    :class:`TimeoutError`.
+
+    ``.deadline`` and ``.elapsed`` are seconds, ``.attempts`` the requests sent, ``.waiting_on``
+    what the call was waiting for when time ran out, ``.last_error`` the error of the last
+    attempt (a :class:`SessionLimit` with its ``.retry_after``, a :class:`TransportError`...) or
+    None. For ``label_node``, ``.node_id`` is the node, and ``.pending`` is True when the service
+    still awaits that node's view (send it with ``view()``, or pass ``abandon_pending=True`` with
+    the next node).
+    """
+
+    code = "deadline_exceeded"
+
+    def __init__(self, what: str, *, deadline: float, elapsed: float, waiting_on: str, attempts: int = 0,
+                 last_error: ScenePolicyError | None = None, node_id: str | None = None,
+                 pending: bool = False) -> None:
+        self.what = what
+        self.deadline = deadline
+        self.elapsed = elapsed
+        self.waiting_on = waiting_on
+        self.attempts = attempts
+        self.last_error = last_error
+        self.node_id = node_id
+        self.pending = pending
+        tries = f", {attempts} attempt{'s' if attempts != 1 else ''}" if attempts else ""
+        last = f"; last: {last_error}" if last_error is not None else ""
+        left = (f"; node {node_id!r} awaits its view (send it, or pass abandon_pending=True with the next node)"
+                if pending else "")
+        super().__init__(f"{what}: deadline of {deadline:g} s exceeded after {elapsed:.2f} s{tries}, "
+                         f"waiting on {waiting_on}{last}{left}",
+                         retry_after=last_error.retry_after if last_error is not None else None)
 
 
 # --- 4xx ---------------------------------------------------------------------------------
@@ -143,16 +192,18 @@ class Conflict(ClientError):
 class ViewPending(Conflict):
     """A new initial image while the robot's previous node still awaits its view (409).
 
-    ``.detail`` says what is pending. Send that view, or pass ``abandon_pending=True``.
+    ``.pending`` says which node awaits its view (``node_id``, ``angle_deg``, ...). Send that
+    view, or pass ``abandon_pending=True``.
     """
 
     code = "view_pending"
 
     @property
-    def pending(self) -> Any:
-        """The pending node as the service describes it (``node_id``, ``angle_deg``, ...)."""
-        if isinstance(self.detail, dict):
-            return self.detail.get("pending")
+    def pending(self) -> PendingInfo | None:
+        """The pending node as the service describes it (``node_id``, ``angle_deg``, ``action``,
+        ``since``); None when the answer did not say."""
+        if isinstance(self.detail, dict) and isinstance(self.detail.get("pending"), dict):
+            return PendingInfo.model_validate(self.detail["pending"])
         return None
 
 
@@ -196,14 +247,13 @@ class ServiceUnavailable(ServerError):
     code = "service_unavailable"
 
 
-class TooManySessions(ServiceUnavailable):
-    """503 ``session_limit``: the service holds its maximum of live sessions; ``.retry_after``
-    says how many seconds to wait."""
+class SessionLimit(ServiceUnavailable):
+    """503 ``session_limit``: the service holds its maximum of live sessions (or this API key
+    its share); ``.retry_after`` says how many seconds to wait. Retried only when that is at most
+    the retry policy's ``retry_after_max`` (default 3 s; the service's default is 30 s), so by
+    default it is raised at once."""
 
     code = "session_limit"
-
-
-SessionLimit = TooManySessions
 
 
 class RobotBusy(ServiceUnavailable):
@@ -220,31 +270,21 @@ class NotReady(ServiceUnavailable):
     code = "not_ready"
 
 
-ERRORS: dict[str, type[ScenePolicyError]] = {}
-
-
-def register(cls: type[ScenePolicyError], *aliases: str) -> type[ScenePolicyError]:
-    ERRORS[cls.code] = cls
-    for alias in aliases:
-        ERRORS[alias] = cls
-    return cls
-
-
-# The service's codes (service/schemas.py ERRORS) -> classes.
-for _cls in (
-    InvalidRequest, InvalidRobotId, InvalidNodeId, InvalidPose, InvalidParameter, MissingImage, ImageCorrupt,
-    UnsupportedMediaType, UnsupportedImageType, BodyTooLarge, ImageTooLarge, Unauthorized, Forbidden,
-    UnknownRobot, UnknownNode, NotFound, MethodNotAllowed, ViewPending, NodeExists, NodeAlreadyLabelled,
-    SessionExpired, SessionLost, TooManySessions, RobotBusy, StoreUnavailable, NotReady, InternalError,
-):
-    register(_cls)
-register(InvalidImage)
-register(TooManySessions, "too_many_sessions")
+# The service's error codes (service/schemas.py ERRORS), each to the one class named after it.
+ERRORS: dict[str, type[ScenePolicyError]] = {
+    cls.code: cls
+    for cls in (
+        InvalidRequest, InvalidRobotId, InvalidNodeId, InvalidPose, InvalidParameter, MissingImage, ImageCorrupt,
+        UnsupportedMediaType, UnsupportedImageType, BodyTooLarge, ImageTooLarge, Unauthorized, Forbidden,
+        UnknownRobot, UnknownNode, NotFound, MethodNotAllowed, ViewPending, NodeExists, NodeAlreadyLabelled,
+        SessionExpired, SessionLost, SessionLimit, RobotBusy, StoreUnavailable, NotReady, InternalError,
+    )
+}
 
 
 def error_for(status: int, body: Any, retry_after: float | None = None) -> ScenePolicyError:
     """The exception for an error answer (``body`` is the decoded JSON, or text)."""
-    code = None
+    code: str | None = None
     detail: Any = body
     if isinstance(body, dict):
         code = body.get("error") if isinstance(body.get("error"), str) else None
@@ -255,5 +295,15 @@ def error_for(status: int, body: Any, retry_after: float | None = None) -> Scene
         code = code or f"http_{status}"
     return cls(detail, code=code, status=status, body=body, retry_after=retry_after)
 
-__all__ = ["ScenePolicyError", "ClientError", "ServerError", "TransportError", "Conflict", "ServiceUnavailable",
-           "SessionLimit", "ERRORS", "error_for"] + sorted({c.__name__ for c in ERRORS.values()})
+
+
+__all__ = [
+    "ERRORS", "error_for",
+    "ScenePolicyError", "ClientError", "ServerError", "TransportError", "DeadlineExceeded",
+    "InvalidRequest", "InvalidRobotId", "InvalidNodeId", "InvalidPose", "InvalidParameter",
+    "InvalidImage", "MissingImage", "ImageCorrupt", "UnsupportedImageType", "ImageTooLarge",
+    "UnsupportedMediaType", "BodyTooLarge", "Unauthorized", "Forbidden",
+    "NotFound", "UnknownRobot", "UnknownNode", "MethodNotAllowed",
+    "Conflict", "ViewPending", "NodeExists", "NodeAlreadyLabelled", "SessionExpired", "SessionLost",
+    "InternalError", "ServiceUnavailable", "SessionLimit", "RobotBusy", "StoreUnavailable", "NotReady",
+]

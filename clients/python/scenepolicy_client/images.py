@@ -8,7 +8,26 @@ from __future__ import annotations
 import io
 import os
 import sys
-from typing import Any
+from typing import Any, Mapping, Protocol, Union
+
+
+class SupportsRead(Protocol):
+    """A file object opened in binary mode."""
+
+    def read(self) -> bytes: ...
+
+
+class SupportsArrayInterface(Protocol):
+    """A PIL image or a numpy array (both have ``__array_interface__``); only the type checker
+    looks at this, the client itself checks for PIL and numpy."""
+
+    @property
+    def __array_interface__(self) -> Mapping[str, Any]: ...
+
+
+# what ``image=`` / ``capture()`` may give: JPEG/PNG bytes, a path, a binary file, a PIL image or
+# an HxWx3 RGB array
+ImageLike = Union[bytes, bytearray, memoryview, str, "os.PathLike[str]", SupportsRead, SupportsArrayInterface]
 
 JPEG_MAGIC = b"\xff\xd8\xff"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -67,7 +86,7 @@ def _pil_from_array(arr: Any) -> Any:
     return Image.fromarray(np.ascontiguousarray(a))
 
 
-def image_bytes(image: Any, image_format: str = "jpeg", quality: int = 95) -> bytes:
+def image_bytes(image: ImageLike, image_format: str = "jpeg", quality: int = 95) -> bytes:
     """Bytes to upload for ``image``.
 
     bytes/bytearray/memoryview are sent as they are (JPEG or PNG files); ``str``/``os.PathLike``

@@ -14,7 +14,7 @@ An answer to ``POST /v1/node`` is one of:
 
 from __future__ import annotations
 
-from typing import Any, Literal, Optional, Union
+from typing import Any, Literal, Mapping, Optional, Sequence, Union
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -26,7 +26,11 @@ class _Model(BaseModel):
 class Pose(_Model):
     x: float
     y: float
-    yaw: float = Field(0.0, description="degrees")
+    yaw: float = Field(default=0.0, description="degrees")
+
+
+# what ``pose=`` takes: a Pose, (x, y) / (x, y, yaw), or a mapping with x, y (and yaw); None = no pose
+PoseLike = Union[Pose, Sequence[float], Mapping[str, float], None]
 
 
 class Timings(_Model):
@@ -57,13 +61,13 @@ class NodeAnswer(_Model):
     robot_id: str
     node_id: str
     decision: str
-    action: Optional[str] = Field(None, description="policy action name: rotate_-60 .. rotate_+60 or inherit")
+    action: Optional[str] = Field(default=None, description="policy action name: rotate_-60 .. rotate_+60 or inherit")
     status: str = "done"
-    index: Optional[int] = Field(None, description="1-based node number in this robot's session")
-    path: Optional[int] = Field(None, description="0-based path number")
+    index: Optional[int] = Field(default=None, description="1-based node number in this robot's session")
+    path: Optional[int] = Field(default=None, description="0-based path number")
     first_node: bool = False
     classifier_runs: int = 0
-    views_deg: Optional[list[int]] = Field(None, description="gated bundles: views classified at this node, degrees from the arrival heading")
+    views_deg: Optional[list[int]] = Field(default=None, description="gated bundles: views classified at this node, degrees from the arrival heading")
     abandoned: Optional[AbandonedNode] = None
     timings_ms: Timings = Field(default_factory=Timings)
     bundle: Optional[BundleInfo] = None
@@ -107,6 +111,7 @@ class RotateRequest(NodeAnswer):
     label: Optional[str] = None
     score: Optional[float] = None
     recognized: bool = False
+    probs: Optional[dict[str, float]] = None
 
 
 Labelled = Union[Inherit, Recognized]
@@ -138,7 +143,7 @@ class MapNode(_Model):
     angle_deg: Optional[int] = None
     inherited: bool = False
     recognized: bool = False
-    view: Optional[str] = Field(None, description="initial, rotated, none (inherited) or initial_abandoned")
+    view: Optional[str] = Field(default=None, description="initial, rotated, none (inherited) or initial_abandoned")
     pose: Optional[Pose] = None
     seen_at: Optional[float] = None
     labelled_at: Optional[float] = None
