@@ -14,17 +14,15 @@ step "1/6 simulated homes"
 [ -d "$DATA/classifier" ] || $SP sim generate --split default --photos "$PLACES" --out "$DATA"
 
 step "2/6 classifier fine-tune"
-# 2. classifier: the last block + head fine-tuned on places5 train + 2 renders per training point.
-#    EfficientNet-Lite2 at 260 px (21 blocks, 20 frozen); BACKBONE=efficientnet_lite0 FREEZE_BLOCKS=15
-#    gives the previous, cheaper default (224 px)
-BACKBONE=${BACKBONE:-efficientnet_lite2}
-FREEZE_BLOCKS=${FREEZE_BLOCKS:-20}
+# 2. classifier: the last block + head fine-tuned on places5 train + 2 renders per training point,
+#    with `train classifier`'s defaults: EfficientNet-Lite2 at 260 px, 20 of its 21 blocks frozen,
+#    4 epochs, lr 1e-4 (head 1e-3). BACKBONE=efficientnet_lite0 gives the previous, cheaper
+#    classifier (224 px, 15 of its 16 blocks frozen); FREEZE_BLOCKS=N freezes N blocks
 # the training mix, selection and report of 2 and 2b (report.json is written last: a run that
 # stopped part-way is redone)
-MIX=(--data "$PLACES/train" --sim-homes "$DATA/train" --sim-val-homes "$DATA/val" --sim-views-per-point 2
-     --report-dir "$PLACES/val" --threads 2 --no-progress)
+MIX=(--data "$PLACES/train" --sim-homes "$DATA/train" --sim-val-homes "$DATA/val" --report-dir "$PLACES/val" --threads 2 --no-progress)
 [ -f runs/classifier_sim/report.json ] || $SP train classifier "${MIX[@]}" --out runs/classifier_sim \
-  --backbone "$BACKBONE" --mode partial --freeze-blocks "$FREEZE_BLOCKS" --aug-copies 0 --epochs 4 --lr 1e-4 --head-lr 1e-3
+  ${BACKBONE:+--backbone "$BACKBONE"} ${FREEZE_BLOCKS:+--freeze-blocks "$FREEZE_BLOCKS"}
 # 2b. FULL_EPOCHS=N (default 0: off, as models/default was built): then the whole backbone is
 #     fine-tuned from 2's checkpoint on the same mix, with augmentation and BatchNorm's running
 #     statistics kept (about 25 min per epoch here for Lite2; docs/experiments.md)
@@ -47,8 +45,9 @@ $SP train head --classifier "$FINE_TUNED" --photos "$PLACES/train" \
 step "4/6 classifier bundle"
 # 4. the classifier's int8 bundle (backbone calibrated on real frames, parity on test frames and
 #    photos). `scenepolicy export` packs a policy with it: the paper-faithful one on these homes
+#    (`train policy`'s default variant)
 $SP train policy --data "$DATA/train" --val "$DATA/val" --classifier runs/classifier/final.pt \
-  --variant faithful --seeds "$SEEDS" --out runs/policy_classifier_bundle --no-progress
+  --seeds "$SEEDS" --out runs/policy_classifier_bundle --no-progress
 $SP export --policy runs/policy_classifier_bundle/best.pt --classifier runs/classifier/final.pt \
   --out runs/bundles/classifier --name default --version 1.1.0 --int8 --calib "$DATA/train" "$PLACES/train" --parity "$DATA/test" "$PLACES/val"
 

@@ -57,8 +57,8 @@ def tiny_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("cls")
     data = _images(root / "data", n=8)
     out = root / "run"
-    args = _args(data=data, out=out, labels=",".join(LABELS), size=64, epochs=3, aug_copies=1, holdout=0.25,
-                 head_lr=3e-3, lr=1e-4, no_progress=True, report_dir=data)
+    args = _args(data=data, out=out, labels=",".join(LABELS), backbone="efficientnet_lite0", size=64, epochs=3, aug_copies=1,
+                 holdout=0.25, head_lr=3e-3, lr=1e-4, no_progress=True, report_dir=data)
     assert train_classifier.run(args) == 0
     return data, out
 
@@ -72,10 +72,23 @@ def test_tiny_partial_run_lowers_loss_and_writes_outputs(tiny_run):
         assert (out / f).is_file(), f
     m = load_classifier(out / "best.pt")
     assert m.labels == LABELS and m.feature_dim == 1280 and m.input_spec.height == 64
-    assert m.config["mode"] == "partial" and m.config["freeze_blocks"] == 15
+    assert m.config["mode"] == "partial" and m.config["freeze_blocks"] == 15  # the default: all but the last of Lite0's 16
     # recorded so that `train head` can hold out the same photos (tests/test_refit_head.py)
     assert m.config["photo_holdout"] == {"data": str(data.resolve()), "fraction": 0.25, "seed": 0}
     assert m.config["lr_schedule"] == "constant" and [h["lr_end"] for h in hist] == [1e-4] * 3
+
+
+def test_defaults_are_the_recipe_of_models_default():
+    """`train classifier` with no training flags trains what scripts/make_models.sh trains:
+    Lite2 at 260 px, 20 of its 21 blocks frozen, 4 epochs, lr 1e-4, head lr 1e-3, no augmented copies."""
+    from scenepolicy.training.config_flags import config_from_args
+    from scenepolicy.training.train_classifier import DEFAULT_BACKBONE, ClassifierConfig
+
+    cfg = config_from_args(ClassifierConfig, _args(data="d", out="o"))
+    assert cfg == ClassifierConfig() and cfg.backbone is None and cfg.size is None and cfg.freeze_blocks is None
+    m = build_classifier(DEFAULT_BACKBONE, pretrained=False)  # what None resolves to
+    assert DEFAULT_BACKBONE == "efficientnet_lite2" and m.input_spec.height == 260 and m.backbone.net.n_blocks - 1 == 20
+    assert (cfg.mode, cfg.epochs, cfg.lr, cfg.head_lr, cfg.aug_copies, cfg.batch) == ("partial", 4, 1e-4, 1e-3, 0, 32)
 
 
 def test_tiny_full_run_lowers_loss_with_a_cosine_schedule(tmp_path):

@@ -23,9 +23,10 @@ def _data(n_homes=2, seed=0):
 
 
 def test_table_one_defaults():
-    from scenepolicy.training.dqn import DQNConfig, variant_config
+    from scenepolicy.training.dqn import VARIANTS, DQNConfig, variant_config
 
     c = DQNConfig()
+    assert set(VARIANTS) == {"paper", "faithful", "vsm"} and variant_config("faithful") == c  # the defaults are the reference row
     assert (c.random_steps, c.greedy_prob, c.replay_size, c.train_start, c.batch_size) == (200, 0.9, 200, 100, 16)
     assert (c.lr, c.target_update, c.gamma, c.checkpoint_every) == (2.5e-4, 400, 0.0, 25)
     assert c.seeds == (5, 10, 15, 20, 25)
@@ -34,6 +35,7 @@ def test_table_one_defaults():
     assert variant_config("vsm").method == "vsm" and variant_config("vsm").labelling == "bayes"
     assert variant_config("faithful", run_cost=0.25).run_cost == 0.25
     assert variant_config("paper").model == "two_input" and not variant_config("paper").freeze_backbone
+    assert variant_config("vsm", stay_prob=None).stay_prob is None  # a flag given as none: tuned on the training homes
     with pytest.raises(ValueError):
         variant_config("nope")
     with pytest.raises(ValueError):

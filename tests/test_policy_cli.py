@@ -34,7 +34,8 @@ def test_train_policy_command(setup, tmp_path):
     out = tmp_path / "out"
     rc = main(["train", "policy", "--data", str(setup / "train"), "--val", str(setup / "val"), "--classifier", str(setup / "clf.pt"),
                "--variant", "vsm", "--seeds", "5,10", "--out", str(out), "--epochs", "2", "--paths-per-home", "20",
-               "--val-paths-per-home", "10", "--max-steps", "120", "--cache", str(tmp_path / "cache"), "--no-progress"])
+               "--val-paths-per-home", "10", "--max-steps", "120", "--cache", str(tmp_path / "cache"), "--no-progress",
+               "--batch-size", "8", "--target-update", "60"])
     assert rc == 0
     for s in (5, 10):
         assert (out / f"seed_{s}" / "rewards.csv").is_file() and (out / f"seed_{s}" / "selection.csv").is_file()
@@ -45,6 +46,9 @@ def test_train_policy_command(setup, tmp_path):
     assert summary["best_seed"] in (5, 10) and 0.0 <= summary["val_mean"]["acc"] <= 1.0
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["config"]["stay_prob"] is not None and cfg["stay_prob_tuning"]["grid"]
+    # Table I's flags given, the variant's settings, the config's defaults
+    assert (cfg["config"]["batch_size"], cfg["config"]["target_update"], cfg["config"]["hidden"], cfg["config"]["lr"]) == (8, 60, 128, 2.5e-4)
+    assert "image_size" not in cfg["config"] and "device" not in cfg["config"]
     assert load_policy(out / "best.pt").config["seed"] == summary["best_seed"]
 
 

@@ -1,8 +1,10 @@
 """DQN training of the inherit-or-rotate policy: Algorithm 2 of the paper with Table I defaults.
 
-Read top to bottom: the typed config (``DQNConfig``, Table I + our variants), the replay memory,
-the per-home training data, the outcome of all six actions at one node (Algorithm 1 through
-``training.reward``), the epsilon schedule, the training loop of one seed, checkpoint selection.
+Read top to bottom: the typed config (``DQNConfig``, Table I + the variants; its fields are the
+flags of ``scenepolicy train policy``), the replay memory, the per-home training data, the outcome
+of all six actions at one node (Algorithm 1 through ``training.reward``), the epsilon schedule,
+the networks, checkpoint selection, and the training loop of one seed (``train_seed``: one loop
+over the steps, the loss chosen once by ``targets``).
 
 What the target network is for: with the default one-step episodes (every node is its own
 episode, ``gamma = 0``) the regression target is the reward itself, ``y = r``, and the target
@@ -23,8 +25,9 @@ import copy
 import csv
 import time
 from dataclasses import asdict, dataclass, field, fields
+from itertools import islice
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Literal, Sequence
 
 import numpy as np
 import torch
@@ -33,54 +36,68 @@ import torch.nn.functional as F
 from scenepolicy.actions import INHERIT, N_ACTIONS, view_hops
 from scenepolicy.labelling import LabellingRule
 from scenepolicy.data.homes import VIEWS_PER_POINT, Home, ViewRef
+from scenepolicy.training.config_flags import option
 from scenepolicy.training.policy_model import HeadConfig, SiamesePolicy, TwoInputPolicy, head_q_fn
 from scenepolicy.training.reward import reward_vectors
 from scenepolicy.training.walk import beliefs_next, truth_indices, walk_batch
 
 # --------------------------------------------------------------------------------------------
-# 1. Config: Table I of the paper, then what our variants change.
+# 1. Config: Table I of the paper, then what the variants change.
 # --------------------------------------------------------------------------------------------
+
+
+# Named variants the pipelines train: the paper (two ResNet-18 inputs, fine-tuned), its reference row on the
+# frozen shared backbone, and the VSM baseline. The shipped policy is the gated one (training/train_gated.py).
+VARIANTS: dict[str, dict] = {
+    # the paper: two ResNet-18 extractors fine-tuned on images, linear head, Algorithm 1
+    "paper": dict(model="two_input", freeze_backbone=False),
+    # the paper's state, reward and schedule on the frozen shared backbone (reference row): the defaults
+    "faithful": dict(),
+    # the view-selection baseline: 5 rotations, reward 2 if the new view is right
+    "vsm": dict(method="vsm", head_parts=("cur",), hidden=128, proj=128, labelling="bayes", stay_prob=None),
+}
 
 
 @dataclass
 class DQNConfig:
+    """Every field is a flag of ``scenepolicy train policy`` (training/config_flags.py); a
+    ``--variant`` sets some of them first (``VARIANTS``)."""
+
     # Table I
-    random_steps: int = 200  # random actions for the first 200 steps ...
-    greedy_prob: float = 0.9  # ... then greedy with probability 0.9, random otherwise
-    replay_size: int = 200
-    train_start: int = 100  # gradient steps from step 100 on
-    batch_size: int = 16
-    lr: float = 2.5e-4  # Adam
-    target_update: int = 400  # copy the evaluation network into the target network
-    gamma: float = 0.0  # one-step episodes (target = r); > 0: discounted variant
-    checkpoint_every: int = 25
-    seeds: tuple[int, ...] = (5, 10, 15, 20, 25)
+    random_steps: int = option(200, "random actions for the first N steps (Table I)")
+    greedy_prob: float = option(0.9, "after them, the greedy action with this probability, else a random one (Table I)")
+    replay_size: int = option(200, "replay memory size (Table I)")
+    train_start: int = option(100, "gradient steps from this step on (Table I)")
+    batch_size: int = option(16, "replay batch size (Table I)")
+    lr: float = option(2.5e-4, "Adam learning rate (Table I)")
+    target_update: int = option(400, "copy the evaluation network into the target network every N steps (Table I)")
+    gamma: float = option(0.0, "discount to the next node (0: one-step episodes, target = reward)")
+    checkpoint_every: int = option(25, "score a checkpoint on the validation homes every N steps")
+    seeds: tuple[int, ...] = option((5, 10, 15, 20, 25), "training seeds, comma-separated: one policy each")
     # data: generated paths on the training homes (Algorithm 2: for each epoch, path, node)
-    epochs: int = 2
-    paths_per_home: int = 200
-    min_nodes: int = 4
-    max_nodes: int = 12
-    path_seed: int = 1000
-    val_paths_per_home: int = 100
-    val_path_seed: int = 2000
+    epochs: int = option(2, "passes over the training paths")
+    paths_per_home: int = option(200, "training paths per training home")
+    min_nodes: int = option(4, "nodes of the shortest path")
+    max_nodes: int = option(12, "nodes of the longest path")
+    path_seed: int = option(1000, "seed of the training paths (plus the home's index)")
+    val_paths_per_home: int = option(100, "validation paths per validation home")
+    val_path_seed: int = option(2000, "seed of the validation paths")
     # the variant
-    variant: str = "faithful"
-    method: str = "policy"  # "policy" (6 actions) | "vsm" (5 rotations, reward 2 if right)
-    model: str = "siamese"  # "siamese" (shared backbone) | "two_input" (2 x ResNet-18)
-    freeze_backbone: bool = True  # True: head on cached features; False: fine-tune on images
-    head_parts: tuple[str, ...] = ("prev", "cur")
-    hidden: int = 0  # 0: one linear layer (the paper's head)
-    proj: int = 0  # > 0: shared projection of each image's features before combining (speed, less overfitting)
-    dropout: float = 0.0
-    weight_decay: float = 0.0
-    labelling: str = "overwrite"  # node label rule (scenepolicy.labelling)
-    stay_prob: float | None = 0.9  # Bayes transition; None = tune on the training homes (SRM-Bayes acc)
-    targets: str = "taken"  # "taken": regress Q(s, a) on r; "all": regress all 6 Q on the reward vector
-    run_cost: float = 0.0  # subtracted from the reward of every classifier run (0 = the paper)
-    reward: str = "algorithm1"  # "algorithm1" (the paper) | "correct": 1 if the node's label is right, else 0
-    select_max_re: float | None = None  # checkpoint selection: best val acc among re <= this
-    image_size: int = 224  # images mode only
-    device: str = "cpu"
+    variant: str = option("faithful", "named configuration: sets the fields it lists before the flags given", choices=tuple(VARIANTS))
+    method: Literal["policy", "vsm"] = option("policy", "policy: 6 actions (Algorithm 1); vsm: 5 rotations, reward 2 if the new view is right")
+    model: Literal["siamese", "two_input"] = option("siamese", "siamese: one shared backbone; two_input: two ResNet-18 (the paper)")
+    freeze_backbone: bool = option(True, "train only the head on cached features; off: fine-tune the backbone on images (hours on a CPU)")
+    head_parts: tuple[str, ...] = option(("prev", "cur"), "policy head inputs, comma-separated from prev,cur,absdiff,prod,prev_probs")
+    hidden: int = option(0, "hidden units of the policy head (0: one linear layer, the paper's head)")
+    proj: int = option(0, "> 0: a shared projection of each image's features to this size before combining them")
+    dropout: float = option(0.0, "dropout in the policy head")
+    weight_decay: float = option(0.0, "Adam weight decay")
+    labelling: Literal["overwrite", "bayes"] = option("overwrite", "node label rule (scenepolicy.labelling)")
+    stay_prob: float | None = option(0.9, "Bayes transition stay probability; none: tuned on the training homes (SRM-Bayes accuracy)")
+    targets: Literal["taken", "all"] = option("taken", "taken: regress Q(s, a) of the executed action; all: all six Q on the reward vector")
+    run_cost: float = option(0.0, "subtracted from the reward of every classifier run (0: the paper)")
+    reward: Literal["algorithm1", "correct"] = option("algorithm1", "algorithm1: the paper's; correct: 1 if the node's label is right, else 0")
+    select_max_re: float | None = option(None, "checkpoint selection: the best validation accuracy among checkpoints with re <= this")
 
     def __post_init__(self) -> None:
         self.seeds = tuple(int(s) for s in self.seeds)
@@ -114,22 +131,11 @@ class DQNConfig:
         return LabellingRule(self.labelling, 0.9 if self.stay_prob is None else float(self.stay_prob))
 
 
-# Named variants the pipelines train: the paper (two ResNet-18 inputs, fine-tuned), its reference row on the
-# frozen shared backbone, and the VSM baseline. The shipped policy is the gated one (training/train_gated.py).
-VARIANTS: dict[str, dict] = {
-    # the paper: two ResNet-18 extractors fine-tuned on images, linear head, Algorithm 1
-    "paper": dict(model="two_input", freeze_backbone=False),
-    # the paper's state, reward and schedule on the frozen shared backbone (reference row)
-    "faithful": dict(),
-    # the view-selection baseline: 5 rotations, reward 2 if the new view is right
-    "vsm": dict(method="vsm", head_parts=("cur",), hidden=128, proj=128, labelling="bayes", stay_prob=None),
-}
-
-
 def variant_config(name: str, **overrides) -> DQNConfig:
+    """The config of a named variant, then ``overrides`` (field values)."""
     if name not in VARIANTS:
         raise ValueError(f"unknown variant {name!r}: choose from {', '.join(VARIANTS)}")
-    return DQNConfig(**{**VARIANTS[name], "variant": name, **{k: v for k, v in overrides.items() if v is not None}})
+    return DQNConfig(**{**VARIANTS[name], "variant": name, **overrides})
 
 
 # --------------------------------------------------------------------------------------------
@@ -408,6 +414,27 @@ class Validator:
 
 
 @dataclass
+class PathNode:
+    epoch: int
+    home: int  # index into the HomeSet
+    ref: ViewRef
+    first: bool  # a path's first node
+    last: bool  # a path's last node
+
+
+@dataclass
+class BestCheckpoint:
+    key: tuple | None  # selection_key of its validation metrics (None: no validation)
+    step: int
+    metrics: dict
+    state: dict
+
+
+def state_copy(net: torch.nn.Module) -> dict:
+    return {k: v.detach().clone() for k, v in net.state_dict().items()}
+
+
+@dataclass
 class SeedResult:
     seed: int
     best_state: dict
@@ -418,6 +445,86 @@ class SeedResult:
     seconds: float
     net: torch.nn.Module
     target_copies: list[int] = field(default_factory=list)  # steps at which the target network was copied
+
+
+def path_nodes(cfg: DQNConfig, paths: list[tuple[int, list[ViewRef]]], rng: np.random.Generator) -> Iterator[PathNode]:
+    """Algorithm 2's order: for each epoch, for each path (shuffled per epoch), for each node."""
+    for epoch in range(cfg.epochs):
+        for i in rng.permutation(len(paths)):
+            home, path = paths[i]
+            for t, ref in enumerate(path):
+                yield PathNode(epoch, home, ref, first=t == 0, last=t == len(path) - 1)
+
+
+def greedy_action(net: torch.nn.Module, cfg: DQNConfig, inp, prev_row: int, cur_row: int, probs: np.ndarray, n_act: int, first: bool) -> int:
+    net.eval()  # act with running BatchNorm statistics / no dropout
+    with torch.no_grad():
+        q = q_values(net, cfg, inp, np.array([prev_row]), np.array([cur_row]), probs[None]).numpy()[0]
+    net.train()
+    q = q[:n_act].astype(np.float64)
+    if first and n_act == N_ACTIONS:
+        q[INHERIT] = -np.inf  # the walk never inherits at a path's first node
+    return int(np.argmax(q))
+
+
+def taken_action_loss(net, target, cfg: DQNConfig, inp, m: ReplayMemory, idx: np.ndarray, n_act: int) -> torch.Tensor:
+    """``targets="taken"``: Q(s, a) of the executed action against ``y = r``, plus
+    ``gamma * max_a' Q_target(s', a')`` when discounted (0 after a path's last node)."""
+    q = q_values(net, cfg, inp, m.prev[idx], m.cur[idx], m.prev_probs[idx])
+    y = torch.from_numpy(m.reward[idx])
+    if cfg.gamma > 0:
+        with torch.no_grad():
+            nd = torch.from_numpy(1.0 - m.done[idx])
+            nxt = np.where(m.done[idx] > 0, m.cur[idx], m.next_cur[idx])
+            qn = q_values(target, cfg, inp, m.cur[idx], nxt, m.next_prev_probs[idx])[:, :n_act]
+            y = y + cfg.gamma * nd * qn.max(dim=1).values
+    qa = q.gather(1, torch.from_numpy(m.action[idx])[:, None])[:, 0]
+    return F.mse_loss(qa, y)
+
+
+def all_actions_loss(net, target, cfg: DQNConfig, inp, m: ReplayMemory, idx: np.ndarray, n_act: int) -> torch.Tensor:
+    """``targets="all"``: every action's Q against its own reward, plus, when discounted,
+    ``gamma * max Q_target`` of that action's own next state (this node, the next node, the
+    belief that action left)."""
+    q = q_values(net, cfg, inp, m.prev[idx], m.cur[idx], m.prev_probs[idx])
+    y = torch.from_numpy(m.reward_vec[idx, :n_act])
+    if cfg.gamma > 0:
+        with torch.no_grad():
+            B = len(idx)
+            nd = torch.from_numpy(1.0 - m.done[idx])[:, None]
+            nxt = np.where(m.done[idx] > 0, m.cur[idx], m.next_cur[idx])
+            bel = m.beliefs[idx, :n_act].reshape(B * n_act, -1)
+            qn = q_values(target, cfg, inp, np.repeat(m.cur[idx], n_act), np.repeat(nxt, n_act), bel)
+            y = y + cfg.gamma * nd * qn[:, :n_act].max(dim=1).values.reshape(B, n_act)
+    return F.mse_loss(q[:, :n_act], y)
+
+
+LOSSES = {"taken": taken_action_loss, "all": all_actions_loss}
+
+
+class StepLog:
+    """``rewards.csv``: one row per step (no file when ``path`` is None)."""
+
+    HEADER = ["step", "epoch", "home", "point", "view", "action", "random", "reward", "loss"]
+
+    def __init__(self, path: Path | None):
+        self.fh = self.writer = None
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.fh = open(path, "w", newline="")
+            self.writer = csv.writer(self.fh)
+            self.writer.writerow(self.HEADER)
+
+    def write(self, step: int, node: PathNode, action: int, random: bool, reward: float, loss: float) -> None:
+        if self.writer is not None:
+            self.writer.writerow([step, node.epoch, node.home, node.ref[0], node.ref[1], action, int(random), reward, f"{loss:.5f}"])
+
+    def __enter__(self) -> "StepLog":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.fh is not None:
+            self.fh.close()
 
 
 def train_seed(
@@ -433,6 +540,9 @@ def train_seed(
     max_steps: int | None = None,
     on_checkpoint: Callable[[int, torch.nn.Module, dict | None], None] | None = None,
 ) -> SeedResult:
+    """Algorithm 2 for one seed: one step per node of the shuffled training paths (``epochs``
+    passes, at most ``max_steps`` steps). ``on_checkpoint(step, net, val_metrics)`` is called
+    every ``checkpoint_every`` steps."""
     from tqdm import tqdm
 
     t0 = time.time()
@@ -450,125 +560,74 @@ def train_seed(
         f64 = train.features[fin].astype(np.float64)
         net.head.set_feature_stats(torch.from_numpy(f64.mean(0)), torch.from_numpy(f64.std(0)))
     target = copy.deepcopy(net)
-    params = [p for p in net.parameters() if p.requires_grad]
-    opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=True)
+    opt = torch.optim.Adam([p for p in net.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=True)
     inp = FeatureInput(train) if cfg.freeze_backbone else ImageInput(train, input_spec)
     memory = ReplayMemory(cfg.replay_size, n_labels)
+    loss_fn = LOSSES[cfg.targets]
 
     total = cfg.epochs * sum(len(p) for _, p in train_paths)
     if max_steps is not None:
         total = min(total, max_steps)
     rewards = np.zeros(total, np.float32)
     selection: list[dict] = []
-    best = (None, -1, None, None)  # key, step, metrics, state
-    writer = None
-    fh = None
-    if csv_path is not None:
-        csv_path.parent.mkdir(parents=True, exist_ok=True)
-        fh = open(csv_path, "w", newline="")
-        writer = csv.writer(fh)
-        writer.writerow(["step", "epoch", "home", "point", "view", "action", "random", "reward", "loss"])
-    step = 0
-    copies: list[int] = []
+    target_copies: list[int] = []
+    best: BestCheckpoint | None = None
     bar = tqdm(total=total, desc=f"{cfg.variant} seed {seed}", unit="step", disable=not progress, mininterval=2.0)
-    try:
-        for epoch in range(cfg.epochs):
-            for pi in rng.permutation(len(train_paths)):
-                h, path = train_paths[pi]
-                prev_belief = None  # None at the first node of a path
-                prev_row = None
-                last_sample = None
-                for t, ref in enumerate(path):
-                    if step >= total:
-                        raise StopIteration
-                    cur = train.row(h, ref)
-                    first = t == 0
-                    s_prev = cur if first else prev_row  # first node: previous image = current image
-                    s_probs = uniform if first else prev_belief  # policy input (walk: uniform at the first node)
-                    out = node_outcome(train, cfg, rule, h, ref, prev_belief)
-                    if cfg.gamma > 0 and last_sample is not None:
-                        memory.set_next(last_sample, cur, s_probs)
-                    # epsilon-greedy action
-                    rand = is_random_step(step, cfg, rng)
-                    if rand:
-                        a = int(rng.integers(n_act))
-                    else:
-                        net.eval()  # act with running BatchNorm statistics / no dropout
-                        with torch.no_grad():
-                            q = q_values(net, cfg, inp, np.array([s_prev]), np.array([cur]), s_probs[None]).numpy()[0]
-                        net.train()
-                        q = q[:n_act].astype(np.float64)
-                        if first and n_act == N_ACTIONS:
-                            q[INHERIT] = -np.inf  # the walk never inherits at a path's first node
-                        a = int(np.argmax(q))
-                    r = float(out.reward_vec[a])
-                    memory.push(s_prev, cur, s_probs, a, r, out.reward_vec, out.rotated_rows[a] if a < INHERIT else -1,
-                                beliefs=out.beliefs, known=cfg.gamma == 0)
-                    last_sample = memory.n - 1
-                    rewards[step] = r
-                    # learn from a replay batch
-                    loss_v = float("nan")
-                    if should_train(step, cfg):
-                        idx = memory.sample(rng, cfg.batch_size)
-                        q = q_values(net, cfg, inp, memory.prev[idx], memory.cur[idx], memory.prev_probs[idx])
-                        if cfg.targets == "all":
-                            y = torch.from_numpy(memory.reward_vec[idx, :n_act])
-                            if cfg.gamma > 0:
-                                # every action's next state: (this node, next node, the belief that action left)
-                                with torch.no_grad():
-                                    B = len(idx)
-                                    nd = torch.from_numpy(1.0 - memory.done[idx])[:, None]
-                                    nxt = np.where(memory.done[idx] > 0, memory.cur[idx], memory.next_cur[idx])
-                                    bel = memory.beliefs[idx, :n_act].reshape(B * n_act, -1)
-                                    qn = q_values(target, cfg, inp, np.repeat(memory.cur[idx], n_act), np.repeat(nxt, n_act), bel)
-                                    y = y + cfg.gamma * nd * qn[:, :n_act].max(dim=1).values.reshape(B, n_act)
-                            loss = F.mse_loss(q[:, :n_act], y)
-                        else:
-                            y = torch.from_numpy(memory.reward[idx])
-                            if cfg.gamma > 0:
-                                with torch.no_grad():
-                                    nd = torch.from_numpy(1.0 - memory.done[idx])
-                                    nxt = np.where(memory.done[idx] > 0, memory.cur[idx], memory.next_cur[idx])
-                                    qn = q_values(target, cfg, inp, memory.cur[idx], nxt, memory.next_prev_probs[idx])[:, :n_act]
-                                    y = y + cfg.gamma * nd * qn.max(dim=1).values
-                            qa = q.gather(1, torch.from_numpy(memory.action[idx])[:, None])[:, 0]
-                            loss = F.mse_loss(qa, y)
-                        opt.zero_grad()
-                        loss.backward()
-                        opt.step()
-                        loss_v = float(loss.item())
-                    step += 1
-                    if should_copy_target(step, cfg):
-                        target.load_state_dict(net.state_dict())
-                        copies.append(step)
-                    if writer is not None:
-                        writer.writerow([step, epoch, h, ref[0], ref[1], a, int(rand), r, f"{loss_v:.5f}"])
-                    # execute the action: this node's belief is what the next node sees
-                    prev_belief = out.beliefs[a]
-                    prev_row = cur
-                    if cfg.gamma > 0 and t == len(path) - 1:
-                        memory.set_terminal(last_sample)
-                    if should_checkpoint(step, cfg):
-                        m = None
-                        if validator is not None and cfg.freeze_backbone:
-                            m = validator(net.head)
-                            m["step"] = step
-                            selection.append(m)
-                            key = selection_key(m, cfg.select_max_re)
-                            if best[0] is None or key > best[0]:
-                                best = (key, step, m, {k: v.detach().clone() for k, v in net.state_dict().items()})
-                        if on_checkpoint is not None:
-                            on_checkpoint(step, net, m)
-                    bar.update(1)
-    except StopIteration:
-        pass
-    finally:
-        bar.close()
-        if fh is not None:
-            fh.close()
-    if best[3] is None:  # no validation: keep the last network
-        best = (None, step, {}, {k: v.detach().clone() for k, v in net.state_dict().items()})
-    return SeedResult(seed, best[3], best[1], best[2] or {}, rewards[:step], selection, time.time() - t0, net, copies)
+    with StepLog(csv_path) as log, bar:
+        for step, node in enumerate(islice(path_nodes(cfg, train_paths, rng), total)):
+            # the state: previous image, current image, the belief the previous node left
+            # (a path's first node: the current image twice, a uniform belief)
+            cur = train.row(node.home, node.ref)
+            if node.first:
+                prev_row, prev_belief = cur, None
+            probs = uniform if node.first else prev_belief
+            out = node_outcome(train, cfg, rule, node.home, node.ref, prev_belief)
+            if cfg.gamma > 0 and not node.first:
+                memory.set_next(last_sample, cur, probs)  # the previous node's next state is this one
+
+            # act: epsilon-greedy (Table I), then store the transition with every action's outcome
+            explore = is_random_step(step, cfg, rng)
+            a = int(rng.integers(n_act)) if explore else greedy_action(net, cfg, inp, prev_row, cur, probs, n_act, node.first)
+            r = float(out.reward_vec[a])
+            memory.push(prev_row, cur, probs, a, r, out.reward_vec, out.rotated_rows[a] if a < INHERIT else -1,
+                        beliefs=out.beliefs, known=cfg.gamma == 0)
+            last_sample = memory.n - 1
+            rewards[step] = r
+
+            # learn from a replay batch
+            loss_value = float("nan")
+            if should_train(step, cfg):
+                loss = loss_fn(net, target, cfg, inp, memory, memory.sample(rng, cfg.batch_size), n_act)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                loss_value = float(loss.item())
+            steps_done = step + 1
+            if should_copy_target(steps_done, cfg):
+                target.load_state_dict(net.state_dict())
+                target_copies.append(steps_done)
+            log.write(steps_done, node, a, explore, r, loss_value)
+
+            # the action's belief is what the next node sees
+            prev_row, prev_belief = cur, out.beliefs[a]
+            if cfg.gamma > 0 and node.last:
+                memory.set_terminal(last_sample)
+
+            # score a checkpoint on the validation homes (frozen backbone: the head is the policy)
+            if should_checkpoint(steps_done, cfg):
+                metrics = None
+                if validator is not None and cfg.freeze_backbone:
+                    metrics = {**validator(net.head), "step": steps_done}
+                    selection.append(metrics)
+                    key = selection_key(metrics, cfg.select_max_re)
+                    if best is None or key > best.key:
+                        best = BestCheckpoint(key, steps_done, metrics, state_copy(net))
+                if on_checkpoint is not None:
+                    on_checkpoint(steps_done, net, metrics)
+            bar.update(1)
+    if best is None:  # no validation: keep the last network
+        best = BestCheckpoint(None, total, {}, state_copy(net))
+    return SeedResult(seed, best.state, best.step, best.metrics, rewards, selection, time.time() - t0, net, target_copies)
 
 
 def reward_curve(rewards_per_seed: Sequence[np.ndarray], window: int = 100) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

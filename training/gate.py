@@ -24,6 +24,7 @@ import argparse
 import hashlib
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,7 @@ import torch
 from scenepolicy.errors import UserError
 from scenepolicy.preprocess import LITE_MEAN, LITE_STD, InputSpec, read_array
 from scenepolicy.training import array_cache
+from scenepolicy.training.config_flags import add_config_flags, config_from_args, option
 from scenepolicy.data.homes import VIEWS_PER_POINT, Home
 
 DEFAULT_SIZE = 128
@@ -158,37 +160,45 @@ def _home_set(folder: str, gate: GateRunner, cache_dir: Path):
     return np.concatenate(xs), np.concatenate(ys)
 
 
+@dataclass
+class GateConfig:
+    """Every field is a flag of ``scenepolicy train gate`` (training/config_flags.py)."""
+
+    size: int = option(DEFAULT_SIZE, "gate input size in pixels (even, 64 to 260)")
+    steps: int = option(300, "full-batch Adam steps of the head fit")
+    exclude_holdout: str = option("0.1,0", "FRACTION,SEED of the classifier's photo hold-out, left out "
+                                           "(those photos hang in the policy's homes); none: keep every photo")
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--photos", required=True, help="class-folder photos for the gate's head (e.g. ../shared/data/places5/train)")
-    p.add_argument("--exclude-holdout", default="0.1,0", help="FRACTION,SEED of the classifier's photo hold-out, left out "
-                   "(those photos hang in the policy's homes; default 0.1,0; 'none' keeps every photo)")
     p.add_argument("--sim-homes", required=True, help="homes whose every view trains the head (not the policy's homes)")
     p.add_argument("--val-homes", required=True, help="homes that choose the weight decay (single-view accuracy)")
-    p.add_argument("--size", type=int, default=DEFAULT_SIZE, help=f"gate input size in pixels (default {DEFAULT_SIZE})")
-    p.add_argument("--steps", type=int, default=300, help="full-batch Adam steps of the head fit (default 300)")
     p.add_argument("--cache", default="runs/arrays", help="cache folder for gate features (default runs/arrays)")
     p.add_argument("--out", required=True, help="output folder")
+    add_config_flags(p, GateConfig)
 
 
 def run(args: argparse.Namespace) -> int:
     from scenepolicy.training.refit_head import accuracy, fit_linear_head
 
-    if not 64 <= args.size <= 260 or args.size % 2:
-        raise UserError(f"--size {args.size}: use an even size from 64 to 260 pixels")
+    cfg = config_from_args(GateConfig, args)
+    if not 64 <= cfg.size <= 260 or cfg.size % 2:
+        raise UserError(f"--size {cfg.size}: use an even size from 64 to 260 pixels")
     holdout = None
-    if args.exclude_holdout != "none":
+    if cfg.exclude_holdout != "none":
         try:
-            frac, seed = args.exclude_holdout.split(",")
+            frac, seed = cfg.exclude_holdout.split(",")
             holdout = (float(frac), int(seed))
         except ValueError:
-            raise UserError(f"--exclude-holdout {args.exclude_holdout!r}: use FRACTION,SEED such as 0.1,0, or none") from None
+            raise UserError(f"--exclude-holdout {cfg.exclude_holdout!r}: use FRACTION,SEED such as 0.1,0, or none") from None
     torch.set_num_threads(2)
     out, cache = Path(args.out), Path(args.cache)
     out.mkdir(parents=True, exist_ok=True)
     cache.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    spec = gate_spec(args.size)
-    bb = export_gate_backbone(args.size, out / "gate_backbone.onnx")
+    spec = gate_spec(cfg.size)
+    bb = export_gate_backbone(cfg.size, out / "gate_backbone.onnx")
     gate = GateRunner(bb, None, spec, threads=2)
     xp, yp = _photo_set(args.photos, gate, cache, holdout)
     xs, ys = _home_set(args.sim_homes, gate, cache)
@@ -201,7 +211,7 @@ def run(args: argparse.Namespace) -> int:
     norm = lambda a: ((a - mu) / sd).astype(np.float32)  # noqa: E731
     table = []
     for wd in WEIGHT_DECAYS:
-        lin = fit_linear_head(norm(x), y, w, len(LABELS), wd, args.steps, 0)
+        lin = fit_linear_head(norm(x), y, w, len(LABELS), wd, cfg.steps, 0)
         acc = accuracy(lin, norm(xv), yv)
         table.append((acc, wd, lin))
         print(f"gate head, weight decay {wd:g}: val-home single view {acc:.3f}", flush=True)
@@ -213,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
         lin.bias.copy_(b)
     export_gate_head(lin, out / "gate_head.onnx")
     info = {"input": spec.to_dict(), "labels": list(LABELS), "backbone": "efficientnet_lite0 (package ImageNet weights, frozen)",
-            "photos": args.photos, "exclude_holdout": args.exclude_holdout, "sim_homes": args.sim_homes,
+            "photos": args.photos, "exclude_holdout": cfg.exclude_holdout, "sim_homes": args.sim_homes,
             "val_homes": args.val_homes, "weight_decay": wd, "val_single_view": acc,
             "n_train": {"photos": int(len(yp)), "views": int(len(ys))}, "seconds": time.perf_counter() - t0}
     (out / "gate.json").write_text(json.dumps(info, indent=1) + "\n")

@@ -16,7 +16,6 @@
 
 from __future__ import annotations
 
-import copy
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -276,6 +275,3 @@ def head_q_fn(head: nn.Module):
 
     return fn
 
-
-def clone_head(head: nn.Module) -> nn.Module:
-    return copy.deepcopy(head)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -22,10 +23,23 @@ from scenepolicy.errors import UserError
 from scenepolicy.training import array_cache
 from scenepolicy.data.avd import load_homes
 from scenepolicy.training.classifier import load_classifier, save_classifier
+from scenepolicy.training.config_flags import add_config_flags, config_from_args, option
 from scenepolicy.training.features import ort_backbone, run_batched, state_hash
 from scenepolicy.data.imagefolder import holdout_split, scan_image_folder
 
 WEIGHT_DECAYS = (1e-3, 1e-2, 3e-2, 1e-1, 3e-1, 1.0)
+
+
+@dataclass
+class RefitConfig:
+    """Every field is a flag of ``scenepolicy train head`` (training/config_flags.py)."""
+
+    holdout: float | None = option(None, "fraction of photos per class held out for selection",
+                                   shown="the photos the checkpoint's fine-tune held out when --photos is its training folder, else 0.1")
+    photo_weight: float = option(1.0, "weight of the photo set against the renders in the loss (1: equal total weight)")
+    steps: int = option(400, "full-batch Adam steps per fit")
+    seed: int = option(0, "seed of the fits (and of the photo hold-out when it is not the fine-tune's)")
+    extra_out_of_fold: bool = option(False, "write out-of-fold probabilities of the --extra-homes too, so that a policy may train on them")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,32 +48,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sim-homes", help="simulated training homes (all 12 views of every point are used)")
     parser.add_argument("--extra-homes", help="more simulated homes for the head only: in every fit, never held out, "
                         "no out-of-fold probabilities unless --extra-out-of-fold")
-    parser.add_argument("--extra-out-of-fold", action="store_true",
-                        help="write out-of-fold probabilities of the --extra-homes too, so that a policy may train on them")
     parser.add_argument("--val-homes", help="homes for selection (e.g. data/homes/val)")
-    parser.add_argument("--holdout", type=float, default=None,
-                        help="fraction of photos per class held out for selection (default: the photos the checkpoint's "
-                             "fine-tune held out when --photos is its training folder, else 0.1)")
-    parser.add_argument("--photo-weight", type=float, default=1.0, help="weight of the photo set against the renders in the loss (1 = equal total weight)")
     parser.add_argument("--out", required=True, help="output checkpoint")
-    parser.add_argument("--cache", default="cache/features", help="feature cache folder")
-    parser.add_argument("--steps", type=int, default=400, help="full-batch Adam steps per fit")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--cache", default="cache/features", help="feature cache folder (default: %(default)s)")
+    add_config_flags(parser, RefitConfig)
 
 
-def _photo_holdout(args: argparse.Namespace, clf) -> tuple[float, int]:
+def _photo_holdout(args: argparse.Namespace, cfg: RefitConfig, clf) -> tuple[float, int]:
     """The (fraction, seed) of the photo hold-out. When the photos are the ones the backbone was
     fine-tuned on, the fine-tune's own hold-out is reused: a photo the backbone trained on would
     make the selection accuracy optimistic."""
     stage1 = clf.config.get("photo_holdout")
-    if args.holdout == 0:
-        return 0.0, args.seed
+    if cfg.holdout == 0:
+        return 0.0, cfg.seed
     if stage1 and Path(stage1["data"]) == Path(args.photos).resolve():
-        if args.holdout not in (None, stage1["fraction"]):
+        if cfg.holdout not in (None, stage1["fraction"]):
             raise UserError(f"{args.classifier} was fine-tuned holding out {stage1['fraction']:g} of {args.photos}; "
-                            f"--holdout {args.holdout:g} would select on photos it trained on (leave --holdout out)")
+                            f"--holdout {cfg.holdout:g} would select on photos it trained on (leave --holdout out)")
         return float(stage1["fraction"]), int(stage1["seed"])
-    return (0.1 if args.holdout is None else args.holdout), args.seed
+    return (0.1 if cfg.holdout is None else cfg.holdout), cfg.seed
 
 
 def _photo_features(clf, folder: str, cache: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -115,6 +122,7 @@ def accuracy(lin, x, y) -> float:
 
 
 def run(args: argparse.Namespace) -> int:
+    cfg = config_from_args(RefitConfig, args)
     torch.set_num_threads(1)
     if not args.photos and not args.sim_homes and not args.extra_homes:
         raise UserError("give --photos and/or --sim-homes / --extra-homes: there is nothing to fit the head on")
@@ -124,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     parts = {}
     if args.photos:
         x, y = _photo_features(clf, args.photos, cache)
-        fraction, seed = _photo_holdout(args, clf)
+        fraction, seed = _photo_holdout(args, cfg, clf)
         held = np.zeros(len(y), bool)
         held[holdout_split(y, fraction, seed)[1]] = True
         parts["photos"] = (x[~held], y[~held])
@@ -139,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
     train_keys = [k for k in ("photos", "sim") if k in parts]
     x = np.concatenate([parts[k][0] for k in train_keys]).astype(np.float32)
     y = np.concatenate([parts[k][1] for k in train_keys])
-    weight = {"photos": args.photo_weight, "sim": 1.0}
+    weight = {"photos": cfg.photo_weight, "sim": 1.0}
     w = _weights([(parts[k][1], weight[k]) for k in train_keys])
     mu, sd = x.mean(0), x.std(0) + 1e-6
     norm = lambda a: ((a - mu) / sd).astype(np.float32)  # noqa: E731
@@ -148,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("no selection set: give --holdout > 0 with --photos, or --val-homes")
     table = []
     for wd in WEIGHT_DECAYS:
-        lin = fit_linear_head(norm(x), y, w, len(clf.labels), wd, args.steps, args.seed)
+        lin = fit_linear_head(norm(x), y, w, len(clf.labels), wd, cfg.steps, cfg.seed)
         accs = {k: accuracy(lin, norm(parts[k][0]), parts[k][1]) for k in sel}
         table.append((float(np.mean(list(accs.values()))), wd, accs, lin))
         print(f"weight decay {wd:g}: " + ", ".join(f"{k} {v:.3f}" for k, v in accs.items()), flush=True)
@@ -165,12 +173,12 @@ def run(args: argparse.Namespace) -> int:
                            "extra_homes": args.extra_homes, "val_homes": args.val_homes, "weight_decay": best_wd, "selection": best_accs,
                            "n_train": {k: int(len(parts[k][1])) for k in train_keys}}}
     save_classifier(args.out, clf, info)
-    _write_out_of_fold(args, clf, parts, sim_homes, extra_homes, weight, norm, best_wd, cache)
+    _write_out_of_fold(args, cfg, clf, parts, sim_homes, extra_homes, weight, norm, best_wd, cache)
     print(json.dumps({"out": args.out, **info["refit_head"]}, indent=1))
     return 0
 
 
-def _write_out_of_fold(args, clf, parts, sim_homes, extra_homes, weight, norm, wd, cache: Path) -> None:
+def _write_out_of_fold(args, cfg: RefitConfig, clf, parts, sim_homes, extra_homes, weight, norm, wd, cache: Path) -> None:
     """Probabilities of each training home (and of each extra home with --extra-out-of-fold) from a
     head fitted without that home.
 
@@ -179,7 +187,7 @@ def _write_out_of_fold(args, clf, parts, sim_homes, extra_homes, weight, norm, w
     much (seen in development: 0.96 in-sample vs about 0.5 on other homes).
     """
     pool = sim_homes + extra_homes  # held out one at a time, in this order
-    held_out = pool if args.extra_out_of_fold else sim_homes
+    held_out = pool if cfg.extra_out_of_fold else sim_homes
     if not held_out or len(pool) < 2:
         return
     from scenepolicy.training.features import out_of_fold_path
@@ -191,7 +199,7 @@ def _write_out_of_fold(args, clf, parts, sim_homes, extra_homes, weight, norm, w
         x = np.concatenate([parts[k][0] for k in photos] + [xs])
         yy = np.concatenate([parts[k][1] for k in photos] + [ys])
         w = _weights([(parts[k][1], weight[k]) for k in photos] + [(ys, weight["sim"])])
-        lin = fit_linear_head(norm(x), yy, w, len(clf.labels), wd, args.steps, args.seed)
+        lin = fit_linear_head(norm(x), yy, w, len(clf.labels), wd, cfg.steps, cfg.seed)
         with torch.no_grad():
             probs = torch.softmax(lin(torch.from_numpy(norm(np.nan_to_num(f)))), 1).numpy().astype(np.float32)
         probs[np.isnan(f[:, 0])] = np.nan

@@ -28,7 +28,7 @@ import argparse
 import copy
 import json
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,40 +36,44 @@ import torch
 
 from scenepolicy import gated_state as G
 from scenepolicy.errors import UserError
+from scenepolicy.training.config_flags import add_config_flags, config_from_args, option
 from scenepolicy.training.lookaround_env import HomeArrays, LookAround, PathSet, walk_all, walk_metrics
 
 
 @dataclass
 class GatedConfig:
-    seeds: str = "1,2,3,4,5"
-    steps: int = 4000  # gradient steps per seed
-    n_envs: int = 256
-    batch: int = 256
-    lr: float = 1e-3
-    gamma: float = 0.9  # discount per node
-    target_update: int = 200
-    eps_start: float = 1.0
-    eps_end: float = 0.05
-    eps_fraction: float = 0.5  # of the steps over which epsilon decays linearly
-    buffer: int = 200_000
-    hidden: int = 128
-    run_price_min: float = 0.01
-    run_price_max: float = 0.8
-    turn_price_max: float = 0.05
-    pose_absent: float = 0.5
-    stay_prob: float = 0.95
-    paths_per_home: int = 300
-    val_paths_per_home: int = 150
-    min_nodes: int = 4
-    max_nodes: int = 12
-    path_seed: int = 1000
-    val_path_seed: int = 2000
-    eval_every: int = 250
-    val_prices: str = "0.1,0.25,0.5"
-    turn_price: float = 0.02  # the turn price of validation and of the default price
-    price_grid: str = "0.02,0.05,0.08,0.1,0.15,0.2,0.25,0.3,0.4,0.5,0.6,0.8"
-    max_runs_per_node: float = 0.37  # the default price: the best validation accuracy within this effort
-    threads: int = 1
+    """Every field is a flag of ``scenepolicy train gated`` (training/config_flags.py)."""
+
+    seeds: str = option("1,2,3,4,5", "training seeds, comma-separated: one policy each, the best is best.pt")
+    steps: int = option(4000, "gradient steps per seed")
+    n_envs: int = option(256, "walkers stepped together")
+    batch: int = option(256, "replay batch size")
+    lr: float = option(1e-3, "Adam learning rate")
+    gamma: float = option(0.9, "discount per node")
+    target_update: int = option(200, "copy the online network into the target network every N steps")
+    eps_start: float = option(1.0, "epsilon at the first step")
+    eps_end: float = option(0.05, "epsilon after the decay")
+    eps_fraction: float = option(0.5, "fraction of the steps over which epsilon decays linearly")
+    buffer: int = option(200_000, "replay buffer size (decisions)")
+    hidden: int = option(128, "hidden units of each of the Q-network's two layers")
+    run_price_min: float = option(0.01, "smallest training price per classifier run (drawn log-uniform)")
+    run_price_max: float = option(0.8, "largest training price per classifier run")
+    turn_price_max: float = option(0.05, "largest training price per 30 degrees turned (drawn uniform from 0)")
+    pose_absent: float = option(0.5, "share of the walkers that walk without the pose")
+    stay_prob: float = option(0.95, "Bayes transition stay probability of the belief")
+    paths_per_home: int = option(300, "training paths per training home")
+    val_paths_per_home: int = option(150, "validation paths per validation home")
+    min_nodes: int = option(4, "nodes of the shortest path")
+    max_nodes: int = option(12, "nodes of the longest path")
+    path_seed: int = option(1000, "seed of the training paths")
+    val_path_seed: int = option(2000, "seed of the validation paths")
+    eval_every: int = option(250, "validate (and keep the best checkpoint) every N steps")
+    val_prices: str = option("0.1,0.25,0.5", "run prices of the validation walks, comma-separated")
+    turn_price: float = option(0.02, "the turn price of validation and of the default price")
+    price_grid: str = option("0.02,0.05,0.08,0.1,0.15,0.2,0.25,0.3,0.4,0.5,0.6,0.8",
+                             "run prices of the validation frontier the default price is picked from")
+    max_runs_per_node: float = option(0.37, "the default price: the best validation accuracy within this many classifier runs per node")
+    threads: int = option(1, "torch CPU threads")
 
 
 def _floats(text: str) -> list[float]:
@@ -83,9 +87,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gate", required=True, help="gate folder written by `scenepolicy train gate`")
     p.add_argument("--cache", default="runs/arrays", help="per-view array cache (default runs/arrays)")
     p.add_argument("--out", required=True, help="output folder")
-    for f in fields(GatedConfig):
-        p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default,
-                       help=f"(default: {f.default})")
+    add_config_flags(p, GatedConfig)
 
 
 class QNet(torch.nn.Module):
@@ -278,7 +280,7 @@ def plot_curves(runs: dict[int, dict], png: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = GatedConfig(**{f.name: getattr(args, f.name) for f in fields(GatedConfig)})
+    cfg = config_from_args(GatedConfig, args)
     torch.set_num_threads(cfg.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -9,6 +9,9 @@ Writes to ``--out``: ``config.json``; per seed ``seed_<s>/rewards.csv`` (reward 
 ``best.pt`` (the best seed's), ``reward_curve.png`` (mean reward per 100 steps, mean and std
 over seeds, like the paper's Figure 5) and ``summary.json``.
 
+Every field of ``training.dqn.DQNConfig`` is a flag (Table I's schedule included: ``--help`` shows
+each default); ``--variant`` sets some of them first, the flags given override it.
+
 With ``--freeze-backbone`` (the default for every variant but ``paper``) the policy head trains on
 the classifier's cached per-view features: minutes on a CPU. ``--no-freeze-backbone`` fine-tunes
 the backbone(s) on decoded images as the paper does: hours on a CPU (see ``--max-steps`` to time
@@ -32,18 +35,9 @@ from scenepolicy.errors import UserError
 DEFAULT_CACHE = "cache/features"
 
 
-def _seeds(value: str) -> tuple[int, ...]:
-    try:
-        seeds = tuple(int(s) for s in value.split(",") if s.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"seeds must be comma-separated integers, got {value!r}") from None
-    if not seeds:
-        raise argparse.ArgumentTypeError("give at least one seed")
-    return seeds
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from scenepolicy.training.dqn import VARIANTS
+    from scenepolicy.training.config_flags import add_config_flags
+    from scenepolicy.training.dqn import VARIANTS, DQNConfig
 
     parser.add_argument("--data", required=True, nargs="+", metavar="DIR",
                         help="training homes: one or more folders of home folders (AVD layout)")
@@ -52,28 +46,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src.add_argument("--classifier", help="classifier checkpoint (scenepolicy train classifier)")
     src.add_argument("--bundle", help="or a bundle whose classifier graphs give the features (frozen-backbone variants; "
                                       "homes the classifier never trained on, so no out-of-fold probabilities are needed)")
-    parser.add_argument("--variant", default="faithful", choices=sorted(VARIANTS), help="named configuration (default: %(default)s)")
-    parser.add_argument("--seeds", type=_seeds, default=None, help="comma-separated seeds (default: 5,10,15,20,25)")
     parser.add_argument("--out", required=True, help="output folder")
-    fb = parser.add_mutually_exclusive_group()
-    fb.add_argument("--freeze-backbone", dest="freeze_backbone", action="store_true", default=None,
-                    help="train only the head on cached features (default except for --variant paper)")
-    fb.add_argument("--no-freeze-backbone", dest="freeze_backbone", action="store_false",
-                    help="fine-tune the backbone on images as in the paper (hours on a CPU)")
-    parser.add_argument("--run-cost", type=float, default=None, help="reward cost per classifier run (0 = the paper)")
-    parser.add_argument("--stay-prob", type=float, default=None, help="Bayes transition stay probability (default: tuned on the training homes)")
-    parser.add_argument("--epochs", type=int, default=None)
-    parser.add_argument("--paths-per-home", type=int, default=None)
-    parser.add_argument("--val-paths-per-home", type=int, default=None)
-    parser.add_argument("--gamma", type=float, default=None, help="discount to the next node (0 = one-step episodes, the default)")
-    parser.add_argument("--targets", choices=("taken", "all"), default=None, help="regress Q of the taken action or all six")
-    parser.add_argument("--select-max-re", type=float, default=None, help="select the best val acc among checkpoints with re <= this")
-    parser.add_argument("--head-parts", default=None, help="policy head inputs, comma-separated from prev,cur,absdiff,prod,prev_probs")
-    parser.add_argument("--hidden", type=int, default=None, help="hidden units of the policy head (0 = linear)")
-    parser.add_argument("--reward", choices=("algorithm1", "correct"), default=None, help="reward: the paper's Algorithm 1 or 1 per correct node")
     parser.add_argument("--max-steps", type=int, default=None, help="stop each seed after this many steps (timing runs)")
     parser.add_argument("--cache", default=DEFAULT_CACHE, help="per-view feature cache folder (default: %(default)s)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_config_flags(parser, DQNConfig, variants={k: v for k, v in VARIANTS.items() if v})
 
 
 def _load_homes(path: str, what: str):
@@ -131,24 +108,15 @@ def _std(values) -> float:
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
     from scenepolicy.training.classifier import load_classifier
-    from scenepolicy.training.dqn import SeedResult, Validator, make_paths, plot_reward_curve, selection_key, train_seed, variant_config
+    from scenepolicy.training.config_flags import given
+    from scenepolicy.training.dqn import DQNConfig, SeedResult, Validator, make_paths, plot_reward_curve, selection_key, train_seed, variant_config
     from scenepolicy.training.policy_model import save_policy
 
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     progress = not args.no_progress
-    overrides = dict(
-        run_cost=args.run_cost, stay_prob=args.stay_prob, epochs=args.epochs, paths_per_home=args.paths_per_home,
-        val_paths_per_home=args.val_paths_per_home, gamma=args.gamma, targets=args.targets, select_max_re=args.select_max_re,
-        freeze_backbone=args.freeze_backbone, hidden=args.hidden, reward=args.reward,
-        head_parts=tuple(x.strip() for x in args.head_parts.split(",")) if args.head_parts else None,
-    )
-    if args.seeds:
-        overrides["seeds"] = args.seeds
     try:
-        cfg = variant_config(args.variant, **overrides)
+        flags = given(DQNConfig, args)  # a --variant's settings first, then the flags given
+        cfg = variant_config(flags.get("variant", DQNConfig.variant), **flags)
     except ValueError as e:
         raise UserError(str(e)) from None
     val_dir = args.val
