@@ -20,8 +20,6 @@ import argparse
 import json
 import os
 import shutil
-import socket
-import subprocess
 import sys
 import tempfile
 import threading
@@ -33,11 +31,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from scenepolicy.clients.local_server import RedisServer, ServerProcess, redis_binary  # noqa: E402
 
 
 def rss_mb(pid: int) -> float:
@@ -58,53 +52,31 @@ def rss_mb(pid: int) -> float:
     return total
 
 
-class Server:
-    def __init__(self, bundle: str, store: str, workers: int, log: Path, max_sessions: int):
-        self.port = free_port()
-        self.redis = None
-        url = "memory"
-        if store == "redis":
-            rbin = shutil.which("redis-server")
-            if rbin is None:
-                raise SystemExit("--store redis needs redis-server (apt-get install redis-server)")
-            rport = free_port()
-            self.rdir = tempfile.mkdtemp(prefix="bench-redis-")
-            self.redis = subprocess.Popen([rbin, "--port", str(rport), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no",
-                                           "--dir", self.rdir], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            url = f"redis://127.0.0.1:{rport}/0"
-            time.sleep(0.3)
-        cmd = [sys.executable, "-m", "scenepolicy.cli", "serve", "--bundle", bundle, "--port", str(self.port), "--store", url,
-               "--workers", str(workers), "--max-sessions", str(max_sessions), "--log-level", "warning"]
-        self.log = open(log, "w")
-        self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=self.log, stderr=subprocess.STDOUT)
-        self.url = f"http://127.0.0.1:{self.port}"
+def start_server(bundle: str, store: str, workers: int, log_dir: Path, max_sessions: int) -> tuple[ServerProcess, RedisServer | None]:
+    """The server (and, for ``--store redis``, a redis-server beside it), ready."""
+    redis = None
+    url = "memory"
+    if store == "redis":
+        if redis_binary() is None:
+            raise SystemExit("--store redis needs redis-server (apt-get install redis-server)")
+        redis = RedisServer(tempfile.mkdtemp(prefix="bench-redis-")).start()
+        url = redis.url
+    server = ServerProcess(bundle, log_dir, store=url, omp_threads=None, ready_timeout=120,
+                           args=("--workers", str(workers), "--max-sessions", str(max_sessions), "--log-level", "warning"))
+    try:
+        server.start()
+    except RuntimeError as e:
+        if redis is not None:
+            redis.stop()
+        raise SystemExit(str(e)) from None
+    return server, redis
 
-    def wait_ready(self, timeout: float = 120.0) -> None:
-        import httpx
 
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise SystemExit(f"server exited with {self.proc.returncode}; see {self.log.name}")
-            try:
-                if httpx.get(self.url + "/readyz", timeout=2).status_code == 200:
-                    return
-            except httpx.TransportError:
-                pass
-            time.sleep(0.3)
-        raise SystemExit(f"server not ready after {timeout:.0f} s; see {self.log.name}")
-
-    def stop(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-        if self.redis is not None:
-            self.redis.terminate()
-            self.redis.wait(10)
-            shutil.rmtree(self.rdir, ignore_errors=True)
-        self.log.close()
+def stop_server(server: ServerProcess, redis: RedisServer | None) -> None:
+    server.stop()
+    if redis is not None:
+        redis.stop()
+        shutil.rmtree(redis.workdir, ignore_errors=True)
 
 
 class Stats:
@@ -201,9 +173,8 @@ def run(args) -> dict:
     homes = load_homes(args.homes)
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
-    server = Server(args.bundle, args.store, args.workers, log_dir / f"server-{args.store}-{args.workers}.log", args.idle_sessions + args.robots + 100)
+    server, redis = start_server(args.bundle, args.store, args.workers, log_dir, args.idle_sessions + args.robots + 100)
     try:
-        server.wait_ready()
         rss_start = rss_mb(server.proc.pid)
         idle_s = None
         if args.idle_sessions:
@@ -227,7 +198,7 @@ def run(args) -> dict:
             time.sleep(0.5)
         wall = time.monotonic() - t0
     finally:
-        server.stop()
+        stop_server(server, redis)
     every = stats.lat["node"] + stats.lat["view"]
     return {
         "mode": "open loop" if args.rate > 0 else "closed loop", "robots": args.robots, "rate_per_robot": args.rate,

@@ -2,7 +2,8 @@
 
 1. Render one simulated home with a seed no test or training split uses, with photo panels from
    places5/val like the default validation and test homes (when that folder is there).
-2. Start the service on models/default (a real uvicorn process on a free loopback port).
+2. Start the service on models/default (a real uvicorn process on a free loopback port, through
+   scenepolicy.clients.local_server like the tests).
 3. Replay paths through it with two robots in parallel, through the client SDK, and print
    accuracy, recognition rate, decisions and latency per stage.
 4. Save a contact sheet of one scan point and the home's path statistics beside the output.
@@ -11,43 +12,20 @@
 from __future__ import annotations
 
 import argparse
-import os
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
-import httpx
+from scenepolicy.clients.local_server import ServerProcess
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 DEMO_SEED = 90417  # not used by the default split or by any test
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def sh(*args: str) -> None:
     print("$", " ".join(args), flush=True)
     subprocess.run(args, check=True)
-
-
-def wait_ready(url: str, proc: subprocess.Popen, timeout: float = 120.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise SystemExit(f"demo: the server exited with status {proc.returncode} before it was ready")
-        try:
-            if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.5)
-    raise SystemExit(f"demo: the server at {url} was not ready after {timeout:.0f} s")
 
 
 def main() -> int:
@@ -79,16 +57,18 @@ def main() -> int:
     sh(scenepolicy, "sim", "contact-sheet", str(home), "--point", "0", "--out", str(out / "contact_sheet.png"))
     sh(scenepolicy, "sim", "paths", "--data", str(homes), "--paths", str(args.paths), "--out", str(out / "paths.png"))
 
-    port = free_port()
-    url = f"http://127.0.0.1:{port}"
-    env = dict(os.environ, SCENEPOLICY_LOG_LEVEL="warning")
-    server = subprocess.Popen([scenepolicy, "serve", "--bundle", str(bundle), "--port", str(port), "--threads", "1"], env=env)
+    server = ServerProcess(bundle, env={"SCENEPOLICY_LOG_LEVEL": "warning"}, args=("--threads", "1"), omp_threads=None,
+                           ready_timeout=120)
     try:
-        wait_ready(url, server)
-        sh(scenepolicy, "replay", "--server", url, "--data", str(homes), "--paths", str(args.paths), "--robots", str(args.robots))
+        server.start()
+    except RuntimeError as e:
+        print(f"demo: {e}", file=sys.stderr)
+        return 1
+    try:
+        sh(scenepolicy, "replay", "--server", server.url, "--data", str(homes), "--paths", str(args.paths),
+           "--robots", str(args.robots))
     finally:
-        server.terminate()
-        server.wait(timeout=30)
+        server.stop()
     print(f"demo: pictures in {out}")
     return 0
 

@@ -20,9 +20,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT))
 
-from conftest import REDIS_BIN, RedisServer  # noqa: E402
 from reliability_support import measure, png_bytes  # noqa: E402
-from test_service_helpers import candidates  # noqa: E402
+from sample_images import candidates  # noqa: E402
+
+from scenepolicy.clients.local_server import RedisServer, redis_binary  # noqa: E402
 
 
 def main() -> int:
@@ -52,7 +53,7 @@ def main() -> int:
                 return list(ex.map(lambda i: send(f"deep{i}", deep).status_code, range(16)))
         codes, t, mib = measure(sixteen)
         print(f"16 of those at once: HTTP {sorted(set(codes))}, {t:.1f} s, peak +{mib:.0f} MiB")
-    if REDIS_BIN is None:
+    if redis_binary() is None:
         print("redis-server not installed: map growth not measured")
         return 0
     rs = RedisServer(work).start()

@@ -34,10 +34,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT))
 
-from conftest import REDIS_BIN  # noqa: E402
-from test_client_support import ServerProcess  # noqa: E402
-from test_faults import PersistentRedis  # noqa: E402
-from test_service_helpers import candidates  # noqa: E402
+from sample_images import candidates  # noqa: E402
+
+from scenepolicy.clients.local_server import RedisServer, ServerProcess, redis_binary  # noqa: E402
 
 import scenepolicy_client as sc  # noqa: E402
 
@@ -166,7 +165,7 @@ def main(argv=None) -> int:
     ap.add_argument("--recover-s", type=float, default=15.0)
     ap.add_argument("--bundle", help="bundle folder (default: a tiny bundle made here)")
     args = ap.parse_args(argv)
-    if REDIS_BIN is None:
+    if redis_binary() is None:
         print("soak: redis-server not installed (apt-get install redis-server)")
         return 2
     work = Path(tempfile.mkdtemp(prefix="soak-"))
@@ -175,7 +174,7 @@ def main(argv=None) -> int:
         from tiny_bundle import make_tiny_bundle
 
         bundle = make_tiny_bundle(work / "bundle", kind="shared_backbone", seed=8)
-    redis = PersistentRedis(work, aof=True).start()
+    redis = RedisServer(work, aof=True).start()
     servers = [ServerProcess(bundle, work / f"logs{i}", store=redis.url, env={"SCENEPOLICY_LOG_LEVEL": "warning"}).start()
                for i in range(2)]
     stats, stop = Stats(), threading.Event()

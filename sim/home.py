@@ -17,9 +17,12 @@ from PIL import Image
 
 from scenepolicy.errors import UserError
 from scenepolicy.sim import textures as tx
-from scenepolicy.sim.furniture import Box, Mats, Obj, PlacementError, furnish
+from scenepolicy.sim.furnishing import furnish
 from scenepolicy.sim.materials import Palette, make_palette
+from scenepolicy.sim.object_textures import ObjectMaterials
+from scenepolicy.sim.placement import PlacementError
 from scenepolicy.sim.plan import DOOR_MARGIN, Plan, make_plan
+from scenepolicy.sim.primitives import Box, Obj
 from scenepolicy.sim.scene import Panel, Scene, compile_scene
 
 VIEWS = 12
@@ -276,7 +279,7 @@ def build_home(seed: int, index: int, cfg: HomeConfig = HomeConfig(), max_attemp
         room_floor = [palette.floors[int(r_mat.integers(len(palette.floors)))] for _ in plan.rooms]
         room_ceil = [palette.ceilings[int(r_mat.integers(len(palette.ceilings)))] for _ in plan.rooms]
         r_furn = _rng(seed, index, attempt, 2)
-        mats = Mats(r_furn, atlas)
+        mats = ObjectMaterials(r_furn, atlas)
         objs = []
         try:
             for room in plan.rooms:  # a room that does not furnish gets a few more draws

@@ -3,7 +3,7 @@
 A home gets a small palette (a few wall finishes, a few floors, one or two ceilings); each room
 picks from it at random, independently of its scene type, so the colour of a wall says nothing
 about the room and a classifier has to look at the furniture. The materials of the object
-types (porcelain, steel, fabric...) live in ``sim/furniture.py``.
+types (porcelain, steel, fabric...) live in ``sim/object_textures.py``.
 """
 
 from __future__ import annotations

@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from scenepolicy.sim.furniture import Box, Obj
 from scenepolicy.sim.materials import Palette, Surface
 from scenepolicy.sim.plan import WALL_T, Plan
+from scenepolicy.sim.primitives import Box, Obj
 
 RASTER_RES = 0.05  # metres per cell of the room-index raster
 

@@ -1,83 +1,55 @@
-"""Shared fixtures: a real redis-server on a free loopback port, tiny bundles, free ports."""
+"""Shared fixtures: real servers on free loopback ports (``scenepolicy serve`` and redis-server,
+both started by ``scenepolicy.clients.local_server``, the one place that starts them), tiny bundles,
+the three-room fixture home.
+
+- ``serve(bundle, store=..., env=..., args=..., wait=True)``: a ``ServerProcess`` started for one
+  test (ready unless ``wait=False``), stopped after it; ``stop()`` / ``start()`` restart it on its port.
+- ``server``: one server on the tiny shared bundle for a test module.
+- ``redis_server``: one redis-server for the session (``flush()`` between uses).
+A module-scoped server on another bundle is ``with ServerProcess(bundle, log_dir, ...) as s: yield s``.
+"""
 
 from __future__ import annotations
 
 import os
-import shutil
-import socket
-import subprocess
-import time
 from pathlib import Path
 
 import pytest
 
-REDIS_BIN = shutil.which("redis-server") or ("/usr/bin/redis-server" if os.path.exists("/usr/bin/redis-server") else None)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class RedisServer:
-    def __init__(self, workdir: Path):
-        self.workdir = workdir
-        self.port = free_port()
-        self.proc: subprocess.Popen | None = None
-
-    @property
-    def url(self) -> str:
-        return f"redis://127.0.0.1:{self.port}/0"
-
-    def start(self) -> "RedisServer":
-        self.proc = subprocess.Popen(
-            [REDIS_BIN, "--port", str(self.port), "--bind", "127.0.0.1", "--dir", str(self.workdir),
-             "--save", "", "--appendonly", "no", "--daemonize", "no"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        )
-        return self.wait_ready()
-
-    def wait_ready(self, timeout: float = 10.0) -> "RedisServer":
-        """Return once the server answers PING; stop it and raise after ``timeout`` seconds."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                with socket.create_connection(("127.0.0.1", self.port), timeout=0.2) as s:
-                    s.sendall(b"PING\r\n")
-                    if s.recv(16).startswith(b"+PONG"):
-                        return self
-            except OSError:
-                time.sleep(0.05)
-        self.stop()
-        raise RuntimeError(f"redis-server did not start on port {self.port}")
-
-    def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self.proc = None
-
-    def flush(self) -> None:
-        import redis
-
-        redis.Redis.from_url(self.url).flushall()
+from scenepolicy.clients.local_server import RedisServer, ServerProcess, redis_binary
 
 
 @pytest.fixture(scope="session")
 def redis_server(tmp_path_factory):
     """A real redis-server on loopback; skipped only where the binary is absent and CI is not set."""
-    if REDIS_BIN is None:
+    if redis_binary() is None:
         if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
             pytest.fail("redis-server is not installed, and CI is set: install it (apt-get install redis-server)")
         pytest.skip("redis-server not installed (apt-get install redis-server); Redis store tests skipped")
-    server = RedisServer(tmp_path_factory.mktemp("redis")).start()
-    yield server
-    server.stop()
+    with RedisServer(tmp_path_factory.mktemp("redis")) as server:
+        yield server
+
+
+@pytest.fixture
+def need_redis():
+    """Skip a test that starts its own redis-server where none is installed."""
+    if redis_binary() is None:
+        pytest.skip("redis-server not installed (apt-get install redis-server)")
+
+
+@pytest.fixture
+def serve(tmp_path_factory):
+    """Start ``scenepolicy serve`` processes for one test; every one is stopped after it."""
+    started: list[ServerProcess] = []
+
+    def start(bundle: Path, *, wait: bool = True, **kwargs) -> ServerProcess:
+        server = ServerProcess(bundle, tmp_path_factory.mktemp("serve-logs"), **kwargs)
+        started.append(server)
+        return server.start(wait=wait)
+
+    yield start
+    for server in started:
+        server.stop()
 
 
 @pytest.fixture(scope="session")
@@ -104,8 +76,8 @@ def gated_bundle(tmp_path_factory, shared_bundle) -> Path:
     return make_tiny_gated_bundle(tmp_path_factory.mktemp("bundles") / "gated", shared_bundle)
 
 
-# the three-room fixture home and a real server on the tiny shared bundle (SDK, conventions and ROS 2 tests;
-# a test module may define its own `home` / `server`)
+# the three-room fixture home and a real server on the tiny shared bundle (SDK, conventions, ROS 2 and
+# fleet-load tests; a test module may define its own `home` / `server`)
 
 @pytest.fixture(scope="module")
 def home(tmp_path_factory):
@@ -118,8 +90,5 @@ def home(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def server(shared_bundle, tmp_path_factory):
-    from test_client_support import ServerProcess
-
-    s = ServerProcess(shared_bundle, tmp_path_factory.mktemp("logs")).start()
-    yield s
-    s.stop()
+    with ServerProcess(shared_bundle, tmp_path_factory.mktemp("logs")) as s:
+        yield s

@@ -5,16 +5,16 @@ No tests here."""
 from __future__ import annotations
 
 import io
-import struct
 import threading
 import time
 import tracemalloc
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
+
+from sample_images import png_header_claiming, png_zlib_bomb
 
 _CLEAR_REFS = Path("/proc/self/clear_refs")
 _STATUS = Path("/proc/self/status")
@@ -75,22 +75,6 @@ def jpeg_bytes(img: Image.Image, **kw) -> bytes:
     buf = io.BytesIO()
     img.save(buf, "JPEG", **kw)
     return buf.getvalue()
-
-
-def _chunk(t: bytes, data: bytes) -> bytes:
-    return struct.pack(">I", len(data)) + t + data + struct.pack(">I", zlib.crc32(t + data) & 0xFFFFFFFF)
-
-
-def png_header_claiming(width: int, height: int, bit_depth: int = 8, colour: int = 2) -> bytes:
-    ihdr = struct.pack(">IIBBBBB", width, height, bit_depth, colour, 0, 0, 0)
-    return b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", zlib.compress(b"\x00" * 1024)) + _chunk(b"IEND", b"")
-
-
-def png_zlib_bomb(width: int, height: int) -> bytes:
-    """A genuinely decodable PNG within the pixel limit whose IDAT inflates ~1000x (all zeros)."""
-    raw = b"\x00" * ((width * 3 + 1) * height)
-    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
-    return b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", zlib.compress(raw, 9)) + _chunk(b"IEND", b"")
 
 
 @dataclass

@@ -12,6 +12,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,8 @@ from PIL import Image
 import scenepolicy_client as sc
 from scenepolicy_client import (AsyncClient, Client, Ended, Inherit, NodeMap, Ready, Recognized, RetryPolicy,
                                 RotateRequest)
-from test_client_support import ServerProcess, free_port
+from scenepolicy.clients.local_server import free_port
+from sdk_walks import FakeRobot, path_of, walk
 
 # The tiny bundle of seed 8 (conftest's shared_bundle) inherits often and rotates by +-60
 # otherwise: every answer type (inherit; rotate then the view's label) comes up on these paths.
@@ -29,25 +31,9 @@ BUNDLE_SEED = 8
 
 
 @pytest.fixture(scope="module")
-def home(tmp_path_factory):
-    from avd_fixture import write_avd_folder
-    from scenepolicy.data.avd import load_home
-
-    root = tmp_path_factory.mktemp("homes")
-    return load_home(write_avd_folder(root, n_points=9, rooms=("kitchen", "living_room", "bedroom"), image_size=16))
-
-
-@pytest.fixture(scope="module")
 def bundle(shared_bundle):
     """conftest's tiny shared-backbone bundle (seed 8)."""
     return shared_bundle
-
-
-@pytest.fixture(scope="module")
-def server(bundle, tmp_path_factory):
-    s = ServerProcess(bundle, tmp_path_factory.mktemp("logs")).start()
-    yield s
-    s.stop()
 
 
 class Syncified:
@@ -91,24 +77,6 @@ def client(request, server):
         yield c
         c.close()
         loop.close()
-
-
-def path_of(home, seed=3):
-    from scenepolicy.data.paths import generate_paths
-
-    return [(int(p), int(k)) for p, k in generate_paths(home, 1, seed, min_nodes=6, max_nodes=9)[0]]
-
-
-def walk(c, robot, home, path, prefix="n"):
-    """Walk a path by hand with node/view; returns the final answers and the first answers."""
-    finals, firsts = [], []
-    for t, ref in enumerate(path):
-        a = c.node(robot, home.image_path(ref), node_id=f"{prefix}{t}", pose=(t, -t, 30 * ref[1]), new_path=t == 0)
-        firsts.append(a)
-        if isinstance(a, RotateRequest):
-            a = c.view(robot, a.node_id, home.image_path(home.rotated(ref, a.angle_deg // 30)).read_bytes())
-        finals.append(a)
-    return finals, firsts
 
 
 # --------------------------------------------------------------------------- methods
@@ -273,7 +241,7 @@ def test_protocol_errors(client, home):
         client.end(robot)
 
 
-def test_auth_session_limit_and_expiry(bundle, tmp_path, home):
+def test_auth_session_limit_and_expiry(bundle, tmp_path, home, serve):
     """One server with API keys, room for one session and a 2 s TTL: 401, 403, 503 session_limit
     (retried with its Retry-After, then raised), 410 session_expired."""
     keys = tmp_path / "keys.json"
@@ -281,78 +249,74 @@ def test_auth_session_limit_and_expiry(bundle, tmp_path, home):
     env = {"SCENEPOLICY_KEYS_FILE": str(keys), "SCENEPOLICY_MAX_SESSIONS": "1", "SCENEPOLICY_TTL_S": "2",
            "SCENEPOLICY_RETRY_AFTER_S": "7"}
     img = home.image_path((0, 0)).read_bytes()
-    with ServerProcess(bundle, tmp_path / "logs", env=env) as s:
-        with Client(s.url) as anon:
-            assert anon.health() == {"status": "ok"}
-            with pytest.raises(sc.Unauthorized) as e:
-                anon.node("robot-a", img)
-            assert e.value.status == 401
-            with pytest.raises(sc.Unauthorized):
-                anon.labels()
-        with Client(s.url, api_key="key-for-robot-a") as a:
-            assert a.node("robot-a", img, new_path=True).robot_id == "robot-a"  # the one session
-            with pytest.raises(sc.Forbidden) as e:
-                a.node("robot-b", img)
-            assert e.value.status == 403
-            with pytest.raises(sc.Forbidden):
-                a.map("robot-b")
-        with Client(s.url, api_key="wrong-key-000") as w:
-            with pytest.raises(sc.Unauthorized):
-                w.map("robot-a")
-
-        async def go(key):
-            async with AsyncClient(s.url, api_key=key) as c:
-                return await c.map("robot-a")
-
-        m = asyncio.run(go("admin-key-123"))
-        assert m.robot_id == "robot-a" and m.pending is not None  # the node sent with robot-a's key
+    s = serve(bundle, env=env)
+    with Client(s.url) as anon:
+        assert anon.health() == {"status": "ok"}
+        with pytest.raises(sc.Unauthorized) as e:
+            anon.node("robot-a", img)
+        assert e.value.status == 401
         with pytest.raises(sc.Unauthorized):
-            asyncio.run(go(None))
-        # the header is configurable: the service also reads `Authorization: Bearer <key>`
-        with Client(s.url, api_key="Bearer admin-key-123", api_key_header="Authorization") as b:
-            assert b.map("robot-a").pending is not None
+            anon.labels()
+    with Client(s.url, api_key="key-for-robot-a") as a:
+        assert a.node("robot-a", img, new_path=True).robot_id == "robot-a"  # the one session
+        with pytest.raises(sc.Forbidden) as e:
+            a.node("robot-b", img)
+        assert e.value.status == 403
+        with pytest.raises(sc.Forbidden):
+            a.map("robot-b")
+    with Client(s.url, api_key="wrong-key-000") as w:
+        with pytest.raises(sc.Unauthorized):
+            w.map("robot-a")
 
-        slept: list[float] = []
-        with Client(s.url, api_key="admin-key-123", retry=RetryPolicy(retries=2, backoff=0.1, jitter=0.0),
-                    sleep=slept.append) as c:
-            with pytest.raises(sc.TooManySessions) as e:
-                c.node("robot-c", img, new_path=True)
-            err = e.value
-            assert err.status == 503 and err.code == "session_limit" and err.retry_after == 7.0
-            assert isinstance(err, sc.ServiceUnavailable)
-            assert slept == [7.0, 7.0]  # two retries, each waiting Retry-After (longer than the backoff)
-            time.sleep(2.3)  # robot-a idles past the TTL (reading its map does not refresh it)
-            with pytest.raises(sc.SessionExpired) as e:
-                c.node("robot-a", home.image_path((1, 0)).read_bytes())
-            assert e.value.status == 410
-            restarted = c.node("robot-a", home.image_path((1, 0)).read_bytes(), new_path=True)
-            assert restarted.index == 1 and restarted.first_node  # a new session
+    async def go(key):
+        async with AsyncClient(s.url, api_key=key) as c:
+            return await c.map("robot-a")
+
+    m = asyncio.run(go("admin-key-123"))
+    assert m.robot_id == "robot-a" and m.pending is not None  # the node sent with robot-a's key
+    with pytest.raises(sc.Unauthorized):
+        asyncio.run(go(None))
+    # the header is configurable: the service also reads `Authorization: Bearer <key>`
+    with Client(s.url, api_key="Bearer admin-key-123", api_key_header="Authorization") as b:
+        assert b.map("robot-a").pending is not None
+
+    slept: list[float] = []
+    with Client(s.url, api_key="admin-key-123", retry=RetryPolicy(retries=2, backoff=0.1, jitter=0.0),
+                sleep=slept.append) as c:
+        with pytest.raises(sc.TooManySessions) as e:
+            c.node("robot-c", img, new_path=True)
+        err = e.value
+        assert err.status == 503 and err.code == "session_limit" and err.retry_after == 7.0
+        assert isinstance(err, sc.ServiceUnavailable)
+        assert slept == [7.0, 7.0]  # two retries, each waiting Retry-After (longer than the backoff)
+        time.sleep(2.3)  # robot-a idles past the TTL (reading its map does not refresh it)
+        with pytest.raises(sc.SessionExpired) as e:
+            c.node("robot-a", home.image_path((1, 0)).read_bytes())
+        assert e.value.status == 410
+        restarted = c.node("robot-a", home.image_path((1, 0)).read_bytes(), new_path=True)
+        assert restarted.index == 1 and restarted.first_node  # a new session
 
 
-def test_store_unavailable_and_not_ready(bundle, tmp_path, home):
+def test_store_unavailable_and_not_ready(bundle, home, serve):
     """A Redis store nobody listens on: the service runs but is not ready; node requests get 503
     store_unavailable, retried, then raised."""
     dead = f"redis://127.0.0.1:{free_port()}/0"
-    s = ServerProcess(bundle, tmp_path / "logs", store=dead)
-    s.start(wait=False)
-    try:
-        deadline = time.monotonic() + 60
-        with Client(s.url, retry=RetryPolicy(retries=1, backoff=0.05)) as c:
-            while True:
-                try:
-                    r = c.ready()
-                    break
-                except sc.TransportError:
-                    assert time.monotonic() < deadline, s.log_tail()
-                    time.sleep(0.2)
-            assert isinstance(r, Ready) and r.ready is False and r.store_ok is False
-            with pytest.raises(TimeoutError):
-                c.wait_ready(timeout=0.3, interval=0.1)
-            with pytest.raises(sc.StoreUnavailable) as e:
-                c.node("robot-s", home.image_path((0, 0)))
-            assert e.value.status == 503 and isinstance(e.value, sc.ServiceUnavailable)
-    finally:
-        s.stop()
+    s = serve(bundle, store=dead, wait=False)
+    deadline = time.monotonic() + 60
+    with Client(s.url, retry=RetryPolicy(retries=1, backoff=0.05)) as c:
+        while True:
+            try:
+                r = c.ready()
+                break
+            except sc.TransportError:
+                assert time.monotonic() < deadline, s.log_tail()
+                time.sleep(0.2)
+        assert isinstance(r, Ready) and r.ready is False and r.store_ok is False
+        with pytest.raises(TimeoutError):
+            c.wait_ready(timeout=0.3, interval=0.1)
+        with pytest.raises(sc.StoreUnavailable) as e:
+            c.node("robot-s", home.image_path((0, 0)))
+        assert e.value.status == 503 and isinstance(e.value, sc.ServiceUnavailable)
 
 
 def test_connection_errors_retry_with_exponential_backoff():
@@ -383,29 +347,16 @@ def test_unknown_codes_fall_back_by_status():
     assert type(e) is sc.ClientError and e.code == "teapot" and e.status == 418
     e = sc.error_for(503, "plain text from a proxy")
     assert type(e) is sc.ServiceUnavailable and e.code == "http_503" and e.detail == "plain text from a proxy"
-    # every code the service documents has its own class
-    schemas = Path(__file__).resolve().parents[1] / "service" / "schemas.py"
-    codes = re.findall(r'^    "([a-z_]+)": \(\d{3},', schemas.read_text(), flags=re.M)
-    assert codes and all(c in sc.ERRORS and sc.ERRORS[c].code == c for c in codes), set(codes) - set(sc.ERRORS)
+    # every code the service documents has its own class, under the base class of its status
+    from scenepolicy.service.schemas import ERRORS as SERVICE_ERRORS
+
+    assert SERVICE_ERRORS and set(SERVICE_ERRORS) <= set(sc.ERRORS), set(SERVICE_ERRORS) - set(sc.ERRORS)
+    for code, (status, _) in SERVICE_ERRORS.items():
+        base = sc.ServiceUnavailable if status == 503 else sc.ServerError if status >= 500 else sc.ClientError
+        assert sc.ERRORS[code].code == code and issubclass(sc.ERRORS[code], base), (code, status)
 
 
 # --------------------------------------------------------------------------- label_node
-
-
-class FakeRobot:
-    """A robot standing at a view of the home: capture() reads the view it faces, rotate(deg)
-    turns it (+30 = clockwise = the next view)."""
-
-    def __init__(self, home) -> None:
-        self.home, self.at, self.turns = home, None, []
-
-    def capture(self) -> bytes:
-        return self.home.image_path(self.at).read_bytes()
-
-    def rotate(self, deg: int) -> None:
-        assert deg % 30 == 0
-        self.turns.append(deg)
-        self.at = self.home.rotated(self.at, deg // 30)
 
 
 def test_label_node_sync_and_async(server, home):
@@ -506,4 +457,4 @@ def test_distribution_depends_on_httpx_and_pydantic_only():
     core = sorted(re.split(r"[<>=!~ ;\[]", r)[0].lower() for r in reqs if "extra ==" not in r)
     assert core == ["httpx", "pydantic"], reqs
     pyproject = Path(sc.__file__).resolve().parents[1] / "pyproject.toml"
-    assert 'dependencies = ["httpx>=0.25", "pydantic>=2.5"]' in pyproject.read_text()
+    assert tomllib.loads(pyproject.read_text())["project"]["dependencies"] == ["httpx>=0.25", "pydantic>=2.5"]

@@ -11,8 +11,7 @@ import math
 import pytest
 
 from scenepolicy_client import REP103, SERVICE, AsyncClient, Client, Convention, Recognized, get_convention
-from test_client import FakeRobot, path_of, walk  # noqa: F401  (fixtures below reuse the module's)
-from test_client_support import ServerProcess
+from sdk_walks import FakeRobot, path_of, walk
 
 
 @pytest.mark.parametrize("angle_deg, rad", [(30, -math.pi / 6), (-30, math.pi / 6), (60, -math.pi / 3), (-60, math.pi / 3), (0, 0.0)])

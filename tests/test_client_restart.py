@@ -8,7 +8,6 @@ import threading
 import pytest
 
 from scenepolicy_client import Client, RetryPolicy, RotateRequest
-from test_client_support import ServerProcess
 
 
 @pytest.fixture(scope="module")
@@ -45,10 +44,10 @@ def _walk(c, robot, home, plan, on_rotate=None):
     return first, final
 
 
-def test_walk_survives_a_server_crash_mid_path(redis_server, shared_bundle, home, tmp_path):
+def test_walk_survives_a_server_crash_mid_path(redis_server, shared_bundle, home, serve):
     plan = _walk_plan(home)
     redis_server.flush()
-    server = ServerProcess(shared_bundle, tmp_path / "logs", store=redis_server.url).start()
+    server = serve(shared_bundle, store=redis_server.url)
     restarter = None
     try:
         retry = RetryPolicy(retries=60, backoff=0.05, backoff_max=0.5)
@@ -76,7 +75,6 @@ def test_walk_survives_a_server_crash_mid_path(redis_server, shared_bundle, home
     finally:
         if restarter is not None:
             restarter.join()
-        server.stop()
 
     strip = lambda a: a.model_dump(exclude={"timings_ms", "robot_id", "session_id"})  # noqa: E731
     assert [strip(a) for a in first] == [strip(a) for a in ref_first]

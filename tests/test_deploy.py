@@ -203,15 +203,6 @@ def fleet_home(tmp_path_factory):
                             rooms=("kitchen", "living_room", "bedroom"), image_size=24, seed=3)
 
 
-@pytest.fixture(scope="module")
-def server(shared_bundle):
-    from test_service_http import Server
-
-    s = Server(shared_bundle)
-    yield s
-    s.stop()
-
-
 def _load(server, home, tmp_path, *extra) -> dict:
     out = tmp_path / "report.json"
     r = subprocess.run([sys.executable, str(ROOT / "scripts" / "fleet_load.py"), "--server", server.url,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from test_walk import LABELS, synthetic_arrays, synthetic_home
+from synthetic_homes import LABELS, synthetic_arrays, synthetic_home
 
 from scenepolicy.actions import INHERIT
 from scenepolicy.labelling import LabellingRule

@@ -9,36 +9,16 @@ from __future__ import annotations
 import os
 import random
 import signal
-import subprocess
 import threading
 import time
 
 import httpx
 import pytest
 
-from conftest import REDIS_BIN, RedisServer
-from test_client_support import ServerProcess
-from test_service_helpers import candidates
+from sample_images import candidates
+from scenepolicy.clients.local_server import RedisServer
 
 IMAGES = candidates(n_noise=6)
-
-
-class PersistentRedis(RedisServer):
-    """A redis-server on a fixed loopback port, with append-only persistence when ``aof``."""
-
-    def __init__(self, workdir, aof: bool):
-        super().__init__(workdir)
-        self.aof = aof
-
-    def start(self):
-        args = [REDIS_BIN, "--port", str(self.port), "--bind", "127.0.0.1", "--dir", str(self.workdir), "--save", "",
-                "--appendonly", "yes" if self.aof else "no", "--appendfsync", "always", "--daemonize", "no"]
-        self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        return self.wait_ready()
-
-    def kill(self):
-        self.proc.send_signal(signal.SIGKILL)
-        self.proc.wait(5)
 
 
 def node(url, robot, img, node_id, timeout=10.0, **fields):
@@ -52,16 +32,10 @@ def map_ids(url, robot):
     return [n["node_id"] for n in m["nodes"]] + ([m["pending"]["node_id"]] if m["pending"] else [])
 
 
-@pytest.fixture
-def need_redis():
-    if REDIS_BIN is None:
-        pytest.skip("redis-server not installed")
-
-
-def test_server_killed_mid_request_loses_and_duplicates_nothing(need_redis, shared_bundle, tmp_path):
-    rs = PersistentRedis(tmp_path, aof=False).start()
-    a = ServerProcess(shared_bundle, tmp_path / "a", store=rs.url).start()
-    b = ServerProcess(shared_bundle, tmp_path / "b", store=rs.url).start()
+def test_server_killed_mid_request_loses_and_duplicates_nothing(need_redis, shared_bundle, tmp_path, serve):
+    rs = RedisServer(tmp_path, aof=False).start()
+    a = serve(shared_bundle, store=rs.url)
+    b = serve(shared_bundle, store=rs.url)
     robot, sent, rng = "victim", [], random.Random(4)
     try:
         for t in range(2):
@@ -90,7 +64,7 @@ def test_server_killed_mid_request_loses_and_duplicates_nothing(need_redis, shar
         assert ids == sent, (ids, sent)  # every node once, in order
         assert worst < 6.0, worst  # a lock left by a killed holder frees within its 3 s lease (+ a 2 s lock wait)
     finally:
-        a.stop()
+        a.stop()  # the servers before their store
         b.stop()
         rs.stop()
 
@@ -116,11 +90,11 @@ def _quiet(fn, *args):
 
 
 @pytest.mark.parametrize("aof", [True, False], ids=["persistent", "no-persistence"])
-def test_redis_stopped_and_restarted(need_redis, shared_bundle, tmp_path, aof):
+def test_redis_stopped_and_restarted(need_redis, shared_bundle, tmp_path, serve, aof):
     import scenepolicy_client as sc
 
-    rs = PersistentRedis(tmp_path, aof=aof).start()
-    server = ServerProcess(shared_bundle, tmp_path / "s", store=rs.url).start()
+    rs = RedisServer(tmp_path, aof=aof).start()
+    server = serve(shared_bundle, store=rs.url)
     try:
         with sc.Client(server.url, retry=0) as c:
             first = c.node("rr", IMAGES[0], node_id="n1", abandon_pending=True)
@@ -152,9 +126,9 @@ def test_redis_stopped_and_restarted(need_redis, shared_bundle, tmp_path, aof):
         rs.stop()
 
 
-def test_redis_hung_then_resumed(need_redis, shared_bundle, tmp_path):
-    rs = PersistentRedis(tmp_path, aof=False).start()
-    server = ServerProcess(shared_bundle, tmp_path / "s", store=rs.url).start()
+def test_redis_hung_then_resumed(need_redis, shared_bundle, tmp_path, serve):
+    rs = RedisServer(tmp_path, aof=False).start()
+    server = serve(shared_bundle, store=rs.url)
     try:
         assert node(server.url, "hung", IMAGES[0], "n1").status_code == 200
         th = threading.Thread(target=lambda: _quiet(node, server.url, "hung", IMAGES[1], "n2"))
@@ -182,13 +156,13 @@ def test_redis_hung_then_resumed(need_redis, shared_bundle, tmp_path):
         rs.stop()
 
 
-def test_clients_hammering_a_stale_locked_robot_do_not_stall_the_others(need_redis, shared_bundle, tmp_path):
+def test_clients_hammering_a_stale_locked_robot_do_not_stall_the_others(need_redis, shared_bundle, tmp_path, serve):
     import statistics
 
     import redis as redis_lib
 
-    rs = PersistentRedis(tmp_path, aof=False).start()
-    server = ServerProcess(shared_bundle, tmp_path / "s", store=rs.url).start()
+    rs = RedisServer(tmp_path, aof=False).start()
+    server = serve(shared_bundle, store=rs.url)
     stop = threading.Event()
     try:
         assert node(server.url, "stuck", IMAGES[0], "s1").status_code == 200

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from test_walk import LABELS, synthetic_arrays, synthetic_home
+from synthetic_homes import LABELS, synthetic_arrays, synthetic_home
 
 from scenepolicy.labelling import LabellingRule
 

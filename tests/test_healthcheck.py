@@ -90,7 +90,7 @@ def test_main_probes_readyz_on_the_configured_port(status, ok, monkeypatch, caps
 
 
 def test_main_reports_no_answer_in_one_line(monkeypatch, capsys):
-    from conftest import free_port
+    from scenepolicy.clients.local_server import free_port
 
     port = free_port()
     monkeypatch.setattr(hc, "serve_argv", lambda: None)

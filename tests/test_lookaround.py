@@ -169,22 +169,18 @@ def test_gated_bad_price_is_a_json_error_and_leaves_the_session(gclient):
     assert c.get("/v1/robots/g2/map").json()["pending"]["node_id"] == "n1"
 
 
-def test_sdk_label_node_turns_as_asked_over_real_http(gated_bundle, tmp_path):
+def test_sdk_label_node_turns_as_asked_over_real_http(gated_bundle, serve):
     from scenepolicy_client import Client
-    from test_client_support import ServerProcess
 
-    server = ServerProcess(gated_bundle, tmp_path).start()
-    try:
-        turns: list[int] = []
-        frames = iter(range(100))
-        with Client(server.url) as c:
-            first = c.label_node("r1", capture=lambda: jpeg(next(frames)), rotate=turns.append, turn_back=True)
-            second = c.label_node("r1", capture=lambda: jpeg(next(frames)), rotate=turns.append)
-            third = c.label_node("r1", capture=lambda: jpeg(next(frames)), rotate=turns.append, price=0.7)
-        assert first.classifier_runs == 2 and second.classifier_runs == 2 and third.decision == "inherit"
-        assert turns == [-30, 30, 60, -90]  # turn_back undoes the first node's -30
-    finally:
-        server.stop()
+    server = serve(gated_bundle)
+    turns: list[int] = []
+    frames = iter(range(100))
+    with Client(server.url) as c:
+        first = c.label_node("r1", capture=lambda: jpeg(next(frames)), rotate=turns.append, turn_back=True)
+        second = c.label_node("r1", capture=lambda: jpeg(next(frames)), rotate=turns.append)
+        third = c.label_node("r1", capture=lambda: jpeg(next(frames)), rotate=turns.append, price=0.7)
+    assert first.classifier_runs == 2 and second.classifier_runs == 2 and third.decision == "inherit"
+    assert turns == [-30, 30, 60, -90]  # turn_back undoes the first node's -30
 
 
 # --- scenepolicy eval with a gated bundle ---------------------------------------------------------
@@ -221,7 +217,7 @@ def test_eval_runs_the_gated_bundle_with_its_frontier_and_counts_its_runs(gated_
     assert "Ours across prices" in (tmp_path / "out" / "results.md").read_text()
 
 
-def test_replay_counts_every_view_of_a_gated_node(gated_bundle, tmp_path):
+def test_replay_counts_every_view_of_a_gated_node(gated_bundle, tmp_path, serve):
     """The replay CLI turns as often as the service asks; its runs equal the service's own counts."""
     import json
     import subprocess
@@ -229,19 +225,15 @@ def test_replay_counts_every_view_of_a_gated_node(gated_bundle, tmp_path):
     from pathlib import Path
 
     from avd_fixture import write_avd_folder
-    from test_client_support import REPO, ServerProcess
 
     write_avd_folder(tmp_path / "homes", n_points=16, name="Home_021_1", scene=21, cols=4, image_size=16,
                      rooms=("bathroom", "kitchen"), seed=3)
-    server = ServerProcess(gated_bundle, tmp_path / "logs").start()
-    try:
-        r = subprocess.run([str(Path(sys.executable).with_name("scenepolicy")), "replay", "--server", server.url,
-                            "--data", str(tmp_path / "homes"), "--paths", "4", "--json", "--keep-sessions"],
-                           capture_output=True, text=True, cwd=REPO, timeout=120)
-        assert r.returncode == 0, r.stderr
-        rep = json.loads(r.stdout)
-    finally:
-        server.stop()
+    server = serve(gated_bundle)
+    r = subprocess.run([str(Path(sys.executable).with_name("scenepolicy")), "replay", "--server", server.url,
+                        "--data", str(tmp_path / "homes"), "--paths", "4", "--json", "--keep-sessions"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
     # the scripted head classifies two views at each path's first node and at the others (default price)
     assert rep["classifier_runs"] == 2 * rep["nodes"] and rep["nodes"] > 4
     assert rep["pooled"]["runs_per_node"] == pytest.approx(2.0)

@@ -18,11 +18,11 @@ from fastapi.testclient import TestClient
 from PIL import Image
 
 from reliability_support import corpus, measure_serial, png_bytes
+from sample_images import candidates
 from scenepolicy.preprocess import resize_crop
 from scenepolicy.service.app import create_app
 from scenepolicy.service.schemas import ERRORS
 from scenepolicy.service.settings import Settings
-from test_service_helpers import candidates
 
 IMAGES = candidates(n_noise=6)
 LEAK_MARKERS = ("Traceback", "File \"", ".py", "/work/", "site-packages", "\\n  ")
@@ -228,8 +228,6 @@ def test_redis_data_loss_is_reported(redis_server, shared_bundle):
 
 def test_sdk_reports_a_lost_session_and_goes_on_with_a_new_path(shared_bundle):
     import scenepolicy_client as sc
-
-    from test_client_support import ServerProcess  # noqa: F401  (real HTTP lives in the fault tests)
 
     with app_client(shared_bundle) as tc:
         sdk = sc.Client("http://testserver", transport=tc._transport, retry=0)

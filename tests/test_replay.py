@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 
 from scenepolicy.cli import main
+from scenepolicy.clients.local_server import ServerProcess, free_port
 from scenepolicy_client import Client, RotateRequest, UnknownRobot
-from test_client_support import REPO, ServerProcess, free_port
 
 PATHS, SEED = 3, 1
 
@@ -40,9 +40,8 @@ def bundle(two_input_bundle):
 
 @pytest.fixture(scope="module")
 def server(bundle, tmp_path_factory):
-    s = ServerProcess(bundle, tmp_path_factory.mktemp("logs")).start()
-    yield s
-    s.stop()
+    with ServerProcess(bundle, tmp_path_factory.mktemp("logs")) as s:
+        yield s
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +50,7 @@ def replayed(server, data):
     r = subprocess.run(
         [str(Path(sys.executable).with_name("scenepolicy")), "replay", "--server", server.url, "--data", str(data),
          "--paths", str(PATHS), "--seed", str(SEED), "--robots", "2", "--json", "--keep-sessions"],
-        capture_output=True, text=True, cwd=REPO, timeout=120,
+        capture_output=True, text=True, timeout=120,
     )
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout)

@@ -23,8 +23,7 @@ from scenepolicy_ros2.bridge import (Bridge, BridgeConfig, BridgeError, Callback
                                      SpinTurner, frame_bytes, label_message, load_callback, parse_trigger,
                                      quaternion_to_yaw, spin_time_allowance)
 from scenepolicy_client import Client, Recognized  # noqa: E402
-from test_client import path_of, walk  # noqa: E402
-from test_client_support import ServerProcess  # noqa: E402
+from sdk_walks import path_of, walk  # noqa: E402
 
 
 def _jpeg(colour=(200, 10, 10)) -> bytes:

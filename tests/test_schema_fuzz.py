@@ -17,8 +17,6 @@ from pathlib import Path
 
 import pytest
 
-from test_client_support import ServerProcess
-
 pytest.importorskip("schemathesis")
 TESTS = Path(__file__).resolve().parent
 ST = shutil.which("st", path=str(Path(sys.executable).parent)) or shutil.which("st")
@@ -43,7 +41,7 @@ def summary(out: str) -> str:
 
 
 @pytest.mark.parametrize("auth", [False, True], ids=["no-keys", "keys"])
-def test_schemathesis_all_checks_zero_failures(shared_bundle, tmp_path, auth):
+def test_schemathesis_all_checks_zero_failures(shared_bundle, tmp_path, auth, serve):
     assert ST, "schemathesis CLI (st) not installed: pip install -e '.[dev]'"
     env, extra = {"SCENEPOLICY_MAX_SESSIONS": "1000000"}, []
     if auth:
@@ -51,9 +49,9 @@ def test_schemathesis_all_checks_zero_failures(shared_bundle, tmp_path, auth):
         keys.write_text(json.dumps({"fuzz-key-123456": "*", "narrow-key-654321": ["only-this"]}))
         env["SCENEPOLICY_KEYS_FILE"] = str(keys)
         extra = ["-H", "X-API-Key: fuzz-key-123456"]
-    with ServerProcess(shared_bundle, tmp_path / "logs", env=env) as server:
-        res = run_st(server.url, 7, 40, *extra)
-        log = server.log_tail(20000)
+    server = serve(shared_bundle, env=env)
+    res = run_st(server.url, 7, 40, *extra)
+    log = server.log_tail(20000)
     out = res.stdout + res.stderr
     assert res.returncode == 0, out[-6000:]
     m = re.search(r"(\d+) generated, (\d+) passed", out)

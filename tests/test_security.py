@@ -13,8 +13,8 @@ import sys
 import httpx
 import pytest
 
-from test_client_support import REPO, ServerProcess
-from test_service_helpers import candidates
+from sample_images import candidates
+from scenepolicy.clients.local_server import ServerProcess
 
 IMAGES = candidates(n_noise=2)
 KEY, NARROW = "wide-key-0123456789", "narrow-key-9876543210"
@@ -96,7 +96,7 @@ def test_logs_carry_ids_never_image_bytes(server):
 
 def _serve(bundle, *args, timeout=60):
     return subprocess.run([sys.executable, "-m", "scenepolicy.cli", "serve", "--bundle", str(bundle), "--port", "1",
-                           *args], cwd=REPO, capture_output=True, text=True, timeout=timeout)
+                           *args], capture_output=True, text=True, timeout=timeout)
 
 
 def test_short_api_keys_are_refused_at_start(shared_bundle, tmp_path):
@@ -108,12 +108,12 @@ def test_short_api_keys_are_refused_at_start(shared_bundle, tmp_path):
     assert r.returncode == 2 and "at least 8 characters" in r.stderr, r.stderr[-500:]
 
 
-def test_api_key_file(shared_bundle, tmp_path):
+def test_api_key_file(shared_bundle, tmp_path, serve):
     f = tmp_path / "keys.txt"
     f.write_text("# one key per line\nfile-key-abcdefgh\n")
-    with ServerProcess(shared_bundle, tmp_path / "logs", args=("--api-key-file", str(f))) as s:
-        assert httpx.get(s.url + "/v1/labels").status_code == 401
-        assert httpx.get(s.url + "/v1/labels", headers={"X-API-Key": "file-key-abcdefgh"}).status_code == 200
-        import os
-        cmdline = open(f"/proc/{s.proc.pid}/cmdline", "rb").read() if os.path.exists(f"/proc/{s.proc.pid}/cmdline") else b""
-        assert b"file-key-abcdefgh" not in cmdline
+    s = serve(shared_bundle, args=("--api-key-file", str(f)))
+    assert httpx.get(s.url + "/v1/labels").status_code == 401
+    assert httpx.get(s.url + "/v1/labels", headers={"X-API-Key": "file-key-abcdefgh"}).status_code == 200
+    import os
+    cmdline = open(f"/proc/{s.proc.pid}/cmdline", "rb").read() if os.path.exists(f"/proc/{s.proc.pid}/cmdline") else b""
+    assert b"file-key-abcdefgh" not in cmdline

@@ -12,13 +12,31 @@ import pytest
 from fastapi.testclient import TestClient
 from PIL import Image
 
+from sample_images import candidates, encode, png_header_claiming
 from scenepolicy.labelling import next_belief, uniform
 from scenepolicy.service.app import create_app
 from scenepolicy.service.schemas import ERRORS
 from scenepolicy.service.settings import Settings
-from test_service_helpers import candidates, encode, find_walk, png_bomb
 
 IMAGES = candidates()
+
+
+def find_walk(core, want: str, images: list[bytes], robot: str = "scratch-search"):
+    """(first image, its view, second image) whose *second* node gets decision ``want``, found by
+    running the real service core on a scratch robot (deleted after each try)."""
+    view = images[-1]
+    for a in images:
+        for b in images:
+            try:
+                ans, _ = core.node(robot, a, node_id="a")
+                if ans["status"] == "awaiting_view":
+                    core.view(robot, "a", view)
+                ans2, _ = core.node(robot, b, node_id="b")
+                if ans2["decision"] == want:
+                    return a, view, b
+            finally:
+                core.delete(robot)
+    raise AssertionError(f"no pair of candidate images gives a second-node decision {want!r}")
 
 
 def make_client(bundle, **kw) -> TestClient:
@@ -174,7 +192,7 @@ BAD = [
     ("empty", dict(img=b""), 422, "missing_image"),
     ("truncated", dict(img="truncated"), 422, "image_corrupt"),
     ("too many pixels", dict(img="wide"), 413, "image_too_large"),
-    ("bomb", dict(img=png_bomb(30000, 30000)), 413, "image_too_large"),
+    ("bomb", dict(img=png_header_claiming(30000, 30000)), 413, "image_too_large"),
     ("body too large", dict(img="big"), 413, "body_too_large"),
     ("wrong content type", dict(raw="text/plain"), 415, "unsupported_media_type"),
     ("no image field", dict(no_image=True), 422, "missing_image"),

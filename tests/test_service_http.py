@@ -17,91 +17,56 @@ import httpx
 import pytest
 from fastapi.testclient import TestClient
 
-from conftest import RedisServer, free_port
+from sample_images import candidates
 from scenepolicy.actions import ACTIONS
 from scenepolicy.bundle import BundleError, load_bundle, write_manifest
+from scenepolicy.clients.local_server import RedisServer, ServerProcess, free_port
 from scenepolicy.service.app import create_app
 from scenepolicy.service.settings import Settings
-from test_service_helpers import candidates
 
 ROOT = Path(__file__).resolve().parent.parent
 IMAGES = candidates(n_noise=8)
 
 
-class Server:
-    def __init__(self, bundle: Path, *extra: str, env: dict | None = None):
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        e = dict(os.environ, OMP_NUM_THREADS="1", **(env or {}))
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "scenepolicy.cli", "serve", "--bundle", str(bundle), "--port", str(self.port),
-             "--log-level", "warning", *extra],
-            cwd=ROOT, env=e, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-        )
-        deadline = time.monotonic() + 60
-        while True:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited: {self.proc.stdout.read().decode()[-2000:]}")
-            try:
-                if httpx.get(self.url + "/readyz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                self.stop()
-                raise RuntimeError("server not ready in 60 s")
-            time.sleep(0.1)
-        self.client = httpx.Client(base_url=self.url, timeout=10)
+def node(server: ServerProcess, robot, img, **fields) -> httpx.Response:
+    data = {"robot_id": robot, **{k: str(v).lower() if isinstance(v, bool) else str(v) for k, v in fields.items()}}
+    return httpx.post(server.url + "/v1/node", data=data, files={"image": ("i.jpg", img, "image/jpeg")}, timeout=10)
 
-    def node(self, robot, img, **fields):
-        data = {"robot_id": robot, **{k: str(v).lower() if isinstance(v, bool) else str(v) for k, v in fields.items()}}
-        return self.client.post("/v1/node", data=data, files={"image": ("i.jpg", img, "image/jpeg")})
 
-    def view(self, robot, node_id, img):
-        return self.client.post(f"/v1/node/{node_id}/view", params={"robot_id": robot}, content=img,
-                                headers={"content-type": "image/jpeg"})
+def view(server: ServerProcess, robot, node_id, img) -> httpx.Response:
+    return httpx.post(f"{server.url}/v1/node/{node_id}/view", params={"robot_id": robot}, content=img,
+                      headers={"content-type": "image/jpeg"}, timeout=10)
 
-    def stop(self):
-        if self.proc.poll() is None:
-            self.proc.terminate()  # SIGTERM: uvicorn shuts down gracefully
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+
+def get(server: ServerProcess, path: str) -> httpx.Response:
+    return httpx.get(server.url + path, timeout=10)
 
 
 @pytest.fixture(scope="module")
-def redis_pair(redis_server, shared_bundle):
+def redis_pair(redis_server, shared_bundle, tmp_path_factory):
     redis_server.flush()
-    a = Server(shared_bundle, "--store", redis_server.url)
-    try:
-        b = Server(shared_bundle, "--store", redis_server.url)
-    except Exception:
-        a.stop()
-        raise
-    yield a, b
-    a.stop()
-    b.stop()
+    with ServerProcess(shared_bundle, tmp_path_factory.mktemp("logs"), store=redis_server.url) as a, \
+            ServerProcess(shared_bundle, tmp_path_factory.mktemp("logs"), store=redis_server.url) as b:
+        yield a, b
 
 
 def test_redis_sessions_shared_by_two_processes(redis_pair):
     a, b = redis_pair
     robot = "shared-1"
-    first = a.node(robot, IMAGES[0], node_id="n1").json()
+    first = node(a, robot, IMAGES[0], node_id="n1").json()
     if first["status"] == "awaiting_view":
-        assert b.view(robot, "n1", IMAGES[1]).status_code == 200  # the other process knows the pending node
-    r = b.node(robot, IMAGES[2], node_id="n2")
+        assert view(b, robot, "n1", IMAGES[1]).status_code == 200  # the other process knows the pending node
+    r = node(b, robot, IMAGES[2], node_id="n2")
     assert r.status_code == 200 and r.json()["first_node"] is False and r.json()["index"] == 2
-    replay = a.node(robot, IMAGES[2], node_id="n2")  # idempotent across processes
+    replay = node(a, robot, IMAGES[2], node_id="n2")  # idempotent across processes
     assert replay.json() == r.json() and replay.headers["Idempotent-Replay"] == "true"
     if r.json()["status"] == "awaiting_view":
-        assert a.node(robot, IMAGES[3], node_id="n3").json()["error"] == "view_pending"
-        assert a.view(robot, "n2", IMAGES[3]).status_code == 200
-    ma, mb = a.client.get(f"/v1/robots/{robot}/map").json(), b.client.get(f"/v1/robots/{robot}/map").json()
+        assert node(a, robot, IMAGES[3], node_id="n3").json()["error"] == "view_pending"
+        assert view(a, robot, "n2", IMAGES[3]).status_code == 200
+    ma, mb = get(a, f"/v1/robots/{robot}/map").json(), get(b, f"/v1/robots/{robot}/map").json()
     assert ma == mb and [n["node_id"] for n in ma["nodes"]] == ["n1", "n2"]
     assert ma["edges"] == [{"source": "n1", "target": "n2", "path": 0}]
-    assert "scenepolicy_active_sessions" in a.client.get("/metrics").text
+    assert "scenepolicy_active_sessions" in get(a, "/metrics").text
 
 
 def test_redis_concurrent_requests_across_processes_are_serialised(redis_pair):
@@ -109,13 +74,13 @@ def test_redis_concurrent_requests_across_processes_are_serialised(redis_pair):
     robot = "shared-conc"
 
     def send(i):
-        return servers[i % 2].node(robot, IMAGES[i], node_id=f"c{i}", abandon_pending=True)
+        return node(servers[i % 2], robot, IMAGES[i], node_id=f"c{i}", abandon_pending=True)
 
     with ThreadPoolExecutor(8) as ex:
         rs = list(ex.map(send, range(8)))
     assert all(r.status_code == 200 for r in rs), [r.text for r in rs]
     assert sorted(r.json()["index"] for r in rs) == list(range(1, 9))
-    m = servers[0].client.get(f"/v1/robots/{robot}/map").json()
+    m = get(servers[0], f"/v1/robots/{robot}/map").json()
     ids = [n["node_id"] for n in m["nodes"]] + ([m["pending"]["node_id"]] if m["pending"] else [])
     assert sorted(ids) == sorted(f"c{i}" for i in range(8))
     assert len(m["edges"]) == len(m["nodes"]) - 1
@@ -175,7 +140,7 @@ def home(tmp_path_factory):
 
 
 @pytest.mark.parametrize("kind", ["shared_backbone", "two_input"])
-def test_whole_paths_equal_the_evaluation_harness(kind, home, shared_bundle, two_input_bundle):
+def test_whole_paths_equal_the_evaluation_harness(kind, home, shared_bundle, two_input_bundle, serve):
     from scenepolicy.training.onnx_models import OrtClassifier, OrtPolicy, home_arrays_for
     from scenepolicy.data.paths import generate_paths
     from scenepolicy.training.walk import rotated_ref, walk_path
@@ -186,33 +151,30 @@ def test_whole_paths_equal_the_evaluation_harness(kind, home, shared_bundle, two
     arrays = home_arrays_for(home, clf, pol, None)
     fn = pol.policy_fn(home, bundle.input_spec)
     paths = generate_paths(home, 3, seed=1, min_nodes=5, max_nodes=8)
-    server = Server(bundle_dir)
-    try:
-        seen = set()
-        for p_i, path in enumerate(paths):
-            records = walk_path(home, path, arrays, fn, bundle.labelling, keep_q=True)
-            for t, (ref, rec) in enumerate(zip(path, records)):
-                img = home.image_path(tuple(ref)).read_bytes()
-                r = server.node("walker", img, node_id=f"p{p_i}-{t}", new_path=t == 0)
-                assert r.status_code == 200, r.text
-                j = r.json()
-                assert j["action"] == ACTIONS[rec.action], (p_i, t)
-                assert j["q"] == pytest.approx(list(rec.q), rel=1e-4, abs=1e-5), (p_i, t)
-                seen.add(j["decision"])
-                if j["status"] == "awaiting_view":
-                    v = rotated_ref(tuple(ref), rec.action)
-                    j = server.view("walker", j["node_id"], home.image_path(v).read_bytes()).json()
-                assert j["label"] == bundle.labels[rec.label], (p_i, t)
-                assert j["q"] == pytest.approx(list(rec.q), rel=1e-4, abs=1e-5)
-                assert j["score"] == pytest.approx(rec.score, rel=1e-4, abs=1e-5)
-                assert list(j["probs"].values()) == pytest.approx(list(rec.belief), rel=1e-4, abs=1e-5)
-                assert j["recognized"] == (not rec.inherited) and j["classifier_runs"] == rec.n_classifier_runs
-        m = server.client.get("/v1/robots/walker/map").json()
-        assert len(m["nodes"]) == sum(len(p) for p in paths)
-        assert len(m["edges"]) == sum(len(p) - 1 for p in paths)
-        assert len(seen) >= 2, seen
-    finally:
-        server.stop()
+    server = serve(bundle_dir)
+    seen = set()
+    for p_i, path in enumerate(paths):
+        records = walk_path(home, path, arrays, fn, bundle.labelling, keep_q=True)
+        for t, (ref, rec) in enumerate(zip(path, records)):
+            img = home.image_path(tuple(ref)).read_bytes()
+            r = node(server, "walker", img, node_id=f"p{p_i}-{t}", new_path=t == 0)
+            assert r.status_code == 200, r.text
+            j = r.json()
+            assert j["action"] == ACTIONS[rec.action], (p_i, t)
+            assert j["q"] == pytest.approx(list(rec.q), rel=1e-4, abs=1e-5), (p_i, t)
+            seen.add(j["decision"])
+            if j["status"] == "awaiting_view":
+                v = rotated_ref(tuple(ref), rec.action)
+                j = view(server, "walker", j["node_id"], home.image_path(v).read_bytes()).json()
+            assert j["label"] == bundle.labels[rec.label], (p_i, t)
+            assert j["q"] == pytest.approx(list(rec.q), rel=1e-4, abs=1e-5)
+            assert j["score"] == pytest.approx(rec.score, rel=1e-4, abs=1e-5)
+            assert list(j["probs"].values()) == pytest.approx(list(rec.belief), rel=1e-4, abs=1e-5)
+            assert j["recognized"] == (not rec.inherited) and j["classifier_runs"] == rec.n_classifier_runs
+    m = get(server, "/v1/robots/walker/map").json()
+    assert len(m["nodes"]) == sum(len(p) for p in paths)
+    assert len(m["edges"]) == sum(len(p) - 1 for p in paths)
+    assert len(seen) >= 2, seen
 
 
 # ---- start-up failures and the torch-free server ----------------------------------------------
@@ -265,9 +227,9 @@ print('ok')
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stderr[-2000:]
 
 
-def test_body_limit_before_reading(shared_bundle):
+def test_body_limit_before_reading(shared_bundle, serve):
     """Over real HTTP: a huge Content-Length is refused with 413 without sending the body."""
-    server = Server(shared_bundle, env={"SCENEPOLICY_MAX_BODY_BYTES": "100000"})
+    server = serve(shared_bundle, env={"SCENEPOLICY_MAX_BODY_BYTES": "100000"})
     try:
         import socket
         with socket.create_connection(("127.0.0.1", server.port), timeout=5) as s:
@@ -281,10 +243,10 @@ def test_body_limit_before_reading(shared_bundle):
                 head += chunk
             head = head.decode()
         assert head.startswith("HTTP/1.1 413") and "body_too_large" in head
-        r = server.client.post("/v1/node", params={"robot_id": "big"}, content=b"\xff\xd8\xff" + bytes(200_000),
-                               headers={"content-type": "image/jpeg"})
+        r = httpx.post(server.url + "/v1/node", params={"robot_id": "big"}, content=b"\xff\xd8\xff" + bytes(200_000),
+                       headers={"content-type": "image/jpeg"}, timeout=10)
         assert r.status_code == 413 and r.json()["error"] == "body_too_large"
-        assert server.client.get("/v1/robots/big/map").json()["error"] == "unknown_robot"
+        assert get(server, "/v1/robots/big/map").json()["error"] == "unknown_robot"
     finally:
         server.stop()
     # SIGTERM -> uvicorn shuts down within the wait (it re-raises the signal afterwards: -15), not killed (-9)

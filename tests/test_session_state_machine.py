@@ -13,11 +13,11 @@ from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, rule
 
+from sample_images import candidates
 from scenepolicy.service.core import ServiceCore
 from scenepolicy.service.runtime import Runtime
 from scenepolicy.service.schemas import ApiError
 from scenepolicy.service.settings import Settings
-from test_service_helpers import candidates
 
 IMAGES = candidates(n_noise=4)
 ROBOTS = ("r0", "r1", "r2")

@@ -15,7 +15,7 @@ import scipy.io
 
 from scenepolicy.cli import main
 from scenepolicy.sim.avd_writer import STRUCT_FIELDS, image_name
-from scenepolicy.sim.furniture import REQUIRED
+from scenepolicy.sim.furnishing import REQUIRED
 from scenepolicy.sim.generate import GenConfig, generate
 from scenepolicy.sim.home import VIEWS, HomeConfig, build_home
 from scenepolicy.sim.plan import SCENE_TYPES
