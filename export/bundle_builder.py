@@ -11,26 +11,25 @@ Every fp32 graph is checked against torch on the parity frames (``export.parity`
 ``int8=True`` the image graphs are quantised on the calibration frames (``export.quantize``) and
 compared with fp32. The bundle is assembled in a temporary folder next to ``out_dir`` and only
 moved into place once ``load_bundle`` accepts it, so a failed export leaves the old bundle alone.
+
+What the service needs goes to ``manifest.json`` (``scenepolicy.bundle.Manifest``); how the bundle
+was made (the command, the checkpoints and data, parity and int8 figures, training configs) to
+``provenance.json``, and the ``NOTICE`` is generated from both (``export.provenance``).
 """
 
 from __future__ import annotations
 
-import datetime as _dt
-import json
 import logging
 import os
 import shutil
-import subprocess
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from scenepolicy.training.onnx_graphs import (
-    OPSET,
     BackboneGraph,
     ClassifierHeadGraph,
     ExportError,
@@ -50,52 +49,13 @@ from scenepolicy.export.quantize import (
     compare_precisions,
     quantize_graph,
 )
-from scenepolicy.actions import N_ACTIONS
-from scenepolicy.bundle import MANIFEST, POLICY_KINDS, load_bundle, write_manifest
+from scenepolicy.export import provenance as P
+from scenepolicy.bundle import MANIFEST, POLICY_KINDS, check_version, load_bundle
 from scenepolicy.errors import UserError
 from scenepolicy.labelling import LabellingRule
 from scenepolicy.preprocess import InputSpec
 
 log = logging.getLogger("scenepolicy.export")
-REPO_ROOT = Path(__file__).resolve().parents[1]
-
-
-def _git_info() -> dict:
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True,
-                                timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO_ROOT,
-                               capture_output=True, text=True, timeout=10, check=True).stdout.strip() != ""
-        return {"git_commit": commit, "git_dirty": dirty}
-    except (OSError, subprocess.SubprocessError):
-        return {"git_commit": None}
-
-
-def _versions() -> dict:
-    import onnx
-    import onnxruntime
-
-    v = {"torch": torch.__version__, "onnx": onnx.__version__, "onnxruntime": onnxruntime.__version__}
-    try:
-        import onnxscript
-
-        v["onnxscript"] = onnxscript.__version__
-    except ImportError:
-        pass
-    return v
-
-
-def _jsonable(value: Any) -> Any:
-    """Training configs hold Paths, tuples, numpy scalars: store them as JSON-native values."""
-
-    def default(o):
-        if isinstance(o, np.generic):
-            return o.item()
-        if isinstance(o, np.ndarray):
-            return o.tolist()
-        return str(o)
-
-    return json.loads(json.dumps(value, default=default))
 
 
 def _same_weights(a: torch.nn.Module, b: torch.nn.Module) -> bool:
@@ -200,13 +160,15 @@ def build_bundle(
     policy,
     out_dir: str | Path,
     *,
+    version: str,
     int8: bool = False,
     calib_images: Any = None,
     parity_images: Any = None,
     training_info: dict | None = None,
+    sources: dict | None = None,
     evaluation: dict | None = None,
     name: str | None = None,
-    version: str = "0.1.0",
+    command: str | None = None,
     n_parity: int = 64,
     n_calib: int = 128,
     tolerances: dict | None = None,
@@ -216,11 +178,15 @@ def build_bundle(
 ) -> Path:
     """Export, verify (and optionally quantise) ``classifier`` + ``policy`` into ``out_dir``.
 
+    ``version``: the bundle's version (Semantic Versioning), what the service reports.
     ``parity_images`` / ``calib_images``: a folder (or list of folders) of real frames, an
     ``ImageSet`` or a preprocessed array ``(N,3,H,W)``. Parity frames are required: an export is
-    never written unchecked. Returns the bundle folder.
+    never written unchecked. ``training_info`` (the checkpoints' records), ``sources`` (what was
+    read), ``evaluation`` and ``command`` (the command line that runs this) go to
+    provenance.json. Returns the bundle folder.
     """
     out_dir = Path(out_dir)
+    check_version(version, "version")
     labels, spec, kind, uses_prev_probs, labelling = _check_models(classifier, policy)
     if parity_images is None:
         raise UserError("parity frames are required to verify the export (pass --parity DIR with real frames from the data)")
@@ -249,35 +215,35 @@ def build_bundle(
         log.info("parity vs torch on %d frames: %s", len(parity_set),
                  ", ".join(f"{k} max|d| {v['max_abs_diff']:.2g}" for k, v in parity["outputs"].items()))
 
-        graphs = {}
-        for role, e in exported.items():
-            graphs[role] = {**e.manifest_entry(), "precision": "fp32"}
-        policy_role = "policy_head" if kind == "shared_backbone" else "policy"
         manifest: dict[str, Any] = {
             "name": name or out_dir.name,
             "version": str(version),
-            "created": _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat(),
             "labels": list(labels),
             "input": spec.to_dict(),
-            "feature_dim": int(exported["backbone"].outputs["features"][1]),
-            "n_actions": N_ACTIONS,
-            "policy": {
-                "kind": kind,
-                "variant": getattr(policy, "variant", None),
-                "uses_prev_probs": uses_prev_probs,
-                "state_inputs": list(exported[policy_role].inputs),
-                "own_backbone": "policy_backbone" in graphs,
-            },
+            "policy": {"kind": kind},
             "labelling": labelling.to_dict(),
             "precision": "fp32",
-            "opset": OPSET,
-            "graphs": graphs,
-            "parity": parity,
-            "training": _jsonable({**(training_info or {}), **_git_info()}),
-            "evaluation": _jsonable(evaluation or {}),
-            "exported_with": _versions(),
+            "graphs": {role: {"file": e.path.name, "precision": "fp32"} for role, e in exported.items()},
         }
-        write_manifest(fp32_dir, manifest)
+        training = P.relative(P.jsonable(training_info or {}))
+        if getattr(policy, "variant", None) and isinstance(training.setdefault("policy", {}), dict):
+            training["policy"].setdefault("variant", policy.variant)
+        networks, data = P.describe(manifest, training)
+        provenance: dict[str, Any] = {
+            "created": P.now(),
+            "steps": [P.step(command, via=None if command else "scenepolicy.export.bundle_builder.build_bundle",
+                             out_dir=out_dir)],
+            "networks": networks,
+            "data": data,
+            "sources": P.relative(P.jsonable(sources or {})),
+            "graphs": {role: {k: v for k, v in (("exporter", e.exporter), ("fallback_reason", e.fallback_reason)) if v}
+                       for role, e in exported.items()},
+            "parity": parity,
+            "training": training,
+            "evaluation": P.jsonable(evaluation) if evaluation else None,
+            "exported_with": P.tool_versions(),
+        }
+        P.write_bundle_files(fp32_dir, manifest, provenance)
         load_bundle(fp32_dir)
         if int8:
             _quantize_into(fp32_dir, tmp, calib_set, parity_set, int8_tolerances, calibration_method, float_first_convs)
@@ -296,22 +262,24 @@ def build_bundle(
 
 
 def _quantize_into(src: Path, dst: Path, calib_set: ImageSet, held_out: ImageSet, int8_tolerances, method: str,
-                   float_first_convs: int = FLOAT_FIRST_CONVS) -> None:
-    """Write into ``dst`` the int8 bundle made from the fp32 bundle ``src`` (a different folder)."""
+                   float_first_convs: int = FLOAT_FIRST_CONVS, version: str | None = None,
+                   new_step: dict | None = None) -> None:
+    """Write into ``dst`` the int8 bundle made from the fp32 bundle ``src`` (a different folder);
+    ``new_step``: the record of the command that quantises, when it is not the one that exported."""
     b = load_bundle(src)
     if b.precision != "fp32":
         raise UserError(f"{src}: bundle is already {b.precision}; quantise an fp32 bundle")
-    m = json.loads((src / MANIFEST).read_text())
-    uses_prev_probs = bool(m["policy"].get("uses_prev_probs", "prev_probs" in b.policy_inputs))
-    fp32_paths = {role: b.graph_path(role) for role in m["graphs"]}
+    m = b.manifest.model_dump(mode="json", exclude_none=True)
+    prov = b.read_provenance()
+    fp32_paths = {role: b.graph_path(role) for role in b.roles}
     final_paths = dict(fp32_paths)
     quant: dict[str, Any] = {"graphs": {}}
     for role in [r for r in QUANTISED_ROLES if r in fp32_paths]:
-        feeds = calibration_feeds(role, calib_set.arrays, fp32_paths, uses_prev_probs)
+        feeds = calibration_feeds(role, calib_set.arrays, fp32_paths, b.uses_prev_probs)
         final_paths[role] = dst / f"{role}.int8.onnx"
         quant["graphs"][role] = quantize_graph(fp32_paths[role], final_paths[role], feeds, method, float_first_convs)
     quant["calibration_frames"] = calib_set.describe()
-    quant["agreement"] = compare_precisions(fp32_paths, final_paths, held_out, uses_prev_probs, b.labels)
+    quant["agreement"] = compare_precisions(fp32_paths, final_paths, held_out, b.uses_prev_probs, b.labels)
     if held_out.files and calib_set.files:
         quant["agreement"]["frames_disjoint_from_calibration"] = not (set(held_out.files) & set(calib_set.files))
     check_int8(quant["agreement"], int8_tolerances)
@@ -323,10 +291,14 @@ def _quantize_into(src: Path, dst: Path, calib_set: ImageSet, held_out: ImageSet
         else:
             shutil.copy2(fp32_paths[role], dst / g["file"])
     m["precision"] = "int8"
-    m["quantization"] = quant
-    if "parity" in m:
-        m["parity"]["graphs"] = "fp32, before int8 quantisation (int8 vs fp32: quantization.agreement)"
-    write_manifest(dst, m)
+    if version is not None:
+        m["version"] = str(version)
+    prov["quantization"] = P.relative(P.jsonable(quant))
+    if "parity" in prov:
+        prov["parity"]["graphs"] = "fp32, before int8 quantisation (int8 vs fp32: quantization.agreement)"
+    if new_step is not None:
+        prov["steps"] = list(prov.get("steps") or []) + [new_step]
+    P.write_bundle_files(dst, m, prov)
 
 
 def quantize_bundle(
@@ -341,10 +313,14 @@ def quantize_bundle(
     calibration_method: str = "minmax",
     float_first_convs: int = FLOAT_FIRST_CONVS,
     version: str | None = None,
+    command: str | None = None,
 ) -> Path:
     """An int8 bundle from an exported fp32 bundle (no torch needed): quantise its image graphs on
-    ``calib_images`` and compare with fp32 on ``held_out_images`` (default: the calibration frames)."""
+    ``calib_images`` and compare with fp32 on ``held_out_images`` (default: the calibration frames).
+    ``version``: the int8 bundle's version (default: the fp32 bundle's)."""
     src, out_dir = Path(src), Path(out_dir)
+    if version is not None:
+        check_version(version, "version")
     b = load_bundle(src)
     if src.resolve() == out_dir.resolve():
         raise UserError(f"{out_dir}: write the int8 bundle to another folder than its fp32 source")
@@ -356,11 +332,9 @@ def quantize_bundle(
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
     try:
-        _quantize_into(src, tmp, calib, held, int8_tolerances, calibration_method, float_first_convs)
-        if version is not None:
-            m = json.loads((tmp / MANIFEST).read_text())
-            m["version"] = str(version)
-            write_manifest(tmp, m)
+        step = P.step(command, via=None if command else "scenepolicy.export.bundle_builder.quantize_bundle",
+                      out_dir=out_dir)
+        _quantize_into(src, tmp, calib, held, int8_tolerances, calibration_method, float_first_convs, version, step)
         load_bundle(tmp)
         _swap_in(tmp, out_dir)
     except BaseException:

@@ -3,7 +3,10 @@
 Writes the graphs the service runs (shared backbone: backbone + classifier_head + policy_head;
 two-input: policy + backbone + classifier_head), checks them against torch on real frames
 (--parity, required), optionally quantises the image graphs to int8 calibrated on real frames
-(--int8 --calib), and records everything in manifest.json.
+(--int8 --calib). manifest.json says what the service needs; provenance.json records this
+command, the checkpoints, the parity and int8 figures and the training configs; the NOTICE is
+generated from both. ``scenepolicy export gated`` builds the gated bundle on top of such a bundle;
+``scenepolicy export migrate-manifest DIR`` converts a bundle of manifest format 1 in place.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import json
 import logging
 from pathlib import Path
 
+from scenepolicy.bundle import check_version
 from scenepolicy.errors import UserError
 
 
@@ -35,10 +39,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="int8: keep the first K convolutions from each image input in float (default 9)")
     parser.add_argument("--atol", type=float, default=None, help="parity tolerance on features/probs/q (default 1e-3)")
     parser.add_argument("--name", default=None, help="bundle name (default: the --out folder name)")
-    parser.add_argument("--version", default="0.1.0", help="bundle version (default 0.1.0)")
-    parser.add_argument("--evaluation", metavar="JSON", default=None, help="evaluation figures to record in the manifest")
+    parser.add_argument("--version", required=True,
+                        help="bundle version, Semantic Versioning (e.g. 1.2.0): what the service reports; raise it for every rebuild")
+    parser.add_argument("--evaluation", metavar="JSON", default=None, help="evaluation figures to record in provenance.json")
     parser.add_argument("--training-info", metavar="JSON", default=None,
-                        help="extra training facts (data, seeds, command) to record in the manifest")
+                        help="extra training facts (data, seeds) to record in provenance.json")
 
 
 def _read_json(path: str | None, what: str) -> dict:
@@ -69,18 +74,13 @@ def _peek_checkpoint(path: str, expected_kind: str, how: str) -> dict:
     return ckpt
 
 
-def _training_info(policy_ckpt: dict, classifier_ckpt: dict, args) -> dict:
+def _training_info(policy_ckpt: dict, classifier_ckpt: dict) -> dict:
     def pick(ckpt: dict) -> dict:
         # config holds what trained it (data folders, seeds, hyper-parameters); metrics its figures
         keep = ("variant", "policy_kind", "config", "metrics", "classifier")
         return {k: ckpt[k] for k in keep if ckpt.get(k) not in (None, {}, "")}
 
-    return {
-        "policy_checkpoint": str(Path(args.policy)),
-        "classifier_checkpoint": str(Path(args.classifier)),
-        "policy": pick(policy_ckpt),
-        "classifier": pick(classifier_ckpt),
-    }
+    return {"policy": pick(policy_ckpt), "classifier": pick(classifier_ckpt)}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -91,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
         log.addHandler(handler)
         log.propagate = False
     log.setLevel(logging.INFO)
+    check_version(args.version)
     how_c = "train one with `scenepolicy train classifier` or import one with `scenepolicy import places365`"
     how_p = "train one with `scenepolicy train policy`"
     cls_ckpt = _peek_checkpoint(args.classifier, "classifier", how_c)
@@ -104,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
     extra = _read_json(args.training_info, "--training-info")
 
     from scenepolicy.export.bundle_builder import build_bundle
+    from scenepolicy.export.provenance import command_line
     from scenepolicy.training.classifier import load_classifier
     from scenepolicy.training.policy_model import load_policy
 
@@ -119,8 +121,10 @@ def run(args: argparse.Namespace) -> int:
         int8=args.int8,
         calib_images=args.calib,
         parity_images=parity,
-        training_info={**_training_info(pol_ckpt, cls_ckpt, args), **extra},
+        training_info={**_training_info(pol_ckpt, cls_ckpt), **extra},
+        sources={"policy_checkpoint": args.policy, "classifier_checkpoint": args.classifier},
         evaluation=evaluation,
+        command=command_line("scenepolicy export", args),
         name=args.name,
         version=args.version,
         n_parity=args.n_parity,
@@ -132,17 +136,18 @@ def run(args: argparse.Namespace) -> int:
     from scenepolicy.bundle import load_bundle
 
     b = load_bundle(out)
-    m = b.manifest
-    print(f"bundle {b.name} {b.version} ({m['precision']}, policy {b.policy_kind}) written to {out}")
-    for role, g in m["graphs"].items():
-        size = (Path(out) / g["file"]).stat().st_size / 1e6
-        print(f"  {role:16s} {g['file']:28s} {size:7.2f} MB  {g['precision']}  sha256 {g['sha256'][:12]}")
-    par = m["parity"]
+    prov = b.read_provenance()
+    print(f"bundle {b.name} {b.version} ({b.precision}, policy {b.policy_kind}) written to {out}")
+    for role in b.roles:
+        g = b.graph(role)
+        size = b.graph_path(role).stat().st_size / 1e6
+        print(f"  {role:16s} {g.file:28s} {size:7.2f} MB  {g.precision}  sha256 {g.sha256[:12]}")
+    par = prov["parity"]
     for key, e in par["outputs"].items():
         agree = f", argmax agreement {e['argmax_agreement']:.3f}" if "argmax_agreement" in e else ""
         print(f"  parity {key:15s} max |onnx - torch| {e['max_abs_diff']:.2e}{agree}  ({par['n_images']} frames)")
-    if "quantization" in m:
-        a = m["quantization"]["agreement"]
+    if prov.get("quantization"):
+        a = prov["quantization"]["agreement"]
         shown = {k: round(v, 4) for k, v in a.items() if isinstance(v, float)}
         print(f"  int8 vs fp32: {shown}")
     return 0

@@ -1,6 +1,7 @@
 """fp16 bundles for GPUs (Jetson: TensorRT / CUDA execution providers), from an exported fp32 bundle:
 
-    python -m scenepolicy.export.fp16 models/NAME-fp32 models/NAME-fp16 --frames data/homes/test ../shared/data/places5/val
+    python -m scenepolicy.export.fp16 models/NAME-fp32 models/NAME-fp16 --version 1.2.0 \
+        --frames data/homes/test ../shared/data/places5/val
 
 Every graph's weights and arithmetic go to float16; inputs and outputs stay float32
 (``keep_io_types``), so the service feeds it as any bundle. A parity check then runs the fp32 and
@@ -8,7 +9,7 @@ the fp16 graphs along the service's chain on real frames and measures what a rob
 change: **label agreement** (argmax of the class probabilities) and **action agreement** (argmax
 of the policy's Q values), plus feature cosine and the largest probability / Q differences. Below
 the tolerances (label and action agreement >= 0.98, feature cosine min >= 0.99) no bundle is
-written. The figures go into the manifest (``fp16.agreement``) and are printed. The service
+written. The figures go into provenance.json (``fp16.agreement``) and are printed. The service
 turns on TensorRT's fp16 mode for a bundle whose precision is fp16 (service/runtime.py).
 No torch needed: ONNX and ONNX Runtime only.
 """
@@ -16,14 +17,13 @@ No torch needed: ONNX and ONNX Runtime only.
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sys
 import tempfile
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from scenepolicy.bundle import MANIFEST, load_bundle, write_manifest
+from scenepolicy.bundle import MANIFEST, check_version, load_bundle
 from scenepolicy.errors import UserError
 
 FP16_TOLERANCES = {"label_agreement": 0.98, "action_agreement": 0.98, "features_cosine_min": 0.99}
@@ -67,9 +67,12 @@ def check(report: dict, tolerances: Mapping[str, float] | None = None) -> None:
 
 
 def fp16_bundle(src: str | Path, out_dir: str | Path, frames: Any, *, n_frames: int = 64,
-                tolerances: Mapping[str, float] | None = None) -> tuple[Path, dict]:
+                tolerances: Mapping[str, float] | None = None, version: str | None = None,
+                command: str | None = None) -> tuple[Path, dict]:
     """Write the fp16 bundle of the fp32 bundle ``src`` into ``out_dir`` after the parity check on
-    ``frames`` (folders of photos or homes, or preprocessed arrays). Returns (out_dir, agreement)."""
+    ``frames`` (folders of photos or homes, or preprocessed arrays). ``version``: the fp16 bundle's
+    (default: the fp32 bundle's). Returns (out_dir, agreement)."""
+    from scenepolicy.export import provenance as P
     from scenepolicy.export.parity import load_image_set
 
     src, out_dir = Path(src), Path(out_dir)
@@ -82,26 +85,30 @@ def fp16_bundle(src: str | Path, out_dir: str | Path, frames: Any, *, n_frames: 
         raise UserError("the fp16 parity check needs real frames: pass --frames DIR [DIR ...]")
     if out_dir.exists() and any(out_dir.iterdir()) and not (out_dir / MANIFEST).exists():
         raise UserError(f"{out_dir} exists and is not a bundle: pick an empty or new folder")
+    if version is not None:
+        check_version(version)
     images = load_image_set(frames, b.input_spec, limit=n_frames, labels=b.labels)
-    m = json.loads((src / MANIFEST).read_text())
-    uses_prev_probs = bool(m["policy"].get("uses_prev_probs", "prev_probs" in b.policy_inputs))
+    m = b.manifest.model_dump(mode="json", exclude_none=True)
+    prov = b.read_provenance()
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
     try:
-        fp32_paths = {role: b.graph_path(role) for role in m["graphs"]}
-        fp16_paths = {role: tmp / f"{role}.fp16.onnx" for role in m["graphs"]}
-        graphs = {role: convert_graph(fp32_paths[role], fp16_paths[role]) for role in m["graphs"]}
-        agreement = compare(fp32_paths, fp16_paths, images, uses_prev_probs)
+        fp32_paths = {role: b.graph_path(role) for role in b.roles}
+        fp16_paths = {role: tmp / f"{role}.fp16.onnx" for role in b.roles}
+        graphs = {role: convert_graph(fp32_paths[role], fp16_paths[role]) for role in b.roles}
+        agreement = compare(fp32_paths, fp16_paths, images, b.uses_prev_probs)
         check(agreement, tolerances)
         for role, g in m["graphs"].items():
             g.update(file=fp16_paths[role].name, precision="fp16")
-        for extra in src.iterdir():                 # NOTICE and the like travel with the graphs
-            if extra.is_file() and extra.suffix != ".onnx" and extra.name != MANIFEST:
-                shutil.copy2(extra, tmp / extra.name)
         m["precision"] = "fp16"
-        m["fp16"] = {"graphs": graphs, "frames": images.describe(), "agreement": agreement,
-                     "tolerances": dict(FP16_TOLERANCES, **(tolerances or {}))}
-        write_manifest(tmp, m)
+        if version is not None:
+            m["version"] = version
+        prov["fp16"] = P.relative(P.jsonable({"graphs": graphs, "frames": images.describe(), "agreement": agreement,
+                                               "tolerances": dict(FP16_TOLERANCES, **(tolerances or {}))}))
+        prov["steps"] = list(prov.get("steps") or []) + [
+            P.step(command, via=None if command else "scenepolicy.export.fp16.fp16_bundle", out_dir=out_dir)]
+        prov["exported_with"] = {**(prov.get("exported_with") or {}), **P.tool_versions("onnx", "onnxruntime")}
+        P.write_bundle_files(tmp, m, prov)      # manifest, provenance and the NOTICE of the fp16 bundle
         load_bundle(tmp)
         if out_dir.exists():
             shutil.rmtree(out_dir)
@@ -116,6 +123,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m scenepolicy.export.fp16", description=__doc__.splitlines()[0])
     ap.add_argument("src", help="an fp32 bundle folder")
     ap.add_argument("out", help="the fp16 bundle folder to write")
+    ap.add_argument("--version", required=True,
+                    help="the fp16 bundle's version, Semantic Versioning (e.g. 1.2.0): what the service reports")
     ap.add_argument("--frames", nargs="+", required=True, help="folders of real frames (photos by label folder, or homes)")
     ap.add_argument("--n-frames", type=int, default=64)
     ap.add_argument("--min-agreement", type=float, default=None,
@@ -123,7 +132,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     tol = None if args.min_agreement is None else {"label_agreement": args.min_agreement, "action_agreement": args.min_agreement}
     try:
-        out, rep = fp16_bundle(args.src, args.out, args.frames, n_frames=args.n_frames, tolerances=tol)
+        from scenepolicy.export.provenance import command_line
+
+        out, rep = fp16_bundle(args.src, args.out, args.frames, n_frames=args.n_frames, tolerances=tol,
+                               version=check_version(args.version),
+                               command=command_line("python -m scenepolicy.export.fp16", args, positional=("src", "out")))
     except UserError as e:
         print(f"export.fp16: {e}", file=sys.stderr)
         return 2

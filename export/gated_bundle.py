@@ -6,8 +6,10 @@
 The classifier's graphs (``backbone``, ``classifier_head``) are copied byte for byte from the
 classifier bundle (so its parity and int8 records stay true); the gate's two graphs come from
 ``scenepolicy train gate``; the policy head is exported here and checked against torch on
-states from real frames' gate outputs (max |q| difference and greedy-action agreement). The new
-manifest says what each graph expects and the policy's state layout and default price.
+random states within the state's ranges (max |q| difference and greedy-action agreement). The
+new manifest says what each graph expects and the policy's state layout and default price; the
+provenance continues the classifier bundle's (its steps, parity and int8 figures) with this
+command, the gate's and the policy's records.
 """
 
 from __future__ import annotations
@@ -16,7 +18,6 @@ import argparse
 import json
 import shutil
 import tempfile
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
@@ -32,19 +33,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", required=True, help="gated policy checkpoint (scenepolicy train gated)")
     p.add_argument("--out", required=True, help="bundle folder to write (may be the classifier bundle itself)")
     p.add_argument("--name", default=None, help="bundle name (default: the classifier bundle's)")
-    p.add_argument("--version", required=True, help="bundle version, e.g. 2.0.0")
+    p.add_argument("--version", required=True,
+                   help="bundle version, Semantic Versioning (e.g. 2.1.0): what the service reports; raise it for every rebuild")
     p.add_argument("--n-parity", type=int, default=256, help="policy states checked against torch (default 256)")
     p.add_argument("--max-runs-per-node", type=float, default=None,
                    help="pick the default run price from the checkpoint's validation frontier: the most accurate price "
                         "with at most this many classifier runs per node (default: the price training picked)")
 
 
-def _export_head(net, state_dim: int, path: Path) -> None:
+def _export_head(net, state_dim: int, path: Path):
     import torch
 
     from scenepolicy.training.onnx_graphs import export_graph
 
-    export_graph(net, [torch.zeros(2, state_dim)], ["state"], ["q"], path)
+    return export_graph(net, [torch.zeros(2, state_dim)], ["state"], ["q"], path)
 
 
 def _parity(net, onnx_path: Path, state_dim: int, n: int, seed: int = 0) -> dict:
@@ -70,12 +72,15 @@ def _parity(net, onnx_path: Path, state_dim: int, n: int, seed: int = 0) -> dict
 
 
 def run(args: argparse.Namespace) -> int:
-    from scenepolicy.export.bundle_builder import _git_info, _prepare_out_dir, _swap_in
     from scenepolicy import gated_state as G
-    from scenepolicy.bundle import load_bundle, write_manifest
+    from scenepolicy.bundle import check_version, load_bundle
+    from scenepolicy.export import provenance as P
+    from scenepolicy.export.bundle_builder import _prepare_out_dir, _swap_in
     from scenepolicy.training.train_gated import load_gated_policy
 
+    check_version(args.version)
     src = load_bundle(args.classifier_bundle)
+    src_prov = src.read_provenance()
     gate_dir = Path(args.gate)
     gate_info_path = gate_dir / "gate.json"
     if not gate_info_path.is_file():
@@ -102,41 +107,51 @@ def run(args: argparse.Namespace) -> int:
             shutil.copy2(src.graph_path(role), tmp / src.graph(role).file)
         shutil.copy2(gate_dir / "gate_backbone.onnx", tmp / GRAPH_FILES["gate_backbone"])
         shutil.copy2(gate_dir / "gate_head.onnx", tmp / GRAPH_FILES["gate_head"])
-        _export_head(net, ck["state_dim"], tmp / GRAPH_FILES["lookaround_head"])
+        head = _export_head(net, ck["state_dim"], tmp / GRAPH_FILES["lookaround_head"])
         parity = _parity(net, tmp / GRAPH_FILES["lookaround_head"], ck["state_dim"], args.n_parity)
         if parity["max_abs_diff"] > 1e-3 or parity["argmax_agreement"] < 0.99:
             raise UserError(f"{args.policy}: the exported policy head disagrees with torch ({parity}); not writing {out}")
-        m = src.manifest
-        g = {role: dict(m["graphs"][role]) for role in ("backbone", "classifier_head")}
-        size = gate_info["input"]["height"]
-        g["gate_backbone"] = {"file": GRAPH_FILES["gate_backbone"], "inputs": {"image": ["N", 3, size, size]},
-                              "outputs": {"features": ["N", 1280]}, "precision": "fp32"}
-        g["gate_head"] = {"file": GRAPH_FILES["gate_head"], "inputs": {"features": ["N", 1280]},
-                          "outputs": {"probs": ["N", len(src.labels)]}, "precision": "fp32"}
-        g["lookaround_head"] = {"file": GRAPH_FILES["lookaround_head"], "inputs": {"state": ["N", ck["state_dim"]]},
-                                "outputs": {"q": ["N", 6]}, "precision": "fp32"}
+        graphs = {role: {"file": src.graph(role).file, "precision": src.graph(role).precision}
+                  for role in ("backbone", "classifier_head")}
+        graphs.update({role: {"file": f, "precision": "fp32"} for role, f in GRAPH_FILES.items()})
         manifest = {
-            "name": args.name or m["name"], "version": args.version, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "labels": list(src.labels), "input": m["input"], "feature_dim": m.get("feature_dim"), "n_actions": 6,
-            "gate": {"input": gate_info["input"], "backbone": gate_info["backbone"], "val_single_view": gate_info["val_single_view"]},
+            "name": args.name or src.name, "version": args.version, "labels": list(src.labels),
+            "input": src.manifest.input.model_dump(), "gate": {"input": gate_info["input"]},
             "policy": {"kind": "gated", "state_dim": ck["state_dim"], "state_layout": [list(x) for x in ck["state_layout"]],
-                       "max_views": G.MAX_VIEWS, "default_price": price,
-                       "price_units": ["reward per classifier run", "reward per 30 degrees turned"]},
+                       "max_views": G.MAX_VIEWS, "default_price": {"run": price[0], "turn": price[1]}},
             "labelling": {"kind": "bayes", "stay_prob": float(ck["config"]["stay_prob"])},
-            "precision": m.get("precision", "fp32"), "opset": m.get("opset"), "graphs": g,
-            "parity": {"passed": bool((m.get("parity") or {}).get("passed")), "classifier": m.get("parity"), "lookaround_head": parity},
-            "quantization": m.get("quantization"),
-            "training": {"classifier": (m.get("training") or {}).get("classifier"), "gate": gate_info,
-                         "policy": {"checkpoint": str(args.policy), "seed": ck.get("seed"), "step": ck.get("step"),
-                                    "config": ck["config"], "val": ck.get("val"), "val_frontier": ck.get("val_frontier"),
-                                    "training_homes": ck.get("training_homes"), "validation_homes": ck.get("validation_homes")},
-                         "git_commit": _git_info().get("git_commit")},
-            "exported_with": m.get("exported_with"),
+            "precision": src.precision, "graphs": graphs,
         }
-        write_manifest(tmp, manifest)
-        notice = Path(__file__).with_name("bundle_NOTICE.txt")
-        if notice.is_file():
-            shutil.copy2(notice, tmp / "NOTICE")
+        src_training = src_prov.get("training") or {}
+        training = P.relative(P.jsonable({
+            "classifier": src_training.get("classifier"),
+            "gate": gate_info,
+            "policy": {"seed": ck.get("seed"), "step": ck.get("step"), "config": ck["config"], "val": ck.get("val"),
+                       "val_frontier": ck.get("val_frontier"), "training_homes": ck.get("training_homes"),
+                       "validation_homes": ck.get("validation_homes")},
+        }))
+        networks, data = P.describe(manifest, training)
+        src_parity = src_prov.get("parity") or {}
+        provenance = {
+            "created": P.now(),
+            "steps": list(src_prov.get("steps") or []) + [P.step(P.command_line("scenepolicy export gated", args),
+                                                                      out_dir=out)],
+            "networks": networks,
+            "data": data,
+            "sources": P.relative({**(src_prov.get("sources") or {}), "classifier_bundle": f"{args.classifier_bundle} "
+                                   f"({src.name} {src.version})", "gate": args.gate, "policy_checkpoint": args.policy}),
+            "graphs": {**{r: {**(src_prov.get("graphs") or {}).get(r, {}), "copied_from": f"{src.name} {src.version}"}
+                          for r in ("backbone", "classifier_head")},
+                       "gate_backbone": {"copied_from": "the gate folder (scenepolicy train gate)"},
+                       "gate_head": {"copied_from": "the gate folder (scenepolicy train gate)"},
+                       "lookaround_head": {k: v for k, v in (("exporter", head.exporter),
+                                                             ("fallback_reason", head.fallback_reason)) if v}},
+            "parity": {"passed": bool(src_parity.get("passed")), "classifier": src_parity, "lookaround_head": parity},
+            "quantization": src_prov.get("quantization"),
+            "training": training,
+            "exported_with": P.tool_versions(),
+        }
+        P.write_bundle_files(tmp, manifest, provenance)
         load_bundle(tmp)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -1,6 +1,20 @@
 """The model bundle: a versioned folder of ONNX graphs and the ``manifest.json`` that says what
 they expect. Written by ``export/``, read (and verified) by ``service/`` and the evaluation.
 
+A bundle folder holds three kinds of file:
+
+- ``manifest.json``: the serving contract, everything the service needs and nothing else: the
+  graphs (file, sha256, precision, opset, each tensor's name, dtype and shape), the preprocessing
+  of the classifier's (and the gate's) input, the labels and action order, the labelling rule,
+  the policy kind (and, for a gated policy, its state layout and default price) and the bundle's
+  name and version. ``Manifest`` below is that contract, stated once: ``load_bundle`` validates
+  a manifest with it, and ``docs/bundle-manifest.schema.json`` is its JSON Schema
+  (``python -m scenepolicy.bundle schema`` prints it).
+- ``provenance.json``: how the bundle was made (commands, commits, checkpoints and data,
+  parity and int8 figures, training configs); written by ``scenepolicy.export.provenance``,
+  never needed to serve (``Bundle.read_provenance`` reads it for people and reports).
+- ``NOTICE``: what the weights are and under which terms, generated from the two.
+
 Graph roles and their fixed tensor names:
 
 - ``backbone``:        ``image`` (N,3,H,W) -> ``features`` (N,D)
@@ -25,24 +39,32 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
+import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal, Union
 
-from scenepolicy.actions import ACTIONS
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from scenepolicy import gated_state as G
+from scenepolicy.actions import ACTIONS, N_ACTIONS
 from scenepolicy.errors import UserError
 from scenepolicy.labelling import LabellingRule
 from scenepolicy.preprocess import InputSpec
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 MANIFEST = "manifest.json"
+PROVENANCE = "provenance.json"
+NOTICE = "NOTICE"
+SCHEMA_PATH = "docs/bundle-manifest.schema.json"  # relative to the repository root
 POLICY_KINDS = ("shared_backbone", "two_input", "gated")
 REQUIRED_GRAPHS = {
     "shared_backbone": ("backbone", "classifier_head", "policy_head"),
     "two_input": ("backbone", "classifier_head", "policy"),
     "gated": ("backbone", "classifier_head", "gate_backbone", "gate_head", "lookaround_head"),
 }
-
+POLICY_ROLE = {"shared_backbone": "policy_head", "two_input": "policy", "gated": "lookaround_head"}
 
 # role -> (required inputs, optional inputs, outputs): the fixed tensor names above.
 ROLE_TENSORS = {
@@ -55,10 +77,23 @@ ROLE_TENSORS = {
     "gate_head": (("features",), (), ("probs",)),
     "lookaround_head": (("state",), (), ("q",)),
 }
+Role = Literal["backbone", "policy_backbone", "classifier_head", "policy_head", "policy", "gate_backbone", "gate_head",
+               "lookaround_head"]
+Precision = Literal["fp32", "int8", "fp16"]
+# Semantic Versioning 2.0.0 (https://semver.org): MAJOR.MINOR.PATCH[-pre-release][+build]
+FILE_NAME, SHA256, NAME = r"^[^/\\]+$", r"^[0-9a-f]{64}$", r"^\S+$"
+SEMVER = r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)(-[0-9A-Za-z-]+(\.[0-9A-Za-z-]+)*)?(\+[0-9A-Za-z-]+(\.[0-9A-Za-z-]+)*)?$"
 
 
 class BundleError(UserError, ValueError):
     """A bundle folder that cannot be served; the message says what is wrong and where."""
+
+
+def check_version(version: str, what: str = "--version") -> str:
+    """``version`` if it is a Semantic Versioning version, else a UserError saying so."""
+    if not re.match(SEMVER, str(version)):
+        raise UserError(f"{what} {version!r}: not a Semantic Versioning version (MAJOR.MINOR.PATCH, e.g. 1.2.0)")
+    return str(version)
 
 
 def sha256_file(path: Path) -> str:
@@ -69,73 +104,413 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-@dataclass(frozen=True)
-class GraphEntry:
-    role: str
-    file: str
-    sha256: str
-    inputs: dict[str, list]
-    outputs: dict[str, list]
+# --- the contract ---------------------------------------------------------------------------------
+
+
+class _Part(BaseModel):
+    # strict: a manifest says 260, not "260" or 260.0; validated from the JSON text (parse_manifest)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+class Preprocessing(_Part):
+    """How a frame becomes a graph's image input (``scenepolicy.preprocess``): RGB on 0-255, the
+    shorter side resized to the target, centre-cropped to ``height`` x ``width``, then
+    ``(pixel - mean) / std`` per channel, laid out NCHW as float32."""
+
+    height: int = Field(gt=0, description="input height in pixels")
+    width: int = Field(gt=0, description="input width in pixels")
+    mean: tuple[float, float, float] = Field(description="per-channel mean (R, G, B) subtracted from 0-255 values")
+    std: tuple[Annotated[float, Field(gt=0)], Annotated[float, Field(gt=0)], Annotated[float, Field(gt=0)]] = Field(
+        description="per-channel divisor (R, G, B) after the mean")
+    color_order: Literal["RGB"]
+    layout: Literal["NCHW"]
+    resize: Literal["shorter_side_center_crop"]
+    value_range: Literal["0-255"]
+
+    def spec(self) -> InputSpec:
+        return InputSpec.from_dict(self.model_dump())
+
+
+Dim = Union[Annotated[int, Field(ge=1)], Annotated[str, Field(min_length=1)]]
+
+
+class Tensor(_Part):
+    """One input or output of a graph, as the ONNX file declares it."""
+
+    dtype: Literal["float32", "float16", "float64", "int64", "int32", "uint8", "bool"]
+    shape: list[Dim] = Field(min_length=1, description="sizes; a name (e.g. N, the batch) for a free dimension")
+
+    def dim(self, i: int) -> int | None:
+        d = self.shape[i] if -len(self.shape) <= i < len(self.shape) else None
+        return d if isinstance(d, int) else None
+
+
+class Graph(_Part):
+    """An ONNX graph file of the bundle."""
+
+    file: str = Field(json_schema_extra={"pattern": FILE_NAME}, description="plain file name inside the bundle folder")
+    sha256: str = Field(json_schema_extra={"pattern": SHA256}, description="SHA-256 of the file, checked when the bundle loads")
+    precision: Precision
+    opset: int = Field(gt=0, description="ONNX opset of the default domain")
+    inputs: dict[str, Tensor] = Field(description="input tensors by name, in the graph's order")
+    outputs: dict[str, Tensor] = Field(description="output tensors by name, in the graph's order")
+
+    @field_validator("file")
+    @classmethod
+    def _plain_name(cls, v: str) -> str:
+        if v in (".", "..") or not re.match(FILE_NAME, v):
+            raise ValueError(f"{v!r} must be a plain file name inside the bundle folder")
+        return v
+
+    @field_validator("sha256")
+    @classmethod
+    def _hex(cls, v: str) -> str:
+        if not re.match(SHA256, v):
+            raise ValueError(f"{_short(v)} is not a SHA-256 (64 lower-case hex digits)")
+        return v
+
+
+class Labelling(_Part):
+    """How a node's label follows from the previous node and the classifier (``scenepolicy.labelling``)."""
+
+    kind: Literal["overwrite", "bayes"]
+    stay_prob: float = Field(ge=0.0, le=1.0, description="bayes: probability that the next node is in the same room")
+
+    def rule(self) -> LabellingRule:
+        return LabellingRule(self.kind, self.stay_prob)
+
+
+class Gate(_Part):
+    """The gate (policy kind ``gated``): a small classifier run on every frame."""
+
+    input: Preprocessing
+
+
+class SharedBackbonePolicy(_Part):
+    """``policy_head`` on the features of the previous and the current image (and the previous probabilities)."""
+
+    kind: Literal["shared_backbone"]
+
+
+class TwoInputPolicy(_Part):
+    """``policy`` on the previous and the current image (and the previous probabilities)."""
+
+    kind: Literal["two_input"]
+
+
+class Price(_Part):
+    run: float = Field(ge=0.0, description="reward given up per classifier run")
+    turn: float = Field(ge=0.0, description="reward given up per 30 degrees turned")
+
+
+class GatedPolicy(_Part):
+    """``lookaround_head`` on the state that ``scenepolicy.gated_state`` builds."""
+
+    kind: Literal["gated"]
+    state_dim: int = Field(gt=0, description="length of the state vector")
+    state_layout: list[tuple[str, Annotated[int, Field(gt=0)]]] = Field(
+        description="the state's parts in order: [name, width]")
+    max_views: int = Field(gt=0, description="most classifier views per node")
+    default_price: Price = Field(description="the price a robot gets unless it sends its own")
+
+
+Policy = Annotated[Union[SharedBackbonePolicy, TwoInputPolicy, GatedPolicy], Field(discriminator="kind")]
+
+
+class Manifest(_Part):
+    """manifest.json: what the service needs to serve the bundle's graphs, and nothing else."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, title="scenepolicy bundle manifest",
+                              json_schema_extra={"$comment": "generated from scenepolicy.bundle.Manifest: "
+                                                             "python -m scenepolicy.bundle schema"})
+
+    format_version: Literal[2] = Field(description="layout of this file; this build reads 2")
+    name: str = Field(json_schema_extra={"pattern": NAME}, description="the bundle's name (no spaces)")
+    version: str = Field(json_schema_extra={"pattern": SEMVER},
+                         description="the bundle's version (Semantic Versioning), given to the export command")
+    labels: list[str] = Field(min_length=2, description="scene labels, in the order of every probs output")
+    actions: list[str] = Field(json_schema_extra={"const": list(ACTIONS)}, description="action order of every q output")
+    input: Preprocessing = Field(description="the classifier's image input (backbone, policy_backbone, policy)")
+    gate: Gate | None = Field(default=None, description="policy kind gated only")
+    policy: Policy
+    labelling: Labelling
+    precision: Precision = Field(description="fp32 when every graph is; else the reduced precision some graphs use")
+    providers: list[str] | None = Field(default=None, description="ONNX Runtime execution providers to prefer, in order "
+                                                                  "(default: TensorRT, CUDA, CPU as available)")
+    graphs: dict[Role, Graph]
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        if not re.match(NAME, v):
+            raise ValueError(f"{_short(v)} must be a non-empty name without spaces")
+        return v
+
+    @field_validator("version")
+    @classmethod
+    def _semver(cls, v: str) -> str:
+        if not re.match(SEMVER, v):
+            raise ValueError(f"{_short(v)} is not a Semantic Versioning version (MAJOR.MINOR.PATCH, e.g. 2.1.0): "
+                             "give one with the export command's --version")
+        return v
+
+    @field_validator("labels")
+    @classmethod
+    def _unique_labels(cls, v: list[str]) -> list[str]:
+        if len(set(v)) != len(v) or not all(v):
+            raise ValueError("must be unique, non-empty names")
+        return v
+
+    @field_validator("actions")
+    @classmethod
+    def _actions(cls, v: list[str]) -> list[str]:
+        if tuple(v) != ACTIONS:
+            raise ValueError(f"must be {list(ACTIONS)} (this build's order)")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "Manifest":
+        kind = self.policy.kind
+        for role in REQUIRED_GRAPHS[kind]:
+            if role not in self.graphs:
+                raise ValueError(f"graphs: graph {role!r} required for policy kind {kind!r}")
+        if (kind == "gated") != (self.gate is not None):
+            raise ValueError("gate: required for policy kind 'gated'" if kind == "gated" else
+                             f"gate: only a gated bundle has a gate (policy kind {kind!r})")
+        for role, g in self.graphs.items():
+            need, optional, outs = ROLE_TENSORS[role]
+            ins = list(g.inputs)
+            if not (set(need) <= set(ins) <= set(need) | set(optional) and set(outs) <= set(g.outputs)):
+                extra = f" (+ optional {', '.join(optional)})" if optional else ""
+                raise ValueError(f"graphs.{role}: declares inputs {ins} and outputs {list(g.outputs)}; "
+                                 f"expected inputs {list(need)}{extra} and outputs {list(outs)}")
+        if isinstance(self.policy, GatedPolicy):
+            p = self.policy
+            layout = [tuple(x) for x in G.state_layout(len(self.labels))]
+            if sum(w for _, w in p.state_layout) != p.state_dim:
+                raise ValueError(f"policy.state_dim: {p.state_dim} but the state_layout's widths add up to "
+                                 f"{sum(w for _, w in p.state_layout)}")
+            if [tuple(x) for x in p.state_layout] != layout or p.max_views != G.MAX_VIEWS:
+                raise ValueError(f"policy.state_layout: this build's state (scenepolicy.gated_state, at most "
+                                 f"{G.MAX_VIEWS} views) is {[list(x) for x in layout]}; the bundle's policy was "
+                                 "trained on another: retrain it or serve it with the build that made it")
+        self._check_shapes()
+        precisions = {g.precision for g in self.graphs.values()}
+        if (self.precision == "fp32") != (precisions == {"fp32"}) or self.precision not in precisions:
+            raise ValueError(f"precision: {self.precision!r} but the graphs are {sorted(precisions)}")
+        return self
+
+    def _check_shapes(self) -> None:
+        """Sizes the graphs share must agree: image inputs with the preprocessing, features between
+        backbone and heads, probs with the labels, q with the actions, the state with state_dim."""
+        g = self.graphs
+        want: list[tuple[str, str, int, int | None, str]] = []  # (role, tensor, axis, expected, what)
+
+        def expect(role: str, tensor: str, axis: int, value: int | None, what: str) -> None:
+            if role in g and value is not None and tensor in {**g[role].inputs, **g[role].outputs}:
+                want.append((role, tensor, axis, value, what))
+
+        def size(role: str, tensor: str, axis: int) -> int | None:
+            if role not in g:
+                return None
+            t = {**g[role].inputs, **g[role].outputs}.get(tensor)
+            return t.dim(axis) if t is not None else None
+
+        n_labels = len(self.labels)
+        for role in ("backbone", "policy_backbone", "policy"):
+            for image in ("image", "image_prev", "image_cur"):
+                expect(role, image, 1, 3, "3 colour channels")
+                expect(role, image, 2, self.input.height, "input.height")
+                expect(role, image, 3, self.input.width, "input.width")
+        if self.gate is not None:
+            expect("gate_backbone", "image", 1, 3, "3 colour channels")
+            expect("gate_backbone", "image", 2, self.gate.input.height, "gate.input.height")
+            expect("gate_backbone", "image", 3, self.gate.input.width, "gate.input.width")
+            expect("gate_head", "features", 1, size("gate_backbone", "features", 1), "gate_backbone's features")
+            expect("lookaround_head", "state", 1, self.policy.state_dim, "policy.state_dim")  # type: ignore[union-attr]
+        expect("classifier_head", "features", 1, size("backbone", "features", 1), "backbone's features")
+        policy_features = size("policy_backbone" if "policy_backbone" in g else "backbone", "features", 1)
+        for t in ("f_prev", "f_cur"):
+            expect("policy_head", t, 1, policy_features, "the policy's backbone features")
+        for role, t in (("classifier_head", "probs"), ("gate_head", "probs"), ("policy_head", "prev_probs"),
+                        ("policy", "prev_probs")):
+            expect(role, t, 1, n_labels, "the number of labels")
+        for role in ("policy_head", "policy", "lookaround_head"):
+            expect(role, "q", 1, N_ACTIONS, "the number of actions")
+        for role, tensor, axis, value, what in want:
+            t = {**g[role].inputs, **g[role].outputs}[tensor]
+            got = t.shape[axis] if -len(t.shape) <= axis < len(t.shape) else None
+            if got is None:
+                raise ValueError(f"graphs.{role}: tensor {tensor!r} has shape {t.shape}; expected a size at axis {axis}")
+            if isinstance(got, int) and got != value:
+                raise ValueError(f"graphs.{role}: tensor {tensor!r} has shape {t.shape}; axis {axis} should be "
+                                 f"{value} ({what})")
+
+
+def manifest_json_schema() -> dict:
+    """The JSON Schema of manifest.json (committed as docs/bundle-manifest.schema.json)."""
+    schema = Manifest.model_json_schema()
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", **schema}
+
+
+# --- reading ----------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
 class Bundle:
     root: Path
-    manifest: dict[str, Any]
+    manifest: Manifest
 
     @property
     def name(self) -> str:
-        return self.manifest["name"]
+        return self.manifest.name
 
     @property
     def version(self) -> str:
-        return self.manifest["version"]
+        return self.manifest.version
 
     @property
     def labels(self) -> tuple[str, ...]:
-        return tuple(self.manifest["labels"])
+        return tuple(self.manifest.labels)
 
     @property
     def policy_kind(self) -> str:
-        return self.manifest["policy"]["kind"]
+        return self.manifest.policy.kind
+
+    @property
+    def policy_role(self) -> str:
+        return POLICY_ROLE[self.policy_kind]
 
     @property
     def policy_inputs(self) -> tuple[str, ...]:
-        role = {"shared_backbone": "policy_head", "two_input": "policy", "gated": "lookaround_head"}[self.policy_kind]
-        return tuple(self.graph(role).inputs)
+        return tuple(self.graph(self.policy_role).inputs)
 
     @property
-    def gate_spec(self) -> InputSpec:
-        return InputSpec.from_dict(self.manifest["gate"]["input"])
+    def uses_prev_probs(self) -> bool:
+        return "prev_probs" in self.policy_inputs
 
     @property
-    def default_price(self) -> tuple[float, float]:
-        run, turn = self.manifest["policy"]["default_price"]
-        return float(run), float(turn)
+    def roles(self) -> tuple[str, ...]:
+        return tuple(self.manifest.graphs)
+
+    def has_graph(self, role: str) -> bool:
+        return role in self.manifest.graphs
 
     @property
     def input_spec(self) -> InputSpec:
-        return InputSpec.from_dict(self.manifest["input"])
+        return self.manifest.input.spec()
+
+    @property
+    def gate_spec(self) -> InputSpec:
+        if self.manifest.gate is None:
+            raise BundleError(f"{self.root}: policy kind {self.policy_kind!r} has no gate")
+        return self.manifest.gate.input.spec()
+
+    @property
+    def default_price(self) -> tuple[float, float]:
+        p = self._gated().default_price
+        return float(p.run), float(p.turn)
+
+    @property
+    def state_dim(self) -> int:
+        return self._gated().state_dim
 
     @property
     def labelling(self) -> LabellingRule:
-        return LabellingRule.from_dict(self.manifest.get("labelling"))
+        return self.manifest.labelling.rule()
 
     @property
     def precision(self) -> str:
-        return self.manifest.get("precision", "fp32")
+        return self.manifest.precision
 
-    def graph(self, role: str) -> GraphEntry:
-        g = self.manifest["graphs"][role]
-        return GraphEntry(role, g["file"], g["sha256"], dict(g.get("inputs", {})), dict(g.get("outputs", {})))
+    @property
+    def providers(self) -> list[str] | None:
+        return list(self.manifest.providers) if self.manifest.providers else None
+
+    def graph(self, role: str) -> Graph:
+        return self.manifest.graphs[role]  # type: ignore[index]
 
     def graph_path(self, role: str) -> Path:
         return self.root / self.graph(role).file
+
+    def read_provenance(self) -> dict[str, Any]:
+        """provenance.json (how the bundle was made), or {} where the bundle has none. Never
+        needed to serve: for reports and people."""
+        p = self.root / PROVENANCE
+        if not p.is_file():
+            return {}
+        try:
+            d = json.loads(p.read_text())
+        except json.JSONDecodeError as e:
+            raise BundleError(f"{p}: not valid JSON ({e})") from None
+        return d if isinstance(d, dict) else {}
+
+    def _gated(self) -> GatedPolicy:
+        if not isinstance(self.manifest.policy, GatedPolicy):
+            raise BundleError(f"{self.root}: policy kind {self.policy_kind!r} has no state or price (a gated bundle has)")
+        return self.manifest.policy
 
 
 def _require(cond: bool, where: Path, msg: str) -> None:
     if not cond:
         raise BundleError(f"{where}: {msg}")
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    r = repr(value)
+    return r if len(r) <= limit else r[: limit - 3] + "..."
+
+
+def _location(loc: tuple) -> str:
+    parts: list[str] = []
+    for i, p in enumerate(loc):
+        if i == 1 and loc[0] == "policy" and p in POLICY_KINDS:
+            continue  # the union's tag, not a field
+        if p == "[key]":
+            continue
+        parts.append(f"[{p}]" if isinstance(p, int) else str(p))
+    return ".".join(parts).replace(".[", "[")
+
+
+def explain(error: ValidationError, where: Path | str) -> BundleError:
+    """The first problem pydantic found, as one line naming the file and the field."""
+    errors = error.errors(include_url=False)
+    e = errors[0]
+    loc, typ, msg = _location(e["loc"]), e["type"], e["msg"]
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+    if typ == "missing":
+        text = f"required field {loc!r} missing"
+    elif typ == "extra_forbidden":
+        text = (f"unknown field {loc!r} (not part of manifest format {FORMAT_VERSION}: how the bundle was made "
+                f"belongs in {PROVENANCE})")
+    elif typ == "union_tag_not_found":
+        text = f"required field '{loc}.kind' missing (one of {', '.join(POLICY_KINDS)})"
+    elif typ == "union_tag_invalid":
+        text = f"{loc}.kind: {_short(e['input'].get('kind'))} unknown (expected one of {', '.join(POLICY_KINDS)})"
+    elif typ == "literal_error" and e["loc"][-1:] == ("[key]",):
+        text = f"{loc}: unknown graph role {_short(e['input'])} (expected one of {list(ROLE_TENSORS)})"
+    elif typ == "value_error" and not e["loc"]:
+        text = msg
+    else:
+        text = f"{loc}: {msg}" + (f" (got {_short(e['input'])})" if typ != "value_error" and not isinstance(e["input"], dict) else "")
+    more = f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})" if len(errors) > 1 else ""
+    return BundleError(f"{where}: {text}{more}")
+
+
+def parse_manifest(data: Any, where: Path | str = MANIFEST) -> Manifest:
+    """Validate a manifest (the parsed JSON) against the contract; BundleError naming ``where``."""
+    _require(isinstance(data, dict), Path(where), "manifest must be a JSON object")
+    fv = data.get("format_version")
+    if fv == 1:
+        raise BundleError(f"{where}: format_version 1 (manifest and provenance in one file) is no longer read; "
+                          f"convert it in place with `scenepolicy export migrate-manifest {Path(where).parent}` "
+                          "(the graphs stay as they are)")
+    _require(fv == FORMAT_VERSION, Path(where), f"format_version {fv!r} unsupported (this build reads {FORMAT_VERSION})")
+    try:
+        return Manifest.model_validate_json(json.dumps(data))
+    except ValidationError as e:
+        raise explain(e, where) from None
 
 
 def load_bundle(root: str | Path, verify_hashes: bool = True) -> Bundle:
@@ -145,77 +520,76 @@ def load_bundle(root: str | Path, verify_hashes: bool = True) -> Bundle:
     mpath = root / MANIFEST
     _require(mpath.is_file(), mpath, "manifest.json missing: not a scenepolicy bundle")
     try:
-        m = json.loads(mpath.read_text())
+        data = json.loads(mpath.read_text())
     except json.JSONDecodeError as e:
         raise BundleError(f"{mpath}: not valid JSON ({e})") from None
-    _require(isinstance(m, dict), mpath, "manifest must be a JSON object")
-    fv = m.get("format_version")
-    _require(fv == FORMAT_VERSION, mpath, f"format_version {fv!r} unsupported (this build reads {FORMAT_VERSION})")
-    for key in ("name", "version", "labels", "actions", "input", "policy", "graphs"):
-        _require(key in m, mpath, f"required field {key!r} missing")
-    _require(isinstance(m["labels"], list) and len(m["labels"]) >= 2, mpath, "labels must list at least two labels")
-    _require(len(set(m["labels"])) == len(m["labels"]), mpath, "labels must be unique")
-    _require(tuple(m["actions"]) == ACTIONS, mpath, f"actions must be {list(ACTIONS)}, got {m['actions']}")
-    _require(isinstance(m["policy"], dict), mpath, "policy must be an object with a 'kind'")
-    _require(isinstance(m["graphs"], dict), mpath, "graphs must be an object: role -> {file, sha256, ...}")
-    kind = m["policy"].get("kind")
-    _require(kind in POLICY_KINDS, mpath, f"policy.kind {kind!r} unknown (expected one of {POLICY_KINDS})")
-    try:
-        InputSpec.from_dict(m["input"])
-        LabellingRule.from_dict(m.get("labelling"))
-        if kind == "gated":
-            InputSpec.from_dict(m["gate"]["input"])
-            run, turn = (float(v) for v in m["policy"]["default_price"])
-            _require(run >= 0 and turn >= 0, mpath, "policy.default_price must be two prices >= 0")
-            _require(int(m["policy"]["state_dim"]) > 0, mpath, "policy.state_dim must be positive")
-    except (KeyError, TypeError, ValueError) as e:
-        raise BundleError(f"{mpath}: bad input/labelling section ({e})") from None
-    graphs = m["graphs"]
-    for role in REQUIRED_GRAPHS[kind]:
-        _require(role in graphs, mpath, f"graph {role!r} required for policy kind {kind!r}")
-    for role, g in graphs.items():
-        _require(isinstance(g, dict), mpath, f"graph {role!r} must be an object with 'file' and 'sha256'")
-        for key in ("file", "sha256"):
-            _require(key in g, mpath, f"graph {role!r} lacks {key!r}")
-        _require(
-            isinstance(g["file"], str) and g["file"] not in ("", ".", "..") and Path(g["file"]).name == g["file"],
-            mpath,
-            f"graph {role!r}: file {g['file']!r} must be a plain file name inside the bundle folder",
-        )
-        if role in ROLE_TENSORS and ("inputs" in g or "outputs" in g):
-            need, optional, outs = ROLE_TENSORS[role]
-            ins, got_outs = list(g.get("inputs") or {}), list(g.get("outputs") or {})
-            _require(
-                set(need) <= set(ins) <= set(need) | set(optional) and set(outs) <= set(got_outs),
-                mpath,
-                f"graph {role!r} declares inputs {ins} and outputs {got_outs}; expected inputs {list(need)}"
-                f"{' (+ optional ' + ', '.join(optional) + ')' if optional else ''} and outputs {list(outs)}",
-            )
-        f = root / g["file"]
+    m = parse_manifest(data, mpath)
+    for role, g in m.graphs.items():
+        f = root / g.file
         _require(f.is_file(), f, f"file of graph {role!r} missing")
         if verify_hashes:
             actual = sha256_file(f)
             _require(
-                actual == g["sha256"],
+                actual == g.sha256,
                 f,
-                f"sha256 mismatch for graph {role!r}: manifest says {g['sha256'][:12]}..., file is {actual[:12]}... "
+                f"sha256 mismatch for graph {role!r}: manifest says {g.sha256[:12]}..., file is {actual[:12]}... "
                 "(the file was changed after export: re-export the bundle)",
             )
     return Bundle(root=root, manifest=m)
 
 
-def write_manifest(root: str | Path, manifest: dict[str, Any]) -> Path:
-    """Fill in format_version, actions and each graph's sha256, then write manifest.json."""
+# --- writing ----------------------------------------------------------------------------------------
+
+
+def json_text(value: Any, indent: int = 0) -> str:
+    """JSON with two-space indents, short lists of numbers and names on one line (readable diffs)."""
+    pad = " " * indent
+    flat = lambda v: not isinstance(v, (dict, list)) or (isinstance(v, list) and all(map(flat, v)))  # noqa: E731
+    if isinstance(value, (dict, list)) and value and all(map(flat, value.values() if isinstance(value, dict) else value)) \
+            and len(json.dumps(value)) + indent <= 100:
+        return json.dumps(value)
+    if isinstance(value, dict) and value:
+        items = [f'{pad}  {json.dumps(k)}: {json_text(v, indent + 2)}' for k, v in value.items()]
+        return "{\n" + ",\n".join(items) + f"\n{pad}}}"
+    if isinstance(value, list) and value:
+        return "[\n" + ",\n".join(f"{pad}  {json_text(v, indent + 2)}" for v in value) + f"\n{pad}]"
+    return json.dumps(value)
+
+
+def manifest_text(manifest: Manifest) -> str:
+    return json_text(manifest.model_dump(mode="json", exclude_none=True)) + "\n"
+
+
+def write_manifest(root: str | Path, manifest: Manifest | dict[str, Any]) -> Path:
+    """Fill in format_version, actions and each graph's sha256, validate against ``Manifest``,
+    then write manifest.json. (``scenepolicy.export.provenance.write_bundle_files`` also reads
+    each graph's tensors and opset from its file and writes provenance.json and the NOTICE.)"""
     root = Path(root)
-    m = dict(manifest)
+    m = manifest.model_dump(mode="json", exclude_none=True) if isinstance(manifest, Manifest) else dict(manifest)
     m["format_version"] = FORMAT_VERSION
     m["actions"] = list(ACTIONS)
-    graphs = {}
-    for role, g in m["graphs"].items():
-        g = dict(g)
-        g["sha256"] = sha256_file(root / g["file"])
-        graphs[role] = g
-    m["graphs"] = graphs
+    m["graphs"] = {role: {**g, "sha256": sha256_file(root / g["file"])} for role, g in m["graphs"].items()}
     path = root / MANIFEST
-    path.write_text(json.dumps(m, indent=2, sort_keys=False) + "\n")
+    path.write_text(manifest_text(parse_manifest(m, path)))
     return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv == ["schema"]:
+        print(json.dumps(manifest_json_schema(), indent=2))
+        return 0
+    if len(argv) == 2 and argv[0] == "check":
+        b = load_bundle(argv[1])
+        print(f"{b.root}: bundle {b.name} {b.version} ({b.policy_kind}, {b.precision}), graphs {', '.join(b.roles)}: ok")
+        return 0
+    print("usage: python -m scenepolicy.bundle schema | check DIR", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    try:
+        sys.exit(main())
+    except UserError as e:
+        print(f"scenepolicy.bundle: {e}", file=sys.stderr)
+        sys.exit(2)

@@ -25,7 +25,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 # `scenepolicy eval classifier ...` is its own command with its own arguments.
 SUBCOMMANDS: dict[tuple[str, str], str] = {("eval", "classifier"): "scenepolicy.training.classifier_eval",
-                                           ("export", "gated"): "scenepolicy.export.gated_bundle"}
+                                           ("export", "gated"): "scenepolicy.export.gated_bundle",
+                                           ("export", "migrate-manifest"): "scenepolicy.export.migrate"}
 
 
 def main(argv: list[str] | None = None) -> int:

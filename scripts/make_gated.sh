@@ -6,6 +6,7 @@
 # `bash scripts/make_gated.sh` runs it alone. Each step prints its wall time.
 #   CLASSIFIER_BUNDLE  bundle whose classifier graphs label the views (default models/default)
 #   GATED_SEEDS        seeds of the look-around policy (default 1,2,3,4,5)
+#   BUNDLE_VERSION     the version of the bundle it writes (required, e.g. 2.1.0; scripts/pipeline_env.sh)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/pipeline_env.sh
@@ -54,7 +55,7 @@ step "g6 gated bundle"
 # runs per node (the gate costs about a quarter of a classifier run: 0.37 runs keep a node near
 # 0.6 of SRM's compute)
 $SP export gated --classifier-bundle "$CLASSIFIER_BUNDLE" --gate runs/gate --policy "$OUT/best.pt" --out "$BUNDLE" \
-  --version 2.0.0 --max-runs-per-node 0.37
+  --version "$BUNDLE_VERSION" --max-runs-per-node 0.37
 
 step "g7 evaluation"
 for d in "${DENSITIES[@]}"; do

@@ -50,7 +50,7 @@ step "4/6 classifier bundle"
 $SP train policy --data "$DATA/train" --val "$DATA/val" --classifier runs/classifier/final.pt \
   --variant faithful --seeds "$SEEDS" --out runs/policy_classifier_bundle --no-progress
 $SP export --policy runs/policy_classifier_bundle/best.pt --classifier runs/classifier/final.pt \
-  --out runs/bundles/classifier --name default --version 1.1.0 --int8 --calib "$DATA/train" "$PLACES/train" --parity "$DATA/test" "$PLACES/val"
+  --out runs/bundles/classifier --name default --version "$BUNDLE_VERSION" --int8 --calib "$DATA/train" "$PLACES/train" --parity "$DATA/test" "$PLACES/val"
 
 step "5/6 gated policy, bundle and evaluation"
 # 5. the gate, the look-around policy, the reference policies, models/default and the evaluation

@@ -9,6 +9,10 @@ SEEDS=${SEEDS:-5,10,15,20,25}
 BUNDLE=${BUNDLE:-models/default}      # where the bundle goes
 RESULTS=${RESULTS:-docs/results}      # where the evaluation tables and figures go
 POLICIES=${POLICIES:-runs/policy}     # where the policy runs go
+# the version of the bundle this run makes (Semantic Versioning; the service reports it): every
+# rebuild gets its own, e.g. `make models BUNDLE_VERSION=2.1.0`
+BUNDLE_VERSION=${BUNDLE_VERSION:-}
+[ -n "$BUNDLE_VERSION" ] || { echo "${0##*/}: set BUNDLE_VERSION to the version of the bundle this run makes, e.g. make models BUNDLE_VERSION=2.1.0 (models/default/manifest.json has the current one)" >&2; exit 2; }
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 [ -d "$PLACES/train" ] || { echo "${0##*/}: $PLACES/train not found (set PLACES=/path/to/places5)" >&2; exit 2; }
 

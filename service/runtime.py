@@ -42,7 +42,7 @@ _NP_TYPES = {"tensor(float)": np.float32, "tensor(float16)": np.float16, "tensor
 
 def choose_providers(requested: list[str] | None, bundle: Bundle, trt_cache: Path) -> list:
     available = ort.get_available_providers()
-    wanted = list(requested) if requested else list(bundle.manifest.get("providers") or PREFERENCE)
+    wanted = list(requested) if requested else list(bundle.providers or PREFERENCE)
     missing = [p for p in wanted if p not in available]
     if requested and missing:
         log.warning("execution providers %s requested but not in this onnxruntime build (has %s)", missing, available)
@@ -78,13 +78,13 @@ class Runtime:
         self.sessions: dict[str, ort.InferenceSession] = {}
         self.active_providers: dict[str, list[str]] = {}
         roles = ["backbone", "classifier_head", POLICY_ROLE[self.kind]]
-        if self.kind == "shared_backbone" and "policy_backbone" in b.manifest["graphs"]:
+        if self.kind == "shared_backbone" and b.has_graph("policy_backbone"):
             roles.append("policy_backbone")
         if self.kind == "gated":
             roles += ["gate_backbone", "gate_head"]
             self.gate_spec: InputSpec = b.gate_spec
             self.default_price = b.default_price
-            self.state_dim = int(b.manifest["policy"]["state_dim"])
+            self.state_dim = b.state_dim
         for role in roles:
             self.sessions[role] = self._open(role)
         pol = self.sessions[POLICY_ROLE[self.kind]]

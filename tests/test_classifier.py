@@ -130,6 +130,7 @@ def test_eval_cli_checkpoint_and_bundle_agree(tiny_run, tmp_path, capsys):
 def _bundle(ckpt: Path, root: Path) -> Path:
     """A real bundle: the classifier's two graphs plus a policy head graph (a linear layer)."""
     from scenepolicy.bundle import write_manifest
+    from scenepolicy.export.provenance import graph_io
 
     m = load_classifier(ckpt)
     root.mkdir(parents=True)
@@ -152,9 +153,10 @@ def _bundle(ckpt: Path, root: Path) -> Path:
     z = torch.zeros(1, m.feature_dim)
     torch.onnx.export(PolicyHead(m.feature_dim), (z, z), str(root / "policy_head.onnx"), input_names=["f_prev", "f_cur"], output_names=["q"], **kw)
     write_manifest(root, {
-        "name": "test", "version": "0", "labels": list(m.labels), "input": m.input_spec.to_dict(),
-        "policy": {"kind": "shared_backbone"},
-        "graphs": {r: {"file": f"{r}.onnx"} for r in ("backbone", "classifier_head", "policy_head")},
+        "name": "test", "version": "0.1.0", "labels": list(m.labels), "input": m.input_spec.to_dict(),
+        "policy": {"kind": "shared_backbone"}, "labelling": {"kind": "overwrite", "stay_prob": 0.9}, "precision": "fp32",
+        "graphs": {r: {"file": f"{r}.onnx", "precision": "fp32", **graph_io(root / f"{r}.onnx")}
+                   for r in ("backbone", "classifier_head", "policy_head")},
     })
     return root
 

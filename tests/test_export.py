@@ -3,6 +3,7 @@ kinds, fp32 and int8), the checks that must refuse a bad export, and the CLI."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +48,7 @@ def fp32_bundles(tmp_path_factory):
             training_info={"data": "synthetic", "seed": 0, "config": {"path": Path("/x"), "lr": np.float32(0.5)}},
             evaluation={"acc": 0.5},
             name="t",
-            version="1",
+            version="1.0.0",
         )
         out[kind] = (cls, pol, root)
     return out
@@ -125,41 +126,46 @@ def test_round_trip_matches_torch(built, batch):
         np.testing.assert_allclose(oq, tq, atol=0.05)
 
 
-def test_manifest_records_what_the_service_and_people_need(built):
+def test_manifest_says_what_the_service_needs_and_provenance_the_rest(built):
     case, cls, pol, b = built
-    m = b.manifest
-    assert m["precision"] == ("int8" if case["int8"] else "fp32")
-    assert m["opset"] == 18 and all(g["opset"] == 18 and g["exporter"] == "dynamo" for g in m["graphs"].values())
-    assert m["policy"]["kind"] == case["kind"] and m["policy"]["uses_prev_probs"] == case["uses_prev_probs"]
+    m, prov = b.manifest, b.read_provenance()
+    assert (m.name, m.version) == ("t", "1.0.0") and prov["bundle"] == {"name": "t", "version": "1.0.0"}
+    assert m.precision == ("int8" if case["int8"] else "fp32")
+    assert all(g.opset == 18 for g in m.graphs.values())
+    assert all(prov["graphs"][r]["exporter"] == "dynamo" for r in m.graphs)
+    assert m.policy.kind == case["kind"] and b.uses_prev_probs == case["uses_prev_probs"]
     img = ["image_prev", "image_cur"] if case["kind"] == "two_input" else ["f_prev", "f_cur"]
-    assert m["policy"]["state_inputs"] == img + (["prev_probs"] if case["uses_prev_probs"] else [])
-    assert list(b.policy_inputs) == m["policy"]["state_inputs"]
-    assert m["input"]["height"] == SIZE and m["input"]["color_order"] == "RGB" and m["input"]["mean"] == [127.0] * 3
-    assert m["labelling"] == {"kind": "overwrite", "stay_prob": 0.9}
-    assert m["feature_dim"] == 16
-    assert m["training"]["config"] == {"path": "/x", "lr": 0.5} and "git_commit" in m["training"]
-    assert m["evaluation"] == {"acc": 0.5}
-    par = m["parity"]
+    assert list(b.policy_inputs) == img + (["prev_probs"] if case["uses_prev_probs"] else [])
+    assert m.input.height == SIZE and m.input.color_order == "RGB" and m.input.mean == (127.0,) * 3
+    assert m.labelling.model_dump() == {"kind": "overwrite", "stay_prob": 0.9}
+    assert b.graph("backbone").outputs["features"].shape == ["N", 16]
+    assert prov["training"]["config"] == {"path": os.path.relpath("/x"), "lr": 0.5}  # paths stored relative
+    assert prov["training"]["policy"] == {"variant": pol.variant}
+    assert prov["steps"][0]["via"] == "scenepolicy.export.bundle_builder.build_bundle" and prov["steps"][0]["git_commit"]
+    assert prov["evaluation"] == {"acc": 0.5}
+    par = prov["parity"]
     assert par["passed"] and par["n_images"] == 16
     for key in ("features", "probs", "q"):
         assert par["outputs"][key]["max_abs_diff"] < 1e-4
     assert par["outputs"]["probs"]["argmax_agreement"] == 1.0
     expected_roles = {"backbone", "classifier_head", "policy_head" if case["kind"] == "shared_backbone" else "policy"}
-    assert set(m["graphs"]) == expected_roles
-    assert sorted(p.name for p in b.root.iterdir()) == sorted([g["file"] for g in m["graphs"].values()] + ["manifest.json"])
-    for role, g in m["graphs"].items():
+    assert set(b.roles) == expected_roles
+    assert sorted(p.name for p in b.root.iterdir()) == sorted([g.file for g in m.graphs.values()] +
+                                                              ["manifest.json", "provenance.json", "NOTICE"])
+    for role, g in m.graphs.items():
         model = onnx.load(str(b.graph_path(role)))
-        assert [i.name for i in model.graph.input] == list(g["inputs"])
+        assert [i.name for i in model.graph.input] == list(g.inputs)
+        assert all(t.dtype == "float32" for t in (*g.inputs.values(), *g.outputs.values()))
         assert model.graph.input[0].type.tensor_type.shape.dim[0].dim_param == "N"
-        assert not (b.root / (g["file"] + ".data")).exists()
+        assert not (b.root / (g.file + ".data")).exists()
 
 
 @pytest.mark.parametrize("name", ["shared_int8", "two_int8"])
 def test_int8_quantises_convolutions_but_keeps_pooling_and_heads_float(bundles, name):
     case, cls, pol, b = bundles(name)
-    m = b.manifest
+    m, prov = b.manifest, b.read_provenance()
     quantised = {"backbone", "policy"} if case["kind"] == "two_input" else {"backbone"}
-    assert {r for r, g in m["graphs"].items() if g["precision"] == "int8"} == quantised
+    assert {r for r, g in m.graphs.items() if g.precision == "int8"} == quantised
     for role in quantised:
         model = onnx.load(str(b.graph_path(role)))
         ops = [n.op_type for n in model.graph.node]
@@ -177,14 +183,17 @@ def test_int8_quantises_convolutions_but_keeps_pooling_and_heads_float(bundles, 
         if role == "policy":  # the Gemm head after pooling stays float: no int8 weights feed it
             gemms = [n for n in model.graph.node if n.op_type == "Gemm"]
             assert gemms and all(producers.get(n.input[1]) is None for n in gemms)
-    for role in set(m["graphs"]) - quantised:
+    for role in set(m.graphs) - quantised:
         ops = {n.op_type for n in onnx.load(str(b.graph_path(role))).graph.node}
         assert "QuantizeLinear" not in ops
-    agreement = m["quantization"]["agreement"]
+    agreement = prov["quantization"]["agreement"]
     assert agreement["features_cosine_mean"] > 0.99 and agreement["n_images"] == 16
     assert 0.0 <= agreement["label_agreement"] <= 1.0 and 0.0 <= agreement["action_agreement"] <= 1.0
-    assert m["quantization"]["graphs"]["backbone"]["per_channel"] is True
-    assert "ReduceMean" in m["quantization"]["graphs"]["backbone"]["float_ops"]
+    assert prov["quantization"]["graphs"]["backbone"]["per_channel"] is True
+    assert "ReduceMean" in prov["quantization"]["graphs"]["backbone"]["float_ops"]
+    assert [s.get("via") for s in prov["steps"]] == ["scenepolicy.export.bundle_builder.build_bundle",
+                                                     "scenepolicy.export.bundle_builder.quantize_bundle"]
+    assert "precision int8" in (b.root / "NOTICE").read_text().splitlines()[0]
 
 
 def test_parity_check_catches_graphs_that_differ_from_torch(bundles):
@@ -192,7 +201,7 @@ def test_parity_check_catches_graphs_that_differ_from_torch(bundles):
     from scenepolicy.export.bundle_builder import _graph_modules
 
     mods = _graph_modules(cls, pol, case["kind"], case["uses_prev_probs"])
-    paths = {r: b.graph_path(r) for r in b.manifest["graphs"]}
+    paths = {r: b.graph_path(r) for r in b.roles}
     frames = load_image_set(synthetic_frames(8, SIZE, seed=5), b.input_spec)
     assert check_parity(mods, paths, frames, case["uses_prev_probs"])["passed"]
     with torch.no_grad():
@@ -211,17 +220,17 @@ def test_failed_export_keeps_the_old_bundle(tmp_path):
     (out).mkdir()
     (out / "notes.txt").write_text("mine")
     with pytest.raises(UserError, match="not empty and not a bundle"):
-        build_bundle(cls, pol, out, parity_images=synthetic_frames(4, SIZE))
+        build_bundle(cls, pol, out, version="1.0.0", parity_images=synthetic_frames(4, SIZE))
     assert (out / "notes.txt").read_text() == "mine"
     with pytest.raises(UserError, match="parity frames are required"):
-        build_bundle(cls, pol, tmp_path / "b2")
+        build_bundle(cls, pol, tmp_path / "b2", version="1.0.0")
     with pytest.raises(UserError, match="--int8 needs calibration frames"):
-        build_bundle(cls, pol, tmp_path / "b2", int8=True, parity_images=synthetic_frames(4, SIZE))
+        build_bundle(cls, pol, tmp_path / "b2", version="1.0.0", int8=True, parity_images=synthetic_frames(4, SIZE))
     with pytest.raises(UserError, match=r"image array has shape \(4, 3, 16, 16\)"):
-        build_bundle(cls, pol, tmp_path / "b2", parity_images=synthetic_frames(4, 16))
+        build_bundle(cls, pol, tmp_path / "b2", version="1.0.0", parity_images=synthetic_frames(4, 16))
     pol.labels = ("a", "b")
     with pytest.raises(UserError, match="policy was trained with labels"):
-        build_bundle(cls, pol, tmp_path / "b2", parity_images=synthetic_frames(4, SIZE))
+        build_bundle(cls, pol, tmp_path / "b2", version="1.0.0", parity_images=synthetic_frames(4, SIZE))
     assert not (tmp_path / "b2").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]  # no temp folders left behind
 
@@ -277,21 +286,30 @@ def _cli(*argv) -> int:
     return cli_main(["export", *map(str, argv)])
 
 
+def _cli_v(*argv) -> int:
+    return _cli(*argv, "--version", "1.0.0")
+
+
 def test_cli_refuses_missing_and_wrong_checkpoints(tmp_path, capsys):
     out = tmp_path / "out"
-    assert _cli("--policy", tmp_path / "p.pt", "--classifier", tmp_path / "c.pt", "--out", out) == 2
+    with pytest.raises(SystemExit):  # --version is required: every bundle says which one it is
+        _cli("--policy", tmp_path / "p.pt", "--classifier", tmp_path / "c.pt", "--out", out)
+    assert "--version" in capsys.readouterr().err
+    assert _cli("--policy", tmp_path / "p.pt", "--classifier", tmp_path / "c.pt", "--out", out, "--version", "2") == 2
+    assert "--version '2': not a Semantic Versioning version" in capsys.readouterr().err
+    assert _cli_v("--policy", tmp_path / "p.pt", "--classifier", tmp_path / "c.pt", "--out", out) == 2
     assert "c.pt: classifier checkpoint not found" in capsys.readouterr().err
     torch.save({"kind": "policy", "state_dict": {}}, tmp_path / "p.pt")
     torch.save({"kind": "classifier", "state_dict": {}}, tmp_path / "c.pt")
-    assert _cli("--policy", tmp_path / "c.pt", "--classifier", tmp_path / "p.pt", "--out", out) == 2
+    assert _cli_v("--policy", tmp_path / "c.pt", "--classifier", tmp_path / "p.pt", "--out", out) == 2
     err = capsys.readouterr().err
     assert "p.pt: is a 'policy' checkpoint, not a classifier one (did you swap --policy and --classifier?)" in err
     (tmp_path / "junk.pt").write_bytes(b"\x00garbage")
-    assert _cli("--policy", tmp_path / "junk.pt", "--classifier", tmp_path / "c.pt", "--out", out) == 2
+    assert _cli_v("--policy", tmp_path / "junk.pt", "--classifier", tmp_path / "c.pt", "--out", out) == 2
     assert "junk.pt: cannot read policy checkpoint" in capsys.readouterr().err
-    assert _cli("--policy", tmp_path / "p.pt", "--classifier", tmp_path / "c.pt", "--out", out, "--int8") == 2
+    assert _cli_v("--policy", tmp_path / "p.pt", "--classifier", tmp_path / "c.pt", "--out", out, "--int8") == 2
     assert "--int8 needs --calib" in capsys.readouterr().err
-    assert _cli("--policy", tmp_path / "p.pt", "--classifier", tmp_path / "c.pt", "--out", out) == 2
+    assert _cli_v("--policy", tmp_path / "p.pt", "--classifier", tmp_path / "c.pt", "--out", out) == 2
     assert "--parity DIR is required" in capsys.readouterr().err
     assert not out.exists()
 
@@ -311,21 +329,27 @@ def test_cli_exports_real_training_checkpoints(tmp_path, capsys):
                                    labels=DEFAULT_LABELS, labelling=LabellingRule("bayes", 0.8), classifier=str(cpath))
     photos = _write_photos(tmp_path / "photos")
     out = tmp_path / "models" / "t"
-    assert _cli("--policy", ppath, "--classifier", cpath, "--out", out, "--parity", photos, "--version", "2",
+    assert _cli("--policy", ppath, "--classifier", cpath, "--out", out, "--parity", photos, "--version", "2.0.0",
                 "--int8", "--calib", photos) == 0
     printed = capsys.readouterr().out
     assert "written to" in printed and "parity probs" in printed and "int8 vs fp32" in printed
     b = load_bundle(out)
-    m = b.manifest
-    assert m["name"] == "t" and m["version"] == "2" and m["labelling"] == {"kind": "bayes", "stay_prob": 0.8}
-    assert set(m["graphs"]) == {"backbone", "classifier_head", "policy_head"}  # no own backbone
-    assert m["input"]["mean"] == [123.675, 116.28, 103.53] and m["feature_dim"] == 512
-    assert m["training"]["policy"]["config"] == {"seed": 1, "homes": "x"}
-    assert m["training"]["classifier"]["config"]["data"] == "synthetic"
-    assert m["parity"]["n_images"] == 2 * C and m["parity"]["n_labelled"] == 2 * C
-    assert m["precision"] == "int8" and m["graphs"]["backbone"]["precision"] == "int8"
-    assert m["graphs"]["policy_head"]["precision"] == "fp32"
-    agreement = m["quantization"]["agreement"]
+    m, prov = b.manifest, b.read_provenance()
+    assert (b.name, b.version) == ("t", "2.0.0") and b.labelling.kind == "bayes" and b.labelling.stay_prob == 0.8
+    assert set(b.roles) == {"backbone", "classifier_head", "policy_head"}  # no own backbone
+    assert m.input.mean == (123.675, 116.28, 103.53) and b.graph("backbone").outputs["features"].shape == ["N", 512]
+    assert prov["training"]["policy"]["config"] == {"seed": 1, "homes": "x"}
+    assert prov["training"]["classifier"]["config"]["data"] == "synthetic"
+    assert not os.path.isabs(prov["training"]["policy"]["classifier"])  # the checkpoint named it absolutely
+    assert prov["sources"] == {"policy_checkpoint": os.path.relpath(ppath), "classifier_checkpoint": os.path.relpath(cpath)}
+    command = prov["steps"][-1]["command"]
+    assert command.startswith("scenepolicy export --policy ") and "--version 2.0.0" in command and "--int8" in command
+    assert prov["networks"]["classifier"]["architecture"].startswith("ResNet-18 at 32x32 px")
+    assert prov["parity"]["n_images"] == 2 * C and prov["parity"]["n_labelled"] == 2 * C
+    assert m.precision == "int8" and b.graph("backbone").precision == "int8"
+    assert b.graph("policy_head").precision == "fp32"
+    assert (out / "NOTICE").read_text().startswith("t 2.0.0: a scenepolicy model bundle")
+    agreement = prov["quantization"]["agreement"]
     assert agreement["features_cosine_mean"] > 0.99
     assert {"accuracy_fp32", "accuracy_int8", "accuracy_change", "label_agreement", "action_agreement"} <= set(agreement)
     # the VSM head's constant Q for inherit (-1e4) survives the export
@@ -333,3 +357,20 @@ def test_cli_exports_real_training_checkpoints(tmp_path, capsys):
         ["q"], {"f_prev": np.ones((1, 512), np.float32), "f_cur": np.zeros((1, 512), np.float32),
                 "prev_probs": np.full((1, C), 0.2, np.float32)})[0]
     assert q.shape == (1, N_ACTIONS) and q[0, 5] == pytest.approx(-1e4)
+
+
+def test_every_export_command_takes_a_semantic_version(tmp_path, capsys):
+    from scenepolicy.export.fp16 import main as fp16_main
+
+    gated = ["export", "gated", "--classifier-bundle", str(tmp_path), "--gate", str(tmp_path), "--policy", "p.pt",
+             "--out", str(tmp_path / "o")]
+    migrate = ["export", "migrate-manifest", str(tmp_path)]
+    fp16 = [str(tmp_path), str(tmp_path / "o"), "--frames", str(tmp_path)]
+    for run, argv in ((cli_main, gated), (fp16_main, fp16)):
+        with pytest.raises(SystemExit):
+            run(argv)
+        assert "--version" in capsys.readouterr().err
+        assert run(argv + ["--version", "2.0"]) == 2
+        assert "--version '2.0': not a Semantic Versioning version" in capsys.readouterr().err
+    assert cli_main(migrate + ["--version", "v2"]) == 2  # keeps the bundle's version unless given a new one
+    assert capsys.readouterr().err.strip().endswith("manifest.json: not found: not a bundle folder")

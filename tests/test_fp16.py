@@ -38,7 +38,10 @@ def test_fp16_bundle_graphs_and_manifest(fp16, shared_bundle):
         io = list(model.graph.input) + list(model.graph.output)
         assert all(v.type.tensor_type.elem_type == onnx.TensorProto.FLOAT for v in io)      # float32 at the edges
         assert any(t.data_type == onnx.TensorProto.FLOAT16 for t in model.graph.initializer)  # fp16 weights
-    assert m["fp16"]["agreement"] == rep
+    prov = json.loads((out / "provenance.json").read_text())
+    assert prov["fp16"]["agreement"] == rep and prov["steps"][-1]["via"] == "scenepolicy.export.fp16.fp16_bundle"
+    assert (out / "NOTICE").read_text().startswith("tiny 0.0.1: a scenepolicy model bundle (policy kind shared_backbone, "
+                                                   "precision fp16)")
     assert rep["n_images"] == 48
     assert 0.98 <= rep["label_agreement"] <= 1.0 and 0.98 <= rep["action_agreement"] <= 1.0
     assert rep["features_cosine_min"] > 0.99 and 0 < rep["q_max_abs_diff"] < 0.1 and rep["probs_max_abs_diff"] < 0.05
@@ -73,6 +76,6 @@ def test_only_from_fp32_and_clear_errors(fp16, shared_bundle, frames, tmp_path, 
         fp16_bundle(fp16[0], tmp_path / "again", frames)
     with pytest.raises(UserError, match="another folder than its fp32 source"):
         fp16_bundle(shared_bundle, shared_bundle, frames)
-    assert main([str(fp16[0]), str(tmp_path / "x"), "--frames", str(tmp_path)]) == 2
+    assert main([str(fp16[0]), str(tmp_path / "x"), "--version", "1.0.0", "--frames", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("export.fp16: ") and "\n" not in err

@@ -128,8 +128,8 @@ def _view(c, robot, node_id, img):
 def test_gated_bundle_loads_with_its_gate_and_price(gated_bundle):
     b = load_bundle(gated_bundle)
     assert b.policy_kind == "gated" and b.default_price == (0.25, 0.02)
-    assert {"gate_backbone", "gate_head", "lookaround_head"} <= set(b.manifest["graphs"])
-    assert b.manifest["parity"]["lookaround_head"]["argmax_agreement"] == 1.0
+    assert {"gate_backbone", "gate_head", "lookaround_head"} <= set(b.roles)
+    assert b.read_provenance()["parity"]["lookaround_head"]["argmax_agreement"] == 1.0
 
 
 def test_gated_protocol_look_around_inherit_and_price(gclient):

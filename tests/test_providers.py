@@ -17,7 +17,7 @@ CPU_WHEEL = ["AzureExecutionProvider", "CPUExecutionProvider"]
 
 
 def _bundle(precision="fp32", providers=None):
-    return SimpleNamespace(manifest={"providers": providers} if providers else {}, precision=precision)
+    return SimpleNamespace(providers=providers, precision=precision)
 
 
 def _names(chosen):

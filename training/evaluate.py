@@ -288,7 +288,7 @@ def panel_warnings(homes, bundle) -> list[str]:
     say so in home.json): their accuracy is not what the bundle's figures promise."""
     if bundle is None:
         return []
-    trained = json.dumps(bundle.manifest.get("training") or {})
+    trained = json.dumps(bundle.read_provenance().get("training") or {})
     if "photo" not in trained and "gated" not in str(bundle.policy_kind):
         return []
     bare = []

@@ -60,7 +60,7 @@ class GatedPolicy:
         sess = ort_session(bundle.graph_path("lookaround_head"), threads)
         fn = lambda s: sess.run(None, {"state": np.ascontiguousarray(s, np.float32)})[0]  # noqa: E731
         return cls(f"{bundle.name} {bundle.version} (bundle)", fn, BundleGate(bundle, threads), bundle.labelling.stay_prob,
-                   bundle.default_price, int(bundle.manifest["policy"]["state_dim"]))
+                   bundle.default_price, bundle.state_dim)
 
     @classmethod
     def from_checkpoint(cls, path: str, bundle, threads: int = 1) -> "GatedPolicy":

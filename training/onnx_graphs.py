@@ -139,18 +139,6 @@ class ExportedGraph:
     opset: int = OPSET
     fallback_reason: str | None = None
 
-    def manifest_entry(self) -> dict:
-        d = {
-            "file": self.path.name,
-            "inputs": self.inputs,
-            "outputs": self.outputs,
-            "opset": self.opset,
-            "exporter": self.exporter,
-        }
-        if self.fallback_reason:
-            d["fallback_reason"] = self.fallback_reason
-        return d
-
 
 _REGISTRIES: dict = {}
 

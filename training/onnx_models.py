@@ -176,7 +176,7 @@ class OrtPolicy(_PolicyBase):
             self.backend = f"onnxruntime {bundle.precision}"
             if self.policy_kind == "shared_backbone":
                 self._head = ort_session(bundle.graph_path("policy_head"), threads)
-                if "policy_backbone" in bundle.manifest["graphs"]:
+                if bundle.has_graph("policy_backbone"):
                     self._bb = ort_session(bundle.graph_path("policy_backbone"), threads)
                     self.has_backbone = True
             else:
