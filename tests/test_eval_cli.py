@@ -287,11 +287,11 @@ def test_panel_warning_for_homes_unlike_the_bundles(world, tmp_path):
     shutil.copytree(world / "test" / "Home_011_1", tmp_path / "h" / "Home_011_1")
     (tmp_path / "h" / "Home_011_1" / "home.json").write_text(json.dumps({"photo_panels": []}))
     homes = load_homes(tmp_path / "h")
-    trained = SimpleNamespace(manifest={"training": {"classifier": {"data": "places5/train", "sim_homes": "with --photos"}}},
-                              policy_kind="shared_backbone")
+    provenance = {"training": {"classifier": {"data": "places5/train", "sim_homes": "with --photos"}}}
+    trained = SimpleNamespace(read_provenance=lambda: provenance, policy_kind="shared_backbone")
     (w,) = panel_warnings(homes, trained)
     assert "Home_011_1 have no photo panels" in w and "--photos" in w and "`" not in w
-    assert panel_warnings(homes, SimpleNamespace(manifest={}, policy_kind="shared_backbone")) == []
+    assert panel_warnings(homes, SimpleNamespace(read_provenance=dict, policy_kind="shared_backbone")) == []
     (tmp_path / "h" / "Home_011_1" / "home.json").write_text(json.dumps({"photo_panels": [[0, "a.jpg"]]}))
     assert panel_warnings(load_homes(tmp_path / "h"), trained) == []
 
