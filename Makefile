@@ -43,6 +43,7 @@ models: $(STAMP)
 bench: $(STAMP)
 	mkdir -p docs/bench
 	$(BIN)/python bench/node_cost.py --out docs/bench/node_cost.json
+	$(BIN)/python bench/micro_batching.py --out docs/bench/micro_batching.json
 	$(BIN)/python bench/scaling.py --out docs/bench
 	$(BIN)/python bench/service_load.py --robots 16 --rate 2 --seconds 30 --store memory
 	$(BIN)/python bench/service_load.py --robots 16 --rate 2 --seconds 30 --store redis
