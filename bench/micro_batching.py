@@ -89,6 +89,7 @@ def main() -> int:
     args = ap.parse_args()
 
     bundle = load_bundle(args.bundle)
+    load = os.getloadavg()[0]
     graphs = {"gate backbone": "gate_backbone", "classifier backbone": "backbone"}
     rng = np.random.default_rng(0)
     table: dict[str, dict[int, dict[str, float]]] = {}
@@ -110,10 +111,11 @@ def main() -> int:
 
     result = {"bundle": str(args.bundle), "version": bundle.version, "workers": args.workers, "threads_per_session": 1,
               "cpu_count": os.cpu_count(), "machine": platform.processor() or platform.machine(),
-              "seconds": args.seconds, "rounds": args.rounds,
+              "seconds": args.seconds, "rounds": args.rounds, "load_average_before": round(load, 2),
               "graphs": {g: {str(b): v for b, v in rows.items()} for g, rows in table.items()},
               "best_speedup": max(v["speedup"] for rows in table.values() for v in rows.values())}
-    print(f"micro-batching bound on {args.workers} worker(s) x 1 thread, {os.cpu_count()} cores, bundle {bundle.version}")
+    print(f"micro-batching bound on {args.workers} worker(s) x 1 thread, {os.cpu_count()} cores, bundle {bundle.version}, "
+          f"load average {load:.2f} before the run")
     for g, rows in table.items():
         print(f"\n{g}\n  batch  frames/s  speedup  ms per call")
         for b, v in rows.items():
