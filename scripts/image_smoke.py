@@ -6,7 +6,8 @@ Posts two paths of real JPEG frames (rendered here: a room-like picture per node
 when the service asks to rotate) and checks every answer: its form (decision, angle, label among
 the bundle's labels, probabilities summing to 1, Q values), and that it equals the answer of the
 same bundle served in-process from this checkout (same decision, label, and Q values and
-probabilities within 1e-4), so the image serves the model of the checkout. Then reads the map.
+probabilities within 1e-4), so the image serves the model of the checkout. Then reads the map,
+and checks that /docs and /redoc load their scripts from the service itself (no other host).
 Prints one line per node and exits 1 with a one-line reason on the first mismatch.
 """
 
@@ -129,6 +130,25 @@ def _same(a: dict, b: dict, where: str) -> None:
             raise AssertionError(f"{where}: {key} differs from the checkout's: {va} vs {vb}")
 
 
+def _docs_offline(url: str) -> None:
+    """The documentation pages and every file they load, from the service alone."""
+    import re
+
+    for page in ("/docs", "/redoc"):
+        with urllib.request.urlopen(url.rstrip("/") + page, timeout=30) as r:
+            html = r.read().decode()
+        if "://" in html:
+            raise AssertionError(f"GET {page} references another host: {html[html.index('://') - 30:][:80]!r}")
+        refs = re.findall(r"""(?:src|href)=["'](/[^"']+)["']""", html)
+        if not any(ref.endswith(".js") for ref in refs):
+            raise AssertionError(f"GET {page} loads no script of its own (refs {refs})")
+        for ref in refs:
+            with urllib.request.urlopen(url.rstrip("/") + ref, timeout=30) as r:
+                if r.status != 200 or len(r.read()) < 1000:
+                    raise AssertionError(f"GET {ref} (for {page}) answered {r.status}")
+    print("documentation pages: /docs and /redoc served with their own scripts")
+
+
 def run(url: str, bundle: Path, nodes: int = 6) -> int:
     remote, local = Remote(url), Local(bundle)
     status, info = remote.request("GET", "/v1/labels")
@@ -167,6 +187,7 @@ def run(url: str, bundle: Path, nodes: int = 6) -> int:
     st, m = remote.request("GET", f"/v1/robots/{robot}/map")
     if st != 200 or len(m.get("nodes", [])) != nodes:
         raise AssertionError(f"GET map answered {st} with {len(m.get('nodes', []))} nodes, expected {nodes}")
+    _docs_offline(url)
     print(f"smoke test passed: {nodes} nodes ({', '.join(decisions)}), map of {nodes} nodes")
     return 0
 

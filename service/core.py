@@ -1,12 +1,11 @@
-"""What the routes call: decode + validate the input first (a bad input never reaches the
-session), then the robot's store transaction around the engine step. Blocking; the routes run
-it in the thread pool."""
+"""``ServiceCore``, what the routes call: decode + validate the input first (a bad input never
+reaches the session), then the robot's store transaction around the engine step. Blocking; the
+routes run it in the thread pool. The text fields are parsed before this (``service.parsing``)."""
 
 from __future__ import annotations
 
-import logging
 import json
-import math
+import logging
 import os
 import secrets
 import threading
@@ -15,48 +14,18 @@ import time
 from PIL import Image
 
 from scenepolicy.service.auth import Auth, load_keys_file
-from scenepolicy.service.engine import Engine, SessionState, sha256
+from scenepolicy.service.engine import Engine, NodeRequest, ViewRequest, sha256
 from scenepolicy.service.images import decode
 from scenepolicy.service.memory import bound_large_allocations
 from scenepolicy.service.metrics import Metrics
 from scenepolicy.service.runtime import Runtime, default_concurrency
-from scenepolicy.service.schemas import ID_RE, ID_RULE, POSE_RE, ApiError
+from scenepolicy.service.schemas import ApiError, Pose
 from scenepolicy.service.settings import Settings
 from scenepolicy.service import session
+from scenepolicy.service.state import SessionState
 from scenepolicy.service.store import ANONYMOUS, BaseStore, make_store
 
 log = logging.getLogger("scenepolicy.service")
-
-
-def check_id(value: str | None, what: str) -> str:
-    if value is None or value == "":
-        raise ApiError(f"invalid_{what}", f"{what} is required ({ID_RULE})")
-    if not isinstance(value, str) or not ID_RE.fullmatch(value):
-        raise ApiError(f"invalid_{what}", f"{what} {str(value)[:80]!r} must be {ID_RULE}")
-    return value
-
-
-def parse_pose(value: str | None) -> dict | None:
-    if value is None or value == "":
-        return None
-    if not isinstance(value, str) or not POSE_RE.fullmatch(value):
-        raise ApiError("invalid_pose", f"pose {str(value)[:80]!r} must be 'x,y,yaw' (three plain decimal numbers, yaw in degrees)")
-    x, y, yaw = (float(p) for p in value.split(","))
-    return {"x": x, "y": y, "yaw": yaw}
-
-
-FLAG_TRUE = ("true", "True", "1", "yes", "on")
-FLAG_FALSE = ("false", "False", "0", "no", "off")
-
-
-def parse_flag(value: str | None, name: str) -> bool:
-    if value is None or value == "":
-        return False
-    if value in FLAG_TRUE:
-        return True
-    if value in FLAG_FALSE:
-        return False
-    raise ApiError("invalid_parameter", f"{name} must be true or false, got {str(value)[:40]!r}")
 
 
 class ServiceCore:
@@ -101,12 +70,14 @@ class ServiceCore:
                 crop.info["gate_crop"] = rt.gate_crop(img)
         return crop, (time.perf_counter() - t0) * 1000
 
-    def _fingerprint(self, data: bytes, pose: dict | None, new_path: bool) -> str:
+    @staticmethod
+    def _fingerprint(data: bytes, pose: Pose | None, new_path: bool) -> str:
         """What a retry must repeat to be answered from the stored answer: the image bytes, and the
         pose and new_path when given (a changed pose or new_path is another request: node_exists)."""
         if pose is None and not new_path:
             return sha256(data)
-        extra = json.dumps({"pose": pose, "new_path": bool(new_path)}, sort_keys=True).encode()
+        extra = json.dumps({"pose": None if pose is None else pose.model_dump(), "new_path": bool(new_path)},
+                           sort_keys=True).encode()
         return sha256(data + b"\0" + extra)
 
     def _load(self, txn, robot_id: str, new_path: bool = False, create: bool = False, session_id: str | None = None,
@@ -159,10 +130,13 @@ class ServiceCore:
         answer.setdefault("new_session", created)
         return answer
 
-    def node(self, robot_id: str, data: bytes, node_id: str | None = None, pose: dict | None = None,
+    def node(self, robot_id: str, data: bytes, node_id: str | None = None, pose: Pose | None = None,
              new_path: bool = False, abandon_pending: bool = False, session_id: str | None = None,
              owner: str = ANONYMOUS, prices: tuple[float | None, float | None] = (None, None)) -> tuple[dict, bool]:
+        """A new node's initial image: (answer, replayed)."""
         t0 = time.perf_counter()
+        if isinstance(pose, dict):  # {"x", "y", "yaw"}, as earlier callers pass it
+            pose = Pose(**pose)
         img, t_dec = self._decode(data)
         sha = self._fingerprint(data, pose, new_path)
         with self.store.transaction(robot_id) as txn:
@@ -174,10 +148,11 @@ class ServiceCore:
                     return self._done(self._stamp(dict(stored["view"]["response"]), sid, False), True, [], t0)
             if any(v is not None for v in prices) and self.runtime.kind == "gated":  # the robot's sticky setting
                 run, turn = state.price or self.runtime.default_price
-                state.price = [prices[0] if prices[0] is not None else run, prices[1] if prices[1] is not None else turn]
+                state.price = (prices[0] if prices[0] is not None else run, prices[1] if prices[1] is not None else turn)
+            req = NodeRequest(image=img, sha=sha, node_id=node_id, pose=pose, new_path=new_path,
+                              abandon_pending=abandon_pending, now=time.time(), decode_ms=t_dec, started=t0)
             with self._inference:
-                answer, replayed, events = self.engine.start(state, img, sha, node_id, pose, new_path, abandon_pending,
-                                                             time.time(), t_dec, t0)
+                answer, replayed, events = self.engine.start(state, req)
             if replayed:
                 answer = dict(answer)
             self._stamp(answer, sid, created)
@@ -191,7 +166,7 @@ class ServiceCore:
         """The engine's refusals of a view for a node that awaits none, answered from the node-id
         index: the engine itself would read the whole stored map to tell them apart."""
         p = state.pending
-        if p is not None and p["node_id"] == node_id:
+        if p is not None and p.node_id == node_id:
             return
         if state.answers.get(node_id, {}).get("view", {}).get("sha") == sha:
             return  # a retry: the engine answers it from the stored answer
@@ -201,10 +176,11 @@ class ServiceCore:
             raise ApiError("node_already_labelled", f"node {node_id} is already labelled; it awaits no view")
         detail = f"robot {state.robot_id} has no node {node_id}"
         if p is not None:
-            detail += f" awaiting a view (node {p['node_id']} does)"
+            detail += f" awaiting a view (node {p.node_id} does)"
         raise ApiError("unknown_node", detail)
 
     def view(self, robot_id: str, node_id: str, data: bytes, session_id: str | None = None) -> tuple[dict, bool]:
+        """The post-rotation view of the robot's pending node: (answer, replayed)."""
         t0 = time.perf_counter()
         img, t_dec = self._decode(data)
         sha = sha256(data)
@@ -213,7 +189,8 @@ class ServiceCore:
             sid = txn.session_id or secrets.token_hex(8)
             self._check_view_target(txn, state, node_id, sha)
             with self._inference:
-                answer, replayed, events = self.engine.view(state, node_id, img, sha, time.time(), t_dec, t0)
+                req = ViewRequest(node_id=node_id, image=img, sha=sha, now=time.time(), decode_ms=t_dec, started=t0)
+                answer, replayed, events = self.engine.view(state, req)
             if replayed:
                 answer = dict(answer)
             self._stamp(answer, sid, False)

@@ -1,77 +1,99 @@
-"""The node step of "The walk" (docs/ARCHITECTURE.md), over a Runtime and a serialisable session
-state, plus ``NodeService``: the same steps inside a store transaction.
+"""The node step of "The walk" (docs/ARCHITECTURE.md) over a Runtime and a robot's typed session
+state (``service.state``). ``ServiceCore`` (``service.core``) runs these steps inside the robot's
+store transaction.
 
 Per node: first node of a path -> previous memory = this node's, ``prev_probs`` uniform, inherit
 masked. Greedy action over q. inherit -> ``next_belief(rule, prev, None)``; rotate_0 -> classify
 this image; another rotation -> ``awaiting_view`` until the rotated view arrives, then classify
 it. Memory for the next node = this node's *initial* view (policy features for the shared-backbone
-policy, the resized crop for the two-input policy) and its belief.
+policy, the resized crop for the two-input policy) and its belief. Gated bundles run the
+look-around steps of ``service.lookaround`` instead of the policy step.
 """
 
 from __future__ import annotations
 
-import base64
+import contextlib
 import hashlib
-import json
 import time
-from collections import OrderedDict
 from dataclasses import dataclass, field
+from typing import Any, Iterator, NamedTuple
 
 import numpy as np
+from PIL import Image
 
 from scenepolicy.actions import ACTIONS, ANGLES, INHERIT, ROTATE_0
 from scenepolicy.labelling import label_and_score, masked_argmax, next_belief, uniform
-from scenepolicy.service.schemas import ApiError
+from scenepolicy.service.schemas import ApiError, Pose
+from scenepolicy.service.state import (AnswerEntry, Edge, Encoded, NodeDraft, NodeRecord, PendingView, PrevNode,
+                                       SessionState, StoredAnswer)
 
-STATE_VERSION = 1
-
-
-def enc(a: np.ndarray) -> dict:
-    a = np.ascontiguousarray(a)
-    return {"dtype": str(a.dtype), "shape": list(a.shape), "b64": base64.b64encode(a.tobytes()).decode("ascii")}
+__all__ = ["Engine", "NodeRequest", "SessionState", "Step", "Stopwatch", "ViewRequest", "dec", "enc", "sha256"]
 
 
-def dec(d: dict) -> np.ndarray:
-    return np.frombuffer(base64.b64decode(d["b64"]), dtype=np.dtype(d["dtype"])).reshape(d["shape"]).copy()
+def enc(a: np.ndarray) -> Encoded:
+    return Encoded.of(a)
+
+
+def dec(e: Encoded) -> np.ndarray:
+    return e.array()
 
 
 def sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-@dataclass
-class SessionState:
-    robot_id: str
-    created_at: float
-    updated_at: float
-    node_count: int = 0
-    path: int = 0
-    prev: dict | None = None  # node_id, memory (enc), belief (list), label, score
-    pending: dict | None = None
-    nodes: list = field(default_factory=list)
-    edges: list = field(default_factory=list)
-    dropped: int = 0
-    answers: "OrderedDict[str, dict]" = field(default_factory=OrderedDict)  # node_id -> {initial|view: {sha, response}}
-    price: list | None = None  # gated bundles: [per classifier run, per 30 degrees], set by the robot's requests
+class Stopwatch:
+    """Milliseconds per stage of one request: the answer's ``timings_ms``."""
 
-    def to_bytes(self) -> bytes:
-        d = {k: getattr(self, k) for k in self.__dataclass_fields__}
-        d["answers"] = list(self.answers.items())
-        d["v"] = STATE_VERSION
-        return json.dumps(d, separators=(",", ":")).encode()
+    def __init__(self, decode_ms: float = 0.0, started: float | None = None):
+        self.ms = {"decode": decode_ms, "policy": 0.0, "classifier": 0.0}
+        self.started = time.perf_counter() if started is None else started
 
-    @classmethod
-    def from_bytes(cls, blob: bytes) -> "SessionState":
-        d = json.loads(blob)
-        d.pop("v", None)
-        d["answers"] = OrderedDict((k, v) for k, v in d["answers"])
-        return cls(**d)
+    @contextlib.contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.ms[name] += (time.perf_counter() - t0) * 1000
 
-    def node_ids(self) -> set[str]:
-        ids = {n["node_id"] for n in self.nodes}
-        if self.pending:
-            ids.add(self.pending["node_id"])
-        return ids
+    def timings(self) -> dict[str, float]:
+        out = {k: round(v, 3) for k, v in self.ms.items()}
+        out["total"] = round((time.perf_counter() - self.started) * 1000, 3)
+        return out
+
+
+@dataclass(frozen=True)
+class NodeRequest:
+    """A new node's initial image, decoded and checked (``ServiceCore.node`` builds it)."""
+
+    image: Image.Image
+    sha: str  # what a retry must repeat (image bytes, pose, new_path): ``ServiceCore._fingerprint``
+    node_id: str | None = None  # None: the engine names it n<index>
+    pose: Pose | None = None
+    new_path: bool = False
+    abandon_pending: bool = False
+    now: float = field(default_factory=time.time)
+    decode_ms: float = 0.0
+    started: float | None = None  # perf_counter() when the request arrived
+
+
+@dataclass(frozen=True)
+class ViewRequest:
+    """The post-rotation view of a pending node."""
+
+    node_id: str
+    image: Image.Image
+    sha: str
+    now: float = field(default_factory=time.time)
+    decode_ms: float = 0.0
+    started: float | None = None
+
+
+class Step(NamedTuple):
+    answer: dict[str, Any]  # NodeResponse's JSON; the stored answer itself (ServiceCore stamps it)
+    replayed: bool  # answered from the stored answer of an identical earlier request
+    events: list[str]  # what happened, for the metrics: decisions, "abandoned", "classifier_run"
 
 
 def _probs_dict(labels, belief) -> dict[str, float]:
@@ -90,83 +112,97 @@ class Engine:
 
             self.lookaround = LookAroundSteps(self)
 
-    # ---- helpers ---------------------------------------------------------------------------------
-    def _answer(self, state: SessionState, node: dict, **kw) -> dict:
-        base = {
-            "robot_id": state.robot_id, "node_id": node["node_id"], "index": node["index"], "path": node["path"],
-            "label": None, "score": None, "recognized": False, "probs": None, "classifier_runs": 0, "abandoned": None,
+    # ---- the two requests ------------------------------------------------------------------------
+    def start(self, state: SessionState, req: NodeRequest) -> Step:
+        """A new node's initial image. Mutates ``state`` unless the answer is a replay."""
+        stored = self._stored_initial(state, req)
+        if stored is not None:
+            return Step(stored, True, [])
+        events: list[str] = []
+        clock = Stopwatch(req.decode_ms, req.started)
+        abandoned = self._settle_pending(state, req, clock, events)
+        first = state.prev is None or req.new_path
+        node = self._new_node(state, req, first)
+        if self.rt.kind == "gated":
+            fields = self.lookaround.start(state, node, req.image, first, req.now, events, clock)
+            answer = self._answer(state, node, first_node=first, abandoned=abandoned, **fields)
+        else:
+            answer = self._policy_step(state, node, req, first, abandoned, clock, events)
+        events.append(answer["decision"])
+        return self._close(state, node.node_id, "initial", req.sha, answer, events, req.now, clock)
+
+    def view(self, state: SessionState, req: ViewRequest) -> Step:
+        """The rotated view of the pending node. Mutates ``state`` unless the answer is a replay."""
+        p = state.pending
+        stored = state.answers.get(req.node_id, {}).get("view")
+        awaited = p is not None and p.node_id == req.node_id
+        # a retry of the last view: of a node done, or of a gated node that now awaits its next view
+        if stored is not None and stored["sha"] == req.sha and (not awaited or p.gated):
+            return Step(stored["response"], True, [])
+        if not awaited:
+            self._refuse_view(state, req.node_id)
+        clock = Stopwatch(req.decode_ms, req.started)
+        events: list[str] = []
+        if p.gated:
+            fields = self.lookaround.view(state, req.image, req.now, events, clock)
+            answer = self._answer(state, p.node, first_node=p.first_node, **fields)
+        else:
+            answer = self._classify_view(state, p, req.image, req.now, clock, events)
+        return self._close(state, req.node_id, "view", req.sha, answer, events, req.now, clock)
+
+    def map_of(self, state: SessionState) -> dict:
+        p = state.pending
+        return {
+            "robot_id": state.robot_id, "labels": list(self.rt.labels), "nodes": [n.dump() for n in state.nodes],
+            "edges": [e.dump() for e in state.edges],
+            "pending": None if p is None else {"node_id": p.node_id, "angle_deg": p.angle_deg, "action": p.action, "since": p.seen_at},
+            "dropped_nodes": state.dropped, "created_at": state.created_at, "updated_at": state.updated_at,
             "bundle": self.rt.describe(),
         }
-        base.update(kw)
-        return base
 
-    def _remember(self, state: SessionState, node_id: str, kind: str, sha: str, answer: dict) -> None:
-        entry = state.answers.pop(node_id, {})
-        entry[kind] = {"sha": sha, "response": answer}
-        state.answers[node_id] = entry
-        while len(state.answers) > self.max_answers:
-            state.answers.popitem(last=False)
+    # ---- start, step by step ---------------------------------------------------------------------
+    def _stored_initial(self, state: SessionState, req: NodeRequest) -> dict | None:
+        """The stored answer of an identical earlier request; ``node_exists`` for a reused node id."""
+        if req.node_id is None:
+            return None
+        stored = state.answers.get(req.node_id, {}).get("initial")
+        if stored is not None and stored["sha"] == req.sha:
+            return stored["response"]
+        if req.node_id in state.node_ids():
+            raise ApiError("node_exists", f"node {req.node_id} of robot {state.robot_id} was already sent with another image")
+        return None
 
-    def _finish(self, state: SessionState, node: dict, memory: dict, belief: np.ndarray, now: float) -> None:
-        """Record a labelled node in the map and make it the memory for the next node."""
-        k, score = label_and_score(belief)
-        node.update(label=self.rt.labels[k], score=score, probs=_probs_dict(self.rt.labels, belief), labelled_at=now)
-        prev_id = node.pop("prev_node_id", None)
-        state.nodes.append(node)
-        if prev_id is not None:
-            state.edges.append({"source": prev_id, "target": node["node_id"], "path": node["path"]})
-        if len(state.nodes) > self.max_map_nodes:
-            cut = len(state.nodes) - self.max_map_nodes
-            gone = {n["node_id"] for n in state.nodes[:cut]}
-            state.nodes = state.nodes[cut:]
-            state.edges = [e for e in state.edges if e["source"] not in gone and e["target"] not in gone]
-            state.dropped += cut
-        state.prev = {"node_id": node["node_id"], "memory": memory, "belief": [float(x) for x in belief],
-                      "label": node["label"], "score": score}
-
-    def _classifier_features(self, pending: dict) -> np.ndarray:
-        if "crop" not in pending:  # shared backbone: the node's memory is the backbone's features
-            return dec(pending["memory"])
-        return self.rt.features(self.rt.normalise(dec(pending["crop"])))
-
-    # ---- the two requests ------------------------------------------------------------------------
-    def start(self, state: SessionState, img, sha: str, node_id: str | None, pose: dict | None, new_path: bool,
-              abandon_pending: bool, now: float, t_decode_ms: float = 0.0, t_start: float | None = None) -> tuple[dict, bool, list[str]]:
-        """A new node's initial image. Returns (answer, replayed, events); mutates ``state``."""
-        events: list[str] = []
-        if node_id is not None:
-            stored = state.answers.get(node_id, {}).get("initial")
-            if stored is not None and stored["sha"] == sha:
-                return stored["response"], True, events
-            if node_id in state.node_ids():
-                raise ApiError("node_exists", f"node {node_id} of robot {state.robot_id} was already sent with another image")
-        abandoned = None
-        t_cls = 0.0
-        if state.pending is not None:
-            p = state.pending
-            if not abandon_pending:
-                raise ApiError("view_pending", {
-                    "message": f"node {p['node_id']} awaits its view after a {p['angle_deg']:+d} deg turn; "
-                               f"POST it to /v1/node/{p['node_id']}/view or pass abandon_pending=true",
-                    "pending": {"node_id": p["node_id"], "angle_deg": p["angle_deg"], "action": p["action"], "since": p["seen_at"]},
-                })
-            if p.get("gated"):  # the belief after the views seen so far labels it
-                look = p["look"]
-                node = dict(p["node"], view="initial_abandoned", recognized=look["n_views"] > 0, classifier_runs=look["n_views"])
-                self.lookaround.finish(state, node, look, now)
-            else:
-                t0 = time.perf_counter()
+    def _settle_pending(self, state: SessionState, req: NodeRequest, clock: Stopwatch, events: list[str]) -> dict | None:
+        """A node still awaiting its view: ``view_pending``, or (``abandon_pending``) labelled from
+        the views seen so far. Returns the answer's ``abandoned`` field."""
+        p = state.pending
+        if p is None:
+            return None
+        if not req.abandon_pending:
+            raise ApiError("view_pending", {
+                "message": f"node {p.node_id} awaits its view after a {p.angle_deg:+d} deg turn; "
+                           f"POST it to /v1/node/{p.node_id}/view or pass abandon_pending=true",
+                "pending": {"node_id": p.node_id, "angle_deg": p.angle_deg, "action": p.action, "since": p.seen_at},
+            })
+        if p.gated:  # the belief after the views seen so far labels it
+            n = p.look.n_views
+            done = self.lookaround.finish(state, p.node, p.look, req.now, view="initial_abandoned", recognized=n > 0,
+                                          classifier_runs=n)
+        else:
+            with clock.stage("classifier"):
                 probs = self.rt.classify(self._classifier_features(p))
-                t_cls += (time.perf_counter() - t0) * 1000
-                belief = next_belief(self.rt.rule, None if p["prev_belief"] is None else np.asarray(p["prev_belief"]), probs)
-                node = dict(p["node"], view="initial_abandoned", recognized=True, classifier_runs=1)
-                self._finish(state, node, p["memory"], belief, now)
-            abandoned = {"node_id": node["node_id"], "label": node["label"], "score": node["score"]}
-            state.pending = None
-            events += ["abandoned", "classifier_run"]
-        first = state.prev is None or new_path
-        if new_path and state.node_count > 0:
+            belief = next_belief(self.rt.rule, None if p.prev_belief is None else np.asarray(p.prev_belief), probs)
+            done = self._finish(state, p.node, p.memory, belief, req.now, view="initial_abandoned", recognized=True,
+                                classifier_runs=1)
+        state.pending = None
+        events += ["abandoned", "classifier_run"]
+        return {"node_id": done.node_id, "label": done.label, "score": done.score}
+
+    def _new_node(self, state: SessionState, req: NodeRequest, first: bool) -> NodeDraft:
+        """The node's place: its path (``new_path`` starts the next one), id and index."""
+        if req.new_path and state.node_count > 0:
             state.path += 1
+        node_id = req.node_id
         if node_id is None:
             n = state.node_count + 1
             ids = state.node_ids()
@@ -174,125 +210,130 @@ class Engine:
                 n += 1
             node_id = f"n{n}"
         state.node_count += 1
-        node = {"node_id": node_id, "index": state.node_count, "path": state.path, "pose": pose, "seen_at": now,
-                "prev_node_id": None if first else state.prev["node_id"]}
+        return NodeDraft(node_id=node_id, index=state.node_count, path=state.path, pose=req.pose, seen_at=req.now,
+                         prev_node_id=None if first else state.prev.node_id)
 
+    def _policy_step(self, state: SessionState, node: NodeDraft, req: NodeRequest, first: bool, abandoned: dict | None,
+                     clock: Stopwatch, events: list[str]) -> dict:
+        """DQN bundles: the greedy action over q, then inherit / classify now / await the rotated view."""
         rt = self.rt
-        if rt.kind == "gated":
-            fields, t_pol, t_cls2 = self.lookaround.start(state, node, img, first, now, events)
-            answer = self._answer(state, node, first_node=first, abandoned=abandoned, **fields)
-            return self._close(state, node_id, "initial", sha, answer, events, now, t_decode_ms, t_pol, t_cls + t_cls2, t_start)
-        t0 = time.perf_counter()
-        crop = rt.crop(img)
-        x = rt.normalise(crop)
-        t_decode_ms += (time.perf_counter() - t0) * 1000
-        t0 = time.perf_counter()
-        prev_belief = None if first else np.asarray(state.prev["belief"], np.float64)
-        prev_probs = uniform(len(rt.labels)) if first else prev_belief
-        f_bb = None
-        if rt.kind == "shared_backbone":
-            f_bb = None if rt.separate_policy_backbone else rt.features(x)
-            cur = rt.policy_features(x, f_bb)
-            prev = cur if first else dec(state.prev["memory"])
-            memory = enc(cur)
-            q = rt.q_values(prev, cur, prev_probs)
-        else:
-            prev = x if first else rt.normalise(dec(state.prev["memory"]))
-            memory = enc(crop)
-            q = rt.q_values(prev, x, prev_probs)
-        action = masked_argmax(q, first_node=first)
-        t_pol = (time.perf_counter() - t0) * 1000
+        with clock.stage("decode"):
+            crop = rt.crop(req.image)
+            x = rt.normalise(crop)
+        with clock.stage("policy"):
+            prev_belief = None if first else np.asarray(state.prev.belief, np.float64)
+            prev_probs = uniform(len(rt.labels)) if first else prev_belief
+            f_bb = None
+            if rt.kind == "shared_backbone":
+                f_bb = None if rt.separate_policy_backbone else rt.features(x)
+                cur = rt.policy_features(x, f_bb)
+                prev = cur if first else dec(state.prev.memory)
+                memory = enc(cur)
+                q = rt.q_values(prev, cur, prev_probs)
+            else:
+                prev = x if first else rt.normalise(dec(state.prev.memory))
+                memory = enc(crop)
+                q = rt.q_values(prev, x, prev_probs)
+            action = masked_argmax(q, first_node=first)
         qs = [float(v) for v in q]
         common = dict(action=ACTIONS[action], first_node=first, abandoned=abandoned, q=qs)
 
-        if action == INHERIT or action == ROTATE_0:
-            if action == INHERIT:
-                belief = next_belief(rt.rule, prev_belief, None)
-                node.update(decision="inherit", angle_deg=None, inherited=True, recognized=False, view="none", classifier_runs=0)
-            else:
-                t0 = time.perf_counter()
+        if action == INHERIT:
+            belief = next_belief(rt.rule, prev_belief, None)
+            node = node.model_copy(update=dict(decision="inherit", angle_deg=None, inherited=True))
+            done = self._finish(state, node, memory, belief, req.now, recognized=False, view="none", classifier_runs=0)
+        elif action == ROTATE_0:
+            with clock.stage("classifier"):
                 probs = rt.classify(f_bb if f_bb is not None else rt.features(x))
-                t_cls += (time.perf_counter() - t0) * 1000
-                belief = next_belief(rt.rule, prev_belief, probs)
-                node.update(decision="recognize", angle_deg=0, inherited=False, recognized=True, view="initial", classifier_runs=1)
-                events.append("classifier_run")
-            self._finish(state, node, memory, belief, now)
-            answer = self._answer(state, node, decision=node["decision"], angle_deg=node["angle_deg"], status="done",
-                                  label=node["label"], score=node["score"], recognized=node["recognized"],
-                                  probs=node["probs"], classifier_runs=node["classifier_runs"], **common)
+            belief = next_belief(rt.rule, prev_belief, probs)
+            node = node.model_copy(update=dict(decision="recognize", angle_deg=0, inherited=False))
+            done = self._finish(state, node, memory, belief, req.now, recognized=True, view="initial", classifier_runs=1)
+            events.append("classifier_run")
         else:
             angle = ANGLES[action]
-            pending = {"node_id": node_id, "action": ACTIONS[action], "angle_deg": angle, "memory": memory,
-                       "prev_belief": None if prev_belief is None else [float(v) for v in prev_belief],
-                       "first_node": first, "seen_at": now, "initial_sha": sha, "q": qs,
-                       "node": dict(node, decision="rotate", angle_deg=angle, inherited=False)}
+            pending = PendingView(node_id=node.node_id, action=ACTIONS[action], angle_deg=angle, memory=memory,
+                                  prev_belief=None if prev_belief is None else [float(v) for v in prev_belief],
+                                  first_node=first, seen_at=req.now, initial_sha=req.sha, q=qs,
+                                  node=node.model_copy(update=dict(decision="rotate", angle_deg=angle, inherited=False)))
             if f_bb is None:  # two-input policy or a separate policy backbone: keep the image
-                pending["crop"] = enc(crop)
+                pending.crop = enc(crop)
             state.pending = pending
-            answer = self._answer(state, node, decision="rotate", angle_deg=angle, status="awaiting_view", **common)
-        events.append(answer["decision"])
-        answer["timings_ms"] = {"decode": round(t_decode_ms, 3), "policy": round(t_pol, 3), "classifier": round(t_cls, 3),
-                                "total": round((time.perf_counter() - (t_start or t0)) * 1000, 3)}
-        self._remember(state, node_id, "initial", sha, answer)
-        state.updated_at = now
-        return answer, False, events
+            return self._answer(state, node, decision="rotate", angle_deg=angle, status="awaiting_view", **common)
+        return self._answer(state, done, decision=done.decision, angle_deg=done.angle_deg, status="done", label=done.label,
+                            score=done.score, recognized=done.recognized, probs=done.probs,
+                            classifier_runs=done.classifier_runs, **common)
 
-    def _close(self, state: SessionState, node_id: str, kind: str, sha: str, answer: dict, events: list[str], now: float,
-               t_decode_ms: float, t_pol: float, t_cls: float, t_start: float | None) -> tuple[dict, bool, list[str]]:
-        if kind == "initial":
-            events.append(answer["decision"])
-        answer["timings_ms"] = {"decode": round(t_decode_ms, 3), "policy": round(t_pol, 3), "classifier": round(t_cls, 3),
-                                "total": round((time.perf_counter() - (t_start or time.perf_counter())) * 1000, 3)}
-        self._remember(state, node_id, kind, sha, answer)
-        state.updated_at = now
-        return answer, False, events
-
-    def view(self, state: SessionState, node_id: str, img, sha: str, now: float,
-             t_decode_ms: float = 0.0, t_start: float | None = None) -> tuple[dict, bool, list[str]]:
+    # ---- view, step by step ----------------------------------------------------------------------
+    def _refuse_view(self, state: SessionState, node_id: str) -> None:
         p = state.pending
-        stored = state.answers.get(node_id, {}).get("view")
-        awaited = p is not None and p["node_id"] == node_id
-        # a retry of the last view: of a node done, or of a gated node that now awaits its next view
-        if stored is not None and stored["sha"] == sha and (not awaited or p.get("gated")):
-            return stored["response"], True, []
-        if not awaited:
-            if any(n["node_id"] == node_id for n in state.nodes):
-                raise ApiError("node_already_labelled", f"node {node_id} is already labelled; it awaits no view")
-            detail = f"robot {state.robot_id} has no node {node_id}"
-            if p is not None:
-                detail += f" awaiting a view (node {p['node_id']} does)"
-            raise ApiError("unknown_node", detail)
+        if any(n.node_id == node_id for n in state.nodes):
+            raise ApiError("node_already_labelled", f"node {node_id} is already labelled; it awaits no view")
+        detail = f"robot {state.robot_id} has no node {node_id}"
+        if p is not None:
+            detail += f" awaiting a view (node {p.node_id} does)"
+        raise ApiError("unknown_node", detail)
+
+    def _classify_view(self, state: SessionState, p: PendingView, img, now: float, clock: Stopwatch,
+                       events: list[str]) -> dict:
         rt = self.rt
-        if p.get("gated"):
-            events: list[str] = []
-            node = dict(p["node"])
-            fields, t_cls = self.lookaround.view(state, img, now, events)
-            answer = self._answer(state, node, first_node=p["first_node"], **fields)
-            return self._close(state, node_id, "view", sha, answer, events, now, t_decode_ms, 0.0, t_cls, t_start)
-        t0 = time.perf_counter()
-        x = rt.normalise(rt.crop(img))
-        t_decode_ms += (time.perf_counter() - t0) * 1000
-        t0 = time.perf_counter()
-        probs = rt.classify(rt.features(x))
-        t_cls = (time.perf_counter() - t0) * 1000
-        belief = next_belief(rt.rule, None if p["prev_belief"] is None else np.asarray(p["prev_belief"]), probs)
-        node = dict(p["node"], view="rotated", recognized=True, classifier_runs=1)
-        self._finish(state, node, p["memory"], belief, now)
+        with clock.stage("decode"):
+            x = rt.normalise(rt.crop(img))
+        with clock.stage("classifier"):
+            probs = rt.classify(rt.features(x))
+        belief = next_belief(rt.rule, None if p.prev_belief is None else np.asarray(p.prev_belief), probs)
+        done = self._finish(state, p.node, p.memory, belief, now, view="rotated", recognized=True, classifier_runs=1)
         state.pending = None
-        answer = self._answer(state, node, decision="rotate", action=p["action"], angle_deg=p["angle_deg"], status="done",
-                              label=node["label"], score=node["score"], recognized=True, probs=node["probs"],
-                              classifier_runs=1, first_node=p["first_node"], q=p["q"])
-        answer["timings_ms"] = {"decode": round(t_decode_ms, 3), "policy": 0.0, "classifier": round(t_cls, 3),
-                                "total": round((time.perf_counter() - (t_start or t0)) * 1000, 3)}
-        self._remember(state, node_id, "view", sha, answer)
-        state.updated_at = now
-        return answer, False, ["classifier_run"]
+        events.append("classifier_run")
+        return self._answer(state, done, decision="rotate", action=p.action, angle_deg=p.angle_deg, status="done",
+                            label=done.label, score=done.score, recognized=True, probs=done.probs, classifier_runs=1,
+                            first_node=p.first_node, q=p.q)
 
-    def map_of(self, state: SessionState) -> dict:
-        p = state.pending
-        return {
-            "robot_id": state.robot_id, "labels": list(self.rt.labels), "nodes": state.nodes, "edges": state.edges,
-            "pending": None if p is None else {"node_id": p["node_id"], "angle_deg": p["angle_deg"], "action": p["action"], "since": p["seen_at"]},
-            "dropped_nodes": state.dropped, "created_at": state.created_at, "updated_at": state.updated_at,
+    # ---- shared bookkeeping ----------------------------------------------------------------------
+    def _answer(self, state: SessionState, node: NodeDraft | NodeRecord, **kw) -> dict:
+        base = {
+            "robot_id": state.robot_id, "node_id": node.node_id, "index": node.index, "path": node.path,
+            "label": None, "score": None, "recognized": False, "probs": None, "classifier_runs": 0, "abandoned": None,
             "bundle": self.rt.describe(),
         }
+        base.update(kw)
+        return base
+
+    def _close(self, state: SessionState, node_id: str, kind: str, sha: str, answer: dict, events: list[str], now: float,
+               clock: Stopwatch) -> Step:
+        answer["timings_ms"] = clock.timings()
+        self._remember(state, node_id, kind, sha, answer)
+        state.updated_at = now
+        return Step(answer, False, events)
+
+    def _remember(self, state: SessionState, node_id: str, kind: str, sha: str, answer: dict) -> None:
+        entry: AnswerEntry = state.answers.pop(node_id, {})
+        entry[kind] = StoredAnswer(sha=sha, response=answer)  # `answer` itself: ServiceCore adds the session fields to it
+        state.answers[node_id] = entry
+        while len(state.answers) > self.max_answers:
+            state.answers.popitem(last=False)
+
+    def _finish(self, state: SessionState, node: NodeDraft, memory: Encoded, belief: np.ndarray, now: float,
+                **outcome) -> NodeRecord:
+        """Record a labelled node in the map and make it the memory for the next node. ``outcome``:
+        the fields the draft does not have yet (view, recognized, classifier_runs, ...)."""
+        k, score = label_and_score(belief)
+        fields = node.model_dump(exclude={"prev_node_id"}, exclude_unset=True)
+        done = NodeRecord.model_validate({**fields, **outcome, "label": self.rt.labels[k], "score": score,
+                                          "probs": _probs_dict(self.rt.labels, belief), "labelled_at": now})
+        state.nodes.append(done)
+        if node.prev_node_id is not None:
+            state.edges.append(Edge(source=node.prev_node_id, target=done.node_id, path=done.path))
+        if len(state.nodes) > self.max_map_nodes:
+            cut = len(state.nodes) - self.max_map_nodes
+            gone = {n.node_id for n in state.nodes[:cut]}
+            state.nodes = state.nodes[cut:]
+            state.edges = [e for e in state.edges if e.source not in gone and e.target not in gone]
+            state.dropped += cut
+        state.prev = PrevNode(node_id=done.node_id, memory=memory, belief=[float(x) for x in belief], label=done.label,
+                              score=score)
+        return done
+
+    def _classifier_features(self, pending: PendingView) -> np.ndarray:
+        if pending.crop is None:  # shared backbone: the node's memory is the backbone's features
+            return dec(pending.memory)
+        return self.rt.features(self.rt.normalise(dec(pending.crop)))

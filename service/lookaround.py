@@ -14,25 +14,24 @@ setting (sticky, from any node request that gives ``price``/``turn_price``) or t
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from scenepolicy import gated_state as G
 from scenepolicy.actions import ACTIONS
 from scenepolicy.labelling import fuse, transition, uniform
-from scenepolicy.service.schemas import ApiError
+from scenepolicy.service.schemas import Pose
+from scenepolicy.service.state import Encoded, LookPending, LookState, NodeDraft, NodeRecord, PrevNode, SessionState
 
 VIEW_STEP = 30
 
 
-def _pose_part(pose: dict | None, prev: dict | None, run_pose: dict | None) -> list[float]:
-    if pose is None or prev is None or prev.get("pose") is None:
+def _pose_part(pose: Pose | None, prev: PrevNode | None, run_pose: Pose | None) -> list[float]:
+    if pose is None or prev is None or prev.pose is None:
         return [0.0] * len(G.POSE_PARTS)
-    p, q = pose, prev["pose"]
+    p, q = pose, prev.pose
     r = run_pose or q
-    f = G.pose_features([np.hypot(p["x"] - q["x"], p["y"] - q["y"])], [G.wrap_deg(p["yaw"] - q["yaw"])],
-                        [np.hypot(p["x"] - r["x"], p["y"] - r["y"])], [G.wrap_deg(p["yaw"] - r["yaw"])], [True])
+    f = G.pose_features([np.hypot(p.x - q.x, p.y - q.y)], [G.wrap_deg(p.yaw - q.yaw)],
+                        [np.hypot(p.x - r.x, p.y - r.y)], [G.wrap_deg(p.yaw - r.yaw)], [True])
     return [float(v) for v in f[0]]
 
 
@@ -43,109 +42,91 @@ class LookAroundSteps:
         self.engine = engine
         self.rt = engine.rt
 
-    def price_of(self, state) -> tuple[float, float]:
+    def price_of(self, state: SessionState) -> tuple[float, float]:
         return tuple(state.price) if state.price else self.rt.default_price
 
-    def _q(self, look: dict, price) -> tuple[int, list[float]]:
-        s = G.state_vector([look["prior"]], [look["belief"]], [look["gate_cur"]], [look["gate_prev"]], [look["similarity"]],
-                           [look["n_views"]], [look["taken"]], [look["first"]], [look["since_run"]], [look["pose"]], [list(price)])
+    def _q(self, look: LookState, price) -> tuple[int, list[float]]:
+        s = G.state_vector([look.prior], [look.belief], [look.gate_cur], [look.gate_prev], [look.similarity],
+                           [look.n_views], [look.taken], [look.first], [look.since_run], [look.pose], [list(price)])
         q = self.rt.lookaround_q(s)
-        mask = G.action_mask([look["n_views"]], [look["taken"]], [look["first"]])
+        mask = G.action_mask([look.n_views], [look.taken], [look.first])
         return int(G.masked_greedy(q[None], mask)[0]), [float(v) for v in q]
 
-    def _classify(self, look: dict, img, action: int) -> float:
+    def _classify(self, look: LookState, img, action: int, clock) -> None:
         rt = self.rt
-        t0 = time.perf_counter()
-        probs = rt.classify(rt.features(rt.normalise(rt.crop(img))))
-        look["belief"] = [float(v) for v in fuse(look["belief"], probs)]
-        look["n_views"] += 1
-        look["taken"][action] = True
-        look["offset"] = int(G.ANGLE_HOPS[action])
-        look["angles"].append(int(G.ANGLE_HOPS[action]) * VIEW_STEP)
-        return (time.perf_counter() - t0) * 1000
+        with clock.stage("classifier"):
+            probs = rt.classify(rt.features(rt.normalise(rt.crop(img))))
+            look.belief = [float(v) for v in fuse(look.belief, probs)]
+            look.n_views += 1
+            look.taken[action] = True
+            look.offset = int(G.ANGLE_HOPS[action])
+            look.angles.append(int(G.ANGLE_HOPS[action]) * VIEW_STEP)
 
-    def _advance(self, state, node: dict, look: dict, img, price, now: float, t_cls: float, events: list[str]):
-        """Decide until the node is done or a turn is needed; returns (answer fields, done)."""
+    def _advance(self, state: SessionState, node: NodeDraft, look: LookState, img, price, now: float, events: list[str],
+                 clock) -> dict:
+        """Decide until the node is done or a turn is needed; returns the answer's fields."""
         while True:
             action, q = self._q(look, price)
             if action == G.ACCEPT:
-                return self._accept(state, node, look, now, q), t_cls
-            turn = (int(G.ANGLE_HOPS[action]) - look["offset"]) * VIEW_STEP
-            if turn == 0 and look["n_views"] == 0 and img is not None:  # the frame in hand is the wanted view
-                t_cls += self._classify(look, img, action)
+                return self._accept(state, node, look, now, q)
+            turn = (int(G.ANGLE_HOPS[action]) - look.offset) * VIEW_STEP
+            if turn == 0 and look.n_views == 0 and img is not None:  # the frame in hand is the wanted view
+                self._classify(look, img, action, clock)
                 events.append("classifier_run")
                 continue
-            state.pending = {"node_id": node["node_id"], "gated": True, "action": ACTIONS[action], "angle_deg": turn,
-                             "look": look, "first_node": look["first"], "seen_at": now, "q": q,
-                             "node": dict(node, decision="rotate", angle_deg=turn, inherited=False)}
+            state.pending = LookPending(node_id=node.node_id, gated=True, action=ACTIONS[action], angle_deg=turn, look=look,
+                                        first_node=look.first, seen_at=now, q=q,
+                                        node=node.model_copy(update=dict(decision="rotate", angle_deg=turn, inherited=False)))
             return {"decision": "rotate", "action": ACTIONS[action], "angle_deg": turn, "status": "awaiting_view",
-                    "classifier_runs": look["n_views"], "q": q, "views_deg": list(look["angles"])}, t_cls
+                    "classifier_runs": look.n_views, "q": q, "views_deg": list(look.angles)}
 
-    def finish(self, state, node: dict, look: dict, now: float) -> None:
+    def finish(self, state: SessionState, node: NodeDraft, look: LookState, now: float, **outcome) -> NodeRecord:
         """Label the node from the belief after its views and keep what the next node's state needs."""
-        n = look["n_views"]
-        self.engine._finish(state, node, look["memory"], np.asarray(look["belief"]), now)
-        state.prev.update(gate_probs=look["gate_cur"], pose=node.get("pose"), since_run=0 if n else look["since_run"] + 1,
-                          run_pose=node.get("pose") if n else look.get("run_pose"))
+        n = look.n_views
+        done = self.engine._finish(state, node, look.memory, np.asarray(look.belief), now, **outcome)
+        prev = state.prev
+        prev.gate_probs, prev.pose = look.gate_cur, node.pose
+        prev.since_run = 0 if n else look.since_run + 1
+        prev.run_pose = node.pose if n else look.run_pose
+        return done
 
-    def _accept(self, state, node: dict, look: dict, now: float, q) -> dict:
-        n = look["n_views"]
+    def _accept(self, state: SessionState, node: NodeDraft, look: LookState, now: float, q) -> dict:
+        n = look.n_views
         if n == 0:
             decision, view, angle = "inherit", "none", None
-        elif look["angles"] == [0]:
+        elif look.angles == [0]:
             decision, view, angle = "recognize", "initial", 0
         else:
-            decision, view, angle = "rotate", "rotated", look["angles"][-1]
-        node.update(decision=decision, angle_deg=angle, inherited=n == 0, recognized=n > 0, view=view, classifier_runs=n,
-                    views_deg=list(look["angles"]))
-        self.finish(state, node, look, now)
+            decision, view, angle = "rotate", "rotated", look.angles[-1]
+        done = self.finish(state, node, look, now, decision=decision, angle_deg=angle, inherited=n == 0, recognized=n > 0,
+                           view=view, classifier_runs=n, views_deg=list(look.angles))
         state.pending = None
-        return {"decision": decision, "action": ACTIONS[G.ACCEPT] if n == 0 else ACTIONS[int(np.argmax(look["taken"]))] if n == 1 else "accept",
-                "angle_deg": angle, "status": "done", "label": node["label"], "score": node["score"], "recognized": n > 0,
-                "probs": node["probs"], "classifier_runs": n, "q": q, "views_deg": list(look["angles"])}
+        return {"decision": decision, "action": ACTIONS[G.ACCEPT] if n == 0 else ACTIONS[int(np.argmax(look.taken))] if n == 1 else "accept",
+                "angle_deg": angle, "status": "done", "label": done.label, "score": done.score, "recognized": n > 0,
+                "probs": done.probs, "classifier_runs": n, "q": q, "views_deg": list(look.angles)}
 
     # ---- the two requests --------------------------------------------------------------------------
-    def start(self, state, node: dict, img, first: bool, now: float, events: list[str]) -> tuple[dict, float, float]:
-        """A new node's frame (``node`` built by the Engine). Returns (answer fields, policy ms, classifier ms)."""
+    def start(self, state: SessionState, node: NodeDraft, img, first: bool, now: float, events: list[str], clock) -> dict:
+        """A new node's frame (``node`` built by the Engine). Returns the answer's fields."""
         rt = self.rt
-        t0 = time.perf_counter()
-        gf, gp = rt.gate(img)
-        prev = None if first else state.prev
-        n = len(rt.labels)
-        prior = uniform(n) if prev is None else transition(np.asarray(prev["belief"], np.float64), rt.rule.stay_prob)
-        from scenepolicy.service.engine import dec, enc
+        with clock.stage("policy"):
+            gf, gp = rt.gate(img)
+            prev = None if first else state.prev
+            n = len(rt.labels)
+            prior = uniform(n) if prev is None else transition(np.asarray(prev.belief, np.float64), rt.rule.stay_prob)
+            look = LookState(
+                prior=[float(v) for v in prior], belief=[float(v) for v in prior], gate_cur=[float(v) for v in gp],
+                gate_prev=[float(v) for v in (gp if prev is None else prev.gate_probs)],
+                similarity=1.0 if prev is None else float(G.cosine(gf, prev.memory.array())),
+                n_views=0, taken=[False] * len(G.ANGLE_HOPS), offset=0, first=bool(first), angles=[],
+                since_run=0 if prev is None else int(prev.since_run),
+                pose=_pose_part(node.pose, prev, None if prev is None else prev.run_pose),
+                run_pose=None if prev is None else prev.run_pose, memory=Encoded.of(gf.astype(np.float32)))
+        return self._advance(state, node, look, img, self.price_of(state), now, events, clock)
 
-        look = {"prior": [float(v) for v in prior], "belief": [float(v) for v in prior], "gate_cur": [float(v) for v in gp],
-                "gate_prev": [float(v) for v in (gp if prev is None else prev["gate_probs"])],
-                "similarity": 1.0 if prev is None else float(G.cosine(gf, dec(prev["memory"]))),
-                "n_views": 0, "taken": [False] * len(G.ANGLE_HOPS), "offset": 0, "first": bool(first), "angles": [],
-                "since_run": 0 if prev is None else int(prev.get("since_run", 0)),
-                "pose": _pose_part(node.get("pose"), prev, None if prev is None else prev.get("run_pose")),
-                "run_pose": None if prev is None else prev.get("run_pose"), "memory": enc(gf.astype(np.float32))}
-        t_gate = (time.perf_counter() - t0) * 1000
-        fields, t_cls = self._advance(state, node, look, img, self.price_of(state), now, 0.0, events)
-        return fields, t_gate, t_cls
-
-    def view(self, state, img, now: float, events: list[str]) -> tuple[dict, float]:
+    def view(self, state: SessionState, img, now: float, events: list[str], clock) -> dict:
         p = state.pending
-        look = p["look"]
-        action = ACTIONS.index(p["action"])
-        t_cls = self._classify(look, img, action)
+        look = p.look
+        self._classify(look, img, ACTIONS.index(p.action), clock)
         events.append("classifier_run")
-        node = dict(p["node"])
-        fields, t_cls = self._advance(state, node, look, None, self.price_of(state), now, t_cls, events)
-        return fields, t_cls
-
-
-def parse_price(value: str | None, name: str) -> float | None:
-    if value is None or value == "":
-        return None
-    try:
-        v = float(str(value).strip())
-    except ValueError:
-        v = float("nan")
-    if not np.isfinite(v) or not 0.0 <= v <= 10.0:
-        raise ApiError("invalid_parameter", f"{name} must be a number from 0 to 10 (reward units), got {str(value)[:40]!r}")
-    return v
-
-
+        return self._advance(state, p.node, look, None, self.price_of(state), now, events, clock)

@@ -1,5 +1,10 @@
 """Request/response models and the error catalogue of the HTTP API (shown in the OpenAPI schema).
 
+Each request field is declared once, as an annotated type below (``RobotId``, ``NodeId``,
+``NewPath``...): ``NodeForm``/``ViewForm`` (the multipart bodies of ``POST /v1/node`` and its
+view) and ``NodeQuery``/``ViewQuery`` (the query parameters of the raw-body routes) are made of
+them, so a field has one name, one type and one description wherever it appears.
+
 Angles: ``angle_deg`` is the yaw change the robot makes before sending the view;
 negative = counter-clockwise seen from above, positive = clockwise (one AVD ``rotate_cw`` hop
 is +30 degrees)."""
@@ -7,7 +12,8 @@ is +30 degrees)."""
 from __future__ import annotations
 
 import re
-from typing import Literal
+from enum import Enum
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -55,23 +61,89 @@ ERRORS: dict[str, tuple[int, str]] = {
 }
 
 
+# One name per error: the member's name is the code on the wire (``ErrorCode.view_pending.value
+# == "view_pending"``), and the schema's ``ErrorBody.error`` is this enum.
+ErrorCode = Enum("ErrorCode", {code: code for code in ERRORS}, type=str, module=__name__)
+ErrorCode.__doc__ = "The code of an error answer (``ERRORS`` gives its HTTP status and meaning)."
+
+
 class ApiError(Exception):
     """Raised anywhere in the service; turned into ``{"error": code, "detail": detail}``."""
 
-    def __init__(self, code: str, detail=None, headers: dict[str, str] | None = None):
+    def __init__(self, code: str | ErrorCode, detail=None, headers: dict[str, str] | None = None):
+        code = code.value if isinstance(code, ErrorCode) else code
         if code not in ERRORS:
             raise ValueError(f"undocumented error code {code!r}")
         super().__init__(f"{code}: {detail}")
-        self.code = code
+        self.code: str = code
         self.status = ERRORS[code][0]
         self.detail = detail if detail is not None else ERRORS[code][1]
         self.headers = headers or {}
 
 
+class PendingInfo(BaseModel):
+    node_id: str
+    angle_deg: int
+    action: str
+    since: float = Field(description="unix time the node's initial image arrived")
+
+
+class ViewPendingDetail(BaseModel):
+    """``detail`` of a ``view_pending`` answer: what awaits its view."""
+
+    message: str
+    pending: PendingInfo
+
+
+class ValidationIssue(BaseModel):
+    """One item of the ``detail`` list of a request that fails the schema (a path or query parameter)."""
+
+    loc: list[str | int] = Field(description="where: e.g. [\"query\", \"pose\"] or [\"path\", \"robot_id\"]")
+    msg: str
+
+
+# the detail of the examples, as the service words it (codes absent here: their meaning in ERRORS)
+EXAMPLE_DETAILS: dict[str, Any] = {
+    "invalid_request": "malformed multipart body: Too many files. Maximum number of files is 1.",
+    "invalid_robot_id": "robot_id 'robot 1' must be 1-64 characters of [A-Za-z0-9._-], not starting with a dot",
+    "invalid_node_id": "node_id 'a/b' must be 1-64 characters of [A-Za-z0-9._-], not starting with a dot",
+    "invalid_pose": "pose '1.5,-0.4' must be 'x,y,yaw' (three plain decimal numbers, yaw in degrees)",
+    "invalid_parameter": "new_path must be true or false, got 'maybe'",
+    "missing_image": "multipart field `image` (a JPEG or PNG file) is missing",
+    "unsupported_media_type": "Content-Type 'text/plain': send multipart/form-data or a raw image/jpeg or image/png body",
+    "unauthorized": "missing or unknown API key",
+    "forbidden": "this API key may not use robot robot-2",
+    "unknown_robot": "no session for robot robot-1",
+    "unknown_node": "robot robot-1 has no node n9 awaiting a view (node n3 does)",
+    "view_pending": {
+        "message": "node n3 awaits its view after a +30 deg turn; POST it to /v1/node/n3/view or pass abandon_pending=true",
+        "pending": {"node_id": "n3", "angle_deg": 30, "action": "rotate_+30", "since": 1718000000.0},
+    },
+    "node_exists": "node n3 of robot robot-1 was already sent with another image",
+    "node_already_labelled": "node n3 is already labelled; it awaits no view",
+    "session_limit": "10000 live sessions; retry later",
+    "robot_busy": "robot robot-1 is busy with another request; retry",
+    "store_unavailable": "session store unavailable (ConnectionError)",
+    "internal_error": "ValueError (see the server log)",
+}
+
+
 class ErrorBody(BaseModel):
-    error: str = Field(description="machine-readable code, one of the documented ones")
-    detail: object = Field(None, description="human-readable message or validation details")
-    model_config = ConfigDict(json_schema_extra={"examples": [{"error": "view_pending", "detail": "node n3 awaits its view"}]})
+    """Every error answer. ``detail`` is a message, except for ``view_pending`` (what is pending)
+    and for a parameter that fails the schema (the list of what failed)."""
+
+    error: ErrorCode = Field(description="machine-readable code (the table ERRORS of service/schemas.py)")
+    detail: str | ViewPendingDetail | list[ValidationIssue] | None = Field(
+        None, description="human-readable message; for view_pending what is pending; for a schema failure the list of issues")
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"error": "view_pending", "detail": EXAMPLE_DETAILS["view_pending"]},
+        {"error": "unknown_robot", "detail": EXAMPLE_DETAILS["unknown_robot"]},
+        {"error": "invalid_pose", "detail": [{"loc": ["query", "pose"], "msg": "String should match pattern '...'"}]},
+    ]})
+
+
+def error_example(code: str) -> dict:
+    return {"error": code, "detail": EXAMPLE_DETAILS.get(code, ERRORS[code][1])}
 
 
 def error_responses(*codes: str) -> dict:
@@ -84,12 +156,70 @@ def error_responses(*codes: str) -> dict:
         out[status] = {
             "model": ErrorBody,
             "description": "; ".join(f"`{c}`: {ERRORS[c][1]}" for c in cs),
-            "content": {"application/json": {"examples": {c: {"value": {"error": c, "detail": ERRORS[c][1]}} for c in cs}}},
+            "content": {"application/json": {"examples": {
+                c: {"summary": ERRORS[c][1], "value": error_example(c)} for c in cs}}},
         }
     return out
 
 
 COMMON_ERRORS = ("unauthorized", "forbidden", "store_unavailable", "not_ready", "internal_error", "invalid_request")
+
+# ---- request fields: each declared once -----------------------------------------------------------
+RobotId = Annotated[str, Field(pattern=ID_PATTERN, description="the robot (" + ID_RULE + ")", examples=["robot-1"])]
+NodeId = Annotated[str | None, Field(
+    pattern=ID_PATTERN, examples=["n7"],
+    description="chosen by the robot; needed for idempotent retries (absent: the server names it n1, n2, ... by its index)")]
+PoseText = Annotated[str | None, Field(
+    pattern=POSE_PATTERN, examples=["1.5,-0.4,90"],
+    description="x,y,yaw (yaw in degrees; plain decimal numbers), kept in the map")]
+NewPath = Annotated[bool, Field(
+    description="this node starts a new path (never inherits); also restarts an expired session. "
+                "`true` or `false` (also accepted: 1/0, yes/no, on/off)")]
+AbandonPending = Annotated[bool, Field(
+    description="label a node still awaiting its view from the views seen so far and go on. `true` or `false`")]
+SessionId = Annotated[str | None, Field(
+    pattern=ID_PATTERN,
+    description="the session_id of the robot's previous answer: if the store lost that session, the answer is "
+                "410 session_lost instead of a new session")]
+Price = Annotated[float | None, Field(
+    ge=0, le=10, examples=[0.25],
+    description="gated bundles: price of a classifier run (reward units; higher = fewer runs). Kept as the robot's "
+                "setting for its next nodes; default: the bundle's")]
+TurnPrice = Annotated[float | None, Field(
+    ge=0, le=10, examples=[0.02], description="gated bundles: price of turning 30 degrees; kept like price")]
+ImageFile = Annotated[bytes, Field(description="JPEG or PNG (type read from the content)")]
+
+
+class ViewQuery(BaseModel):
+    """Query parameters of ``POST /v1/robots/{robot_id}/nodes/{node_id}/view``."""
+
+    session_id: SessionId = None
+
+
+class NodeQuery(BaseModel):
+    """Query parameters of ``POST /v1/robots/{robot_id}/nodes``."""
+
+    node_id: NodeId = None
+    pose: PoseText = None
+    new_path: NewPath = False
+    abandon_pending: AbandonPending = False
+    session_id: SessionId = None
+    price: Price = None
+    turn_price: TurnPrice = None
+
+
+class ViewForm(ViewQuery):
+    """Multipart form of ``POST /v1/node/{node_id}/view``."""
+
+    robot_id: RobotId
+    image: ImageFile
+
+
+class NodeForm(NodeQuery):
+    """Multipart form of ``POST /v1/node``."""
+
+    robot_id: RobotId
+    image: ImageFile
 
 
 class Timings(BaseModel):
@@ -192,13 +322,6 @@ class MapEdge(BaseModel):
     source: str
     target: str
     path: int
-
-
-class PendingInfo(BaseModel):
-    node_id: str
-    angle_deg: int
-    action: str
-    since: float
 
 
 class MapResponse(BaseModel):

@@ -2,20 +2,20 @@
 recent answers, counters) in one record whose size does not depend on the map, and the map as
 appended node records.
 
-``StoredSession`` is the engine's ``SessionState`` with ``nodes`` replaced by ``StoredMap``: the
-engine appends to it and asks for its length and ids as before, but the nodes already stored stay
-in the store (their ids are looked up there one at a time); only the nodes a request adds are
-written, each as one record ``{"node": ..., "edge": ...}`` (the edge from the previous node of its
-path, or null). Trimming past ``max_map_nodes`` happens in the store (oldest records first), and a
-read drops the edges whose source was trimmed: the same map the engine's own trimming gives.
+``StoredSession`` is the engine's ``SessionState`` (``service.state``) with ``nodes`` replaced by
+``StoredMap``: the engine appends to it and asks for its length and ids as before, but the nodes
+already stored stay in the store (their ids are looked up there one at a time); only the nodes a
+request adds are written, each as one ``MapRecord`` ``{"node": ..., "edge": ...}`` (the edge from
+the previous node of its path, or null). Trimming past ``max_map_nodes`` happens in the store
+(oldest records first), and a read drops the edges whose source was trimmed: the same map the
+engine's own trimming gives.
 """
 
 from __future__ import annotations
 
-import json
 from typing import Iterator
 
-from scenepolicy.service.engine import SessionState
+from scenepolicy.service.state import MapRecord, NodeRecord, SessionState
 
 
 class StoredMap:
@@ -23,17 +23,17 @@ class StoredMap:
 
     def __init__(self, txn):
         self.txn = txn
-        self.new: list[dict] = []
+        self.new: list[NodeRecord] = []
 
-    def append(self, node: dict) -> None:
+    def append(self, node: NodeRecord) -> None:
         self.new.append(node)
 
     def __len__(self) -> int:
         return self.txn.map_len + len(self.new)
 
-    def __iter__(self) -> Iterator[dict]:  # reads the whole stored map: only error paths and deletes use it
+    def __iter__(self) -> Iterator[NodeRecord]:  # reads the whole stored map: only error paths and deletes use it
         for rec in self.txn.map_records():
-            yield json.loads(rec)["node"]
+            yield MapRecord.model_validate_json(rec).node
         yield from self.new
 
     def __getitem__(self, i):
@@ -49,9 +49,9 @@ class _Ids:
 
     def __contains__(self, node_id: str) -> bool:
         s = self.state
-        if s.pending and s.pending["node_id"] == node_id:
+        if s.pending is not None and s.pending.node_id == node_id:
             return True
-        if any(n["node_id"] == node_id for n in s.nodes.new):
+        if any(n.node_id == node_id for n in s.nodes.new):
             return True
         return s.nodes.txn.has_node(node_id)
 
@@ -68,9 +68,9 @@ def load(txn) -> StoredSession:
     state = StoredSession.from_bytes(txn.blob)
     if txn.legacy:  # a state written with the whole map inside: its nodes are written as records on save
         m = StoredMap(txn)
-        edges = {e["target"]: e for e in state.edges}
+        edges = {e.target: e for e in state.edges}
         m.new = list(state.nodes)
-        state.nodes, state.edges = m, [e for e in edges.values()]
+        state.nodes, state.edges = m, list(edges.values())
         return state
     state.nodes, state.edges = StoredMap(txn), []
     return state
@@ -91,10 +91,10 @@ def pack(state: SessionState) -> tuple[bytes, list[bytes], list[str]]:
         blob = SessionState.to_bytes(state)
     finally:
         state.nodes, state.edges = nodes, edges
-    by_target = {e["target"]: e for e in edges}
-    records = [json.dumps({"node": n, "edge": by_target.get(n["node_id"])}, separators=(",", ":")).encode()
+    by_target = {e.target: e for e in edges}
+    records = [MapRecord(node=n, edge=by_target.get(n.node_id)).model_dump_json(exclude_unset=True).encode()
                for n in new_nodes]
-    return blob, records, [n["node_id"] for n in new_nodes]
+    return blob, records, [n.node_id for n in new_nodes]
 
 
 def full_state(blob: bytes, records: list[bytes], legacy: bool = False) -> SessionState:
@@ -104,11 +104,11 @@ def full_state(blob: bytes, records: list[bytes], legacy: bool = False) -> Sessi
         return state
     nodes, edges = [], []
     for rec in records:
-        r = json.loads(rec)
-        nodes.append(r["node"])
-        if r.get("edge") is not None:
-            edges.append(r["edge"])
-    ids = {n["node_id"] for n in nodes}
+        r = MapRecord.model_validate_json(rec)
+        nodes.append(r.node)
+        if r.edge is not None:
+            edges.append(r.edge)
+    ids = {n.node_id for n in nodes}
     state.nodes = nodes
-    state.edges = [e for e in edges if e["source"] in ids and e["target"] in ids]
+    state.edges = [e for e in edges if e.source in ids and e.target in ids]
     return state

@@ -1,6 +1,8 @@
-"""Service settings: command-line flags of ``scenepolicy serve`` and ``SCENEPOLICY_*`` environment
-variables (pydantic-settings), e.g. ``SCENEPOLICY_BUNDLE=models/default``,
-``SCENEPOLICY_STORE=redis://localhost:6379/0``, ``SCENEPOLICY_API_KEYS='["k1","k2"]'``."""
+"""Service settings, declared once here: each field is a ``SCENEPOLICY_*`` environment variable
+(pydantic-settings) and a flag of ``scenepolicy serve`` (``service/cli.py`` generates the flags
+from these fields: name, type, default, and the description as help), e.g.
+``--max-body-bytes`` / ``SCENEPOLICY_MAX_BODY_BYTES``, ``--store redis://localhost:6379/0``,
+``SCENEPOLICY_API_KEYS='["k1","k2"]'``. A new setting is one field here."""
 
 from __future__ import annotations
 
@@ -16,9 +18,9 @@ MB = 1024 * 1024
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="SCENEPOLICY_", extra="ignore")
 
-    bundle: Path = Field(Path("models/default"), description="bundle folder written by `scenepolicy export`")
-    host: str = "127.0.0.1"
-    port: int = Field(8000, ge=0, le=65535)
+    bundle: Path = Field(Path("models/default"), description="bundle folder written by scenepolicy export")
+    host: str = Field("127.0.0.1", description="listen address (0.0.0.0: every interface; then set API keys)")
+    port: int = Field(8000, ge=0, le=65535, description="listen port")
     workers: int = Field(1, ge=1, description="uvicorn worker processes (more than one needs a redis store)")
     store: str = Field("memory", description="'memory' (one process) or a redis:// / rediss:// / unix:// URL")
     store_prefix: str = Field("scenepolicy:", description="prefix of every Redis key")
@@ -26,18 +28,18 @@ class Settings(BaseSettings):
     max_concurrent_inference: int = Field(0, ge=0, description="inference calls at once per process; 0 = cores // threads")
     max_concurrent_decode: int = Field(0, ge=0, description="image decodes at once per process; 0 = cores")
     providers: list[str] | None = Field(
-        None, description="execution providers in order of preference; default: TensorRT, CUDA, CPU, keeping those the machine has"
+        None, description="ONNX Runtime execution providers in order of preference; none: TensorRT, CUDA, CPU, keeping those the machine has"
     )
-    trt_cache_dir: Path | None = Field(None, description="TensorRT engine cache folder (default: <bundle>/trt_cache)")
+    trt_cache_dir: Path | None = Field(None, description="TensorRT engine cache folder; none: <bundle>/trt_cache")
     api_keys: list[str] = Field(default_factory=list, description="API keys allowed to use every robot id")
     keys_file: Path | None = Field(None, description="JSON file {key: [robot ids or fnmatch patterns] | '*'}")
-    ttl_s: float = Field(3600.0, gt=0, description="idle session lifetime in seconds (default 1 h)")
+    ttl_s: float = Field(3600.0, gt=0, description="idle session lifetime in seconds")
     tombstone_s: float = Field(7 * 24 * 3600.0, ge=0, description="how long an expired session answers session_expired")
     max_sessions: int = Field(10_000, ge=1, description="live sessions; past it a new robot gets 503 + Retry-After")
     retry_after_s: int = Field(30, ge=1, description="Retry-After of a 503 for a full store")
     max_body_bytes: int = Field(8 * MB, ge=1024, description="request body limit, enforced before reading")
-    max_width: int = Field(4096, ge=1)
-    max_height: int = Field(4096, ge=1)
+    max_width: int = Field(4096, ge=1, description="widest image accepted, pixels")
+    max_height: int = Field(4096, ge=1, description="tallest image accepted, pixels")
     max_map_nodes: int = Field(5000, ge=10, description="nodes kept in a robot's map (oldest dropped first)")
     max_stored_answers: int = Field(64, ge=1, description="recent answers kept per robot for idempotent retries")
     max_sessions_per_key: int = Field(0, ge=0, description="live sessions one API key may hold; 0 = max_sessions / number of keys")
@@ -45,9 +47,9 @@ class Settings(BaseSettings):
     lock_lease_s: float = Field(3.0, gt=0, description="Redis lock lease, renewed by the holder; a crashed holder frees it after this")
     max_lock_waiters: int = Field(24, ge=1, description="requests of a process waiting for busy robots at once; more get robot_busy")
     max_lock_waiters_per_robot: int = Field(8, ge=1, description="requests waiting for one busy robot at once; more get robot_busy")
-    redis_socket_timeout_s: float = Field(0.5, gt=0)
-    redis_retries: int = Field(1, ge=0, le=5)
-    log_level: str = "info"
+    redis_socket_timeout_s: float = Field(0.5, gt=0, description="Redis socket timeout in seconds (an outage answers 503 within about a second)")
+    redis_retries: int = Field(1, ge=0, le=5, description="quick retries of a Redis command that timed out")
+    log_level: str = Field("info", description="debug, info, warning or error")
 
     @field_validator("api_keys")
     @classmethod

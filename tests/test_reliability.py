@@ -304,7 +304,7 @@ def test_bytes_written_per_node_do_not_grow_with_the_map(redis_server, shared_bu
 @pytest.mark.parametrize("store", ["memory", "redis"])
 def test_trimmed_map_equals_the_engines_own_trimming(store, shared_bundle, request):
     """The store keeps the last max_map_nodes nodes; the answer equals a session kept whole by the engine."""
-    from scenepolicy.service.engine import Engine, SessionState, sha256
+    from scenepolicy.service.engine import Engine, NodeRequest, SessionState, sha256
     from scenepolicy.service.images import decode
 
     extra = {}
@@ -319,7 +319,8 @@ def test_trimmed_map_equals_the_engines_own_trimming(store, shared_bundle, reque
             new = i % 9 == 0
             r = post(c, "trim", img, node_id=f"t{i}", abandon_pending="true", new_path=str(new).lower())
             assert r.status_code == 200
-            ref_engine.start(ref, decode(img), sha256(img), f"t{i}", None, new, True, 0.0)
+            ref_engine.start(ref, NodeRequest(image=decode(img), sha=sha256(img), node_id=f"t{i}", new_path=new,
+                                              abandon_pending=True, now=0.0))
         m = c.get("/v1/robots/trim/map").json()
     want = ref_engine.map_of(ref)
     assert [n["node_id"] for n in m["nodes"]] == [n["node_id"] for n in want["nodes"]]
@@ -402,7 +403,7 @@ def test_waiters_for_a_busy_robot_are_capped(shared_bundle):
 
 def test_sessions_of_the_older_redis_layout_are_read_and_converted(redis_server, shared_bundle):
     """A state written whole (map inside) under s:<robot> by the previous version goes on."""
-    from scenepolicy.service.engine import Engine, SessionState, sha256
+    from scenepolicy.service.engine import Engine, NodeRequest, SessionState, sha256
     from scenepolicy.service.images import decode
 
     r = redis_lib.Redis.from_url(redis_server.url)
@@ -410,7 +411,8 @@ def test_sessions_of_the_older_redis_layout_are_read_and_converted(redis_server,
         eng = Engine(c.app.state.core.runtime, 5000, 64)
         old = SessionState(robot_id="old", created_at=1.0, updated_at=1.0)
         for i in range(4):
-            eng.start(old, decode(IMAGES[i]), sha256(IMAGES[i]), f"o{i}", None, False, True, 2.0)
+            eng.start(old, NodeRequest(image=decode(IMAGES[i]), sha=sha256(IMAGES[i]), node_id=f"o{i}", abandon_pending=True,
+                                       now=2.0))
         r.set("legacy:s:old", old.to_bytes(), px=60_000)
         m = c.get("/v1/robots/old/map").json()
         want = eng.map_of(old)

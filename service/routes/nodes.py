@@ -1,0 +1,113 @@
+"""The frames: a new node's initial image and the view after a turn, each as a multipart form
+(``POST /v1/node``, ``POST /v1/node/{node_id}/view``) or as a raw image body with the robot in
+the path (``POST /v1/robots/{robot_id}/nodes``, ``.../nodes/{node_id}/view``). Each route
+parses and authorises, then runs the blocking work (decode, ONNX Runtime, store) in the thread
+pool, never on the event loop."""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Query, Request
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import JSONResponse
+
+from scenepolicy.service.auth import Grant
+from scenepolicy.service.core import ServiceCore
+from scenepolicy.service.deps import NodeIdPath, RobotIdPath, authenticated, get_core
+from scenepolicy.service.multipart import FIELDS, multipart_body, raw_image_body, read_image_request, read_raw_image
+from scenepolicy.service.parsing import (NodeParams, check_id, node_params, parse_pose, parse_session_id,
+                                         refuse_node_fields)
+from scenepolicy.service.schemas import COMMON_ERRORS, NodeForm, NodeQuery, NodeResponse, ViewForm, ViewQuery, error_responses
+from scenepolicy.service.store import ANONYMOUS
+
+router = APIRouter(tags=["nodes"])
+
+IMAGE_ERRORS = ("missing_image", "image_corrupt", "unsupported_media_type", "unsupported_image_type", "body_too_large",
+                "image_too_large", "invalid_robot_id", "invalid_parameter")
+NODE_ERRORS = error_responses(*COMMON_ERRORS, *IMAGE_ERRORS, "invalid_node_id", "invalid_pose", "view_pending",
+                              "node_exists", "session_expired", "session_lost", "session_limit", "robot_busy")
+VIEW_ERRORS = error_responses(*COMMON_ERRORS, *IMAGE_ERRORS, "invalid_node_id", "unknown_robot", "unknown_node",
+                              "node_already_labelled", "session_expired", "session_lost", "robot_busy")
+
+Core = Annotated[ServiceCore, Depends(get_core)]
+Allowed = Annotated[Grant | None, Depends(authenticated)]
+
+
+def _robot(core: ServiceCore, allowed: Grant | None, robot_id: str | None) -> str:
+    rid = check_id(robot_id, "robot_id")
+    core.auth.authorise(allowed, rid)
+    return rid
+
+
+def _answer(result: tuple[dict, bool]) -> JSONResponse:
+    answer, replayed = result
+    return JSONResponse(answer, headers={"Idempotent-Replay": "true" if replayed else "false"})
+
+
+async def _node(core: ServiceCore, allowed: Grant | None, robot_id: str, p: NodeParams, data: bytes) -> JSONResponse:
+    owner = getattr(allowed, "owner", ANONYMOUS)
+    run = partial(core.node, robot_id, data, node_id=p.node_id, pose=p.pose, new_path=p.new_path,
+                  abandon_pending=p.abandon_pending, session_id=p.session_id, owner=owner, prices=(p.price, p.turn_price))
+    return _answer(await run_in_threadpool(run))
+
+
+def _query(request: Request, names) -> dict[str, str | None]:
+    return {k: request.query_params.get(k) for k in names}
+
+
+@router.post("/v1/node", operation_id="postNode", response_model=NodeResponse, responses=NODE_ERRORS,
+             openapi_extra=multipart_body(NodeForm), summary="Send the initial image of a new node")
+async def post_node(request: Request, core: Core, allowed: Allowed):
+    """Runs the policy on (previous node's cached initial image, this image). Answers
+    `inherit` / `recognize` (done) or `rotate` with `status: awaiting_view`: turn by
+    `angle_deg` (negative = counter-clockwise) and POST the new image to
+    `/v1/node/{node_id}/view`. The same robot + node_id + image bytes (+ pose and new_path)
+    again returns the stored answer (header `Idempotent-Replay: true`) without advancing the
+    session. To send the image as the raw body instead, use `POST /v1/robots/{robot_id}/nodes`."""
+    fields, data = await read_image_request(request, _query(request, FIELDS[:-1]))
+    rid = _robot(core, allowed, fields.get("robot_id"))
+    return await _node(core, allowed, rid, node_params(fields), data)
+
+
+@router.post("/v1/robots/{robot_id}/nodes", operation_id="postRobotNode", response_model=NodeResponse,
+             responses=NODE_ERRORS, openapi_extra=raw_image_body(),
+             summary="Send the initial image of a new node (raw image body)")
+async def post_robot_node(request: Request, core: Core, allowed: Allowed, robot_id: RobotIdPath,
+                          query: Annotated[NodeQuery, Query()]):
+    """`POST /v1/node` with the image as the body, the robot in the path and the other fields as
+    query parameters."""
+    data = await read_raw_image(request)
+    rid = _robot(core, allowed, robot_id)
+    p = NodeParams(node_id=query.node_id, pose=parse_pose(query.pose), new_path=query.new_path,
+                   abandon_pending=query.abandon_pending, session_id=query.session_id, price=query.price,
+                   turn_price=query.turn_price)
+    return await _node(core, allowed, rid, p, data)
+
+
+async def _view(core: ServiceCore, allowed: Grant | None, robot_id: str | None, node_id: str, session_id: str | None,
+                data: bytes) -> JSONResponse:
+    rid = _robot(core, allowed, robot_id)
+    nid = check_id(node_id, "node_id")
+    return _answer(await run_in_threadpool(core.view, rid, nid, data, parse_session_id(session_id)))
+
+
+@router.post("/v1/node/{node_id}/view", operation_id="postView", response_model=NodeResponse, responses=VIEW_ERRORS,
+             openapi_extra=multipart_body(ViewForm), summary="Send the post-rotation view of a pending node")
+async def post_view(request: Request, core: Core, allowed: Allowed, node_id: NodeIdPath):
+    """The image after turning by the `angle_deg` of the `rotate` answer; classified, it gives
+    the node's label and score. Retrying with the same image returns the stored answer."""
+    fields, data = await read_image_request(request, _query(request, ("robot_id", "session_id")))
+    refuse_node_fields(fields)
+    return await _view(core, allowed, fields.get("robot_id"), node_id, fields.get("session_id"), data)
+
+
+@router.post("/v1/robots/{robot_id}/nodes/{node_id}/view", operation_id="postRobotView", response_model=NodeResponse,
+             responses=VIEW_ERRORS, openapi_extra=raw_image_body(),
+             summary="Send the post-rotation view of a pending node (raw image body)")
+async def post_robot_view(request: Request, core: Core, allowed: Allowed, robot_id: RobotIdPath, node_id: NodeIdPath,
+                          query: Annotated[ViewQuery, Query()]):
+    """`POST /v1/node/{node_id}/view` with the image as the body and the robot in the path."""
+    data = await read_raw_image(request)
+    return await _view(core, allowed, robot_id, node_id, query.session_id, data)
