@@ -80,7 +80,7 @@ ROLE_TENSORS = {
 Role = Literal["backbone", "policy_backbone", "classifier_head", "policy_head", "policy", "gate_backbone", "gate_head",
                "lookaround_head"]
 Precision = Literal["fp32", "int8", "fp16"]
-# Semantic Versioning 2.0.0 (https://semver.org): MAJOR.MINOR.PATCH[-pre-release][+build]
+# Semantic Versioning 2.0.0: MAJOR.MINOR.PATCH[-pre-release][+build]
 FILE_NAME, SHA256, NAME = r"^[^/\\]+$", r"^[0-9a-f]{64}$", r"^\S+$"
 SEMVER = r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)(-[0-9A-Za-z-]+(\.[0-9A-Za-z-]+)*)?(\+[0-9A-Za-z-]+(\.[0-9A-Za-z-]+)*)?$"
 
