@@ -58,7 +58,7 @@ COPY service ./service
 # pip and setuptools leave the environment once it is complete: the image installs nothing at run time.
 RUN /opt/venv/bin/pip install --no-cache-dir --no-deps . \
  && /opt/venv/bin/pip uninstall -q -y pip setuptools \
- && /opt/venv/bin/python -c "import importlib.util as u, onnxruntime, scenepolicy.service.app; assert u.find_spec('torch') is None, 'torch in the image'; print('onnxruntime', onnxruntime.__version__, onnxruntime.get_available_providers())"
+ && cd / && /opt/venv/bin/python -c "import importlib.util as u, onnxruntime, scenepolicy.service.app; assert u.find_spec('torch') is None, 'torch in the image'; print('onnxruntime', onnxruntime.__version__, onnxruntime.get_available_providers())"
 
 FROM ${BASE}
 ENV PATH=/opt/venv/bin:$PATH \

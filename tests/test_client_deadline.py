@@ -23,7 +23,7 @@ import pytest
 
 import scenepolicy_client as sc
 from scenepolicy_client import AsyncClient, Client, DeadlineExceeded, RetryEvent, RetryPolicy, RotateRequest
-from test_client_support import ServerProcess, free_port
+from scenepolicy.clients.local_server import ServerProcess, free_port
 
 LOGGER = "scenepolicy_client"
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from test_walk import LABELS, synthetic_home
+from synthetic_homes import LABELS, synthetic_home
 
 from scenepolicy.data.metrics import NodeResult
 
