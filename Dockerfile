@@ -56,9 +56,10 @@ COPY pyproject.toml setup.py README.md ./
 COPY scenepolicy ./scenepolicy
 COPY service ./service
 # pip and setuptools leave the environment once it is complete: the image installs nothing at run time.
+# The import check runs isolated (-I): the build folder's scenepolicy/ (without service/) must not shadow the install.
 RUN /opt/venv/bin/pip install --no-cache-dir --no-deps . \
  && /opt/venv/bin/pip uninstall -q -y pip setuptools \
- && cd / && /opt/venv/bin/python -c "import importlib.util as u, onnxruntime, scenepolicy.service.app; assert u.find_spec('torch') is None, 'torch in the image'; print('onnxruntime', onnxruntime.__version__, onnxruntime.get_available_providers())"
+ && /opt/venv/bin/python -I -c "import importlib.util as u, onnxruntime, scenepolicy.service.app; assert u.find_spec('torch') is None, 'torch in the image'; print('onnxruntime', onnxruntime.__version__, onnxruntime.get_available_providers())"
 
 FROM ${BASE}
 ENV PATH=/opt/venv/bin:$PATH \

@@ -64,8 +64,10 @@ def _check_declared(mpath: Path, role: str, g: dict, io: dict) -> None:
 
 
 def migrate(root: str | Path, steps: list[dict] | None = None, *, version: str | None = None,
-            command: str | None = None) -> Path:
-    """Convert the format-1 bundle ``root`` in place (see the module's docstring); returns ``root``."""
+            command: str | None = None, paths_from: str | Path | None = None) -> Path:
+    """Convert the format-1 bundle ``root`` in place (see the module's docstring); returns ``root``.
+    ``paths_from``: the folder the old manifest's absolute paths are made relative to, the checkout
+    the bundle was built in (default: the current folder)."""
     from scenepolicy.actions import N_ACTIONS
     from scenepolicy.bundle import FORMAT_VERSION, MANIFEST, NOTICE, PROVENANCE, check_version, load_bundle, sha256_file
     from scenepolicy.export import provenance as P
@@ -136,7 +138,7 @@ def migrate(root: str | Path, steps: list[dict] | None = None, *, version: str |
         "graphs": graphs,
     }
 
-    training = P.relative(dict(old.get("training") or {}))
+    training = P.relative(dict(old.get("training") or {}), paths_from)
     commit, dirty = training.pop("git_commit", None), training.pop("git_dirty", None)
     sources = {k: training.pop(k) for k in ("policy_checkpoint", "classifier_checkpoint") if k in training}
     if isinstance(training.get("policy"), dict) and training["policy"].get("checkpoint"):
@@ -174,7 +176,7 @@ def migrate(root: str | Path, steps: list[dict] | None = None, *, version: str |
         "evaluation": old.get("evaluation") or None,
         "exported_with": old.get("exported_with") or {},
     }
-    provenance = P.relative(provenance)
+    provenance = P.relative(provenance, paths_from)
 
     previous = {name: (root / name).read_bytes() for name in (MANIFEST, PROVENANCE, NOTICE) if (root / name).is_file()}
     try:

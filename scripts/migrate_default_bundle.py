@@ -48,13 +48,18 @@ STEPS = [
 ]
 
 
+# The checkout models/default was built in: its format-1 manifest's one absolute path (the photos,
+# beside it in ../shared) is made relative to it, so the migration gives the same files wherever it runs.
+BUILD_CHECKOUT = "/work/main"
+
+
 def main() -> int:
     sys.path.insert(0, str(ROOT))
     from scenepolicy.errors import UserError
     from scenepolicy.export.migrate import migrate
 
     try:
-        migrate(ROOT / "models" / "default", STEPS, command="python scripts/migrate_default_bundle.py")
+        migrate(ROOT / "models" / "default", STEPS, command="python scripts/migrate_default_bundle.py", paths_from=BUILD_CHECKOUT)
     except UserError as e:
         print(f"migrate_default_bundle: {e}", file=sys.stderr)
         return 2

@@ -370,7 +370,7 @@ def test_migration_reproduces_the_committed_default_bundle(tmp_path):
     pytest.importorskip("onnx")
     sys.path.insert(0, str(ROOT / "scripts"))
     try:
-        from migrate_default_bundle import STEPS
+        from migrate_default_bundle import BUILD_CHECKOUT, STEPS
     finally:
         sys.path.remove(str(ROOT / "scripts"))
     from scenepolicy.export.migrate import migrate
@@ -380,7 +380,7 @@ def test_migration_reproduces_the_committed_default_bundle(tmp_path):
     for f in DEFAULT_BUNDLE.glob("*.onnx"):
         shutil.copy2(f, work / f.name)
     shutil.copy2(FORMAT1_DEFAULT, work / "manifest.json")
-    migrate(work, STEPS, command="python scripts/migrate_default_bundle.py")
+    migrate(work, STEPS, command="python scripts/migrate_default_bundle.py", paths_from=BUILD_CHECKOUT)
     assert (work / "manifest.json").read_bytes() == (DEFAULT_BUNDLE / "manifest.json").read_bytes()
     got, want = (json.loads((d / "provenance.json").read_text()) for d in (work, DEFAULT_BUNDLE))
     for p in (got, want):
