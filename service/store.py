@@ -23,7 +23,8 @@ works. ``epoch``: a random value set when the store is first used; when it disap
 its data (a restart without persistence): logged, counted, and each robot that continues its
 session gets ``session_lost`` (the client sends its session id). A save is one Lua script that
 checks the caller still holds the lock, drops expired members of ``live``, enforces both caps for
-a new session, appends the new node records, trims the map to ``max_map_nodes``, and writes the
+a new session, appends the new node records (only those not in the map yet: the client library
+re-sends a script whose reply was lost, and its first run may have completed), trims the map to ``max_map_nodes``, and writes the
 state, TTLs, tombstone and live sets: one atomic step whose size does not grow with the map.
 Sockets time out after ``redis_socket_timeout_s`` with ``redis_retries`` quick retries, so a
 Redis outage answers 503 ``store_unavailable`` in about a second. The scripts touch several keys:
@@ -339,9 +340,13 @@ end
 local n = tonumber(ARGV[11])
 local seq = tonumber(redis.call('HGET', KEYS[1], 'seq') or '0')
 for i = 1, n do
-  redis.call('RPUSH', KEYS[5], ARGV[11 + i])
-  seq = seq + 1
-  redis.call('ZADD', KEYS[6], seq, ARGV[11 + n + i])
+  -- a node already in the map is not pushed again: the client library re-sends this script when
+  -- its reply is lost (socket timeout, Redis restarting), and the first run may have completed
+  if redis.call('ZSCORE', KEYS[6], ARGV[11 + n + i]) == false then
+    redis.call('RPUSH', KEYS[5], ARGV[11 + i])
+    seq = seq + 1
+    redis.call('ZADD', KEYS[6], seq, ARGV[11 + n + i])
+  end
 end
 local len = redis.call('LLEN', KEYS[5])
 local keep = tonumber(ARGV[10])
