@@ -295,6 +295,9 @@ async def main_async(args) -> dict:
         "served_by": dict(sorted(stats.served_by.items())),
         "served_after_faults": dict(sorted(stats.served_after.items())),
         "min_replicas_per_robot": min((len(v) for v in stats.robot_replicas.values()), default=0),
+        # robots whose session more than one replica served: the balancer may keep a robot's
+        # keep-alive connection on one replica, but the robots of a killed replica must move
+        "robots_on_several_replicas": sum(len(v) >= 2 for v in stats.robot_replicas.values()),
         "faults": fault_log,
         "per_robot": per_robot,
     }

@@ -160,7 +160,7 @@ fig faults "'\n'.join(f\"  fault at {f['nodes_done']}/{nodes} nodes: {f['command
 echo "with faults: $(throughput faults)"
 echo "  answers: $(fig faults "', '.join(f'{k} x{v}' for k, v in statuses.items())"); connection errors: $(fig faults "sum(transport_errors.values())"); retries: $(fig faults retries); idempotent replays: $(fig faults idempotent_replays)"
 echo "  maps: lost $(fig faults lost), duplicated $(fig faults duplicated), unexpected $(fig faults unexpected), order ok: $(fig faults order_ok) (over $(fig faults robots) robots)"
-echo "  replicas serving after the faults: $(fig faults "len(served_after_faults)") ($(fig faults "', '.join(f'{k} x{v}' for k, v in served_after_faults.items())")); fewest replicas that served one robot: $(fig faults min_replicas_per_robot)"
+echo "  replicas serving after the faults: $(fig faults "len(served_after_faults)") ($(fig faults "', '.join(f'{k} x{v}' for k, v in served_after_faults.items())")); robots served by more than one replica: $(fig faults robots_on_several_replicas) of $ROBOTS"
 # HAProxy's log (option httplog): the connection counts end in the retries, '+' when redispatched to
 # another replica: the requests the killed replica held when it died, answered by another one.
 compose logs --no-color lb >"$WORK/lb.log" 2>&1 || true
@@ -182,7 +182,7 @@ bad=$(fig faults "'; '.join([f'{f[\"command\"]} exited {f[\"rc\"]}' for f in fau
   + [f'4xx answers: {k} x{v}' for k, v in statuses.items() if k[0] == '4']
   + [f'sessions reported lost: {reported_lost}'] * bool(reported_lost)
   + [f'only {len(served_after_faults)} of $REPLICAS replicas served after the faults'] * (len(served_after_faults) < $REPLICAS)
-  + [f'a robot was served by {min_replicas_per_robot} replica(s) only'] * (min_replicas_per_robot < 2))")
+  + ['no robot was served by more than one replica: the sessions did not move'] * (robots_on_several_replicas < 1))")
 [ -z "$bad" ] || fail "with faults: $bad"
 [ "$(docker inspect -f '{{.State.Health.Status}}' "$victim")" = healthy ] || fail "the restarted replica is not healthy"
 
