@@ -15,6 +15,7 @@ import argparse
 import json
 import logging
 from pathlib import Path
+from typing import Any
 
 from scenepolicy.bundle import check_version
 from scenepolicy.errors import UserError
@@ -46,18 +47,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="extra training facts (data, seeds) to record in provenance.json")
 
 
-def _read_json(path: str | None, what: str) -> dict:
-    if path is None:
-        return {}
+def read_json_file(path: str | Path, what: str) -> Any:
+    """The parsed JSON of the file a flag (``what``) names; a UserError naming the file otherwise."""
     p = Path(path)
     if not p.is_file():
         raise UserError(f"{p}: {what} file not found")
     try:
-        d = json.loads(p.read_text())
+        return json.loads(p.read_text())
     except json.JSONDecodeError as e:
         raise UserError(f"{p}: {what} is not valid JSON ({e})") from None
+
+
+def _read_json(path: str | None, what: str) -> dict:
+    if path is None:
+        return {}
+    d = read_json_file(path, what)
     if not isinstance(d, dict):
-        raise UserError(f"{p}: {what} must be a JSON object")
+        raise UserError(f"{path}: {what} must be a JSON object")
     return d
 
 

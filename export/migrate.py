@@ -196,17 +196,13 @@ def run(args: argparse.Namespace) -> int:
     from scenepolicy.bundle import load_bundle
     from scenepolicy.export.provenance import command_line
 
+    from scenepolicy.export.cli import read_json_file
+
     steps = None
     if args.steps:
-        p = Path(args.steps)
-        if not p.is_file():
-            raise UserError(f"{p}: --steps file not found")
-        try:
-            steps = json.loads(p.read_text())
-        except json.JSONDecodeError as e:
-            raise UserError(f"{p}: --steps is not valid JSON ({e})") from None
+        steps = read_json_file(args.steps, "--steps")
         if not isinstance(steps, list) or not all(isinstance(s, dict) for s in steps):
-            raise UserError(f"{p}: --steps must be a JSON list of objects (command, git_commit, note)")
+            raise UserError(f"{args.steps}: --steps must be a JSON list of objects (command, git_commit, note)")
     root = migrate(args.bundle, steps, version=args.version,
                    command=command_line("scenepolicy export migrate-manifest", args, positional=("bundle",)))
     b = load_bundle(root)

@@ -135,8 +135,6 @@ class ServiceCore:
              owner: str = ANONYMOUS, prices: tuple[float | None, float | None] = (None, None)) -> tuple[dict, bool]:
         """A new node's initial image: (answer, replayed)."""
         t0 = time.perf_counter()
-        if isinstance(pose, dict):  # {"x", "y", "yaw"}, as earlier callers pass it
-            pose = Pose(**pose)
         img, t_dec = self._decode(data)
         sha = self._fingerprint(data, pose, new_path)
         with self.store.transaction(robot_id) as txn:

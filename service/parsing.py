@@ -4,10 +4,9 @@ these before anything reaches the robot's session, so a bad input never changes 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Mapping
-
-import numpy as np
 
 from scenepolicy.service.schemas import ID_RE, ID_RULE, POSE_RE, ApiError, Pose
 
@@ -52,7 +51,7 @@ def parse_price(value: str | None, name: str) -> float | None:
         v = float(str(value).strip())
     except ValueError:
         v = float("nan")
-    if not np.isfinite(v) or not 0.0 <= v <= 10.0:
+    if not math.isfinite(v) or not 0.0 <= v <= 10.0:
         raise ApiError("invalid_parameter", f"{name} must be a number from 0 to 10 (reward units), got {str(value)[:40]!r}")
     return v
 

@@ -41,13 +41,19 @@ def _missing(title: str, openapi_url: str) -> HTMLResponse:
         "</p></body></html>")
 
 
-@router.get("/docs")
-async def swagger_ui(request: Request) -> HTMLResponse:
+def _page(request: Request, name: str) -> tuple[str, str, str, HTMLResponse | None]:
+    """(root path, schema URL, page title, the page saying what is missing when the assets are absent)."""
     root = request.scope.get("root_path", "")
     openapi_url = root + request.app.openapi_url
-    title = request.app.title + " - Swagger UI"
-    if assets_dir() is None:
-        return _missing(title, openapi_url)
+    title = f"{request.app.title} - {name}"
+    return root, openapi_url, title, None if assets_dir() is not None else _missing(title, openapi_url)
+
+
+@router.get("/docs")
+async def swagger_ui(request: Request) -> HTMLResponse:
+    root, openapi_url, title, missing = _page(request, "Swagger UI")
+    if missing is not None:
+        return missing
     return get_swagger_ui_html(openapi_url=openapi_url, title=title,
                                swagger_js_url=f"{root}{ASSETS_URL}/swagger-ui-bundle.js",
                                swagger_css_url=f"{root}{ASSETS_URL}/swagger-ui.css",
@@ -57,11 +63,9 @@ async def swagger_ui(request: Request) -> HTMLResponse:
 
 @router.get("/redoc")
 async def redoc(request: Request) -> HTMLResponse:
-    root = request.scope.get("root_path", "")
-    openapi_url = root + request.app.openapi_url
-    title = request.app.title + " - ReDoc"
-    if assets_dir() is None:
-        return _missing(title, openapi_url)
+    root, openapi_url, title, missing = _page(request, "ReDoc")
+    if missing is not None:
+        return missing
     return get_redoc_html(openapi_url=openapi_url, title=title, redoc_js_url=f"{root}{ASSETS_URL}/redoc.standalone.js",
                           redoc_favicon_url=f"{root}{ASSETS_URL}/favicon.png", with_google_fonts=False)
 
