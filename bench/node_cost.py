@@ -154,7 +154,7 @@ def main() -> int:
         "classifier_head": median_ms(lambda: sess["classifier_head"].run(None, {"features": feats}), args.frames),
         "gate_backbone": median_ms(each(lambda k: sess["gate_backbone"].run(None, {"image": xg[k : k + 1]})), args.frames),
         "gate_head": median_ms(lambda: sess["gate_head"].run(None, {"features": gfeats}), args.frames),
-        "policy_head": median_ms(lambda: sess["lookaround_head"].run(None, {"state": G.placeholder_state(gp)}), args.frames),
+        "policy_head": median_ms(lambda: sess["lookaround_head"].run(None, {"state": G.placeholder_state(gp, parts=bundle.state_parts)}), args.frames),
         "paper_policy_2x_resnet18": median_ms(each(lambda k: paper_pol.run(None, {"image_prev": xp[k : k + 1], "image_cur": xp[(k + 1) % len(xp)][None]})), args.frames),
         "paper_classifier_resnet18": median_ms(each(lambda k: paper_clf.run(None, {"image": xp[k : k + 1]})), args.frames),
     }

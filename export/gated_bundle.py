@@ -41,15 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "with at most this many classifier runs per node (default: the price training picked)")
 
 
-def _export_head(net, state_dim: int, path: Path):
-    import torch
-
-    from scenepolicy.training.onnx_graphs import export_graph
-
-    return export_graph(net, [torch.zeros(2, state_dim)], ["state"], ["q"], path)
-
-
-def _parity(net, onnx_path: Path, state_dim: int, n: int, seed: int = 0) -> dict:
+def _parity(net, onnx_path: Path, n_labels: int, parts: tuple[str, ...], n: int, seed: int = 0) -> dict:
     """Torch against ONNX Runtime on random states within the state's ranges."""
     import torch
 
@@ -57,13 +49,13 @@ def _parity(net, onnx_path: Path, state_dim: int, n: int, seed: int = 0) -> dict
     from scenepolicy.training.onnx_models import ort_session
 
     rng = np.random.default_rng(seed)
-    c = (state_dim - G.state_dim(0)) // 4
-    p = rng.dirichlet(np.ones(c), size=(n, 4))
+    p = rng.dirichlet(np.ones(n_labels), size=(n, 4))
     views = rng.integers(0, G.MAX_VIEWS, n)
     s = G.state_vector(p[:, 0], p[:, 1], p[:, 2], p[:, 3], rng.uniform(0.3, 1, n), views, rng.random((n, 5)) < 0.3,
                        rng.random(n) < 0.1, rng.integers(0, 8, n),
                        G.pose_features(rng.uniform(0, 1, n), rng.uniform(-90, 90, n), rng.uniform(0, 4, n), rng.uniform(-180, 180, n),
-                                       rng.random(n) < 0.5), np.stack([rng.uniform(0.03, 0.8, n), rng.uniform(0, 0.05, n)], 1))
+                                       rng.random(n) < 0.5), np.stack([rng.uniform(0.03, 0.8, n), rng.uniform(0, 0.05, n)], 1),
+                       rng.uniform(0.2, 1, n), parts)
     with torch.no_grad():
         q_t = net(torch.from_numpy(s)).numpy()
     q_o = ort_session(onnx_path, 1).run(None, {"state": s})[0]
@@ -76,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
     from scenepolicy.bundle import check_version, load_bundle
     from scenepolicy.export import provenance as P
     from scenepolicy.export.bundle_builder import _prepare_out_dir, _swap_in
+    from scenepolicy.training.onnx_graphs import export_lookaround_head
     from scenepolicy.training.train_gated import load_gated_policy
 
     check_version(args.version)
@@ -89,8 +82,10 @@ def run(args: argparse.Namespace) -> int:
     net, ck = load_gated_policy(args.policy)
     if list(ck["labels"]) != list(src.labels):
         raise UserError(f"{args.policy}: policy labels {ck['labels']} differ from the classifier bundle's {list(src.labels)}")
-    if ck["state_dim"] != G.state_dim(len(src.labels)):
-        raise UserError(f"{args.policy}: state of {ck['state_dim']} values, this build's state has {G.state_dim(len(src.labels))}: retrain it")
+    parts = G.known_layout(ck["state_layout"], len(src.labels))
+    if parts is None or ck["state_dim"] != G.state_dim(len(src.labels), parts):
+        raise UserError(f"{args.policy}: state layout {ck['state_layout']} is not one this build assembles "
+                        f"({G.state_layout(len(src.labels))}): retrain it")
     price = [float(v) for v in ck["default_price"]]
     if args.max_runs_per_node is not None:
         from scenepolicy.training.train_gated import pick_default_price
@@ -107,8 +102,8 @@ def run(args: argparse.Namespace) -> int:
             shutil.copy2(src.graph_path(role), tmp / src.graph(role).file)
         shutil.copy2(gate_dir / "gate_backbone.onnx", tmp / GRAPH_FILES["gate_backbone"])
         shutil.copy2(gate_dir / "gate_head.onnx", tmp / GRAPH_FILES["gate_head"])
-        head = _export_head(net, ck["state_dim"], tmp / GRAPH_FILES["lookaround_head"])
-        parity = _parity(net, tmp / GRAPH_FILES["lookaround_head"], ck["state_dim"], args.n_parity)
+        head = export_lookaround_head(net, ck["state_dim"], tmp / GRAPH_FILES["lookaround_head"])
+        parity = _parity(net, tmp / GRAPH_FILES["lookaround_head"], len(src.labels), parts, args.n_parity)
         if parity["max_abs_diff"] > 1e-3 or parity["argmax_agreement"] < 0.99:
             raise UserError(f"{args.policy}: the exported policy head disagrees with torch ({parity}); not writing {out}")
         graphs = {role: {"file": src.graph(role).file, "precision": src.graph(role).precision}

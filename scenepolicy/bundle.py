@@ -290,10 +290,10 @@ class Manifest(_Part):
             if sum(w for _, w in p.state_layout) != p.state_dim:
                 raise ValueError(f"policy.state_dim: {p.state_dim} but the state_layout's widths add up to "
                                  f"{sum(w for _, w in p.state_layout)}")
-            if [tuple(x) for x in p.state_layout] != layout or p.max_views != G.MAX_VIEWS:
+            if G.known_layout(p.state_layout, len(self.labels)) is None or p.max_views != G.MAX_VIEWS:
                 raise ValueError(f"policy.state_layout: this build's state (scenepolicy.gated_state, at most "
-                                 f"{G.MAX_VIEWS} views) is {[list(x) for x in layout]}; the bundle's policy was "
-                                 "trained on another: retrain it or serve it with the build that made it")
+                                 f"{G.MAX_VIEWS} views) is {[list(x) for x in layout]} (or that without run_similarity); "
+                                 "the bundle's policy was trained on another: retrain it or serve it with the build that made it")
         self._check_shapes()
         precisions = {g.precision for g in self.graphs.values()}
         if (self.precision == "fp32") != (precisions == {"fp32"}) or self.precision not in precisions:
@@ -414,6 +414,11 @@ class Bundle:
     @property
     def state_dim(self) -> int:
         return self._gated().state_dim
+
+    @property
+    def state_parts(self) -> tuple[str, ...]:
+        """The names of the policy state's parts, in order (``scenepolicy.gated_state.state_vector``'s ``parts``)."""
+        return tuple(name for name, _ in self._gated().state_layout)
 
     @property
     def labelling(self) -> LabellingRule:

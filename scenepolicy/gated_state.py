@@ -13,10 +13,11 @@ arrival frame; the policy then decides, possibly several times at the same node:
 
 At most ``MAX_VIEWS`` views per node; an angle already classified at the node is masked; the
 first node of a path cannot inherit. The state (``state_vector``) is low-dimensional on
-purpose: beliefs and gate scene scores, the similarity of the two frames' gate embeddings, what
-was done at the node so far, the pose change when the robot sends one (a learned "absent"
-value otherwise: the present flag carries its own weight), and the price of a classifier run and
-of a 30-degree turn, so that one model spans the accuracy/effort frontier.
+purpose: beliefs and gate scene scores, the similarity of the arrival frame's gate embedding to
+the previous node's and to the last classified node's (how far the view drifted since the belief
+last saw evidence), what was done at the node so far, the pose change when the robot sends one
+(a learned "absent" value otherwise: the present flag carries its own weight), and the price of
+a classifier run and of a 30-degree turn, so that one model spans the accuracy/effort frontier.
 """
 
 from __future__ import annotations
@@ -34,15 +35,33 @@ SINCE_RUN_NODES = 10.0
 DEFAULT_PRICE = (0.25, 0.02)  # (per classifier run, per 30 degrees turned): the bundle records its own
 
 
-def state_dim(n_labels: int) -> int:
-    return 4 * n_labels + 2 + 1 + MAX_VIEWS + len(ANGLE_HOPS) + 2 + len(POSE_PARTS) + 2
+# The state's parts in order. A bundle's manifest lists the parts its policy was trained on
+# (``policy.state_layout``); every layout below stays servable, so older bundles keep working.
+LAYOUT_PARTS = ("prior", "belief", "belief_max_entropy", "gate_cur", "gate_prev", "gate_similarity", "run_similarity",
+                "views_taken", "angles_taken", "first_node", "nodes_since_run", "pose", "price")
+KNOWN_LAYOUTS = (LAYOUT_PARTS, tuple(p for p in LAYOUT_PARTS if p != "run_similarity"))
 
 
-def state_layout(n_labels: int) -> list[tuple[str, int]]:
+def _width(part: str, n_labels: int) -> int:
+    return {"prior": n_labels, "belief": n_labels, "belief_max_entropy": 2, "gate_cur": n_labels, "gate_prev": n_labels,
+            "gate_similarity": 1, "run_similarity": 1, "views_taken": MAX_VIEWS, "angles_taken": len(ANGLE_HOPS),
+            "first_node": 1, "nodes_since_run": 1, "pose": len(POSE_PARTS), "price": 2}[part]
+
+
+def state_layout(n_labels: int, parts=LAYOUT_PARTS) -> list[tuple[str, int]]:
     """Names and widths of the state's parts, in order (recorded in the bundle manifest)."""
-    return [("prior", n_labels), ("belief", n_labels), ("belief_max_entropy", 2), ("gate_cur", n_labels),
-            ("gate_prev", n_labels), ("gate_similarity", 1), ("views_taken", MAX_VIEWS), ("angles_taken", len(ANGLE_HOPS)),
-            ("first_node", 1), ("nodes_since_run", 1), ("pose", len(POSE_PARTS)), ("price", 2)]
+    return [(name, _width(name, n_labels)) for name in parts]
+
+
+def state_dim(n_labels: int, parts=LAYOUT_PARTS) -> int:
+    return sum(w for _, w in state_layout(n_labels, parts))
+
+
+def known_layout(layout, n_labels: int) -> tuple[str, ...] | None:
+    """The part names of ``layout`` (name, width pairs) if this build can assemble it, else None."""
+    names = tuple(str(name) for name, _ in layout)
+    ok = names in KNOWN_LAYOUTS and [tuple(x) for x in layout] == state_layout(n_labels, names)
+    return names if ok else None
 
 
 def _rows(x, n: int | None = None) -> np.ndarray:
@@ -65,20 +84,30 @@ def pose_features(step_m, turn_deg, since_run_m, since_run_turn_deg, present) ->
     return out * present[:, None]
 
 
-def state_vector(prior, belief, gate_cur, gate_prev, gate_similarity, n_views, taken, first, since_run, pose, price) -> np.ndarray:
-    """The policy's input, ``[B, state_dim(C)]`` float32 (see the module docstring)."""
+def state_vector(prior, belief, gate_cur, gate_prev, gate_similarity, n_views, taken, first, since_run, pose, price,
+                 run_similarity=None, parts=LAYOUT_PARTS) -> np.ndarray:
+    """The policy's input, ``[B, state_dim(C, parts)]`` float32 (see the module docstring).
+
+    ``run_similarity``: cosine of this arrival frame's gate features with those of the last node
+    that ran the classifier (how far the view drifted since the belief last saw evidence);
+    ``gate_similarity`` stands in where it is not given. ``parts``: the bundle's layout."""
     belief = np.asarray(belief, np.float64)
     b = belief / belief.sum(axis=1, keepdims=True)
     ent = -(b * np.log(np.clip(b, 1e-12, None))).sum(1) / np.log(b.shape[1])
     n_views = np.asarray(n_views).reshape(-1).astype(np.int64)
     onehot = np.zeros((len(n_views), MAX_VIEWS), np.float32)
     onehot[np.arange(len(n_views)), np.clip(n_views, 0, MAX_VIEWS - 1)] = 1.0
-    parts = [
-        _rows(prior), b.astype(np.float32), np.stack([b.max(1), ent], 1).astype(np.float32), _rows(gate_cur), _rows(gate_prev),
-        _rows(gate_similarity), onehot, _rows(taken), _rows(first),
-        np.clip(_rows(since_run) / SINCE_RUN_NODES, 0, 1), _rows(pose), _rows(price, 2),
-    ]
-    return np.concatenate(parts, axis=1).astype(np.float32)
+    values = {
+        "prior": lambda: _rows(prior), "belief": lambda: b.astype(np.float32),
+        "belief_max_entropy": lambda: np.stack([b.max(1), ent], 1).astype(np.float32),
+        "gate_cur": lambda: _rows(gate_cur), "gate_prev": lambda: _rows(gate_prev),
+        "gate_similarity": lambda: _rows(gate_similarity),
+        "run_similarity": lambda: _rows(gate_similarity if run_similarity is None else run_similarity),
+        "views_taken": lambda: onehot, "angles_taken": lambda: _rows(taken), "first_node": lambda: _rows(first),
+        "nodes_since_run": lambda: np.clip(_rows(since_run) / SINCE_RUN_NODES, 0, 1), "pose": lambda: _rows(pose),
+        "price": lambda: _rows(price, 2),
+    }
+    return np.concatenate([values[name]() for name in parts], axis=1).astype(np.float32)
 
 
 def action_mask(n_views, taken, first) -> np.ndarray:
@@ -109,13 +138,13 @@ def wrap_deg(deg):
     return (np.asarray(deg) + 180.0) % 360.0 - 180.0
 
 
-def placeholder_state(gate_probs, price=DEFAULT_PRICE) -> np.ndarray:
+def placeholder_state(gate_probs, price=DEFAULT_PRICE, parts=LAYOUT_PARTS) -> np.ndarray:
     """A first-node state with a uniform belief: the same work as a real one (warm-up, timed replay)."""
     c = len(gate_probs)
     u = np.full((1, c), 1.0 / c)
     g = np.asarray(gate_probs, np.float32)[None]
     return state_vector(u, u, g, g, [1.0], [0], np.zeros((1, len(ANGLE_HOPS))), [1], [0],
-                        pose_features([0.0], [0.0], [0.0], [0.0], [False]), [list(price)])
+                        pose_features([0.0], [0.0], [0.0], [0.0], [False]), [list(price)], [1.0], parts)
 
 
 def cosine(a, b) -> np.ndarray:

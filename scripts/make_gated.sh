@@ -18,11 +18,12 @@ OUT=runs/gated
 DENSITIES=(0.3 0.6 1.0)
 
 step "g1 homes"
-# policy homes: new layouts (seed 20265), a panel density drawn per home in 0.2-1.0, panels from
+# policy homes: 18 new layouts (seeds 20265 and 20267), a panel density drawn per home in 0.2-1.0, panels from
 # the photos the classifier held out of its training; validation homes likewise with places5/val
 # photos; test homes: the default split's test layouts at three densities, places5/val photos
 [ -d data/photos/holdout ] || $SP sim photo-pool --photos "$PLACES/train" --out data/photos/holdout
 [ -d "$GATED/train" ] || $SP sim generate --homes 6 --seed 20265 --first-scene 30 --photos data/photos/holdout --photo-panels 0.2-1.0 --out "$GATED/train"
+[ -d "$GATED/train_more" ] || $SP sim generate --homes 12 --seed 20267 --first-scene 42 --photos data/photos/holdout --photo-panels 0.2-1.0 --out "$GATED/train_more"
 [ -d "$GATED/val" ] || $SP sim generate --homes 2 --seed 20266 --first-scene 36 --photos "$PLACES/val" --photo-panels 0.2-1.0 --out "$GATED/val"
 [ -d "$DATA/train" ] || $SP sim generate --split default --photos "$PLACES" --out "$DATA"
 for d in 0.3 0.6; do
@@ -32,7 +33,8 @@ done
 [ -e "$GATED/test_d10" ] || ln -s "$(realpath "$DATA/test")" "$GATED/test_d10"
 
 step "g2 classifier arrays"
-$PY scripts/bundle_arrays.py "$CLASSIFIER_BUNDLE" "$ARRAYS" "$GATED/train" "$GATED/val" "${DENSITIES[@]/#/$GATED/test_d}"
+POLICY_HOMES=("$GATED/train" "$GATED/train_more")
+$PY scripts/bundle_arrays.py "$CLASSIFIER_BUNDLE" "$ARRAYS" "${POLICY_HOMES[@]}" "$GATED/val" "${DENSITIES[@]/#/$GATED/test_d}"
 
 step "g3 gate"
 # EfficientNet-Lite0 (package ImageNet weights) at 128 px; a linear scene head on photos the
@@ -40,11 +42,12 @@ step "g3 gate"
 [ -f runs/gate/gate.json ] || $SP train gate --photos "$PLACES/train" --sim-homes "$DATA/train" --val-homes "$GATED/val" --out runs/gate --cache "$ARRAYS"
 
 step "g4 look-around policy"
-[ -f "$OUT/summary.json" ] || $SP train gated --data "$GATED/train" --val "$GATED/val" --bundle "$CLASSIFIER_BUNDLE" --gate runs/gate \
+[ -f "$OUT/summary.json" ] || $SP train gated --data "${POLICY_HOMES[@]}" --val "$GATED/val" --bundle "$CLASSIFIER_BUNDLE" --gate runs/gate \
   --cache "$ARRAYS" --seeds "$GATED_SEEDS" --out "$OUT"
 
 step "g5 reference policies"
-# the paper-faithful policy (Table I, Algorithm 1 and 2) and VSM, on the classifier's features of the same homes
+# the paper-faithful policy (Table I, Algorithm 1 and 2) and VSM, on the classifier's features of the first 6
+# policy homes (Table I's schedule walks every path: on all 18 homes it takes three times as long)
 for v in faithful vsm; do
   [ -f "$POLICIES/$v/summary.json" ] || $SP train policy --data "$GATED/train" --val "$GATED/val" --bundle "$CLASSIFIER_BUNDLE" \
     --cache "$ARRAYS" --variant "$v" --seeds "$SEEDS" --out "$POLICIES/$v" --no-progress

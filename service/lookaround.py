@@ -46,8 +46,10 @@ class LookAroundSteps:
         return tuple(state.price) if state.price else self.rt.default_price
 
     def _q(self, look: LookState, price) -> tuple[int, list[float]]:
+        run_sim = look.similarity if look.run_similarity is None else look.run_similarity
         s = G.state_vector([look.prior], [look.belief], [look.gate_cur], [look.gate_prev], [look.similarity],
-                           [look.n_views], [look.taken], [look.first], [look.since_run], [look.pose], [list(price)])
+                           [look.n_views], [look.taken], [look.first], [look.since_run], [look.pose], [list(price)],
+                           [run_sim], self.rt.state_parts)
         q = self.rt.lookaround_q(s)
         mask = G.action_mask([look.n_views], [look.taken], [look.first])
         return int(G.masked_greedy(q[None], mask)[0]), [float(v) for v in q]
@@ -88,6 +90,7 @@ class LookAroundSteps:
         prev.gate_probs, prev.pose = look.gate_cur, node.pose
         prev.since_run = 0 if n else look.since_run + 1
         prev.run_pose = node.pose if n else look.run_pose
+        prev.run_memory = None if n else look.run_memory  # None: this node's own features (``memory``)
         return done
 
     def _accept(self, state: SessionState, node: NodeDraft, look: LookState, now: float, q) -> dict:
@@ -122,6 +125,10 @@ class LookAroundSteps:
                 since_run=0 if prev is None else int(prev.since_run),
                 pose=_pose_part(node.pose, prev, None if prev is None else prev.run_pose),
                 run_pose=None if prev is None else prev.run_pose, memory=Encoded.of(gf.astype(np.float32)))
+            if prev is not None:  # drift since the classifier last ran (the previous node's frame when it ran there)
+                run_memory = prev.run_memory or prev.memory
+                look.run_memory = run_memory
+                look.run_similarity = float(G.cosine(gf, run_memory.array()))
         return self._advance(state, node, look, img, self.price_of(state), now, events, clock)
 
     def view(self, state: SessionState, img, now: float, events: list[str], clock) -> dict:

@@ -85,6 +85,7 @@ class Runtime:
             self.gate_spec: InputSpec = b.gate_spec
             self.default_price = b.default_price
             self.state_dim = b.state_dim
+            self.state_parts = b.state_parts
         for role in roles:
             self.sessions[role] = self._open(role)
         pol = self.sessions[POLICY_ROLE[self.kind]]
@@ -188,7 +189,7 @@ class Runtime:
                 from scenepolicy import gated_state as G
 
                 _, gp = self.gate(Image.new("RGB", (self.spec.width, self.spec.height), (127, 127, 127)))
-                q = self.lookaround_q(G.placeholder_state(gp, self.default_price))
+                q = self.lookaround_q(G.placeholder_state(gp, self.default_price, self.state_parts))
             else:
                 pf = self.policy_features(x, f)
                 prev = pf if self.kind == "shared_backbone" else x

@@ -119,6 +119,7 @@ class PrevNode(Record):
     pose: Pose | None = None
     since_run: int = 0  # nodes since the classifier last ran
     run_pose: Pose | None = None  # the pose where it last ran
+    run_memory: Encoded | None = None  # gate features of the arrival frame where it last ran (None: ``memory``)
 
 
 class LookState(Record):
@@ -138,6 +139,8 @@ class LookState(Record):
     pose: list[float]
     run_pose: Pose | None
     memory: Encoded
+    run_similarity: float | None = None  # cosine of the gate features with those where the classifier last ran
+    run_memory: Encoded | None = None
 
 
 class PendingView(Record):

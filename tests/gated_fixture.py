@@ -36,10 +36,13 @@ class _TinyGate(torch.nn.Module):
         return torch.relu(self.lin(torch.relu(self.conv(image)).mean(dim=(2, 3))))
 
 
-def _scripted_head(n_labels: int) -> torch.nn.Module:
+def _scripted_head(n_labels: int, parts=G.LAYOUT_PARTS, jitter: float = 0.0, seed: int = 5) -> torch.nn.Module:
+    """The scripted head over the state of ``parts``; ``jitter`` > 0 adds three hidden units with
+    small random weights on every input, so that every part of the state moves the q values
+    (by far less than the script's margins, which still decide)."""
     from scenepolicy.training.train_gated import QNet
 
-    layout = G.state_layout(n_labels)
+    layout = G.state_layout(n_labels, parts)
     offsets, o = {}, 0
     for name, width in layout:
         offsets[name] = o
@@ -64,10 +67,23 @@ def _scripted_head(n_labels: int) -> torch.nn.Module:
         l3.weight[INHERIT, 4] = 2.0
         l3.weight[ROT_M30, 1] = 6.0   # one view: turn to -30
         l3.weight[INHERIT, 2] = 6.0   # two views: accept
+        if jitter:
+            g = torch.Generator().manual_seed(seed)
+            l1.weight[5:8] = jitter * torch.randn(3, o, generator=g)
+            l1.bias[5:8] = 1.0
+            l2.weight[5:8, 5:8] = torch.eye(3)
+            l3.weight[:, 5:8] = jitter * torch.randn(6, 3, generator=g)
     return net
 
 
-def make_tiny_gated_bundle(out: Path, shared_bundle: Path, default_price=(0.25, 0.02)) -> Path:
+def jittered_head(n_labels: int, parts=G.LAYOUT_PARTS) -> torch.nn.Module:
+    """The scripted decisions, with q values that depend on the whole state (state parity tests)."""
+    return _scripted_head(n_labels, parts, jitter=0.1)
+
+
+def make_tiny_gated_bundle(out: Path, shared_bundle: Path, default_price=(0.25, 0.02), head=None,
+                           parts=G.LAYOUT_PARTS) -> Path:
+    """The tiny gated bundle; ``head`` (a QNet over the state of ``parts``) replaces the scripted one."""
     from scenepolicy.export import gated_bundle
     from scenepolicy.training.onnx_graphs import export_graph
     from scenepolicy.bundle import load_bundle
@@ -94,7 +110,8 @@ def make_tiny_gated_bundle(out: Path, shared_bundle: Path, default_price=(0.25, 
     (gate / "gate.json").write_text(json.dumps({"input": src.input_spec.to_dict(), "labels": list(src.labels),
                                                 "backbone": "tiny random conv (tests)", "val_single_view": None}))
     ckpt = work / "policy.pt"
-    save_policy(ckpt, _scripted_head(n), GatedConfig(hidden=8), src.labels, {"default_price": list(default_price), "seed": 0})
+    cfg = GatedConfig(hidden=8, run_similarity="run_similarity" in parts)
+    save_policy(ckpt, _scripted_head(n) if head is None else head, cfg, src.labels, {"default_price": list(default_price), "seed": 0})
     args = argparse.Namespace(classifier_bundle=str(shared_bundle), gate=str(gate), policy=str(ckpt), out=str(out),
                               name="tiny-gated", version="0.0.1", n_parity=64, max_runs_per_node=None)
     gated_bundle.run(args)

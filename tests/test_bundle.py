@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from scenepolicy import gated_state as G
 from scenepolicy.actions import ACTIONS, DEFAULT_LABELS
 from scenepolicy.bundle import (
     FORMAT_VERSION,
@@ -176,12 +177,13 @@ def test_bad_manifest_is_refused_in_one_line_naming_the_file_and_the_field(bundl
 
 def test_gated_contract_checks_the_state_and_the_gate(gated_bundle, tmp_path):
     b = load_bundle(gated_bundle)
-    assert b.policy_kind == "gated" and b.state_dim == 40 and b.gate_spec.height == 32
+    assert b.policy_kind == "gated" and b.state_dim == 41 and b.gate_spec.height == 32
+    assert b.state_parts == G.LAYOUT_PARTS
     bad = tmp_path / "g"
     shutil.copytree(gated_bundle, bad)
     for edit, message in [
         (lambda m: m.pop("gate"), "gate: required for policy kind 'gated'"),
-        (lambda m: m["policy"].update(state_dim=41), "policy.state_dim: 41 but the state_layout's widths add up to 40"),
+        (lambda m: m["policy"].update(state_dim=40), "policy.state_dim: 40 but the state_layout's widths add up to 41"),
         (lambda m: m["policy"]["state_layout"].reverse(), "policy.state_layout: this build's state"),
         (lambda m: m["policy"]["default_price"].update(run=-1), "policy.default_price.run: Input should be greater than or equal to 0"),
         (_shape("gate_backbone", "image", ["N", 3, 64, 64]), r"axis 2 should be 32 \(gate.input.height\)"),

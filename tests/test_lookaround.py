@@ -35,8 +35,31 @@ def test_state_layout_matches_state_vector():
     assert s.shape == (2, G.state_dim(c)) == (2, sum(w for _, w in G.state_layout(c)))
     assert s.dtype == np.float32
     # the pose part of a robot without odometry is all zeros (the present flag included)
-    off = sum(w for name, w in G.state_layout(c)[:10])
+    off = _offset(G.state_layout(c), "pose")
     assert s[1, off : off + 5].tolist() == [0.0] * 5 and s[0, off] == 1.0
+    # without a run similarity, the previous-frame similarity stands in
+    run = _offset(G.state_layout(c), "run_similarity")
+    assert s[:, run].tolist() == [1.0, 0.5]
+
+
+def _offset(layout, part: str) -> int:
+    names = [name for name, _ in layout]
+    return sum(w for _, w in layout[: names.index(part)])
+
+
+def test_older_layout_still_assembles():
+    """A bundle trained on the state without run_similarity (2.0.0) gets exactly its own layout."""
+    c = 5
+    u = np.full((1, c), 0.2)
+    args = (u, u, u, u, [0.7], [1], np.zeros((1, 5)), [0], [2], G.pose_features([0.5], [30], [1], [45], [True]), [[0.25, 0.02]])
+    old = G.KNOWN_LAYOUTS[1]
+    assert "run_similarity" not in old and G.state_dim(c, old) == G.state_dim(c) - 1 == 40
+    new, prev = G.state_vector(*args, [0.3]), G.state_vector(*args, [0.3], old)
+    run = _offset(G.state_layout(c), "run_similarity")
+    assert new[0, run] == np.float32(0.3)
+    assert np.array_equal(np.delete(new, run, axis=1), prev)
+    assert G.known_layout(G.state_layout(c, old), c) == old
+    assert G.known_layout(list(reversed(G.state_layout(c))), c) is None
 
 
 def test_mask_first_node_taken_angles_and_view_limit():
@@ -52,7 +75,7 @@ def test_mask_first_node_taken_angles_and_view_limit():
 # --- the walk on arrays -----------------------------------------------------------------------
 
 
-def _toy_paths(n_points: int = 6):
+def _toy_paths(n_points: int = 6, gate_features: np.ndarray | None = None):
     """One home of ``n_points`` points in two rooms; the classifier is right only on view 3."""
     from scenepolicy.data.homes import Home, ScanPoint
     from scenepolicy.training.lookaround_env import HomeArrays, PathSet
@@ -64,7 +87,8 @@ def _toy_paths(n_points: int = 6):
     probs = np.full((n_points * 12, 5), 0.2)
     for i in range(n_points):
         probs[i * 12 + 3] = np.eye(5)[truth[i]] * 0.9 + 0.02
-    arr = HomeArrays(home, probs, np.full((n_points * 12, 5), 0.2, np.float32), np.ones((n_points * 12, 4), np.float32), truth)
+    feats = np.ones((n_points * 12, 4), np.float32) if gate_features is None else gate_features
+    arr = HomeArrays(home, probs, np.full((n_points * 12, 5), 0.2, np.float32), feats, truth)
     path = [(i, 1) for i in range(n_points)]  # arrival view 1: view 3 is two hops clockwise (+60)
     return PathSet.build([arr], [[path]]), path
 
@@ -75,8 +99,10 @@ def test_walk_counts_views_and_inherits_as_the_policy_says():
     ps, _ = _toy_paths()
 
     def q_fn(states):  # +60 on the first node, then inherit; accept after a view
-        views = states[:, 4 * 5 + 3 : 4 * 5 + 3 + G.MAX_VIEWS].argmax(1)
-        first = states[:, 4 * 5 + 3 + G.MAX_VIEWS + 5]
+        layout = G.state_layout(5)
+        v = _offset(layout, "views_taken")
+        views = states[:, v : v + G.MAX_VIEWS].argmax(1)
+        first = states[:, _offset(layout, "first_node")]
         q = np.zeros((len(states), 6))
         q[:, INHERIT] = np.where(views == 0, np.where(first > 0, -1, 1), 5)
         q[:, 4] = np.where((views == 0) & (first > 0), 3, -2)
@@ -90,6 +116,33 @@ def test_walk_counts_views_and_inherits_as_the_policy_says():
     m = walk_metrics(walkers)
     assert m["runs_per_node"] == pytest.approx(1 / 6) and m["acc"] == pytest.approx(0.5)
     assert decisions == 7
+
+
+def test_run_similarity_compares_with_the_last_classified_node():
+    """The drift part: the arrival frame against the frame of the last node that ran the classifier,
+    not the previous node's (which ``gate_similarity`` covers)."""
+    from scenepolicy.training.lookaround_env import LookAround
+
+    feats = np.zeros((6 * 12, 4), np.float32)
+    for i in range(6):
+        feats[i * 12 : (i + 1) * 12, 0 if i < 3 else 1] = 1.0  # one direction per room
+        feats[i * 12 : (i + 1) * 12, 2] = 0.1 * i  # and a small drift along the path
+    ps, _ = _toy_paths(gate_features=feats)
+    env = LookAround(ps, np.array([0]), np.array([[0.3, 0.02]]), np.array([False]), 0.9)
+    layout = G.state_layout(5)
+    run, prev = _offset(layout, "run_similarity"), _offset(layout, "gate_similarity")
+    env.step(np.array([2]))  # node 0: classify the frame in hand
+    env.step(np.array([INHERIT]))  # accept
+    seen = []
+    for _ in range(4):  # nodes 1-4 inherit
+        s = env.state()[0]
+        seen.append((round(float(s[prev]), 3), round(float(s[run]), 3)))
+        env.step(np.array([INHERIT]))
+    unit = feats[::12] / np.linalg.norm(feats[::12], axis=1, keepdims=True)
+    want = [(round(float(unit[t] @ unit[t - 1]), 3), round(float(unit[t] @ unit[0]), 3)) for t in range(1, 5)]
+    assert seen == want
+    assert seen[2][0] < 0.1 and seen[1][0] > 0.99  # the room change shows in both at node 3 ...
+    assert seen[3][0] > 0.99 and seen[3][1] < 0.1  # ... but at node 4 only the drift since the run still shows it
 
 
 def test_all_action_outcomes_match_the_step_taken():
@@ -265,3 +318,63 @@ def test_large_jpeg_is_decoded_in_draft_mode_and_still_covers_the_input():
     img = decode(buf.getvalue(), draft_to=(260, 260))
     assert img.size == (500, 400)  # 1/4 scale: the smallest that keeps both sides >= 260
     assert decode(buf.getvalue()).size == (2000, 1600)
+
+
+# --- one state, three users: the walk of training and eval, and the service --------------------
+
+
+@pytest.mark.parametrize("layout", ["current", "2.0.0"])
+def test_service_builds_the_state_the_walk_builds(shared_bundle, tmp_path, layout):
+    """The same frames walked by the eval's walk (on cached arrays) and posted to the service give
+    the same q values at every decision, for the current state layout and the older one without
+    run_similarity (bundles of 2.0.0 keep serving)."""
+    from avd_fixture import write_avd_folder
+    from gated_fixture import jittered_head, make_tiny_gated_bundle
+    from scenepolicy.data.avd import load_homes
+    from scenepolicy.data.paths import generate_paths
+    from scenepolicy.training.baselines import truth_indices
+    from scenepolicy.training.gated_eval import GatedPolicy, home_arrays
+    from scenepolicy.training.lookaround_env import PathSet, walk_all
+    from scenepolicy.training.onnx_models import OrtClassifier, home_arrays_for
+
+    parts = G.KNOWN_LAYOUTS[0] if layout == "current" else G.KNOWN_LAYOUTS[1]
+    n_labels = len(load_bundle(shared_bundle).labels)
+    bundle_dir = make_tiny_gated_bundle(tmp_path / "bundle", shared_bundle, head=jittered_head(n_labels, parts), parts=parts)
+    b = load_bundle(bundle_dir)
+    assert b.state_parts == parts
+    write_avd_folder(tmp_path / "homes", n_points=16, name="Home_031_1", scene=31, cols=4, image_size=16,
+                     rooms=("bathroom", "kitchen"), seed=5)
+    home = load_homes(tmp_path / "homes")[0]
+    policy = GatedPolicy.from_bundle(b)
+    arrays = [home_arrays_for(home, OrtClassifier(b), None, tmp_path / "cache")]
+    homes = home_arrays([home], arrays, policy.gate, [truth_indices(home, b.labels)], tmp_path / "cache")
+    path = generate_paths(home, 1, 7, 8, 8)[0]
+    walked: list[np.ndarray] = []
+
+    def q_fn(states):
+        q = policy.q(states)
+        walked.append(q[0])
+        return q
+
+    for price in ((0.05, 0.0), (0.8, 0.02)):  # two views at every node; inherit after the first
+        walked.clear()
+        (env,), _ = walk_all(PathSet.build(homes, [[path]]), q_fn, price, False, b.labelling.stay_prob, record=True, parts=parts)
+        nodes = env.nodes[0]
+        served: list[np.ndarray] = []
+        with TestClient(create_app(Settings(bundle=bundle_dir))) as c:
+            for i, ((p, k), n) in enumerate(zip(path, nodes)):
+                a = _post(c, "s", (home.image_path((p, k))).read_bytes(), f"n{i}", price=str(price[0]),
+                          turn_price=str(price[1])).json()
+                views = list(n["classified"])
+                in_hand = bool(views) and views[0] == (p, k)  # rotate_0 first: classified inside the node request
+                served += [None] * in_hand + [np.array(a["q"])]  # (its q is not in an answer)
+                for v in views[in_hand:]:
+                    assert a["status"] == "awaiting_view"
+                    a = _view(c, "s", f"n{i}", home.image_path(v).read_bytes()).json()
+                    served.append(np.array(a["q"]))
+                assert a["status"] == "done" and a["label"] == b.labels[n["label"]]
+        assert len(served) == len(walked)
+        for w, s in zip(walked, served):
+            if s is not None:
+                np.testing.assert_allclose(s, w, atol=1e-4)
+        assert sum(s is not None for s in served) >= len(path)

@@ -20,6 +20,6 @@ def load_rows(path: str | Path | None, n_rows: int | None = None) -> np.ndarray 
 
 def save(path: str | Path, arr: np.ndarray) -> None:
     path = Path(path)
-    tmp = path.with_suffix(".tmp.npy")
+    tmp = path.with_suffix(f".{os.getpid()}.tmp.npy")  # one per process: two runs may fill the same cache
     np.save(tmp, arr)
     os.replace(tmp, path)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from scenepolicy import gated_state as G
 from scenepolicy.errors import UserError
 from scenepolicy.training.lookaround_env import HomeArrays, PathSet, walk_all
 from scenepolicy.data.metrics import NodeResult
@@ -42,8 +43,10 @@ class GatedPolicy:
     has_backbone = False
     uses_prev_probs = False
 
-    def __init__(self, name: str, q_fn, gate: BundleGate, stay_prob: float, default_price: tuple[float, float], state_dim: int):
+    def __init__(self, name: str, q_fn, gate: BundleGate, stay_prob: float, default_price: tuple[float, float], state_dim: int,
+                 parts: tuple[str, ...]):
         self.name = name
+        self.parts = parts  # the state layout the policy was trained on
         self.q_fn = q_fn
         self.gate = gate
         self.stay_prob = stay_prob
@@ -60,22 +63,36 @@ class GatedPolicy:
         sess = ort_session(bundle.graph_path("lookaround_head"), threads)
         fn = lambda s: sess.run(None, {"state": np.ascontiguousarray(s, np.float32)})[0]  # noqa: E731
         return cls(f"{bundle.name} {bundle.version} (bundle)", fn, BundleGate(bundle, threads), bundle.labelling.stay_prob,
-                   bundle.default_price, bundle.state_dim)
+                   bundle.default_price, bundle.state_dim, bundle.state_parts)
 
     @classmethod
     def from_checkpoint(cls, path: str, bundle, threads: int = 1) -> "GatedPolicy":
-        import torch
+        """A training checkpoint, run as a bundle runs it: its head exported to ONNX (kept for
+        the policy's lifetime) on ONNX Runtime, so the walk and the timed replay do exactly the
+        service's work and not torch's per-call overhead."""
+        import tempfile
 
-        from scenepolicy.training.train_gated import load_gated_policy, q_fn
+        from scenepolicy.training.onnx_graphs import export_lookaround_head
+        from scenepolicy.training.onnx_models import ort_session
+        from scenepolicy.training.train_gated import load_gated_policy
 
         if bundle is None or bundle.policy_kind != "gated":
             raise UserError(f"{path}: a gated policy checkpoint is evaluated next to a gated bundle's gate: pass --bundle DIR "
                             "of a bundle with a gate (scenepolicy export gated)")
-        torch.set_num_threads(threads)
         net, ck = load_gated_policy(path)
+        parts = G.known_layout(ck["state_layout"], len(ck["labels"]))
+        if parts is None:
+            raise UserError(f"{path}: its state layout {ck['state_layout']} is not one this build assembles: retrain it")
+        work = tempfile.TemporaryDirectory(prefix="scenepolicy-gated-")
+        head = Path(work.name) / "lookaround_head.onnx"
+        export_lookaround_head(net, int(ck["state_dim"]), head)
+        sess = ort_session(head, threads)
+        fn = lambda s: sess.run(None, {"state": np.ascontiguousarray(s, np.float32)})[0]  # noqa: E731
         # every seed at the bundle's default price, so that the seeds' rows compare
-        return cls(str(path), q_fn(net), BundleGate(bundle, threads), float(ck["config"]["stay_prob"]),
-                   bundle.default_price, int(ck["state_dim"]))
+        policy = cls(str(path), fn, BundleGate(bundle, threads), float(ck["config"]["stay_prob"]), bundle.default_price,
+                     int(ck["state_dim"]), parts)
+        policy._workdir = work  # the exported graph lives as long as the policy
+        return policy
 
 
 def is_gated_checkpoint(path: str) -> bool:
@@ -100,7 +117,7 @@ def home_arrays(homes, arrays, gate: BundleGate, truths, cache: Path) -> list[Ho
 
 def walk_results(policy: GatedPolicy, path_set: PathSet, paths, price, pose: bool) -> list[list[list[NodeResult]]]:
     """Records per home, per path, per node (the structure every other method returns)."""
-    walkers, _ = walk_all(path_set, policy.q, price, pose, policy.stay_prob, record=True)
+    walkers, _ = walk_all(path_set, policy.q, price, pose, policy.stay_prob, record=True, parts=policy.parts)
     flat = [nodes for w in walkers for nodes in w.nodes]
     res, j = [], 0
     for ps in paths:

@@ -48,6 +48,8 @@ class PathSet:
     heading: np.ndarray  # [P, L] degrees
     length: np.ndarray  # [P]
     home_of: np.ndarray  # [P] index into homes
+    gate_unit: np.ndarray  # [R, D] unit-length gate features of every view, homes stacked
+    gate_row: np.ndarray  # [P, L] row of the arrival view in gate_unit
     paths: list = field(default_factory=list)  # the (point, view) lists, for records
 
     @property
@@ -73,6 +75,7 @@ class PathSet:
         heading = np.zeros((P, L), np.float32)
         length = np.zeros(P, np.int64)
         home_of = np.zeros(P, np.int64)
+        gate_row = np.zeros((P, L), np.int64)
         unit = [h.gate_features / (np.linalg.norm(h.gate_features, axis=1, keepdims=True) + 1e-8) for h in homes]
         for j, (i, path) in enumerate(flat):
             h = homes[i]
@@ -85,17 +88,18 @@ class PathSet:
             truth[j, :n] = h.truth[pts]
             gate_p[j, :n] = h.gate_probs[rows]
             gate_sim[j, 1:n] = (unit[i][rows[1:]] * unit[i][rows[:-1]]).sum(1)
+            gate_row[j, :n] = offsets[i] + rows
             pos[j, :n] = [h.home.points[p].position for p in pts]
             heading[j, :n] = [_heading(h.home, int(p), int(k)) for p, k in path]
         return cls(np.concatenate(probs).astype(np.float64), base, view, truth, gate_p, gate_sim, pos, heading, length,
-                   home_of, [p for _, p in flat])
+                   home_of, np.concatenate(unit).astype(np.float32), gate_row, [p for _, p in flat])
 
 
 class LookAround:
     """One walker per path of ``paths`` (indices ``pids``), all stepping together."""
 
     def __init__(self, paths: PathSet, pids: np.ndarray, price: np.ndarray, pose_present: np.ndarray, stay_prob: float,
-                 record: bool = False):
+                 record: bool = False, parts=G.LAYOUT_PARTS):
         self.ps = paths
         self.stay = stay_prob
         B, C = len(pids), paths.n_labels
@@ -109,6 +113,8 @@ class LookAround:
         self.since_run = np.zeros(B, np.int64)
         self.run_pos = paths.pos[self.pid, 0].copy()
         self.run_head = paths.heading[self.pid, 0].copy()
+        self.run_row = paths.gate_row[self.pid, 0].copy()  # arrival view of the last node that ran the classifier
+        self.parts = tuple(parts)
         self.price = np.asarray(price, np.float32).reshape(B, 2)
         self.present = np.asarray(pose_present, bool).reshape(B)
         self.done = np.zeros(B, bool)
@@ -131,8 +137,9 @@ class LookAround:
         head, prev_head = ps.heading[self.pid, t], ps.heading[self.pid, prev]
         pose = G.pose_features(np.linalg.norm(pos - prev_pos, axis=1), G.wrap_deg(head - prev_head),
                                np.linalg.norm(pos - self.run_pos, axis=1), G.wrap_deg(head - self.run_head), self.present)
+        run_sim = (ps.gate_unit[ps.gate_row[self.pid, t]] * ps.gate_unit[self.run_row]).sum(1)
         return G.state_vector(self.prior, self.belief, ps.gate_p[self.pid, t], ps.gate_p[self.pid, prev], ps.gate_sim[self.pid, t],
-                              self.n_views, self.taken, t == 0, self.since_run, pose, self.price)
+                              self.n_views, self.taken, t == 0, self.since_run, pose, self.price, run_sim, self.parts)
 
     def mask(self) -> np.ndarray:
         m = G.action_mask(self.n_views, self.taken, self.t == 0)
@@ -182,6 +189,7 @@ class LookAround:
             self.since_run[i] = np.where(ran, 0, self.since_run[i] + 1)
             self.run_pos[i] = np.where(ran[:, None], ps.pos[self.pid[i], t], self.run_pos[i])
             self.run_head[i] = np.where(ran, ps.heading[self.pid[i], t], self.run_head[i])
+            self.run_row[i] = np.where(ran, ps.gate_row[self.pid[i], t], self.run_row[i])
             self.t[i] += 1
             self.done[i] = self.t[i] >= ps.length[self.pid[i]]
             self.prior[i] = transition(self.belief[i], self.stay)
@@ -192,13 +200,14 @@ class LookAround:
         return reward, ended
 
 
-def walk_all(paths: PathSet, q_fn, price, pose_present: bool, stay_prob: float, record: bool = False, chunk: int = 4096):
-    """Greedy walk of every path with ``q_fn(states) -> q``; returns (walkers, returns per path, decisions)."""
+def walk_all(paths: PathSet, q_fn, price, pose_present: bool, stay_prob: float, record: bool = False, chunk: int = 4096,
+             parts=G.LAYOUT_PARTS):
+    """Greedy walk of every path with ``q_fn(states) -> q`` (states of layout ``parts``); returns (walkers, decisions)."""
     walkers, decisions = [], 0
     for s in range(0, len(paths.length), chunk):
         pids = np.arange(s, min(s + chunk, len(paths.length)))
         env = LookAround(paths, pids, np.tile(np.asarray(price, np.float32), (len(pids), 1)),
-                         np.full(len(pids), pose_present), stay_prob, record=record)
+                         np.full(len(pids), pose_present), stay_prob, record=record, parts=parts)
         while not env.done.all():
             q = q_fn(env.state())
             a = G.masked_greedy(q, env.mask())

@@ -313,3 +313,9 @@ def export_graph(
         raise ExportError(f"{path}: exporter wrote external data {side.name}; expected one self-contained file")
     inputs, outputs = _finalise(path, input_names, output_names, opset)
     return ExportedGraph(path=path, inputs=inputs, outputs=outputs, exporter=exporter, opset=opset, fallback_reason=reason)
+
+
+def export_lookaround_head(net: nn.Module, state_dim: int, path: str | Path) -> ExportedGraph:
+    """The gated policy's head (``state`` -> ``q``): the graph a gated bundle serves, and the one
+    ``scenepolicy eval`` runs a training checkpoint through, so both time the same work."""
+    return export_graph(net, [torch.zeros(2, state_dim)], ["state"], ["q"], path)

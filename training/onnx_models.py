@@ -368,7 +368,7 @@ def time_nodes(
             local["gate"] += time.perf_counter() - a
             a = time.perf_counter()
             for _ in range(r.policy_runs):
-                policy.q(placeholder_state(gp))
+                policy.q(placeholder_state(gp, parts=policy.parts))
             local["policy"] += time.perf_counter() - a
         elif r.policy_runs and policy is not None:
             x = images[r.initial][None]

@@ -13,8 +13,8 @@ field is a flag with its default shown in ``--help``):
    left to chance exploration. The walkers then move on by an epsilon-greedy action.
 4. Double-DQN targets on those outcomes: ``r + disc * Q_target(s', argmax_a' Q(s', a'))`` with
    ``disc = gamma`` when the node ended (a classifier run also pays for the next nodes' beliefs)
-   and 1 inside a node; Huber loss on the allowed actions; Adam; target copy every
-   ``target_update`` steps.
+   and 1 inside a node; Huber loss on the allowed actions; Adam, its learning rate falling
+   linearly from ``lr`` to ``lr_final``; target copy every ``target_update`` steps.
 5. Every ``eval_every`` steps: a greedy walk of the validation paths at ``val_prices`` (pose
    present and absent); the checkpoint with the best mean return per node is kept.
 6. Over ``seeds``: the best seed by that return is ``best.pt``. Its default price is the one
@@ -45,10 +45,11 @@ class GatedConfig:
     """Every field is a flag of ``scenepolicy train gated`` (training/config_flags.py)."""
 
     seeds: str = option("1,2,3,4,5", "training seeds, comma-separated: one policy each, the best is best.pt")
-    steps: int = option(4000, "gradient steps per seed")
+    steps: int = option(6000, "gradient steps per seed")
     n_envs: int = option(256, "walkers stepped together")
     batch: int = option(256, "replay batch size")
     lr: float = option(1e-3, "Adam learning rate")
+    lr_final: float = option(1e-4, "learning rate at the last step, reached linearly from lr")
     gamma: float = option(0.9, "discount per node")
     target_update: int = option(200, "copy the online network into the target network every N steps")
     eps_start: float = option(1.0, "epsilon at the first step")
@@ -73,7 +74,14 @@ class GatedConfig:
     price_grid: str = option("0.02,0.05,0.08,0.1,0.15,0.2,0.25,0.3,0.4,0.5,0.6,0.8",
                              "run prices of the validation frontier the default price is picked from")
     max_runs_per_node: float = option(0.37, "the default price: the best validation accuracy within this many classifier runs per node")
+    run_similarity: bool = option(True, "give the policy the gate similarity to the last classified node's frame "
+                                        "(off: the 2.0.0 bundle's state, without it)")
     threads: int = option(1, "torch CPU threads")
+
+
+def state_parts(cfg: GatedConfig) -> tuple[str, ...]:
+    """The state layout the policy is trained on (``scenepolicy.gated_state``)."""
+    return G.KNOWN_LAYOUTS[0] if cfg.run_similarity else G.KNOWN_LAYOUTS[1]
 
 
 def _floats(text: str) -> list[float]:
@@ -140,7 +148,7 @@ def validate(net: QNet, val: PathSet, cfg: GatedConfig) -> dict:
     rows = {}
     for c in _floats(cfg.val_prices):
         for present in (True, False):
-            w, _ = walk_all(val, q_fn(net), (c, cfg.turn_price), present, cfg.stay_prob, record=True)
+            w, _ = walk_all(val, q_fn(net), (c, cfg.turn_price), present, cfg.stay_prob, record=True, parts=state_parts(cfg))
             m = walk_metrics(w)
             rows[f"{c:g}/{'pose' if present else 'no_pose'}"] = {**m, "return": m["acc"] - c * m["runs_per_node"]}
     return {"score": float(np.mean([r["return"] for r in rows.values()])), "rows": rows}
@@ -149,7 +157,8 @@ def validate(net: QNet, val: PathSet, cfg: GatedConfig) -> dict:
 def train_seed(seed: int, train: PathSet, val: PathSet, cfg: GatedConfig, log) -> dict:
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
-    dim = G.state_dim(train.n_labels)
+    parts = state_parts(cfg)
+    dim = G.state_dim(train.n_labels, parts)
     net = QNet(dim, cfg.hidden)
     target = copy.deepcopy(net)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
@@ -159,7 +168,7 @@ def train_seed(seed: int, train: PathSet, val: PathSet, cfg: GatedConfig, log) -
         price = np.stack([np.exp(rng.uniform(lo, hi, n)), rng.uniform(0, cfg.turn_price_max, n)], 1)
         return rng.integers(0, len(train.length), n), price, rng.random(n) >= cfg.pose_absent
 
-    env = LookAround(train, *draw(cfg.n_envs), cfg.stay_prob)
+    env = LookAround(train, *draw(cfg.n_envs), cfg.stay_prob, parts=parts)
     cap, n_stored, head = cfg.buffer, 0, 0
     buf_s = np.zeros((cap, dim), np.float32)
     buf_m = np.zeros((cap, 6), bool)
@@ -193,7 +202,7 @@ def train_seed(seed: int, train: PathSet, val: PathSet, cfg: GatedConfig, log) -
         reward_sum, reward_n = reward_sum + float(r[live].sum()), reward_n + int(live.sum())
         if env.done.any():  # finished walkers start new paths at new prices
             d = np.nonzero(env.done)[0]
-            fresh = LookAround(train, *draw(len(d)), cfg.stay_prob)
+            fresh = LookAround(train, *draw(len(d)), cfg.stay_prob, parts=parts)
             for k, v in fresh.__dict__.items():
                 if isinstance(v, np.ndarray):
                     getattr(env, k)[d] = v
@@ -207,6 +216,8 @@ def train_seed(seed: int, train: PathSet, val: PathSet, cfg: GatedConfig, log) -
                 y = torch.from_numpy(buf_r[j]) + torch.from_numpy(buf_d[j]) * v2
             mask = torch.from_numpy(buf_m[j])
             loss = (torch.nn.functional.smooth_l1_loss(net(st), y, reduction="none") * mask).sum() / mask.sum()
+            for group in opt.param_groups:  # linear from lr to lr_final over the steps
+                group["lr"] = cfg.lr + (cfg.lr_final - cfg.lr) * (step - 1) / max(1, cfg.steps - 1)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -231,7 +242,7 @@ def train_seed(seed: int, train: PathSet, val: PathSet, cfg: GatedConfig, log) -
 def frontier_on(net: QNet, val: PathSet, cfg: GatedConfig) -> list[dict]:
     rows = []
     for c in _floats(cfg.price_grid):
-        w, _ = walk_all(val, q_fn(net), (c, cfg.turn_price), True, cfg.stay_prob, record=True)
+        w, _ = walk_all(val, q_fn(net), (c, cfg.turn_price), True, cfg.stay_prob, record=True, parts=state_parts(cfg))
         rows.append({"run_price": c, **walk_metrics(w)})
     return rows
 
@@ -244,8 +255,10 @@ def pick_default_price(rows: list[dict], max_runs: float) -> float:
 
 
 def save_policy(path: Path, net: QNet, cfg: GatedConfig, labels, extra: dict) -> None:
-    torch.save({"kind": "gated_policy", "config": asdict(cfg), "state_dim": G.state_dim(len(labels)), "labels": list(labels),
-                "state_layout": G.state_layout(len(labels)), "hidden": cfg.hidden, "state_dict": net.state_dict(), **extra}, path)
+    parts = state_parts(cfg)
+    torch.save({"kind": "gated_policy", "config": asdict(cfg), "state_dim": G.state_dim(len(labels), parts), "labels": list(labels),
+                "state_layout": G.state_layout(len(labels), parts), "hidden": cfg.hidden, "state_dict": net.state_dict(), **extra},
+               path)
 
 
 def load_gated_policy(path: str | Path) -> tuple[QNet, dict]:
@@ -299,13 +312,13 @@ def run(args: argparse.Namespace) -> int:
     runs = {}
     for seed in (int(s) for s in cfg.seeds.split(",")):
         r = train_seed(seed, train, val, cfg, log)
-        net = QNet(G.state_dim(train.n_labels), cfg.hidden)
+        net = QNet(G.state_dim(train.n_labels, state_parts(cfg)), cfg.hidden)
         net.load_state_dict(r["state_dict"])
         (out / f"seed_{seed}").mkdir(exist_ok=True)
         save_policy(out / f"seed_{seed}" / "best.pt", net, cfg, labels, {"seed": seed, "step": r["step"], "val": r["val"]})
         runs[seed] = r
     best_seed = max(runs, key=lambda s: runs[s]["score"])
-    net = QNet(G.state_dim(train.n_labels), cfg.hidden)
+    net = QNet(G.state_dim(train.n_labels, state_parts(cfg)), cfg.hidden)
     net.load_state_dict(runs[best_seed]["state_dict"])
     grid = frontier_on(net, val, cfg)
     price = pick_default_price(grid, cfg.max_runs_per_node)
