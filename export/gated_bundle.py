@@ -127,6 +127,8 @@ def run(args: argparse.Namespace) -> int:
         }))
         networks, data = P.describe(manifest, training)
         src_parity = src_prov.get("parity") or {}
+        if src.policy_kind == "gated":  # rebuilt from a gated bundle: its classifier's record, not its policy head's
+            src_parity = src_parity.get("classifier") or {}
         provenance = {
             "created": P.now(),
             "steps": list(src_prov.get("steps") or []) + [P.step(P.command_line("scenepolicy export gated", args),

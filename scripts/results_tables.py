@@ -13,6 +13,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from scenepolicy.training.frontier_plot import BASELINES, frontier_check  # noqa: E402
 
+MAX_RUNS = 0.5  # the goal's budget: classifier runs per node
 ORDER = ("srm", "srm-bayes", "srm-bayes-k2", "srm-bayes-k3", "threshold", "vsm", "faithful", "random", "ours",
          "oracle-confident", "oracle-best")
 
@@ -53,6 +54,18 @@ def main(dirs: list[str]) -> int:
     for name, rep in reps:
         fr = rep["methods"]["ours"]["frontier"]
         print(f"| {name} | " + " | ".join(f"{f['acc']:.3f} / {f['runs_per_node']:.2f}" for f in fr) + " |")
+    print(f"\n### Ours within {MAX_RUNS} classifier runs per node (the most accurate price of those above) against SRM-Bayes on every node\n")
+    print("| density | price | Ours acc (mean ± std over seeds) | runs/node | SRM-Bayes acc | margin |\n|---|---|---|---|---|---|")
+    for name, rep in reps:
+        ms = rep["methods"]
+        within = [f for f in ms["ours"]["frontier"] if f["runs_per_node"] <= MAX_RUNS]
+        sb = ms["srm-bayes"]["avg"]["acc"]
+        if not within:
+            print(f"| {name} | none of the prices | - | - | {sb:.3f} | - |")
+            continue
+        f = max(within, key=lambda f: f["acc"])
+        print(f"| {name} | {f['run_price']:g} | {f['acc']:.3f} ± {f.get('acc_std', 0.0):.3f} | {f['runs_per_node']:.3f} | {sb:.3f} | "
+              f"{f['acc'] - sb:+.3f} |")
     return 0
 
 

@@ -378,3 +378,16 @@ def test_service_builds_the_state_the_walk_builds(shared_bundle, tmp_path, layou
             if s is not None:
                 np.testing.assert_allclose(s, w, atol=1e-4)
         assert sum(s is not None for s in served) >= len(path)
+
+
+def test_a_gated_bundle_rebuilt_from_a_gated_bundle_keeps_the_classifier_records(gated_bundle, tmp_path):
+    """``export gated --classifier-bundle`` of a gated bundle (a policy retrained on the same classifier):
+    the classifier's parity record is carried over as it is, not nested inside the old policy's."""
+    from gated_fixture import jittered_head, make_tiny_gated_bundle
+
+    first = load_bundle(gated_bundle).read_provenance()
+    again = make_tiny_gated_bundle(tmp_path / "again", gated_bundle, head=jittered_head(len(load_bundle(gated_bundle).labels)))
+    prov = load_bundle(again).read_provenance()
+    assert prov["parity"]["classifier"] == first["parity"]["classifier"]
+    assert prov["parity"]["passed"] is True and "lookaround_head" not in prov["parity"]["classifier"]
+    assert prov.get("quantization") == first.get("quantization")

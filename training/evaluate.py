@@ -99,7 +99,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timed-nodes", type=int, default=200, help="node positions replayed for mct (default 200: fewer leave the runs per node of the sample a few points off the walk's)")
     p.add_argument("--timing-repeats", type=int, default=3, help="replays per timed node; its median counts (default 3)")
     p.add_argument("--cache", help="cache folder for per-view arrays (default OUT/cache)")
-    p.add_argument("--prices", default="0.05,0.08,0.12,0.18,0.25,0.3,0.35,0.5,0.7",
+    p.add_argument("--prices", default="0.05,0.08,0.12,0.18,0.22,0.25,0.28,0.3,0.33,0.35,0.4,0.5,0.7",
                    help="run prices at which the gated policy's frontier is drawn (default 0.05,...,0.7)")
     p.add_argument("--quiet", action="store_true", help="no progress output and no per-method lines (warnings stay)")
 
