@@ -28,6 +28,8 @@ from scenepolicy.preprocess import InputSpec
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_BUNDLE = ROOT / "models" / "default"
 FORMAT1_DEFAULT = Path(__file__).with_name("default_manifest_format1.json")  # models/default 2.0.0 as format 1 had it
+# models/default 2.0.0's own files; its other graphs are byte-identical in the current models/default
+DEFAULT_2_0_0 = Path(__file__).with_name("default_2_0_0")
 
 
 @pytest.fixture(scope="module")
@@ -287,7 +289,7 @@ def test_default_bundle_matches_its_files_provenance_and_notice():
     files = {g.file for g in b.manifest.graphs.values()}
     on_disk = {p.name for p in DEFAULT_BUNDLE.glob("*.onnx")}
     assert files == on_disk, f"graphs in the manifest {sorted(files)} vs .onnx files present {sorted(on_disk)}"
-    assert (b.name, b.version, b.policy_kind, b.precision) == ("default", "2.0.0", "gated", "int8")
+    assert (b.name, b.version, b.policy_kind, b.precision) == ("default", "2.1.0", "gated", "int8")
     prov = b.read_provenance()
     assert prov["parity"]["passed"] is True and prov["quantization"]["agreement"]["label_agreement"] > 0.9
     assert all(s.get("git_commit") for s in prov["steps"]), "every step says which commit made it"
@@ -377,16 +379,51 @@ def test_migration_reproduces_the_committed_default_bundle(tmp_path):
         sys.path.remove(str(ROOT / "scripts"))
     from scenepolicy.export.migrate import migrate
 
-    work = tmp_path / "default"
-    work.mkdir()
-    for f in DEFAULT_BUNDLE.glob("*.onnx"):
-        shutil.copy2(f, work / f.name)
+    work = _default_2_0_0_graphs(tmp_path / "default")
     shutil.copy2(FORMAT1_DEFAULT, work / "manifest.json")
     migrate(work, STEPS, command="python scripts/migrate_default_bundle.py", paths_from=BUILD_CHECKOUT)
-    assert (work / "manifest.json").read_bytes() == (DEFAULT_BUNDLE / "manifest.json").read_bytes()
-    got, want = (json.loads((d / "provenance.json").read_text()) for d in (work, DEFAULT_BUNDLE))
+    assert (work / "manifest.json").read_bytes() == (DEFAULT_2_0_0 / "manifest.json").read_bytes()
+    got, want = (json.loads((d / "provenance.json").read_text()) for d in (work, DEFAULT_2_0_0))
     for p in (got, want):
         p["steps"][-1] = {k: v for k, v in p["steps"][-1].items() if k not in ("git_commit", "git_dirty", "at", "note")}
     assert got == want
     drop = lambda text: [line for line in text.splitlines() if "migrate_default_bundle" not in line]  # noqa: E731
-    assert drop((work / "NOTICE").read_text()) == drop((DEFAULT_BUNDLE / "NOTICE").read_text())
+    assert drop((work / "NOTICE").read_text()) == drop((DEFAULT_2_0_0 / "NOTICE").read_text())
+
+
+def _default_2_0_0_graphs(work: Path) -> Path:
+    """models/default 2.0.0's graphs: the current bundle's, with 2.0.0's own policy head."""
+    work.mkdir()
+    for f in DEFAULT_BUNDLE.glob("*.onnx"):
+        shutil.copy2(f, work / f.name)
+    shutil.copy2(DEFAULT_2_0_0 / "lookaround_head.onnx", work / "lookaround_head.onnx")
+    return work
+
+
+@pytest.mark.skipif(not (DEFAULT_BUNDLE / "manifest.json").is_file(), reason="models/default/ not produced yet (make models)")
+def test_the_2_0_0_default_bundle_still_serves(tmp_path):
+    """A bundle whose policy was trained on the state without run_similarity is served with its own
+    layout: the real 2.0.0 bundle loads, labels a frame over HTTP and keeps its state size."""
+    import io
+
+    from fastapi.testclient import TestClient
+    from PIL import Image
+
+    from scenepolicy.service.app import create_app
+    from scenepolicy.service.settings import Settings
+
+    work = _default_2_0_0_graphs(tmp_path / "default")
+    for name in ("manifest.json", "provenance.json", "NOTICE"):
+        shutil.copy2(DEFAULT_2_0_0 / name, work / name)
+    b = load_bundle(work)
+    assert (b.version, b.state_dim) == ("2.0.0", 40) and "run_similarity" not in b.state_parts
+    buf = io.BytesIO()
+    Image.new("RGB", (320, 240), (180, 150, 120)).save(buf, "JPEG")
+    with TestClient(create_app(Settings(bundle=work))) as c:
+        frame = {"image": ("f.jpg", buf.getvalue(), "image/jpeg")}
+        for node in ("n1", "n2"):
+            r = c.post("/v1/node", data={"robot_id": "old", "node_id": node}, files=frame)
+            while r.status_code == 200 and r.json()["status"] == "awaiting_view":  # the turns it asks for
+                r = c.post(f"/v1/node/{node}/view", data={"robot_id": "old"}, files=frame)
+            assert r.status_code == 200, r.text
+            assert r.json()["status"] == "done" and r.json()["label"] in b.labels and len(r.json()["q"]) == 6
