@@ -40,17 +40,14 @@ DEFAULT_PRICE = (0.25, 0.02)  # (per classifier run, per 30 degrees turned): the
 LAYOUT_PARTS = ("prior", "belief", "belief_max_entropy", "gate_cur", "gate_prev", "gate_similarity", "run_similarity",
                 "views_taken", "angles_taken", "first_node", "nodes_since_run", "pose", "price")
 KNOWN_LAYOUTS = (LAYOUT_PARTS, tuple(p for p in LAYOUT_PARTS if p != "run_similarity"))
-
-
-def _width(part: str, n_labels: int) -> int:
-    return {"prior": n_labels, "belief": n_labels, "belief_max_entropy": 2, "gate_cur": n_labels, "gate_prev": n_labels,
-            "gate_similarity": 1, "run_similarity": 1, "views_taken": MAX_VIEWS, "angles_taken": len(ANGLE_HOPS),
-            "first_node": 1, "nodes_since_run": 1, "pose": len(POSE_PARTS), "price": 2}[part]
+_LABEL_WIDE = ("prior", "belief", "gate_cur", "gate_prev")  # one value per label
+_WIDTHS = {"belief_max_entropy": 2, "gate_similarity": 1, "run_similarity": 1, "views_taken": MAX_VIEWS,
+           "angles_taken": len(ANGLE_HOPS), "first_node": 1, "nodes_since_run": 1, "pose": len(POSE_PARTS), "price": 2}
 
 
 def state_layout(n_labels: int, parts=LAYOUT_PARTS) -> list[tuple[str, int]]:
     """Names and widths of the state's parts, in order (recorded in the bundle manifest)."""
-    return [(name, _width(name, n_labels)) for name in parts]
+    return [(name, n_labels if name in _LABEL_WIDE else _WIDTHS[name]) for name in parts]
 
 
 def state_dim(n_labels: int, parts=LAYOUT_PARTS) -> int:
@@ -97,17 +94,14 @@ def state_vector(prior, belief, gate_cur, gate_prev, gate_similarity, n_views, t
     n_views = np.asarray(n_views).reshape(-1).astype(np.int64)
     onehot = np.zeros((len(n_views), MAX_VIEWS), np.float32)
     onehot[np.arange(len(n_views)), np.clip(n_views, 0, MAX_VIEWS - 1)] = 1.0
-    values = {
-        "prior": lambda: _rows(prior), "belief": lambda: b.astype(np.float32),
-        "belief_max_entropy": lambda: np.stack([b.max(1), ent], 1).astype(np.float32),
-        "gate_cur": lambda: _rows(gate_cur), "gate_prev": lambda: _rows(gate_prev),
-        "gate_similarity": lambda: _rows(gate_similarity),
-        "run_similarity": lambda: _rows(gate_similarity if run_similarity is None else run_similarity),
-        "views_taken": lambda: onehot, "angles_taken": lambda: _rows(taken), "first_node": lambda: _rows(first),
-        "nodes_since_run": lambda: np.clip(_rows(since_run) / SINCE_RUN_NODES, 0, 1), "pose": lambda: _rows(pose),
-        "price": lambda: _rows(price, 2),
+    values = {  # every part is a few numbers: building the unused one costs less than deciding not to
+        "prior": _rows(prior), "belief": b.astype(np.float32), "belief_max_entropy": np.stack([b.max(1), ent], 1),
+        "gate_cur": _rows(gate_cur), "gate_prev": _rows(gate_prev), "gate_similarity": _rows(gate_similarity),
+        "run_similarity": _rows(gate_similarity if run_similarity is None else run_similarity),
+        "views_taken": onehot, "angles_taken": _rows(taken), "first_node": _rows(first),
+        "nodes_since_run": np.clip(_rows(since_run) / SINCE_RUN_NODES, 0, 1), "pose": _rows(pose), "price": _rows(price, 2),
     }
-    return np.concatenate([values[name]() for name in parts], axis=1).astype(np.float32)
+    return np.concatenate([values[name] for name in parts], axis=1).astype(np.float32)
 
 
 def action_mask(n_views, taken, first) -> np.ndarray:

@@ -85,12 +85,14 @@ class LookAroundSteps:
     def finish(self, state: SessionState, node: NodeDraft, look: LookState, now: float, **outcome) -> NodeRecord:
         """Label the node from the belief after its views and keep what the next node's state needs."""
         n = look.n_views
+        before = state.prev  # an inherited node ends in its own request: this is still the node it inherits from
         done = self.engine._finish(state, node, look.memory, np.asarray(look.belief), now, **outcome)
         prev = state.prev
         prev.gate_probs, prev.pose = look.gate_cur, node.pose
         prev.since_run = 0 if n else look.since_run + 1
         prev.run_pose = node.pose if n else look.run_pose
-        prev.run_memory = None if n else look.run_memory  # None: this node's own features (``memory``)
+        # the frame where the classifier last ran: this node's own (None: ``memory``), else the one inherited with the label
+        prev.run_memory = None if n else (before.run_memory or before.memory)
         return done
 
     def _accept(self, state: SessionState, node: NodeDraft, look: LookState, now: float, q) -> dict:
@@ -117,18 +119,19 @@ class LookAroundSteps:
             prev = None if first else state.prev
             n = len(rt.labels)
             prior = uniform(n) if prev is None else transition(np.asarray(prev.belief, np.float64), rt.rule.stay_prob)
+            similarity = run_similarity = 1.0
+            if prev is not None:  # with the previous node's frame, and with the frame where the classifier last ran
+                similarity = run_similarity = float(G.cosine(gf, prev.memory.array()))
+                if prev.run_memory is not None:
+                    run_similarity = float(G.cosine(gf, prev.run_memory.array()))
             look = LookState(
                 prior=[float(v) for v in prior], belief=[float(v) for v in prior], gate_cur=[float(v) for v in gp],
                 gate_prev=[float(v) for v in (gp if prev is None else prev.gate_probs)],
-                similarity=1.0 if prev is None else float(G.cosine(gf, prev.memory.array())),
+                similarity=similarity, run_similarity=run_similarity,
                 n_views=0, taken=[False] * len(G.ANGLE_HOPS), offset=0, first=bool(first), angles=[],
                 since_run=0 if prev is None else int(prev.since_run),
                 pose=_pose_part(node.pose, prev, None if prev is None else prev.run_pose),
                 run_pose=None if prev is None else prev.run_pose, memory=Encoded.of(gf.astype(np.float32)))
-            if prev is not None:  # drift since the classifier last ran (the previous node's frame when it ran there)
-                run_memory = prev.run_memory or prev.memory
-                look.run_memory = run_memory
-                look.run_similarity = float(G.cosine(gf, run_memory.array()))
         return self._advance(state, node, look, img, self.price_of(state), now, events, clock)
 
     def view(self, state: SessionState, img, now: float, events: list[str], clock) -> dict:

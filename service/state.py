@@ -140,7 +140,6 @@ class LookState(Record):
     run_pose: Pose | None
     memory: Encoded
     run_similarity: float | None = None  # cosine of the gate features with those where the classifier last ran
-    run_memory: Encoded | None = None
 
 
 class PendingView(Record):

@@ -2,7 +2,8 @@
 
 ``PathSet`` packs seeded paths of several homes into padded arrays: for every node the arrival
 view's row in the classifier's probabilities, the gate's scene probabilities of the arrival
-frame, the gate-embedding similarity to the previous node's arrival frame, the truth, and the
+frame, the row of its unit-length gate embedding (the state's similarities to the previous
+node's and to the last classified node's frame are dot products of these rows), the truth, and the
 pose (position and heading of the arrival view). ``LookAround`` holds one walker per path and
 applies one decision per walker (``step``), exactly as ``scenepolicy.gated_state`` and the
 service define it; ``clone`` lets training score all six actions of a state (the outcome of
@@ -43,7 +44,6 @@ class PathSet:
     view: np.ndarray  # [P, L] arrival view index
     truth: np.ndarray  # [P, L]
     gate_p: np.ndarray  # [P, L, C]
-    gate_sim: np.ndarray  # [P, L]
     pos: np.ndarray  # [P, L, 2]
     heading: np.ndarray  # [P, L] degrees
     length: np.ndarray  # [P]
@@ -70,7 +70,6 @@ class PathSet:
         view = np.zeros((P, L), np.int64)
         truth = np.zeros((P, L), np.int64)
         gate_p = np.zeros((P, L, C), np.float32)
-        gate_sim = np.ones((P, L), np.float32)
         pos = np.zeros((P, L, 2), np.float32)
         heading = np.zeros((P, L), np.float32)
         length = np.zeros(P, np.int64)
@@ -87,11 +86,10 @@ class PathSet:
             view[j, :n] = [int(k) for _, k in path]
             truth[j, :n] = h.truth[pts]
             gate_p[j, :n] = h.gate_probs[rows]
-            gate_sim[j, 1:n] = (unit[i][rows[1:]] * unit[i][rows[:-1]]).sum(1)
             gate_row[j, :n] = offsets[i] + rows
             pos[j, :n] = [h.home.points[p].position for p in pts]
             heading[j, :n] = [_heading(h.home, int(p), int(k)) for p, k in path]
-        return cls(np.concatenate(probs).astype(np.float64), base, view, truth, gate_p, gate_sim, pos, heading, length,
+        return cls(np.concatenate(probs).astype(np.float64), base, view, truth, gate_p, pos, heading, length,
                    home_of, np.concatenate(unit).astype(np.float32), gate_row, [p for _, p in flat])
 
 
@@ -137,8 +135,10 @@ class LookAround:
         head, prev_head = ps.heading[self.pid, t], ps.heading[self.pid, prev]
         pose = G.pose_features(np.linalg.norm(pos - prev_pos, axis=1), G.wrap_deg(head - prev_head),
                                np.linalg.norm(pos - self.run_pos, axis=1), G.wrap_deg(head - self.run_head), self.present)
-        run_sim = (ps.gate_unit[ps.gate_row[self.pid, t]] * ps.gate_unit[self.run_row]).sum(1)
-        return G.state_vector(self.prior, self.belief, ps.gate_p[self.pid, t], ps.gate_p[self.pid, prev], ps.gate_sim[self.pid, t],
+        cur = ps.gate_unit[ps.gate_row[self.pid, t]]
+        prev_sim = np.where(t == 0, 1.0, (cur * ps.gate_unit[ps.gate_row[self.pid, prev]]).sum(1))  # with the previous node
+        run_sim = (cur * ps.gate_unit[self.run_row]).sum(1)  # with the last node that ran the classifier
+        return G.state_vector(self.prior, self.belief, ps.gate_p[self.pid, t], ps.gate_p[self.pid, prev], prev_sim,
                               self.n_views, self.taken, t == 0, self.since_run, pose, self.price, run_sim, self.parts)
 
     def mask(self) -> np.ndarray:
