@@ -1,11 +1,11 @@
 """``scenepolicy export gated``: a gated bundle from a classifier bundle, a gate and a look-around policy.
 
-    scenepolicy export gated --classifier-bundle models/default --gate runs/gate \\
-        --policy runs/gated/best.pt --out models/default --version 2.0.0
+    scenepolicy export gated --classifier-bundle models/default --gate runs/distilled_gate \\
+        --policy runs/gated/best.pt --out models/default --version 2.2.0
 
 The classifier's graphs (``backbone``, ``classifier_head``) are copied byte for byte from the
 classifier bundle (so its parity and int8 records stay true); the gate's two graphs come from
-``scenepolicy train gate``; the policy head is exported here and checked against torch on
+``scenepolicy train distilled-gate`` (or ``train gate``); the policy head is exported here and checked against torch on
 random states within the state's ranges (max |q| difference and greedy-action agreement). The
 new manifest says what each graph expects and the policy's state layout and default price; the
 provenance continues the classifier bundle's (its steps, parity and int8 figures) with this

@@ -37,12 +37,15 @@ POLICY_HOMES=("$GATED/train" "$GATED/train_more")
 $PY scripts/bundle_arrays.py "$CLASSIFIER_BUNDLE" "$ARRAYS" "${POLICY_HOMES[@]}" "$GATED/val" "${DENSITIES[@]/#/$GATED/test_d}"
 
 step "g3 gate"
-# EfficientNet-Lite0 (package ImageNet weights) at 128 px; a linear scene head on photos the
-# classifier trained on (its hold-out excluded) and the default training homes' views
-[ -f runs/gate/gate.json ] || $SP train gate --photos "$PLACES/train" --sim-homes "$DATA/train" --val-homes "$GATED/val" --out runs/gate --cache "$ARRAYS"
+# EfficientNet-Lite0 (package ImageNet weights) at 96 px, its later blocks distilled from the classifier
+# (features and scene probabilities) on photos the classifier trained on (its hold-out excluded) and the
+# default training homes' views, homes the policy never walks
+GATE=runs/distilled_gate
+[ -f "$GATE/gate.json" ] || $SP train distilled-gate --teacher "$CLASSIFIER_BUNDLE" --photos "$PLACES/train" --sim-homes "$DATA/train" \
+  --val-homes "$GATED/val" --out "$GATE" --cache "$ARRAYS"
 
 step "g4 look-around policy"
-[ -f "$OUT/summary.json" ] || $SP train gated --data "${POLICY_HOMES[@]}" --val "$GATED/val" --bundle "$CLASSIFIER_BUNDLE" --gate runs/gate \
+[ -f "$OUT/summary.json" ] || $SP train gated --data "${POLICY_HOMES[@]}" --val "$GATED/val" --bundle "$CLASSIFIER_BUNDLE" --gate "$GATE" \
   --cache "$ARRAYS" --seeds "$GATED_SEEDS" --out "$OUT"
 
 step "g5 reference policies"
@@ -54,11 +57,11 @@ for v in faithful vsm; do
 done
 
 step "g6 gated bundle"
-# the default run price: the most accurate on the validation homes with at most 0.37 classifier
-# runs per node (the gate costs about a quarter of a classifier run: 0.37 runs keep a node near
-# 0.6 of SRM's compute)
-$SP export gated --classifier-bundle "$CLASSIFIER_BUNDLE" --gate runs/gate --policy "$OUT/best.pt" --out "$BUNDLE" \
-  --version "$BUNDLE_VERSION" --max-runs-per-node 0.37
+# the default run price is the one training picked (train gated --max-runs-per-node: the most accurate on
+# the validation homes with at most 0.47 classifier runs per node; the gate and the policy head cost about
+# 0.13 of a classifier run, so 0.47 runs keep a node near 0.6 of SRM's compute)
+$SP export gated --classifier-bundle "$CLASSIFIER_BUNDLE" --gate "$GATE" --policy "$OUT/best.pt" --out "$BUNDLE" \
+  --version "$BUNDLE_VERSION"
 
 step "g7 evaluation"
 for d in "${DENSITIES[@]}"; do

@@ -60,7 +60,7 @@ def test_train_help_entries_end_their_sentences(capsys):
         elif key:
             items[key] += " " + line.strip()
     items = {k: v.strip() for k, v in items.items()}
-    assert set(items) == {"classifier", "policy", "head", "gate", "gated"}
+    assert set(items) == {"classifier", "policy", "head", "gate", "distilled-gate", "gated"}
     for k, text in items.items():
         assert text.endswith("."), (k, text)
 

@@ -74,6 +74,7 @@ def _help(what: str) -> str:
     ("classifier", "scenepolicy.training.train_classifier", "ClassifierConfig"),
     ("head", "scenepolicy.training.refit_head", "RefitConfig"),
     ("gate", "scenepolicy.training.gate", "GateConfig"),
+    ("distilled-gate", "scenepolicy.training.distilled_gate", "DistillConfig"),
 ])
 def test_every_config_field_of_every_trainer_is_a_flag_with_its_default(what, module, cls):
     import importlib

@@ -391,3 +391,19 @@ def test_a_gated_bundle_rebuilt_from_a_gated_bundle_keeps_the_classifier_records
     assert prov["parity"]["classifier"] == first["parity"]["classifier"]
     assert prov["parity"]["passed"] is True and "lookaround_head" not in prov["parity"]["classifier"]
     assert prov.get("quantization") == first.get("quantization")
+
+
+def test_each_seed_checkpoint_runs_at_its_own_default_price(gated_bundle, tmp_path):
+    """Seeds differ in how many runs a price buys, so ``train gated`` gives each seed's checkpoint
+    its own default price; a checkpoint without one (older ones) runs at the bundle's."""
+    from gated_fixture import _scripted_head
+    from scenepolicy.training.gated_eval import GatedPolicy
+    from scenepolicy.training.train_gated import GatedConfig, save_policy
+
+    bundle = load_bundle(gated_bundle)
+    n = len(bundle.labels)
+    own, older = tmp_path / "own.pt", tmp_path / "older.pt"
+    save_policy(own, _scripted_head(n), GatedConfig(hidden=8), bundle.labels, {"seed": 1, "default_price": [0.45, 0.03]})
+    save_policy(older, _scripted_head(n), GatedConfig(hidden=8), bundle.labels, {"seed": 2})
+    assert GatedPolicy.from_checkpoint(str(own), bundle).default_price == (0.45, 0.03)
+    assert GatedPolicy.from_checkpoint(str(older), bundle).default_price == bundle.default_price == (0.25, 0.02)

@@ -12,6 +12,7 @@ TRAINERS = {
     "policy": "scenepolicy.training.train_policy",
     "head": "scenepolicy.training.refit_head",
     "gate": "scenepolicy.training.gate",
+    "distilled-gate": "scenepolicy.training.distilled_gate",
     "gated": "scenepolicy.training.train_gated",
 }
 

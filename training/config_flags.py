@@ -1,7 +1,7 @@
 """Command-line flags generated from a trainer's typed config.
 
 Each trainer has one dataclass that holds its hyperparameters (``DQNConfig``, ``GatedConfig``,
-``ClassifierConfig``, ``RefitConfig``, ``GateConfig``); every field becomes a flag, so that the
+``ClassifierConfig``, ``RefitConfig``, ``GateConfig``, ``DistillConfig``); every field becomes a flag, so that the
 config, its defaults and ``--help`` cannot drift apart (the shape of CleanRL's ``Args``):
 
     @dataclass

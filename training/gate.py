@@ -126,6 +126,28 @@ def home_gate_features(home: Home, gate: GateRunner, cache_dir: str | Path | Non
     return feats
 
 
+def photo_items(folder: str, exclude_holdout: tuple[float, int] | None) -> list[tuple[Path, int]]:
+    """``(path, label)`` of the class-folder photos, the classifier's hold-out left out."""
+    from scenepolicy.data.imagefolder import holdout_split, scan_image_folder
+
+    items = scan_image_folder(folder, LABELS)
+    if exclude_holdout is None:
+        return items
+    held = set(holdout_split([lab for _, lab in items], exclude_holdout[0], exclude_holdout[1])[1])
+    return [it for i, it in enumerate(items) if i not in held]
+
+
+def parse_holdout(text: str) -> tuple[float, int] | None:
+    """``--exclude-holdout``: FRACTION,SEED, or none."""
+    if text == "none":
+        return None
+    try:
+        frac, seed = text.split(",")
+        return float(frac), int(seed)
+    except ValueError:
+        raise UserError(f"--exclude-holdout {text!r}: use FRACTION,SEED such as 0.1,0, or none") from None
+
+
 def _photo_set(folder: str, gate: GateRunner, cache_dir: Path, exclude_holdout: tuple[float, int] | None):
     from scenepolicy.data.imagefolder import holdout_split, scan_image_folder
 
@@ -185,13 +207,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(GateConfig, args)
     if not 64 <= cfg.size <= 260 or cfg.size % 2:
         raise UserError(f"--size {cfg.size}: use an even size from 64 to 260 pixels")
-    holdout = None
-    if cfg.exclude_holdout != "none":
-        try:
-            frac, seed = cfg.exclude_holdout.split(",")
-            holdout = (float(frac), int(seed))
-        except ValueError:
-            raise UserError(f"--exclude-holdout {cfg.exclude_holdout!r}: use FRACTION,SEED such as 0.1,0, or none") from None
+    holdout = parse_holdout(cfg.exclude_holdout)
     torch.set_num_threads(2)
     out, cache = Path(args.out), Path(args.cache)
     out.mkdir(parents=True, exist_ok=True)

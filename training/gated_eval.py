@@ -88,8 +88,10 @@ class GatedPolicy:
         export_lookaround_head(net, int(ck["state_dim"]), head)
         sess = ort_session(head, threads)
         fn = lambda s: sess.run(None, {"state": np.ascontiguousarray(s, np.float32)})[0]  # noqa: E731
-        # every seed at the bundle's default price, so that the seeds' rows compare
-        policy = cls(str(path), fn, BundleGate(bundle, threads), float(ck["config"]["stay_prob"]), bundle.default_price,
+        # each seed at its own default price (picked on the validation homes by the rule that picked the
+        # bundle's, since seeds differ in how many runs a price buys); older checkpoints: the bundle's
+        price = tuple(float(v) for v in ck["default_price"]) if ck.get("default_price") else bundle.default_price
+        policy = cls(str(path), fn, BundleGate(bundle, threads), float(ck["config"]["stay_prob"]), price,
                      int(ck["state_dim"]), parts)
         policy._workdir = work  # the exported graph lives as long as the policy
         return policy

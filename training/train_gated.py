@@ -17,9 +17,10 @@ field is a flag with its default shown in ``--help``):
    linearly from ``lr`` to ``lr_final``; target copy every ``target_update`` steps.
 5. Every ``eval_every`` steps: a greedy walk of the validation paths at ``val_prices`` (pose
    present and absent); the checkpoint with the best mean return per node is kept.
-6. Over ``seeds``: the best seed by that return is ``best.pt``. Its default price is the one
-   of ``price_grid`` with the highest validation accuracy among those with at most
-   ``max_runs_per_node`` classifier runs per node.
+6. Over ``seeds``: the best seed by that return is ``best.pt``. Every seed's checkpoint carries
+   its validation frontier and its own default price: the one of ``price_grid`` with the
+   highest validation accuracy among those with at most ``max_runs_per_node`` classifier runs
+   per node (seeds differ in how many runs a price buys; the evaluation runs each at its own).
 """
 
 from __future__ import annotations
@@ -71,9 +72,10 @@ class GatedConfig:
     eval_every: int = option(250, "validate (and keep the best checkpoint) every N steps")
     val_prices: str = option("0.1,0.25,0.5", "run prices of the validation walks, comma-separated")
     turn_price: float = option(0.02, "the turn price of validation and of the default price")
-    price_grid: str = option("0.02,0.05,0.08,0.1,0.15,0.2,0.25,0.3,0.4,0.5,0.6,0.8",
+    price_grid: str = option("0.02,0.05,0.08,0.1,0.12,0.15,0.18,0.2,0.22,0.25,0.28,0.3,0.33,0.35,0.4,0.5,0.6,0.8",
                              "run prices of the validation frontier the default price is picked from")
-    max_runs_per_node: float = option(0.37, "the default price: the best validation accuracy within this many classifier runs per node")
+    max_runs_per_node: float = option(0.47, "the default price: the best validation accuracy within this many classifier runs per "
+                                            "node (0.47: with the gate at about 0.13 of a run, a node costs 0.6 of SRM's)")
     run_similarity: bool = option(True, "give the policy the gate similarity to the last classified node's frame "
                                         "(off: the 2.0.0 bundle's state, without it)")
     threads: int = option(1, "torch CPU threads")
@@ -314,25 +316,29 @@ def run(args: argparse.Namespace) -> int:
         r = train_seed(seed, train, val, cfg, log)
         net = QNet(G.state_dim(train.n_labels, state_parts(cfg)), cfg.hidden)
         net.load_state_dict(r["state_dict"])
+        r["grid"] = frontier_on(net, val, cfg)
+        r["price"] = pick_default_price(r["grid"], cfg.max_runs_per_node)
         (out / f"seed_{seed}").mkdir(exist_ok=True)
-        save_policy(out / f"seed_{seed}" / "best.pt", net, cfg, labels, {"seed": seed, "step": r["step"], "val": r["val"]})
+        save_policy(out / f"seed_{seed}" / "best.pt", net, cfg, labels,
+                    {"seed": seed, "step": r["step"], "val": r["val"], "val_frontier": r["grid"],
+                     "default_price": [r["price"], cfg.turn_price]})
         runs[seed] = r
     best_seed = max(runs, key=lambda s: runs[s]["score"])
     net = QNet(G.state_dim(train.n_labels, state_parts(cfg)), cfg.hidden)
     net.load_state_dict(runs[best_seed]["state_dict"])
-    grid = frontier_on(net, val, cfg)
-    price = pick_default_price(grid, cfg.max_runs_per_node)
+    grid, price = runs[best_seed]["grid"], runs[best_seed]["price"]
     extra = {"seed": best_seed, "step": runs[best_seed]["step"], "val": runs[best_seed]["val"], "val_frontier": grid,
              "default_price": [price, cfg.turn_price], "training_homes": [str(h.home.root) for h in train_homes],
              "validation_homes": [str(h.home.root) for h in val_homes], "bundle": str(args.bundle), "gate": str(args.gate)}
     save_policy(out / "best.pt", net, cfg, labels, extra)
     plot_curves(runs, out / "training_curves.png")
     summary = {"config": asdict(cfg), "best_seed": best_seed, "default_price": [price, cfg.turn_price],
-               "seeds": {s: {"score": r["score"], "step": r["step"], "seconds": r["seconds"], "val": r["val"]} for s, r in runs.items()},
+               "seeds": {s: {"score": r["score"], "step": r["step"], "seconds": r["seconds"], "val": r["val"],
+                             "default_price": [r["price"], cfg.turn_price]} for s, r in runs.items()},
                "val_frontier": grid, "seconds": time.perf_counter() - t0}
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     for s, r in runs.items():
-        log(f"seed {s}: val return/node {r['score']:.4f} at step {r['step']} ({r['seconds']:.0f} s)")
+        log(f"seed {s}: val return/node {r['score']:.4f} at step {r['step']} ({r['seconds']:.0f} s); default run price {r['price']:g}")
     for g in grid:
         log(f"val, run price {g['run_price']:g}: acc {g['acc']:.3f} runs/node {g['runs_per_node']:.3f} re {g['re']:.3f}")
     log(f"best seed {best_seed}; default run price {price:g} (best val acc with <= {cfg.max_runs_per_node} runs/node); {time.perf_counter() - t0:.0f} s")
