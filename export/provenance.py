@@ -373,7 +373,8 @@ def gate_network(gate: dict, manifest: dict, data: dict) -> dict:
     text = str(gate.get("backbone") or "")
     name = next((k for k in ARCHITECTURES if text.startswith(k)), None)
     size = manifest["gate"]["input"]["height"], manifest["gate"]["input"]["width"]
-    arch = f"{ARCHITECTURES.get(name, text or 'unrecorded backbone')} at {size[0]}x{size[1]} px and a linear head"
+    how = " (its later blocks distilled from the scene classifier)" if gate.get("teacher") else ""
+    arch = f"{ARCHITECTURES.get(name, text or 'unrecorded backbone')} at {size[0]}x{size[1]} px{how} and a linear head"
     frozen = "frozen" in text
     w = _weights(name, "package" if "package" in text else None, {})
     return network(["gate_backbone", "gate_head"], arch, w, gate, frozen=frozen, data=data)

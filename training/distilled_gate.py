@@ -227,8 +227,7 @@ def run(args: argparse.Namespace) -> int:
     from scenepolicy.training.onnx_models import OrtClassifier
 
     cfg = config_from_args(DistillConfig, args)
-    if not 64 <= cfg.size <= 260 or cfg.size % 2:
-        raise UserError(f"--size {cfg.size}: use an even size from 64 to 260 pixels")
+    spec = gate_spec(cfg.size)
     holdout = parse_holdout(cfg.exclude_holdout)
     torch.set_num_threads(2)
     torch.manual_seed(cfg.seed)
@@ -300,7 +299,6 @@ def run(args: argparse.Namespace) -> int:
     student.eval()
     _plot(curve, out / "distill_curves.png")
 
-    spec = gate_spec(cfg.size)
     export_graph(_GateGraph(student), [torch.zeros(2, 3, cfg.size, cfg.size)], ["image"], ["features"], out / "gate_backbone.onnx")
     export_gate_head(student.head, out / "gate_head.onnx")
     info = {"input": spec.to_dict(), "labels": list(LABELS),

@@ -42,6 +42,9 @@ LABELS = ("bathroom", "bedroom", "dining_room", "kitchen", "living_room")
 
 
 def gate_spec(size: int) -> InputSpec:
+    """The gate's input at ``size`` px (``--size``: even, 64 to 260)."""
+    if not 64 <= size <= 260 or size % 2:
+        raise UserError(f"--size {size}: use an even size from 64 to 260 pixels")
     return InputSpec(height=size, width=size, mean=LITE_MEAN, std=LITE_STD)
 
 
@@ -205,15 +208,13 @@ def run(args: argparse.Namespace) -> int:
     from scenepolicy.training.refit_head import accuracy, fit_linear_head
 
     cfg = config_from_args(GateConfig, args)
-    if not 64 <= cfg.size <= 260 or cfg.size % 2:
-        raise UserError(f"--size {cfg.size}: use an even size from 64 to 260 pixels")
+    spec = gate_spec(cfg.size)
     holdout = parse_holdout(cfg.exclude_holdout)
     torch.set_num_threads(2)
     out, cache = Path(args.out), Path(args.cache)
     out.mkdir(parents=True, exist_ok=True)
     cache.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    spec = gate_spec(cfg.size)
     bb = export_gate_backbone(cfg.size, out / "gate_backbone.onnx")
     gate = GateRunner(bb, None, spec, threads=2)
     xp, yp = _photo_set(args.photos, gate, cache, holdout)
