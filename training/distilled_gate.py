@@ -174,28 +174,27 @@ class _GateGraph(torch.nn.Module):
         return self.adapter(self.net.forward_features(image))
 
 
-def _losses(student, act, t_feat, t_prob, cfg) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _terms(student, act, t_feat, t_prob) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per row: the gate's logits, KL(teacher || gate) of the probabilities, 1 - cosine of the features."""
     f, logits = student(act.float())
-    kl = F.kl_div(F.log_softmax(logits, -1), t_prob, reduction="batchmean")
-    cos = 1.0 - F.cosine_similarity(f, t_feat, dim=-1).mean()
-    return kl + cfg.feature_weight * cos, kl, cos
+    kl = F.kl_div(F.log_softmax(logits, -1), t_prob, reduction="none").sum(-1)
+    return logits, kl, 1.0 - F.cosine_similarity(f, t_feat, dim=-1)
 
 
 def _evaluate(student, act, t_feat, t_prob, y, cfg) -> dict:
     student.eval()
-    kls, coss, agree, right = [], [], 0, 0
+    kl = cos = 0.0
+    agree = right = 0
     with torch.no_grad():
         for i in range(0, len(act), 512):
-            a = torch.from_numpy(act[i : i + 512])
-            tf, tp = torch.from_numpy(t_feat[i : i + 512]), torch.from_numpy(t_prob[i : i + 512])
-            f, logits = student(a.float())
-            kls.append(F.kl_div(F.log_softmax(logits, -1), tp, reduction="sum").item())
-            coss.append((1.0 - F.cosine_similarity(f, tf, dim=-1)).sum().item())
+            tp = torch.from_numpy(t_prob[i : i + 512])
+            logits, k, c = _terms(student, torch.from_numpy(act[i : i + 512]), torch.from_numpy(t_feat[i : i + 512]), tp)
+            kl, cos = kl + k.sum().item(), cos + c.sum().item()
             pred = logits.argmax(-1).numpy()
             agree += int((pred == tp.argmax(-1).numpy()).sum())
             right += int((pred == y[i : i + 512]).sum())
     n = len(act)
-    kl, cos = sum(kls) / n, sum(coss) / n
+    kl, cos = kl / n, cos / n
     return {"loss": kl + cfg.feature_weight * cos, "kl": kl, "cosine_loss": cos,
             "agreement": agree / n, "single_view": right / n}
 
@@ -279,8 +278,8 @@ def run(args: argparse.Namespace) -> int:
         e0 = time.perf_counter()
         for i in range(0, len(order), cfg.batch):
             idx = np.sort(order[i : i + cfg.batch])
-            loss, _, _ = _losses(student, torch.from_numpy(act[idx]), torch.from_numpy(t_feat[idx]),
-                                 torch.from_numpy(t_prob[idx]), cfg)
+            _, kl, cos = _terms(student, torch.from_numpy(act[idx]), torch.from_numpy(t_feat[idx]), torch.from_numpy(t_prob[idx]))
+            loss = kl.mean() + cfg.feature_weight * cos.mean()
             opt.zero_grad()
             loss.backward()
             opt.step()

@@ -129,15 +129,23 @@ def home_gate_features(home: Home, gate: GateRunner, cache_dir: str | Path | Non
     return feats
 
 
+def _kept(labels, exclude_holdout: tuple[float, int] | None) -> np.ndarray:
+    """Bool per photo: False for the classifier's hold-out (those photos hang in the policy's homes)."""
+    from scenepolicy.data.imagefolder import holdout_split
+
+    keep = np.ones(len(labels), bool)
+    if exclude_holdout is not None:
+        keep[holdout_split(list(labels), exclude_holdout[0], exclude_holdout[1])[1]] = False
+    return keep
+
+
 def photo_items(folder: str, exclude_holdout: tuple[float, int] | None) -> list[tuple[Path, int]]:
     """``(path, label)`` of the class-folder photos, the classifier's hold-out left out."""
-    from scenepolicy.data.imagefolder import holdout_split, scan_image_folder
+    from scenepolicy.data.imagefolder import scan_image_folder
 
     items = scan_image_folder(folder, LABELS)
-    if exclude_holdout is None:
-        return items
-    held = set(holdout_split([lab for _, lab in items], exclude_holdout[0], exclude_holdout[1])[1])
-    return [it for i, it in enumerate(items) if i not in held]
+    keep = _kept([lab for _, lab in items], exclude_holdout)
+    return [it for it, k in zip(items, keep) if k]
 
 
 def parse_holdout(text: str) -> tuple[float, int] | None:
@@ -152,7 +160,8 @@ def parse_holdout(text: str) -> tuple[float, int] | None:
 
 
 def _photo_set(folder: str, gate: GateRunner, cache_dir: Path, exclude_holdout: tuple[float, int] | None):
-    from scenepolicy.data.imagefolder import holdout_split, scan_image_folder
+    """Gate features and labels of the photos, the hold-out left out (features cached for all of them)."""
+    from scenepolicy.data.imagefolder import scan_image_folder
 
     items = scan_image_folder(folder, LABELS)
     key = hashlib.sha256(("".join(str(p) for p, _ in items) + gate.cache_tag).encode()).hexdigest()[:16]
@@ -164,9 +173,7 @@ def _photo_set(folder: str, gate: GateRunner, cache_dir: Path, exclude_holdout: 
         array_cache.save(path, x)
         print(f"gate features of {len(items)} photos in {folder}: {time.perf_counter() - t0:.0f} s", flush=True)
     y = np.array([lab for _, lab in items], np.int64)
-    keep = np.ones(len(y), bool)
-    if exclude_holdout is not None:
-        keep[holdout_split(y, exclude_holdout[0], exclude_holdout[1])[1]] = False
+    keep = _kept(y, exclude_holdout)
     return x[keep], y[keep]
 
 
