@@ -59,7 +59,7 @@ done
 step "g6 gated bundle"
 # the default run price is the one training picked (train gated --max-runs-per-node: the most accurate on
 # the validation homes with at most 0.47 classifier runs per node; the gate and the policy head cost about
-# 0.13 of a classifier run, so 0.47 runs keep a node near 0.6 of SRM's compute)
+# 0.12 of a classifier run, so 0.47 runs keep a node near 0.6 of SRM's compute)
 $SP export gated --classifier-bundle "$CLASSIFIER_BUNDLE" --gate "$GATE" --policy "$OUT/best.pt" --out "$BUNDLE" \
   --version "$BUNDLE_VERSION"
 
