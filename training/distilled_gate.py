@@ -1,4 +1,4 @@
-"""A distilled gate: EfficientNet-Lite0 at a small input (96 px by default) taught to say what the
+"""A distilled gate: EfficientNet-Lite0 at a small input (80 px by default) taught to say what the
 scene classifier would say of the same frame, at a fraction of its cost.
 
 The gate's job is to tell the policy, before any classifier run, what the classifier would
@@ -19,7 +19,7 @@ hang in the policy's homes) and every view of homes the policy never walks, each
 the validation homes choose the epoch (lowest validation loss).
 
     scenepolicy train distilled-gate --teacher models/default --photos ../shared/data/places5/train \\
-        --sim-homes data/homes/train --val-homes data/gated/val --out runs/gate96
+        --sim-homes data/homes/train --val-homes data/gated/val --out runs/distilled_gate
 
 writes the same folder as ``scenepolicy train gate`` (``gate_backbone.onnx``, ``gate_head.onnx``,
 ``gate.json``) plus ``distill_curves.png``, so ``scenepolicy train gated --gate`` and
@@ -51,13 +51,15 @@ from scenepolicy.training.gate import LABELS, export_gate_head, gate_spec, parse
 class DistillConfig:
     """Every field is a flag of ``scenepolicy train distilled-gate`` (training/config_flags.py)."""
 
-    size: int = option(96, "gate input size in pixels (even, 64 to 260)")
+    size: int = option(80, "gate input size in pixels (even, 64 to 260)")
     frozen_blocks: int = option(5, "Lite0 blocks kept at their ImageNet weights (with the stem); the rest are fitted")
     epochs: int = option(3, "passes over the training images (each image and its mirror image; about 400 s each on 2 cores)")
     batch: int = option(128, "minibatch size")
     lr: float = option(2e-3, "AdamW learning rate at the start (cosine decay to 0)")
     weight_decay: float = option(1e-4, "AdamW weight decay")
     feature_weight: float = option(1.0, "weight of the feature cosine loss beside the probability KL")
+    adapter: bool = option(False, "a linear map of the pooled features into the teacher's feature space (a 1280x1280 "
+                                  "matrix read on every frame); without it the head convolution learns the teacher's space")
     exclude_holdout: str = option("0.1,0", "FRACTION,SEED of the classifier's photo hold-out, left out "
                                            "(those photos hang in the policy's homes); none: keep every photo")
     seed: int = option(0, "seed of the head's init and the minibatch order")
@@ -143,17 +145,26 @@ def _frozen_activations(net, paths: list[Path], cfg: DistillConfig, cache: Path,
 
 
 class _Student(torch.nn.Module):
-    """The fitted part: Lite0's blocks from ``start`` on and its head convolution, a linear map of
-    the pooled features into the teacher's feature space (the identity to start with when the
-    widths match), and a linear scene head on those."""
+    """The fitted part: Lite0's blocks from ``start`` on and its head convolution, optionally a
+    linear map of the pooled features into the teacher's feature space (the identity to start with
+    when the widths match), and a linear scene head on those.
 
-    def __init__(self, net, start: int, teacher_dim: int):
+    Without the map the pooled features themselves learn the teacher's: both are pooled ReLU6
+    activations, and the map's 6.5 MB of weights cost a cold gate call about a fifth of its time."""
+
+    def __init__(self, net, start: int, teacher_dim: int, adapter: bool):
         super().__init__()
         self.net, self.start = net, start
-        self.adapter = torch.nn.Linear(net.feature_dim, teacher_dim)
-        if teacher_dim == net.feature_dim:
-            torch.nn.init.eye_(self.adapter.weight)
-            torch.nn.init.zeros_(self.adapter.bias)
+        if adapter:
+            self.adapter = torch.nn.Linear(net.feature_dim, teacher_dim)
+            if teacher_dim == net.feature_dim:
+                torch.nn.init.eye_(self.adapter.weight)
+                torch.nn.init.zeros_(self.adapter.bias)
+        elif teacher_dim == net.feature_dim:
+            self.adapter = torch.nn.Identity()
+        else:
+            raise UserError(f"the teacher's features are {teacher_dim}-d and Lite0's {net.feature_dim}-d: "
+                            "pass --adapter to map one into the other")
         self.head = torch.nn.Linear(teacher_dim, len(LABELS))
         torch.nn.init.zeros_(self.head.weight)
         torch.nn.init.zeros_(self.head.bias)
@@ -258,7 +269,7 @@ def run(args: argparse.Namespace) -> int:
 
     for p in net.parameters():
         p.requires_grad_(False)
-    student = _Student(net, cfg.frozen_blocks, t_feat.shape[1])
+    student = _Student(net, cfg.frozen_blocks, t_feat.shape[1], cfg.adapter)
     params = [p for b in net._blocks[cfg.frozen_blocks:] for p in b.parameters()]
     params += list(net._conv_head.parameters()) + list(net._bn1.parameters())
     params += list(student.adapter.parameters()) + list(student.head.parameters())
@@ -302,7 +313,8 @@ def run(args: argparse.Namespace) -> int:
     export_gate_head(student.head, out / "gate_head.onnx")
     info = {"input": spec.to_dict(), "labels": list(LABELS),
             "backbone": f"efficientnet_lite0 (package ImageNet weights; blocks from {cfg.frozen_blocks} on, the head "
-                        f"convolution and a linear head distilled from the classifier)",
+                        f"convolution{', a linear feature map' if cfg.adapter else ''} and a linear head distilled "
+                        "from the classifier)",
             "teacher": {"bundle": args.teacher, "name": teacher_bundle.name, "version": teacher_bundle.version,
                         "backbone_sha256": teacher_bundle.graph("backbone").sha256},
             "photos": args.photos, "exclude_holdout": cfg.exclude_holdout, "sim_homes": args.sim_homes,

@@ -17,7 +17,8 @@ Accuracy figures come from per-view arrays (features and softmax of every view, 
 per home and cached); every method walks the same seeded paths of a home
 (``scenepolicy.data.paths.generate_paths`` with ``home_seed(seed, home)``), so the numbers compare.
 ``mct`` comes from replaying a seeded sample of node positions (the same positions for every
-method) with the real models on one backend (``training.onnx_models.time_nodes``): ONNX Runtime
+method) with the real models on one backend, once every walk is done, every method and seed in
+turn at each node so that the machine's drift falls on all alike (``training.timed_replay``): ONNX Runtime
 with ``--bundle`` (fp32 or int8, as the bundle says), torch eager with checkpoints; policy
 checkpoints evaluated next to a bundle (``--vsm``, ``--seeds-policies``) have their head exported
 to ONNX first so they are timed on the same backend. Image decoding is timed apart.
@@ -441,11 +442,14 @@ def evaluate(args: argparse.Namespace) -> dict:
     def sample(res) -> list[tuple[Any, NodeResult]]:
         return [(homes[h], res[h][i][t]) for h, i, t in positions]
 
-    def timed(res, policy=None, rule=B.OVERWRITE) -> dict:
-        from scenepolicy.training.onnx_models import time_nodes
+    pending: list[tuple[Any, dict]] = []  # (replay, the mct dict it fills): timed together once the walks are done
 
-        return {**time_nodes(sample(res), models.classifier, policy, rule, repeats=args.timing_repeats).to_dict(),
-                "repeats": args.timing_repeats}
+    def timed(res, policy=None, rule=B.OVERWRITE) -> dict:
+        from scenepolicy.training.timed_replay import NodeReplay
+
+        mct: dict = {}
+        pending.append((NodeReplay(sample(res), models.classifier, policy, rule), mct))
+        return mct
 
     def simple(fn, replay_rule=B.OVERWRITE, **params) -> dict:
         res = [fn(paths[h], arrays[h].probs, truths[h]) for h in range(len(homes))]
@@ -491,10 +495,10 @@ def evaluate(args: argparse.Namespace) -> dict:
         walks.update(1)
         if not args.quiet:
             walks.write(f"  [{i + 1}/{len(methods)}] {m:18s} acc {_fmt(r['avg']['acc'])}  re {_fmt(r['avg']['re'])}  "
-                        f"runs/node {_fmt(r['avg']['runs_per_node'])}  mct {r['mct']['ms_per_node']:.2f} ms  ({r['wall_s']:.1f} s)",
-                        file=sys.stderr)
+                        f"runs/node {_fmt(r['avg']['runs_per_node'])}  ({r['wall_s']:.1f} s)", file=sys.stderr)
     walks.set_description("walks")
     walks.close()
+    _time_methods(args, pending, results, len(positions))
 
     figures = write_figures(out, homes, results, models.labels)
     if results.get("ours", {}).get("frontier"):
@@ -510,8 +514,9 @@ def evaluate(args: argparse.Namespace) -> dict:
         "seed": args.seed,
         "backend": {"name": models.backend, "threads": args.threads, "timed_nodes": len(positions),
                     "bundle": str(models.bundle.root) if models.bundle else None,
-                    "note": "mct = ms of compute per node on this backend (policy + classifier + label update), "
-                            "image decoding (JPEG decode, resize, normalise) reported apart as decode_ms_per_node"},
+                    "note": "mct = ms of compute per node on this backend (gate + policy + classifier + label update), "
+                            "every method replayed in turn at each sampled node; image decoding (JPEG decode, resize, "
+                            "normalise) reported apart as decode_ms_per_node"},
         "tuning": tuned,
         "action_set": "{-60, -30, 0, +30, +60} degrees + inherit: AVD-layout homes only have 30-degree view steps "
                       "(the paper's VSM used {-30, -15, 0, +15, +30})",
@@ -557,8 +562,7 @@ def policy_method(m, models: Models, homes, paths, arrays, stay, timed, cache, a
         "avg": {k: mean_std([s["avg"][k] for s in seeds])["mean"] for k in seeds[0]["avg"]},
         "std": {k: mean_std([s["avg"][k] for s in seeds])["std"] for k in seeds[0]["avg"]},
         "pooled": seeds[0]["pooled"] if len(seeds) == 1 else None,
-        "mct": {**seeds[0]["mct"], "ms_per_node": mean_std([s["mct"]["ms_per_node"] for s in seeds])["mean"],
-                "ms_per_node_std": mean_std([s["mct"]["ms_per_node"] for s in seeds])["std"]},
+        "mct": {},  # the seeds' mean, once they are timed (_time_methods)
         "n_seeds": len(seeds),
         "seeds": [{k: v for k, v in s.items() if not k.startswith("_")} for s in seeds],
         "params": {"labelling": seeds[0]["labelling"]},
@@ -601,8 +605,7 @@ def gated_method(models: Models, entries, homes, paths, arrays, timed, cache) ->
         "avg": {k: mean_std([s["avg"][k] for s in seeds])["mean"] for k in keys},
         "std": {k: mean_std([s["avg"][k] for s in seeds])["std"] for k in keys},
         "pooled": seeds[0]["pooled"] if len(seeds) == 1 else None,
-        "mct": {**seeds[0]["mct"], "ms_per_node": mean_std([s["mct"]["ms_per_node"] for s in seeds])["mean"],
-                "ms_per_node_std": mean_std([s["mct"]["ms_per_node"] for s in seeds])["std"]},
+        "mct": {},  # the seeds' mean, once they are timed (_time_methods)
         "n_seeds": len(seeds),
         "seeds": [{k: v for k, v in s.items() if not k.startswith("_")} for s in seeds],
         "params": {"labelling": seeds[0]["labelling"], "price": seeds[0]["price"], "policy": "gated look-around"},
@@ -612,6 +615,24 @@ def gated_method(models: Models, entries, homes, paths, arrays, timed, cache) ->
                 f"(up to 3 per node), Bayes fusion; price per run {seeds[0]['price'][0]:g}, per 30 degrees {seeds[0]['price'][1]:g}",
         "_res": seeds[0]["_res"],
     }
+
+
+def _time_methods(args, pending: list[tuple[Any, dict]], results: dict[str, dict], n_positions: int) -> None:
+    """Run the timed replay of every method (and seed) in turn, node by node, and fill in the mct
+    figures: per seed, and a method's mean and std over its seeds."""
+    from scenepolicy.training.timed_replay import time_interleaved
+
+    bar = _bar(args, n_positions, f"timed replay ({len(pending)} runs, in turn)", "nodes")
+    timings = time_interleaved([rp for rp, _ in pending], repeats=args.timing_repeats, progress=bar)
+    bar.close()
+    for (_, mct), t in zip(pending, timings):
+        mct.update(t.to_dict(), repeats=args.timing_repeats)
+    for m, r in results.items():
+        if r.get("seeds"):
+            ms = [s["mct"]["ms_per_node"] for s in r["seeds"]]
+            r["mct"].update({**r["seeds"][0]["mct"], "ms_per_node": mean_std(ms)["mean"], "ms_per_node_std": mean_std(ms)["std"]})
+        if not args.quiet:
+            print(f"  {m:18s} mct {r['mct']['ms_per_node']:.2f} ms", file=sys.stderr)
 
 
 def _mean_per_home(seeds: list[dict]) -> dict:

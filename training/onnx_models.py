@@ -1,5 +1,5 @@
 """Run a method's real models for the evaluation: ONNX Runtime on a bundle's graphs, or torch on
-checkpoints, behind one small interface, plus the timed replay that gives ``mct``.
+checkpoints, behind one small interface (``training.timed_replay`` times them for ``mct``).
 
 - ``OrtClassifier(bundle)`` / ``TorchClassifier(classifier)``: ``backbone(images) -> features``,
   ``head(features) -> probs``.
@@ -9,11 +9,6 @@ checkpoints, behind one small interface, plus the timed replay that gives ``mct`
 - ``home_arrays_for(home, classifier, policy, cache_dir)``: per-view arrays of a home computed with
   these runners (the features row is what the policy reads: the policy's own backbone where it
   has one; for a two-input policy, the row index, which its ``policy_fn`` turns back into images).
-- ``time_nodes(nodes, classifier, policy)``: replays sampled nodes exactly as the method computed
-  them (backbone on the initial view and policy when the method has a policy; backbone + classifier
-  head on each classified view, reusing the initial view's features where it was already computed;
-  the label update) and times compute apart from image decoding (``load_array``: JPEG decode,
-  resize, normalise).
 
 ORT sessions use ``intra_op_num_threads = threads``, one inter-op thread and
 ``session.intra_op.allow_spinning = "0"`` (two spinning sessions starve each other on 2 cores).
@@ -22,19 +17,16 @@ ORT sessions use ``intra_op_num_threads = threads``, one inter-op thread and
 from __future__ import annotations
 
 import hashlib
-import time
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
 from scenepolicy.bundle import Bundle
 from scenepolicy.errors import UserError
-from scenepolicy.labelling import LabellingRule, next_belief
+from scenepolicy.labelling import LabellingRule
 from scenepolicy.preprocess import InputSpec, load_array, read_array
 from scenepolicy.training import array_cache
 from scenepolicy.data.homes import VIEWS_PER_POINT, Home
-from scenepolicy.data.metrics import NodeResult, Timing
 
 
 def ort_session(path: str | Path, threads: int = 1):
@@ -308,132 +300,3 @@ def home_arrays_for(home: Home, classifier, policy=None, cache_dir: str | Path |
     if two:
         feats = np.arange(n, dtype=np.float32).reshape(-1, 1)
     return SimpleNamespace(features=feats, probs=probs, labels=tuple(classifier.labels))
-
-
-# --- timed replay ----------------------------------------------------------------------------
-
-
-def time_nodes(
-    nodes: Sequence[tuple[Home, NodeResult]],
-    classifier,
-    policy=None,
-    rule: LabellingRule = LabellingRule("overwrite"),
-    warmup: int = 2,
-    repeats: int = 3,
-) -> Timing:
-    """Replay ``nodes`` with the real models; ms of compute and of decoding per node.
-
-    A node with ``policy_runs`` > 0 runs the policy as the walk does: a shared-backbone policy
-    needs the initial view's features (the classifier's backbone, or the policy's own) and the
-    cached previous features (the same-sized array stands in); a two-input policy runs on the
-    previous (cached) and the current image. Then every classified view runs backbone +
-    classifier head, except that a view whose features were computed already only runs the head.
-    Each node is replayed ``repeats`` times and its median compute time counts (other jobs on a
-    shared CPU otherwise add outliers; nodes that classify more than two views, which run batched,
-    once); decoding is timed once per node.
-    """
-    if not nodes:
-        raise ValueError("no nodes to time")
-    spec = classifier.input_spec
-    n_labels = len(classifier.labels)
-    parts = {"gate": 0.0, "backbone": 0.0, "classifier_head": 0.0, "policy": 0.0, "labelling": 0.0}
-    gated = getattr(policy, "policy_kind", None) == "gated"
-    from scenepolicy.gated_state import placeholder_state
-
-    def replay(home: Home, r: NodeResult, record: bool) -> tuple[float, float]:
-        t0 = time.perf_counter()
-        images = {}
-        needed = list(dict.fromkeys(([r.initial] if r.policy_runs and not gated else []) + list(r.classified)))
-        for v in needed:
-            images[v] = read_array(home.image_path(v), spec)
-        if gated and r.policy_runs:  # the gate reads the arrival frame at its own, smaller size
-            images["gate"] = read_array(home.image_path(r.initial), policy.gate.spec)
-        decode = time.perf_counter() - t0
-        reps = 1 if len(r.classified) > 2 else max(1, repeats)  # long batched nodes: one run is steady enough
-        runs = [compute_once(r, images) for _ in range(reps)]
-        compute, local = sorted(runs, key=lambda x: x[0])[len(runs) // 2]
-        if record:
-            for k in parts:
-                parts[k] += local[k]
-        return compute, decode
-
-    def compute_once(r: NodeResult, images: dict) -> tuple[float, dict]:
-        local = dict.fromkeys(parts, 0.0)
-        feats = {}
-        c0 = time.perf_counter()
-        if r.policy_runs and gated:  # gate on the arrival frame, then one policy head call per decision
-            a = time.perf_counter()
-            g = policy.gate.features(images["gate"][None])
-            gp = policy.gate.probs(g)[0]
-            local["gate"] += time.perf_counter() - a
-            a = time.perf_counter()
-            for _ in range(r.policy_runs):
-                policy.q(placeholder_state(gp, parts=policy.parts))
-            local["policy"] += time.perf_counter() - a
-        elif r.policy_runs and policy is not None:
-            x = images[r.initial][None]
-            pp = np.full((1, n_labels), 1.0 / n_labels, np.float32)
-            if policy.policy_kind == "two_input":
-                a = time.perf_counter()
-                policy.q_images(x, x, pp)
-                local["policy"] += time.perf_counter() - a
-            else:
-                a = time.perf_counter()
-                f = classifier.backbone(x)
-                feats[r.initial] = f
-                pf = policy.backbone(x) if policy.has_backbone else f
-                local["backbone"] += time.perf_counter() - a
-                a = time.perf_counter()
-                policy.q(pf, pf, pp)
-                local["policy"] += time.perf_counter() - a
-        belief = None
-        todo = [v for v in r.classified if v not in feats]
-        if len(todo) > 2:  # views chosen up front (the oracles' 12): one batched backbone + head call
-            a = time.perf_counter()
-            fs = classifier.backbone(np.stack([images[v] for v in todo]))
-            b = time.perf_counter()
-            ps = classifier.head(fs)
-            c = time.perf_counter()
-            for p in ps:
-                belief = next_belief(rule, belief, p)
-            local["backbone"] += b - a
-            local["classifier_head"] += c - b
-            local["labelling"] += time.perf_counter() - c
-            return time.perf_counter() - c0, local
-        for v in r.classified:
-            a = time.perf_counter()
-            f = feats.get(v)
-            if f is None:
-                f = classifier.backbone(images[v][None])
-                feats[v] = f
-            b = time.perf_counter()
-            p = classifier.head(f)[0]
-            c = time.perf_counter()
-            belief = next_belief(rule, belief, p)
-            d = time.perf_counter()
-            local["backbone"] += b - a
-            local["classifier_head"] += c - b
-            local["labelling"] += d - c
-        if not r.classified:
-            a = time.perf_counter()
-            next_belief(rule, np.full(n_labels, 1.0 / n_labels), None)
-            local["labelling"] += time.perf_counter() - a
-        return time.perf_counter() - c0, local
-
-    for home, r in list(nodes)[:warmup]:
-        replay(home, r, False)
-    total_c = total_d = 0.0
-    for home, r in nodes:
-        c, d = replay(home, r, True)
-        total_c += c
-        total_d += d
-    n = len(nodes)
-    backend = getattr(classifier, "backend", "unknown")
-    return Timing(
-        ms_per_node=1000.0 * total_c / n,
-        decode_ms_per_node=1000.0 * total_d / n,
-        backend=backend,
-        threads=int(classifier.threads),
-        nodes_timed=n,
-        parts_ms={k: 1000.0 * v / n for k, v in parts.items()},
-    )

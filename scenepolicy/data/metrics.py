@@ -170,7 +170,7 @@ def mean_std(values: Sequence[float | None]) -> dict[str, float | None]:
 
 @dataclass
 class Timing:
-    """Measured compute per node for one method (see ``training.onnx_models.time_method``)."""
+    """Measured compute per node for one method (see ``training.timed_replay``)."""
 
     ms_per_node: float
     decode_ms_per_node: float
