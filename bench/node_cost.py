@@ -13,7 +13,10 @@ measured in one run on the same backend (ONNX Runtime, CPU provider) and thread 
    pipeline classifies ``--faithful-runs-per-node`` of its nodes (default: the paper's own
    headline, acc 0.887 at re 0.40, so 0.355 runs per node).
 3. ms per node = the stages' medians times their counts per node. SRM: decode + backbone + head.
-   Default: gate decode + gate + decisions x policy head + runs x (decode + backbone + head).
+   Default: gate decode + gate + decisions x policy head + runs x (decode + backbone + head);
+   again with the gate timed right after a classifier call (a small graph that runs after a big
+   one finds none of its weights in cache, as at a node after a run), and the share of an SRM
+   node that the gate and the policy head take in each case.
    Faithful: decode + two-branch policy + runs x (decode + ResNet-18 classifier).
 
 Prints a table, writes JSON (``--json`` also prints it).
@@ -39,6 +42,20 @@ def median_ms(fn, reps: int) -> float:
     fn()
     times = []
     for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1000.0 * float(np.median(times))
+
+
+def median_after_ms(fn, before, reps: int) -> float:
+    """Median of ``fn`` timed right after an untimed ``before``: a stage as a node meets it when
+    another graph ran just before (the previous node's classifier run) and left it no cache."""
+    before()
+    fn()
+    times = []
+    for _ in range(reps):
+        before()
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
@@ -154,6 +171,8 @@ def main() -> int:
         "classifier_head": median_ms(lambda: sess["classifier_head"].run(None, {"features": feats}), args.frames),
         "gate_backbone": median_ms(each(lambda k: sess["gate_backbone"].run(None, {"image": xg[k : k + 1]})), args.frames),
         "gate_head": median_ms(lambda: sess["gate_head"].run(None, {"features": gfeats}), args.frames),
+        "gate_backbone_after_classifier": median_after_ms(each(lambda k: sess["gate_backbone"].run(None, {"image": xg[k : k + 1]})),
+                                                          lambda: sess["backbone"].run(None, {"image": x[:1]}), args.frames),
         "policy_head": median_ms(lambda: sess["lookaround_head"].run(None, {"state": G.placeholder_state(gp, parts=bundle.state_parts)}), args.frames),
         "paper_policy_2x_resnet18": median_ms(each(lambda k: paper_pol.run(None, {"image_prev": xp[k : k + 1], "image_cur": xp[(k + 1) % len(xp)][None]})), args.frames),
         "paper_classifier_resnet18": median_ms(each(lambda k: paper_clf.run(None, {"image": xp[k : k + 1]})), args.frames),
@@ -168,11 +187,16 @@ def main() -> int:
         "faithful": {"decode": s["decode_paper"] * (1 + args.faithful_runs_per_node), "policy": s["paper_policy_2x_resnet18"],
                      "classifier_backbone": args.faithful_runs_per_node * s["paper_classifier_resnet18"]},
     }
+    # the same, the gate timed as it runs after a classifier run: the bound a node's gate meets in the replay
+    per_node["default_gate_after_classifier"] = dict(per_node["default"], gate=s["gate_backbone_after_classifier"] + s["gate_head"])
     compute = {k: sum(v for st, v in parts.items() if st != "decode") for k, parts in per_node.items()}
     total = {k: sum(parts.values()) for k, parts in per_node.items()}
     report = {
         "srm_ms_per_node": compute["srm"], "default_ms_per_node": compute["default"], "faithful_ms_per_node": compute["faithful"],
         "with_decode_ms_per_node": total, "default_over_srm": compute["default"] / compute["srm"],
+        "default_gate_after_classifier_over_srm": compute["default_gate_after_classifier"] / compute["srm"],
+        "gate_and_policy_share_of_srm": {k: (per_node[k]["gate"] + per_node[k]["policy"]) / compute["srm"]
+                                         for k in ("default", "default_gate_after_classifier")},
         "faithful_over_default": compute["faithful"] / compute["default"],
         "runs_per_node": runs, "decisions_per_node": dec, "faithful_runs_per_node": args.faithful_runs_per_node,
         "default_price": mix["price"], "walk_acc": mix["acc"], "nodes_in_mix": mix["nodes"],
@@ -190,6 +214,9 @@ def main() -> int:
     print(f"| paper-faithful (2 x ResNet-18 + ResNet-18, fp32) | {compute['faithful']:.2f} | {total['faithful']:.2f} | {args.faithful_runs_per_node:.2f} |")
     print(f"| default bundle (gated) | {compute['default']:.2f} | {total['default']:.2f} | {runs:.2f} |")
     print(f"default / SRM = {report['default_over_srm']:.2f}; faithful / default = {report['faithful_over_default']:.2f}")
+    share = report["gate_and_policy_share_of_srm"]
+    print(f"gate + policy head = {share['default']:.3f} of an SRM node; with the gate timed right after a classifier call "
+          f"{share['default_gate_after_classifier']:.3f} (default / SRM = {report['default_gate_after_classifier_over_srm']:.2f})")
     print("stages (median ms): " + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()))
     if args.json:
         print(json.dumps(report, indent=1))

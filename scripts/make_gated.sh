@@ -37,8 +37,8 @@ POLICY_HOMES=("$GATED/train" "$GATED/train_more")
 $PY scripts/bundle_arrays.py "$CLASSIFIER_BUNDLE" "$ARRAYS" "${POLICY_HOMES[@]}" "$GATED/val" "${DENSITIES[@]/#/$GATED/test_d}"
 
 step "g3 gate"
-# EfficientNet-Lite0 (package ImageNet weights) at 96 px, its later blocks distilled from the classifier
-# (features and scene probabilities) on photos the classifier trained on (its hold-out excluded) and the
+# EfficientNet-Lite0 (package ImageNet weights) at 80 px, its later blocks and head convolution distilled from
+# the classifier (features and scene probabilities) on photos the classifier trained on (its hold-out excluded) and the
 # default training homes' views, homes the policy never walks
 GATE=runs/distilled_gate
 [ -f "$GATE/gate.json" ] || $SP train distilled-gate --teacher "$CLASSIFIER_BUNDLE" --photos "$PLACES/train" --sim-homes "$DATA/train" \
@@ -58,8 +58,9 @@ done
 
 step "g6 gated bundle"
 # the default run price is the one training picked (train gated --max-runs-per-node: the most accurate on
-# the validation homes with at most 0.47 classifier runs per node; the gate and the policy head cost about
-# 0.12 of a classifier run, so 0.47 runs keep a node near 0.6 of SRM's compute)
+# the validation homes with at most 0.44 classifier runs per node; the gate, timed right after a classifier
+# call as at a node after a run, and the policy head cost about 0.16 of a classifier run (bench/node_cost.py),
+# so 0.44 runs keep a node near 0.6 of SRM's compute)
 $SP export gated --classifier-bundle "$CLASSIFIER_BUNDLE" --gate "$GATE" --policy "$OUT/best.pt" --out "$BUNDLE" \
   --version "$BUNDLE_VERSION"
 

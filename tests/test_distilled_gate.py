@@ -5,6 +5,7 @@ answers towards the teacher's on the validation home."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -36,7 +37,7 @@ def distilled(tmp_path_factory, shared_bundle):
     rc = main(["train", "distilled-gate", "--teacher", str(shared_bundle), "--photos", str(_photos(root / "photos")),
                "--sim-homes", str(root / "train"), "--val-homes", str(root / "val"), "--cache", str(root / "cache"),
                "--out", str(out), "--size", "64", "--epochs", "4", "--batch", "16", "--lr", "3e-3",
-               "--exclude-holdout", "none"])
+               "--exclude-holdout", "none", "--adapter"])  # the tiny teacher's features are narrower than Lite0's
     assert rc == 0
     return out
 
@@ -72,3 +73,34 @@ def test_a_teacher_with_other_labels_is_refused_by_name(tmp_path, capsys):
     assert rc == 2
     err = capsys.readouterr().err
     assert "labels" in err and str(other) in err
+
+
+def test_without_the_map_the_gate_is_lite0_itself_in_the_teachers_space(tmp_path):
+    """The default: no linear map, so the teacher must be as wide as Lite0 (1280-d, as the shipped
+    classifier is); the gate graph then ends at Lite0's pooled features."""
+    import onnx
+
+    from avd_fixture import write_avd_folder
+
+    from scenepolicy.training.gate import load_gate
+
+    for split, seed in (("train", 1), ("val", 2)):
+        write_avd_folder(tmp_path / split, n_points=2, rooms=("kitchen", "bedroom"), image_size=32, seed=seed)
+    out = tmp_path / "gate"
+    teacher = Path(__file__).resolve().parents[1] / "models" / "default"
+    rc = main(["train", "distilled-gate", "--teacher", str(teacher), "--photos", str(_photos(tmp_path / "photos")),
+               "--sim-homes", str(tmp_path / "train"), "--val-homes", str(tmp_path / "val"), "--cache", str(tmp_path / "cache"),
+               "--out", str(out), "--size", "64", "--epochs", "1", "--batch", "16", "--exclude-holdout", "none"])
+    assert rc == 0
+    ops = [n.op_type for n in onnx.load(str(out / "gate_backbone.onnx")).graph.node]
+    assert ops[-1] in ("ReduceMean", "GlobalAveragePool", "Reshape", "Flatten", "Squeeze") and "Gemm" not in ops and "MatMul" not in ops
+    f = load_gate(out).features(np.zeros((2, 3, 64, 64), np.float32))
+    assert f.shape == (2, 1280)
+
+
+def test_a_narrower_teacher_without_the_map_is_refused_before_any_work(tmp_path, capsys, shared_bundle):
+    rc = main(["train", "distilled-gate", "--teacher", str(shared_bundle), "--photos", str(tmp_path), "--sim-homes", str(tmp_path),
+               "--val-homes", str(tmp_path), "--out", str(tmp_path / "g")])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "--adapter" in err and str(shared_bundle) in err and not (tmp_path / "g" / "gate.json").exists()

@@ -160,11 +160,8 @@ class _Student(torch.nn.Module):
             if teacher_dim == net.feature_dim:
                 torch.nn.init.eye_(self.adapter.weight)
                 torch.nn.init.zeros_(self.adapter.bias)
-        elif teacher_dim == net.feature_dim:
+        else:  # run() has checked that the widths match
             self.adapter = torch.nn.Identity()
-        else:
-            raise UserError(f"the teacher's features are {teacher_dim}-d and Lite0's {net.feature_dim}-d: "
-                            "pass --adapter to map one into the other")
         self.head = torch.nn.Linear(teacher_dim, len(LABELS))
         torch.nn.init.zeros_(self.head.weight)
         torch.nn.init.zeros_(self.head.bias)
@@ -252,6 +249,10 @@ def run(args: argparse.Namespace) -> int:
     net = efficientnet_lite("efficientnet_lite0", pretrained=True).eval()
     if not 0 <= cfg.frozen_blocks < net.n_blocks:
         raise UserError(f"--frozen-blocks {cfg.frozen_blocks}: use 0 to {net.n_blocks - 1}")
+    teacher_dim = int(teacher_bundle.graph("backbone").outputs["features"].shape[1])
+    if not cfg.adapter and teacher_dim != net.feature_dim:
+        raise UserError(f"{args.teacher}: the classifier's features are {teacher_dim}-d and Lite0's {net.feature_dim}-d: "
+                        "pass --adapter to learn a linear map from one to the other")
 
     items = photo_items(args.photos, holdout)
     p_paths = [p for p, _ in items]
@@ -269,7 +270,7 @@ def run(args: argparse.Namespace) -> int:
 
     for p in net.parameters():
         p.requires_grad_(False)
-    student = _Student(net, cfg.frozen_blocks, t_feat.shape[1], cfg.adapter)
+    student = _Student(net, cfg.frozen_blocks, teacher_dim, cfg.adapter)
     params = [p for b in net._blocks[cfg.frozen_blocks:] for p in b.parameters()]
     params += list(net._conv_head.parameters()) + list(net._bn1.parameters())
     params += list(student.adapter.parameters()) + list(student.head.parameters())
