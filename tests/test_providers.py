@@ -1,5 +1,5 @@
 """Execution provider selection (service.runtime.choose_providers) with the provider lists ONNX
-Runtime reports: NVIDIA's Jetson onnxruntime-gpu build, a CUDA-only build, the PyPI CPU wheel
+Runtime reports: NVIDIA's Jetson onnxruntime-gpu build, a CUDA-only build, the CPU wheel pip installs
 (which also lists Azure), and this machine's real onnxruntime."""
 
 from __future__ import annotations
