@@ -22,6 +22,8 @@ a classifier run and of a 30-degree turn, so that one model spans the accuracy/e
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from scenepolicy.actions import INHERIT, N_ACTIONS
@@ -104,6 +106,43 @@ def state_vector(prior, belief, gate_cur, gate_prev, gate_similarity, n_views, t
     return np.concatenate([values[name] for name in parts], axis=1).astype(np.float32)
 
 
+def state_row(prior, belief, gate_cur, gate_prev, gate_similarity: float, n_views: int, taken, first: bool, since_run: int,
+              pose, price, run_similarity: float | None = None, parts=LAYOUT_PARTS) -> np.ndarray:
+    """``state_vector`` for one robot (``[1, state_dim]``, the same numbers: a test holds them equal),
+    in plain Python. The service decides for one robot at a time, where numpy's per-call overhead
+    is most of the cost of a 41-number state, and more so when a classifier run has just left
+    the CPU's caches cold."""
+    b = [float(v) for v in belief]
+    total = sum(b)
+    b = [v / total for v in b]
+    ent = -sum(v * math.log(max(v, 1e-12)) for v in b) / math.log(len(b))
+    onehot = [0.0] * MAX_VIEWS
+    onehot[min(max(int(n_views), 0), MAX_VIEWS - 1)] = 1.0
+    sim = float(gate_similarity)
+    values = {
+        "prior": prior, "belief": b, "belief_max_entropy": (max(b), ent), "gate_cur": gate_cur, "gate_prev": gate_prev,
+        "gate_similarity": (sim,), "run_similarity": (sim if run_similarity is None else float(run_similarity),),
+        "views_taken": onehot, "angles_taken": [float(t) for t in taken], "first_node": (float(first),),
+        "nodes_since_run": (min(max(float(np.float32(since_run)) / SINCE_RUN_NODES, 0.0), 1.0),), "pose": pose, "price": price,
+    }
+    row: list[float] = []
+    for name in parts:
+        row.extend(values[name])
+    return np.array([row], np.float32)
+
+
+def greedy_one(q, n_views: int, taken, first: bool) -> int:
+    """``masked_greedy(q, action_mask(...))`` for one robot: the allowed action of highest q (the
+    first of equals, as ``argmax``)."""
+    open_angles = n_views < MAX_VIEWS
+    best, best_q = -1, -math.inf
+    for a in range(N_ACTIONS):
+        allowed = (not (first and n_views == 0)) if a == ACCEPT else (open_angles and not taken[a])
+        if allowed and (best < 0 or float(q[a]) > best_q):
+            best, best_q = a, float(q[a])
+    return best
+
+
 def action_mask(n_views, taken, first) -> np.ndarray:
     """``[B, 6]`` bool: which actions are allowed."""
     n_views = np.asarray(n_views).reshape(-1)
@@ -133,12 +172,12 @@ def wrap_deg(deg):
 
 
 def placeholder_state(gate_probs, price=DEFAULT_PRICE, parts=LAYOUT_PARTS) -> np.ndarray:
-    """A first-node state with a uniform belief: the same work as a real one (warm-up, timed replay)."""
+    """A first-node state with a uniform belief, built as the service builds one (``state_row``):
+    the same work as a real one (warm-up, timed replay)."""
     c = len(gate_probs)
-    u = np.full((1, c), 1.0 / c)
-    g = np.asarray(gate_probs, np.float32)[None]
-    return state_vector(u, u, g, g, [1.0], [0], np.zeros((1, len(ANGLE_HOPS))), [1], [0],
-                        pose_features([0.0], [0.0], [0.0], [0.0], [False]), [list(price)], [1.0], parts)
+    u = [1.0 / c] * c
+    return state_row(u, u, gate_probs, gate_probs, 1.0, 0, [False] * len(ANGLE_HOPS), True, 0,
+                     [0.0] * len(POSE_PARTS), price, 1.0, parts)
 
 
 def cosine(a, b) -> np.ndarray:

@@ -46,13 +46,11 @@ class LookAroundSteps:
         return tuple(state.price) if state.price else self.rt.default_price
 
     def _q(self, look: LookState, price) -> tuple[int, list[float]]:
-        run_sim = None if look.run_similarity is None else [look.run_similarity]  # None (older stored states): state_vector's stand-in
-        s = G.state_vector([look.prior], [look.belief], [look.gate_cur], [look.gate_prev], [look.similarity],
-                           [look.n_views], [look.taken], [look.first], [look.since_run], [look.pose], [list(price)],
-                           run_sim, self.rt.state_parts)
+        # run_similarity None (a look stored by an older build): state_row's stand-in
+        s = G.state_row(look.prior, look.belief, look.gate_cur, look.gate_prev, look.similarity, look.n_views, look.taken,
+                        look.first, look.since_run, look.pose, price, look.run_similarity, self.rt.state_parts)
         q = self.rt.lookaround_q(s)
-        mask = G.action_mask([look.n_views], [look.taken], [look.first])
-        return int(G.masked_greedy(q[None], mask)[0]), [float(v) for v in q]
+        return G.greedy_one(q, look.n_views, look.taken, look.first), [float(v) for v in q]
 
     def _classify(self, look: LookState, img, action: int, clock) -> None:
         rt = self.rt

@@ -72,6 +72,36 @@ def test_mask_first_node_taken_angles_and_view_limit():
     assert G.turn_hops([0, 4, INHERIT], [2, -2, 1]).tolist() == [4, 4, 0]
 
 
+def test_one_robot_state_and_choice_equal_the_batched_ones():
+    """The service's plain-Python state_row / greedy_one give what state_vector / masked_greedy give
+    (those train and evaluate the policy), over random states of both layouts, stored looks without
+    a run similarity included."""
+    rng = np.random.default_rng(7)
+    c = 5
+    for layout in G.KNOWN_LAYOUTS:
+        for i in range(300):
+            prior, gate_cur, gate_prev = (rng.dirichlet(np.ones(c)).astype(np.float32) for _ in range(3))
+            belief = rng.dirichlet(np.full(c, 0.3)) * rng.uniform(0.5, 3)  # not normalised, sometimes near one-hot
+            if i % 7 == 0:
+                belief[rng.integers(c)] = 0.0
+            sim, run_sim = float(rng.uniform(-1, 1)), (None if i % 5 == 0 else float(rng.uniform(-1, 1)))
+            n_views, first, since = int(rng.integers(0, G.MAX_VIEWS + 1)), bool(i % 3 == 0), int(rng.integers(0, 25))
+            taken = (rng.random(5) < 0.3).tolist()
+            pose = G.pose_features([rng.uniform(0, 3)], [rng.uniform(-200, 200)], [rng.uniform(0, 8)], [rng.uniform(-200, 200)],
+                                   [i % 2 == 0])[0].tolist()
+            price = [float(rng.uniform(0, 0.8)), float(rng.uniform(0, 0.05))]
+            one = G.state_row(prior, belief, gate_cur, gate_prev, sim, n_views, taken, first, since, pose, price, run_sim, layout)
+            batch = G.state_vector([prior], [belief], [gate_cur], [gate_prev], [sim], [n_views], [taken], [first], [since],
+                                   [pose], [price], None if run_sim is None else [run_sim], layout)
+            assert one.shape == batch.shape == (1, G.state_dim(c, layout)) and one.dtype == np.float32
+            np.testing.assert_allclose(one, batch, rtol=0, atol=1e-6)
+            q = rng.normal(size=G.N_ACTIONS)
+            if i % 4 == 0:
+                q[rng.integers(G.N_ACTIONS, size=2)] = q.max()  # ties go to the first, as argmax
+            want = G.masked_greedy(q[None], G.action_mask([n_views], [taken], [first]))[0]
+            assert G.greedy_one(q, n_views, taken, first) == want
+
+
 # --- the walk on arrays -----------------------------------------------------------------------
 
 

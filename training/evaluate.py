@@ -97,7 +97,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--faithful", help="paper-faithful policy checkpoint(s), comma-separated seeds: the reference row 'faithful'")
     p.add_argument("--threads", type=int, default=1, help="intra-op threads for the timed replay (default 1)")
     p.add_argument("--bulk-threads", type=int, default=2, help="threads for computing per-view arrays")
-    p.add_argument("--timed-nodes", type=int, default=200, help="node positions replayed for mct (default 200: fewer leave the runs per node of the sample a few points off the walk's)")
+    p.add_argument("--timed-nodes", type=int, default=400, help="node positions replayed for mct (default 400: a sample's classifier "
+                   "runs per node stray from the walk's by about 0.5/sqrt(n), 0.025 at 400, and mct with them)")
     p.add_argument("--timing-repeats", type=int, default=3, help="replays per timed node; its median counts (default 3)")
     p.add_argument("--cache", help="cache folder for per-view arrays (default OUT/cache)")
     p.add_argument("--prices", default="0.05,0.08,0.12,0.18,0.22,0.25,0.28,0.3,0.33,0.35,0.4,0.5,0.7",

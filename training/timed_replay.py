@@ -4,8 +4,9 @@ in turn at the same node, so that whatever the machine does meanwhile falls on a
 ``NodeReplay(nodes, classifier, policy, rule)`` is one method's replay of its own walk's results
 at the sampled positions: exactly what the method computed there.
 
-- A gated policy: the gate on the arrival frame (read at the gate's own, smaller size), one
-  policy head call per decision, then the classifier on each view it classified.
+- A gated policy: the gate on the arrival frame (read at the gate's own, smaller size), per
+  decision the state, the policy head and the masked choice as the service makes them, then
+  the classifier on each view it classified.
 - Another policy: the backbone on the initial view (the classifier's, or the policy's own) and the
   policy on it, with the cached previous features (the same-sized array stands in); a two-input
   policy runs on the previous (cached) and the current image.
@@ -30,11 +31,12 @@ import numpy as np
 
 from scenepolicy.data.homes import Home
 from scenepolicy.data.metrics import NodeResult, Timing
-from scenepolicy.gated_state import placeholder_state
+from scenepolicy.gated_state import ANGLE_HOPS, greedy_one, placeholder_state
 from scenepolicy.labelling import LabellingRule, next_belief
 from scenepolicy.preprocess import read_array
 
 PARTS = ("gate", "backbone", "classifier_head", "policy", "labelling")
+_NOTHING_TAKEN = [False] * len(ANGLE_HOPS)
 
 
 class NodeReplay:
@@ -75,8 +77,8 @@ class NodeReplay:
             gp = policy.gate.probs(g)[0]
             local["gate"] += time.perf_counter() - a
             a = time.perf_counter()
-            for _ in range(r.policy_runs):
-                policy.q(placeholder_state(gp, parts=policy.parts))
+            for _ in range(r.policy_runs):  # state, head and masked choice, as the service decides
+                greedy_one(policy.q(placeholder_state(gp, parts=policy.parts))[0], 0, _NOTHING_TAKEN, True)
             local["policy"] += time.perf_counter() - a
         elif r.policy_runs and policy is not None:
             x = images[r.initial][None]
