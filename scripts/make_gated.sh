@@ -59,8 +59,8 @@ done
 step "g6 gated bundle"
 # the default run price is the one training picked (train gated --max-runs-per-node: the most accurate on
 # the validation homes with at most 0.44 classifier runs per node; the gate, timed right after a classifier
-# call as at a node after a run, and the policy head cost about 0.16 of a classifier run (bench/node_cost.py),
-# so 0.44 runs keep a node near 0.6 of SRM's compute)
+# call as at a node after a run, and the policy head cost 0.14-0.17 of a classifier run (bench/node_cost.py,
+# the eval's replay), so 0.44 runs keep a node near 0.6 of SRM's compute)
 $SP export gated --classifier-bundle "$CLASSIFIER_BUNDLE" --gate "$GATE" --policy "$OUT/best.pt" --out "$BUNDLE" \
   --version "$BUNDLE_VERSION"
 

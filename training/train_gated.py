@@ -75,7 +75,7 @@ class GatedConfig:
     price_grid: str = option("0.02,0.05,0.08,0.1,0.12,0.15,0.18,0.2,0.22,0.25,0.28,0.3,0.33,0.35,0.4,0.5,0.6,0.8",
                              "run prices of the validation frontier the default price is picked from")
     max_runs_per_node: float = option(0.44, "the default price: the best validation accuracy within this many classifier runs per "
-                                            "node (0.44: with the gate and the head at about 0.16 of a run, a node costs 0.6 of SRM's)")
+                                            "node (0.44: the gate and the head cost 0.14-0.17 of a run after a classifier run, so a node costs about 0.6 of SRM's)")
     run_similarity: bool = option(True, "give the policy the gate similarity to the last classified node's frame "
                                         "(off: the 2.0.0 bundle's state, without it)")
     threads: int = option(1, "torch CPU threads")
