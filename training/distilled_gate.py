@@ -150,7 +150,8 @@ class _Student(torch.nn.Module):
     when the widths match), and a linear scene head on those.
 
     Without the map the pooled features themselves learn the teacher's: both are pooled ReLU6
-    activations, and the map's 6.5 MB of weights cost a cold gate call about a fifth of its time."""
+    activations, and the map's 6.5 MB of weights, read on every frame, weigh most on a gate call
+    that follows a classifier run (its weights no longer in cache)."""
 
     def __init__(self, net, start: int, teacher_dim: int, adapter: bool):
         super().__init__()

@@ -14,8 +14,8 @@
 # node building TensorRT engines) up to 10 minutes before liveness counts.
 #
 # Resources from `make fleet-test` on the 2-core dev machine (README "Fleet"): one replica with
-# 16 robots sending back to back used about 1.4 cores (docker stats median 137%, max 143%) and
-# at most 148 MiB (105 MiB idle). Request one core and 256 Mi; no CPU limit (throttling only adds
+# 16 robots sending back to back used about 1.3 cores (docker stats median 133%, max 134%) and
+# at most 141 MiB (99 MiB idle). Request one core and 256 Mi; no CPU limit (throttling only adds
 # latency), a memory limit of 512 Mi. The autoscaler adds replicas above 70% of the CPU request.
 apiVersion: apps/v1
 kind: Deployment
