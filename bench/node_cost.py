@@ -38,24 +38,15 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 
-def median_ms(fn, reps: int) -> float:
+def median_ms(fn, reps: int, before=None) -> float:
+    """Median of ``reps`` timed calls of ``fn`` after one untimed call. With ``before``, each call
+    follows an untimed ``before()``: a stage as a node meets it when another graph ran just before
+    (the previous node's classifier run) and left it no cache."""
     fn()
     times = []
     for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1000.0 * float(np.median(times))
-
-
-def median_after_ms(fn, before, reps: int) -> float:
-    """Median of ``fn`` timed right after an untimed ``before``: a stage as a node meets it when
-    another graph ran just before (the previous node's classifier run) and left it no cache."""
-    before()
-    fn()
-    times = []
-    for _ in range(reps):
-        before()
+        if before is not None:
+            before()
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
@@ -171,8 +162,8 @@ def main() -> int:
         "classifier_head": median_ms(lambda: sess["classifier_head"].run(None, {"features": feats}), args.frames),
         "gate_backbone": median_ms(each(lambda k: sess["gate_backbone"].run(None, {"image": xg[k : k + 1]})), args.frames),
         "gate_head": median_ms(lambda: sess["gate_head"].run(None, {"features": gfeats}), args.frames),
-        "gate_backbone_after_classifier": median_after_ms(each(lambda k: sess["gate_backbone"].run(None, {"image": xg[k : k + 1]})),
-                                                          lambda: sess["backbone"].run(None, {"image": x[:1]}), args.frames),
+        "gate_backbone_after_classifier": median_ms(each(lambda k: sess["gate_backbone"].run(None, {"image": xg[k : k + 1]})),
+                                                    args.frames, before=lambda: sess["backbone"].run(None, {"image": x[:1]})),
         "policy_head": median_ms(lambda: sess["lookaround_head"].run(None, {"state": G.placeholder_state(gp, parts=bundle.state_parts)}), args.frames),
         "paper_policy_2x_resnet18": median_ms(each(lambda k: paper_pol.run(None, {"image_prev": xp[k : k + 1], "image_cur": xp[(k + 1) % len(xp)][None]})), args.frames),
         "paper_classifier_resnet18": median_ms(each(lambda k: paper_clf.run(None, {"image": xp[k : k + 1]})), args.frames),

@@ -123,7 +123,7 @@ def state_row(prior, belief, gate_cur, gate_prev, gate_similarity: float, n_view
         "prior": prior, "belief": b, "belief_max_entropy": (max(b), ent), "gate_cur": gate_cur, "gate_prev": gate_prev,
         "gate_similarity": (sim,), "run_similarity": (sim if run_similarity is None else float(run_similarity),),
         "views_taken": onehot, "angles_taken": [float(t) for t in taken], "first_node": (float(first),),
-        "nodes_since_run": (min(max(float(np.float32(since_run)) / SINCE_RUN_NODES, 0.0), 1.0),), "pose": pose, "price": price,
+        "nodes_since_run": (min(max(float(since_run) / SINCE_RUN_NODES, 0.0), 1.0),), "pose": pose, "price": price,
     }
     row: list[float] = []
     for name in parts:

@@ -311,7 +311,7 @@ def run(args: argparse.Namespace) -> int:
     log(f"arrays of {len(names)} training and {len(val_homes)} validation homes in {time.perf_counter() - t0:.0f} s; "
         f"{len(train.length)} training paths ({int(train.length.sum())} nodes), {len(val.length)} validation paths")
     labels = json.loads((Path(args.bundle) / "manifest.json").read_text())["labels"]
-    runs = {}
+    runs, nets = {}, {}
     for seed in (int(s) for s in cfg.seeds.split(",")):
         r = train_seed(seed, train, val, cfg, log)
         net = QNet(G.state_dim(train.n_labels, state_parts(cfg)), cfg.hidden)
@@ -322,10 +322,9 @@ def run(args: argparse.Namespace) -> int:
         save_policy(out / f"seed_{seed}" / "best.pt", net, cfg, labels,
                     {"seed": seed, "step": r["step"], "val": r["val"], "val_frontier": r["grid"],
                      "default_price": [r["price"], cfg.turn_price]})
-        runs[seed] = r
+        runs[seed], nets[seed] = r, net
     best_seed = max(runs, key=lambda s: runs[s]["score"])
-    net = QNet(G.state_dim(train.n_labels, state_parts(cfg)), cfg.hidden)
-    net.load_state_dict(runs[best_seed]["state_dict"])
+    net = nets[best_seed]
     grid, price = runs[best_seed]["grid"], runs[best_seed]["price"]
     extra = {"seed": best_seed, "step": runs[best_seed]["step"], "val": runs[best_seed]["val"], "val_frontier": grid,
              "default_price": [price, cfg.turn_price], "training_homes": [str(h.home.root) for h in train_homes],
