@@ -3,7 +3,7 @@ latency against robots (closed loop), for 1 and 2 server workers, memory and Red
 open-loop fleet point (16 robots at 2 nodes/s); and a run with idle sessions present. Prints the
 tables, writes JSON and a PNG of throughput and p99 against robots.
 
-    python bench/scaling.py [--robots 1,4,16,64] [--seconds 20] [--idle-sessions 10000] --out docs/bench
+    python bench/scaling.py [--robots 1,4,16,64] [--seconds 20] [--idle-sessions 10000] [--out runs/bench]
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ def main() -> int:
     ap.add_argument("--robots", default="1,4,16,64")
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--idle-sessions", type=int, default=10000)
-    ap.add_argument("--out", default="docs/bench")
+    ap.add_argument("--out", default="runs/bench", help="folder for scaling.json and scaling.png (make bench: docs/bench)")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -28,7 +28,7 @@ per-view probabilities and the labelling rule deciding the node label the next n
 Render modes: ``"rgb_array"`` returns an image (uint8, H x W x 3) of the current node's view
 beside the home's map (scan points coloured by true label, the path so far coloured by the
 labels given, wrong ones crossed, the current node ringed) and a caption; ``"human"`` writes
-the same image to ``render_path`` (default ``node_labelling.png`` in the working folder) at
+the same image to ``render_path`` (default ``runs/gym/node_labelling.png`` under the working folder) at
 every reset and step, for an image viewer that reloads it.
 
 Set the learner's discount to 0 to match the paper's one-step episodes.
@@ -69,7 +69,7 @@ class SceneLabelEnv(gym.Env):
         with_prev_probs: bool = False,
         path_seed: int = 0,
         render_mode: str | None = None,
-        render_path: str | Path = "node_labelling.png",
+        render_path: str | Path = "runs/gym/node_labelling.png",
     ):
         from scenepolicy.training.dqn import DQNConfig, HomeSet, make_paths
 
@@ -281,7 +281,7 @@ def make_env(
     labelling: dict | LabellingRule | None = None,
     cache: str | Path | None = None,
     threads: int = 1,
-    render_path: str | Path = "node_labelling.png",
+    render_path: str | Path = "runs/gym/node_labelling.png",
 ) -> SceneLabelEnv:
     """``SceneLabelEnv`` on the homes under ``homes`` (a home folder or a folder of them), with
     the per-view features and probabilities of ``bundle``'s classifier (ONNX Runtime; computed

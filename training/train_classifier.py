@@ -93,7 +93,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sim-val-homes", help="homes for selection alongside the photo validation set")
     parser.add_argument("--val-dir", help="selection set (class folders); default: --holdout of --data")
     parser.add_argument("--report-dir", help="after training, score best.pt on this class-folder tree (not used for selection)")
-    parser.add_argument("--cache-dir", default=None, help="activation cache folder (default OUT/../cache)")
+    parser.add_argument("--cache-dir", default="runs/cache", help="activation cache folder, shared by runs (default %(default)s)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     add_config_flags(parser, ClassifierConfig)
 
@@ -281,7 +281,7 @@ def run(args: argparse.Namespace) -> int:
         upto = nb - 1 if cfg.freeze_blocks is None else cfg.freeze_blocks
         if not 0 <= upto <= nb:
             raise UserError(f"--freeze-blocks {upto}: {cfg.backbone} has {nb} blocks")
-        cache_dir = Path(args.cache_dir) if args.cache_dir else out.parent / "cache"
+        cache_dir = Path(args.cache_dir)
         # the cache is computed over the whole --data tree (all files, in scan order) so that
         # runs with another split or holdout reuse it
         all_paths = [p for p, _ in items]

@@ -411,7 +411,7 @@ def paths_add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"chance of turning where straight ahead is open (default {DEFAULT_TURN_PROB})")
     parser.add_argument("--goal-prob", type=float, default=DEFAULT_GOAL_PROB,
                         help=f"share of walks that head for a goal along a shortest route (default {DEFAULT_GOAL_PROB})")
-    parser.add_argument("--out", default="path_stats.png", help="PNG of the distribution (default path_stats.png)")
+    parser.add_argument("--out", default="runs/paths/path_stats.png", help="PNG of the distribution (default %(default)s)")
     parser.add_argument("--picture", default=None, help="also draw the first home's points and a few paths to this PNG")
     parser.add_argument("--json", action="store_true", help="print the statistics as JSON")
 
