@@ -20,6 +20,7 @@ from scenepolicy.service.deps import api_key
 from scenepolicy.service.middleware import BodyLimitMiddleware, MetricsMiddleware
 from scenepolicy.service.routes import docs, health, labels, maps, nodes
 from scenepolicy.service.runtime import Runtime
+from scenepolicy.service.schemas import API_VERSION
 from scenepolicy.service.settings import Settings
 from scenepolicy.service.store import BaseStore
 
@@ -45,7 +46,7 @@ async def _lifespan(app: FastAPI):
 def create_app(settings: Settings | None = None, runtime: Runtime | None = None, store: BaseStore | None = None) -> FastAPI:
     settings = settings or Settings()
     core = ServiceCore(settings, runtime=runtime, store=store)
-    app = FastAPI(title="scenepolicy", version=core.runtime.describe()["version"], description=DESCRIPTION,
+    app = FastAPI(title="scenepolicy", version=API_VERSION, description=DESCRIPTION,
                   lifespan=_lifespan, docs_url=None, redoc_url=None, generate_unique_id_function=operation_id)
     app.state.core = core
     app.state.ops_limiter = anyio.CapacityLimiter(2)  # /readyz's own threads
@@ -53,10 +54,11 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
     openapi.install(app)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=core.metrics)
-    # with keys on, every route but the ops ones needs one, and the schema says so
-    secured = [Security(api_key)] if core.auth.enabled else []
+    # every route but the ops ones takes a key, so the schema always declares the key schemes (a
+    # client generated from a keyless server's schema can still send one); without keys the
+    # schema marks them optional (service.openapi) and the dependency lets every request through
     for router in (nodes.router, maps.router, labels.router):
-        app.include_router(router, dependencies=secured)
+        app.include_router(router, dependencies=[Security(api_key)])
     app.include_router(health.router)
     app.include_router(docs.router)
     return app

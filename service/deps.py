@@ -3,9 +3,10 @@ robot a map route names.
 
 API keys are the two schemes of ``fastapi.security`` (``X-API-Key`` and ``Authorization: Bearer``),
 so the OpenAPI schema declares them (``securitySchemes``: Swagger UI's Authorize button, auth in
-generated clients). ``create_app`` puts ``api_key`` on the routers only when keys are set: without
-keys the schema declares none, as the service asks none. The key is checked before the body is
-read (401); the robot check (403) follows once the robot id is known."""
+generated clients). ``create_app`` puts ``api_key`` on every router but the ops one, keys set or
+not: without keys the schema says they are optional (``service.openapi``) and any request passes.
+The key is checked before the body is read (401); the robot check (403) follows once the robot id
+is known."""
 
 from __future__ import annotations
 
@@ -46,7 +47,7 @@ async def api_key(
     _key: Annotated[str | None, Security(api_key_header)],
     _bearer: Annotated[HTTPAuthorizationCredentials | None, Security(bearer_token)],
 ) -> Grant | None:
-    """The routers' dependency when keys are set. The two schemes document the headers;
+    """The routers' dependency. The two schemes document the headers;
     ``Auth.key_from`` reads them (a Bearer key first, as a client sending both means it)."""
     return grant
 

@@ -1,5 +1,5 @@
 """The service's contract: the OpenAPI schema (stable operation ids, each field in one place with
-one type, the error codes as an enum, examples that are real answers, the API key schemes),
+one type, the error codes as an enum, examples that are real answers, the API key schemes, the API's version),
 the documentation pages served offline, the ``serve`` flags generated from the settings, the
 routers' layout, and session states written by the previous version. Through FastAPI's
 TestClient and through real HTTP (``scenepolicy serve`` on a free loopback port)."""
@@ -26,7 +26,7 @@ from fastapi.testclient import TestClient
 from PIL import Image
 
 from scenepolicy.service.app import create_app
-from scenepolicy.service.schemas import ERRORS, ErrorCode
+from scenepolicy.service.schemas import API_VERSION, ERRORS, ErrorCode
 from scenepolicy.service.settings import Settings
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -264,18 +264,51 @@ def test_examples_have_the_shape_of_real_answers(api, spec):
         _validator(spec, schema).validate(resp.json())
 
 
-# ---- API keys: fastapi.security schemes, declared only with keys ---------------------------------------
-def test_security_schemes_only_with_keys(shared_bundle, spec):
-    assert "securitySchemes" not in spec.get("components", {})
-    assert not any("security" in op for _, _, op in operations(spec))
+# ---- API keys: fastapi.security schemes, always declared; optional while the server has no keys ------
+OPS_ROUTES = ("/healthz", "/readyz", "/metrics")
+KEY_SCHEMES = [{"ApiKey": []}, {"Bearer": []}]
+
+
+def _check_schemes(spec) -> None:
+    schemes = spec["components"]["securitySchemes"]
+    assert schemes["ApiKey"]["type"] == "apiKey" and schemes["ApiKey"]["in"] == "header"
+    assert schemes["ApiKey"]["name"] == "X-API-Key"
+    assert schemes["Bearer"]["type"] == "http" and schemes["Bearer"]["scheme"] == "bearer"
+
+
+def test_key_schemes_declared_and_optional_without_keys(api):
+    spec = api.get("/openapi.json").json()
+    _check_schemes(spec)
+    for method, path, op in operations(spec):
+        want = None if path in OPS_ROUTES else [*KEY_SCHEMES, {}]  # {}: no key is fine too
+        assert op.get("security") == want, (method, path)
+    assert "optional" in spec["info"]["description"]
+    assert all("optional" in s["description"] for s in spec["components"]["securitySchemes"].values())
+    # a client generated from this schema may send a key: the keyless server answers it all the same
+    assert api.get("/v1/labels", headers={"X-API-Key": "any-key-at-all"}).status_code == 200
+    assert api.get("/v1/labels", headers={"Authorization": "Bearer any-key-at-all"}).status_code == 200
+
+
+def test_key_schemes_required_with_keys(shared_bundle):
     with TestClient(create_app(Settings(bundle=shared_bundle, api_keys=["contract-key-1234"]))) as c:
         keyed = c.get("/openapi.json").json()
-    schemes = keyed["components"]["securitySchemes"]
-    assert schemes["ApiKey"] | {"description": None} == {"type": "apiKey", "in": "header", "name": "X-API-Key", "description": None}
-    assert schemes["Bearer"]["type"] == "http" and schemes["Bearer"]["scheme"] == "bearer"
+    _check_schemes(keyed)
     for method, path, op in operations(keyed):
-        want = None if path in ("/healthz", "/readyz", "/metrics") else [{"ApiKey": []}, {"Bearer": []}]
-        assert op.get("security") == want, (method, path)
+        assert op.get("security") == (None if path in OPS_ROUTES else KEY_SCHEMES), (method, path)
+    assert "optional" not in keyed["info"]["description"]
+    assert "optional" not in json.dumps(keyed["components"]["securitySchemes"])
+
+
+# ---- versions: the API's own in info.version, the bundle's beside it ------------------------------------
+def test_info_version_is_the_api_version(api, shared_bundle):
+    spec = api.get("/openapi.json").json()
+    assert re.fullmatch(r"\d+\.\d+\.\d+", API_VERSION)
+    assert spec["info"]["version"] == API_VERSION
+    bundle_version = json.loads((shared_bundle / "manifest.json").read_text())["version"]
+    assert bundle_version != API_VERSION  # the check below could not tell them apart otherwise
+    assert spec["info"]["x-bundle-version"] == bundle_version
+    assert api.get("/readyz").json()["bundle"]["version"] == bundle_version
+    assert all(p.startswith(f"/v{API_VERSION.split('.')[0]}/") for p in spec["paths"] if p not in OPS_ROUTES)
 
 
 # ---- /docs and /redoc offline -----------------------------------------------------------------------
