@@ -518,8 +518,9 @@ def parse_manifest(data: Any, where: Path | str = MANIFEST) -> Manifest:
         raise explain(e, where) from None
 
 
-def load_bundle(root: str | Path, verify_hashes: bool = True) -> Bundle:
-    """Read and check a bundle; raise BundleError naming the file and what to fix."""
+def read_manifest(root: str | Path) -> Manifest:
+    """The manifest of the bundle folder ``root``, checked against the contract (the graphs are not
+    opened); BundleError naming the file and what to fix."""
     root = Path(root)
     _require(root.is_dir(), root, "bundle folder not found (make one with `scenepolicy export`)")
     mpath = root / MANIFEST
@@ -528,7 +529,13 @@ def load_bundle(root: str | Path, verify_hashes: bool = True) -> Bundle:
         data = json.loads(mpath.read_text())
     except json.JSONDecodeError as e:
         raise BundleError(f"{mpath}: not valid JSON ({e})") from None
-    m = parse_manifest(data, mpath)
+    return parse_manifest(data, mpath)
+
+
+def load_bundle(root: str | Path, verify_hashes: bool = True) -> Bundle:
+    """Read and check a bundle; raise BundleError naming the file and what to fix."""
+    root = Path(root)
+    m = read_manifest(root)
     for role, g in m.graphs.items():
         f = root / g.file
         _require(f.is_file(), f, f"file of graph {role!r} missing")

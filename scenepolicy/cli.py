@@ -43,16 +43,18 @@ def command_parser(name: str, module) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] in (["--version"], ["-V"]):
-        from importlib.metadata import PackageNotFoundError, version
+        from scenepolicy.versions import version_lines
 
         try:
-            print(f"scenepolicy {version('scenepolicy')}")
-        except PackageNotFoundError:
-            print("scenepolicy (not installed as a package)")
+            print("\n".join(version_lines(argv[1:])))
+        except UserError as e:
+            print(f"scenepolicy --version: {e}", file=sys.stderr)
+            return 2
         return 0
     parser = argparse.ArgumentParser(prog="scenepolicy", description=description(__doc__), epilog=epilog(__doc__),
                                      formatter_class=PlainFormatter)
-    parser.add_argument("-V", "--version", action="store_true", help="print the version and exit")
+    parser.add_argument("-V", "--version", action="store_true",
+                        help="print the versions of the package, the HTTP API and the bundle (--bundle DIR, default models/default) and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_, help_) in COMMANDS.items():
         sub.add_parser(name, help=help_, add_help=False)
