@@ -311,6 +311,12 @@ def test_info_version_is_the_api_version(api, shared_bundle):
     assert all(p.startswith(f"/v{API_VERSION.split('.')[0]}/") for p in spec["paths"] if p not in OPS_ROUTES)
 
 
+def test_the_sdk_speaks_the_api_version():
+    import scenepolicy_client
+
+    assert scenepolicy_client.API_VERSION == API_VERSION
+
+
 # ---- /docs and /redoc offline -----------------------------------------------------------------------
 EXTERNAL = re.compile(r"""(?:src|href|url)\s*[=:(]\s*['"]?\s*(?:https?:)?//""", re.I)
 

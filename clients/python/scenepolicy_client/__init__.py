@@ -14,6 +14,8 @@ see every call's arguments and answers.
 """
 
 __version__ = "0.1.0"
+# the HTTP API this SDK is written for: the service's info.version in /openapi.json (its schemas.API_VERSION)
+API_VERSION = "1.0.0"
 
 from scenepolicy_client._core import (  # noqa: E402
     DEFAULT_CONNECT_TIMEOUT,
@@ -88,7 +90,7 @@ from scenepolicy_client.models import (  # noqa: E402
 )
 
 __all__ = [
-    "__version__",
+    "__version__", "API_VERSION",
     # clients and their settings
     "Client", "AsyncClient", "RetryPolicy", "RetryEvent", "RetryHook",
     "DEFAULT_TIMEOUT", "DEFAULT_CONNECT_TIMEOUT", "DEFAULT_DEADLINE", "new_node_id",
