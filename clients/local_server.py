@@ -55,15 +55,19 @@ class ServerProcess:
 
     ``env`` adds environment settings (``SCENEPOLICY_TTL_S``, ``SCENEPOLICY_KEYS_FILE``...) to this
     process's environment; ``omp_threads`` is the server's ``OMP_NUM_THREADS`` where neither sets
-    it (None: left unset); ``args`` adds flags. With a
+    it (None: left unset); ``args`` adds flags; ``program`` is the command that runs ``scenepolicy``
+    (default this interpreter's ``python -m scenepolicy.cli``; e.g. another environment's
+    ``bin/scenepolicy``). With a
     ``log_dir`` the server's output goes to ``log_dir/server-<port>-<start>.log`` (``log_tail()``
     reads it), without one to this process's stdout and stderr.
     """
 
     def __init__(self, bundle: str | Path, log_dir: str | Path | None = None, *, store: str = "memory",
                  port: int | None = None, env: dict[str, str] | None = None, args: tuple[str, ...] = (),
-                 omp_threads: int | None = 1, ready_timeout: float = 60.0) -> None:
+                 omp_threads: int | None = 1, ready_timeout: float = 60.0,
+                 program: tuple[str, ...] = (sys.executable, "-m", "scenepolicy.cli")) -> None:
         self.bundle = Path(bundle).resolve()
+        self.program = tuple(program)
         self.store = store
         self.port = port or free_port()
         self.env = dict(env or {})
@@ -80,7 +84,7 @@ class ServerProcess:
 
     @property
     def command(self) -> list[str]:
-        return [sys.executable, "-m", "scenepolicy.cli", "serve", "--bundle", str(self.bundle),
+        return [*self.program, "serve", "--bundle", str(self.bundle),
                 "--host", "127.0.0.1", "--port", str(self.port), "--store", self.store, *self.args]
 
     @property

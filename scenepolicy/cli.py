@@ -73,19 +73,22 @@ def main(argv: list[str] | None = None) -> int:
         name = f"{name} {argv[1]}"
         argv = argv[1:]
     try:
+        # a command module, its arguments or its run may import what this install lacks (torch on a
+        # serving install): one line naming the extra, whichever step it is
         module = importlib.import_module(module_name)
+        args = command_parser(name, module).parse_args(argv[1:])
+        return int(module.run(args) or 0)
+    except UserError as e:
+        print(f"scenepolicy {name}: {e}", file=sys.stderr)
+        return 2
     except ModuleNotFoundError as e:
+        if (e.name or "").partition(".")[0] == "scenepolicy":  # a module of the project itself: a bug
+            raise
         print(
             f"scenepolicy {name}: needs the Python package {e.name!r}, which is not installed "
             f"(install the extra: pip install 'scenepolicy[train]' for training, '[serve]' for serving)",
             file=sys.stderr,
         )
-        return 2
-    args = command_parser(name, module).parse_args(argv[1:])
-    try:
-        return int(module.run(args) or 0)
-    except UserError as e:
-        print(f"scenepolicy {name}: {e}", file=sys.stderr)
         return 2
 
 
