@@ -10,6 +10,18 @@ from pathlib import Path
 
 from scenepolicy.errors import UserError
 
+# The HTTP API's own version (Semantic Versioning): the OpenAPI schema's info.version, which clients
+# generated from the schema and the SDK check against. It moves with the contract, never with the
+# bundle (whose version /readyz, every answer's `bundle` and the schema's info.x-bundle-version give).
+# It lives in the core, so that `--version` needs no part of the service (service.app reads it here).
+# - MAJOR: a change that breaks a client written for the previous version: a route, field, parameter
+#   or error code removed or renamed, a type or a meaning changed, a request field newly required.
+#   The routes' prefix follows it (/v1/... while MAJOR is 1).
+# - MINOR: additions an existing client may ignore: a route, an optional request field, an answer
+#   field, an error code for a case that used to be answered otherwise.
+# - PATCH: the schema's text only: descriptions, examples, summaries.
+API_VERSION = "1.0.0"
+
 DEFAULT_BUNDLE = "models/default"  # as `scenepolicy serve`'s --bundle (service.settings.Settings.bundle)
 
 
@@ -18,14 +30,6 @@ def package_line() -> str:
         return f"scenepolicy {version('scenepolicy')}"
     except PackageNotFoundError:
         return "scenepolicy (not installed as a package)"
-
-
-def api_line() -> str:
-    try:
-        from scenepolicy.service.schemas import API_VERSION
-    except ImportError:  # an install without the service's folder
-        return "HTTP API: not installed"
-    return f"HTTP API {API_VERSION}"
 
 
 def bundle_line(bundle: str | Path) -> str:
@@ -48,4 +52,4 @@ def version_lines(argv: list[str]) -> list[str]:
         raise UserError(str(e)) from None
     if rest:
         raise UserError(f"unexpected {' '.join(rest)} (it takes only --bundle DIR)")
-    return [package_line(), api_line(), bundle_line(args.bundle)]
+    return [package_line(), f"HTTP API {API_VERSION}", bundle_line(args.bundle)]

@@ -20,9 +20,9 @@ from scenepolicy.service.deps import api_key
 from scenepolicy.service.middleware import BodyLimitMiddleware, MetricsMiddleware
 from scenepolicy.service.routes import docs, health, labels, maps, nodes
 from scenepolicy.service.runtime import Runtime
-from scenepolicy.service.schemas import API_VERSION
 from scenepolicy.service.settings import Settings
 from scenepolicy.service.store import BaseStore
+from scenepolicy.versions import API_VERSION
 
 DESCRIPTION = (
     "Labels each node of a robot's topological map with its scene type. A DQN policy decides per node: "

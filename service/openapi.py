@@ -8,7 +8,7 @@
   optional, so a client generated from a development server still sends the key a production
   one asks for;
 - the bundle's version as ``info.x-bundle-version`` beside ``info.version``, the API's own
-  (``schemas.API_VERSION``)."""
+  (``scenepolicy.versions.API_VERSION``)."""
 
 from __future__ import annotations
 

@@ -17,17 +17,6 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-# The HTTP API's own version (Semantic Versioning): the OpenAPI schema's info.version, which clients
-# generated from the schema and the SDK check against. It moves with the contract, never with the
-# bundle (whose version /readyz, every answer's `bundle` and the schema's info.x-bundle-version give):
-# - MAJOR: a change that breaks a client written for the previous version: a route, field, parameter
-#   or error code removed or renamed, a type or a meaning changed, a request field newly required.
-#   The routes' prefix follows it (/v1/... while MAJOR is 1).
-# - MINOR: additions an existing client may ignore: a route, an optional request field, an answer
-#   field, an error code for a case that used to be answered otherwise.
-# - PATCH: the schema's text only: descriptions, examples, summaries.
-API_VERSION = "1.0.0"
-
 # 1-64 characters of [A-Za-z0-9._-], not starting with a dot: "." and ".." would be rewritten by
 # HTTP clients as path segments (/v1/node/../view), so such a node could never get its view.
 ID_PATTERN = r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$"

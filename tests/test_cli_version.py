@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from scenepolicy.cli import main
-from scenepolicy.service.schemas import API_VERSION
+from scenepolicy.versions import API_VERSION
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -26,7 +26,8 @@ from fastapi.testclient import TestClient
 from PIL import Image
 
 from scenepolicy.service.app import create_app
-from scenepolicy.service.schemas import API_VERSION, ERRORS, ErrorCode
+from scenepolicy.service.schemas import ERRORS, ErrorCode
+from scenepolicy.versions import API_VERSION
 from scenepolicy.service.settings import Settings
 
 ROOT = Path(__file__).resolve().parents[1]

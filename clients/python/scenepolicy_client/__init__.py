@@ -14,7 +14,7 @@ see every call's arguments and answers.
 """
 
 __version__ = "0.1.0"
-# the HTTP API this SDK is written for: the service's info.version in /openapi.json (its schemas.API_VERSION)
+# the HTTP API this SDK is written for: the service's info.version in /openapi.json (scenepolicy.versions.API_VERSION)
 API_VERSION = "1.0.0"
 
 from scenepolicy_client._core import (  # noqa: E402
