@@ -1,9 +1,10 @@
 """Schemathesis (``st run``) against the app's own OpenAPI schema, over real HTTP (``scenepolicy
 serve`` on a free loopback port): every route, every built-in check (``--checks all``), all four
 phases (examples, coverage, fuzzing, stateful), positive and negative data; once without API keys
-and once with a keys file (the schema then declares the key, so ``ignored_auth`` checks that
-every route refuses a request without it). 0 failures expected. Settings: tests/schemathesis.toml;
-image strategies: tests/schemathesis_hooks.py."""
+(the schema declares them optional) and once with a keys file (the schema requires them, so
+``ignored_auth`` checks that every route refuses a request without one). 0 failures expected.
+Settings: tests/schemathesis.toml; image strategies: tests/schemathesis_hooks.py. ``st`` runs in
+a temporary folder, so its state (.schemathesis, .hypothesis) never lands in the checkout."""
 
 from __future__ import annotations
 
@@ -13,16 +14,18 @@ import re
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
 pytest.importorskip("schemathesis")
 TESTS = Path(__file__).resolve().parent
+ROOT = TESTS.parent
 ST = shutil.which("st", path=str(Path(sys.executable).parent)) or shutil.which("st")
 
 
-def run_st(url: str, seed: int, examples: int, *extra: str) -> subprocess.CompletedProcess:
+def run_st(url: str, work: Path, seed: int, examples: int, *extra: str) -> subprocess.CompletedProcess:
     env = dict(os.environ, SCHEMATHESIS_HOOKS="schemathesis_hooks",
                PYTHONPATH=str(TESTS) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     # every check but ST302 (a resource "just created" by a node request not found by the next
@@ -32,7 +35,14 @@ def run_st(url: str, seed: int, examples: int, *extra: str) -> subprocess.Comple
     cmd = [ST, "--config-file", str(TESTS / "schemathesis.toml"), "run", f"{url}/openapi.json", "--checks", "all",
            "--exclude-checks", "ensure_resource_availability",
            "-n", str(examples), "--seed", str(seed), "--no-color", "--request-timeout", "20", *extra]
-    return subprocess.run(cmd, cwd=TESTS, env=env, capture_output=True, text=True, timeout=600)
+    return subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=600)
+
+
+def files_written_since(start: float) -> list[str]:
+    """Files of the checkout (but its virtual environment and git's own) changed after ``start``."""
+    skip = {".venv", ".git", "__pycache__", ".pytest_cache"}
+    return [str(p.relative_to(ROOT)) for p in ROOT.rglob("*")
+            if not skip & set(p.relative_to(ROOT).parts) and p.is_file() and p.stat().st_mtime > start]
 
 
 def summary(out: str) -> str:
@@ -50,7 +60,10 @@ def test_schemathesis_all_checks_zero_failures(shared_bundle, tmp_path, auth, se
         env["SCENEPOLICY_KEYS_FILE"] = str(keys)
         extra = ["-H", "X-API-Key: fuzz-key-123456"]
     server = serve(shared_bundle, env=env)
-    res = run_st(server.url, 7, 40, *extra)
+    work = tmp_path / "st"
+    work.mkdir()
+    start = time.time()
+    res = run_st(server.url, work, 7, 40, *extra)
     log = server.log_tail(20000)
     out = res.stdout + res.stderr
     assert res.returncode == 0, out[-6000:]
@@ -58,3 +71,4 @@ def test_schemathesis_all_checks_zero_failures(shared_bundle, tmp_path, auth, se
     assert m and int(m.group(1)) > 300 and m.group(1) == m.group(2), summary(out)
     assert "failure" not in out.split("SUMMARY")[-1].lower(), summary(out)
     assert "Traceback" not in log, log[-3000:]
+    assert files_written_since(start) == []
