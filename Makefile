@@ -4,12 +4,14 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DATA ?= data/homes
-PLACES ?= ../shared/data/places5
+# the photos: $PLACES5 when set, ../shared/data/places5 where the development machines keep them, else
+# data/places5, which `make places5` builds (scenepolicy/data/places.py holds the same rule)
+PLACES ?= $(or $(PLACES5),$(shell test -d ../shared/data/places5 && echo ../shared/data/places5 || echo data/places5))
 export OMP_NUM_THREADS ?= 2
 
 IMAGE ?= scenepolicy
 
-.PHONY: demo test soak venv data models serve bench clean image image-test image-test-arm64 fleet-test
+.PHONY: demo test soak venv data places5 models serve bench clean image image-test image-test-arm64 fleet-test
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -32,6 +34,12 @@ soak: $(STAMP)
 
 data: $(STAMP)
 	$(BIN)/scenepolicy sim generate --split default --photos $(PLACES) --out $(DATA)
+
+# the photos from their public source (README: Photos) into $PLACES5 or data/places5, each checked
+# against scenepolicy/data/places5_manifest.csv: PLACES5_SOURCE=clone URL or local clone;
+# PLACES5_COMMIT=another commit of a mirror (default: the pinned one)
+places5: $(STAMP)
+	$(BIN)/scenepolicy data places5 --source "$(PLACES5_SOURCE)" $(if $(PLACES5_COMMIT),--commit $(PLACES5_COMMIT))
 
 demo: $(STAMP)
 	$(BIN)/python scripts/demo.py

@@ -29,5 +29,5 @@ for part, folder in PARTS.items():
 setup(
     packages=packages,
     package_dir=package_dir,
-    package_data={"scenepolicy.service": ["static/*"]},
+    package_data={"scenepolicy.service": ["static/*"], "scenepolicy.data": ["places5_manifest.csv", "places5_README.md"]},
 )

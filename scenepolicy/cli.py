@@ -15,6 +15,7 @@ CliError = UserError  # the name command modules raise
 
 # name -> (module, help). Each module provides add_arguments(parser) and run(args) -> int.
 COMMANDS: dict[str, tuple[str, str]] = {
+    "data": ("scenepolicy.data.places5_build", "build the places5 photos from their public source (make places5)"),
     "sim": ("scenepolicy.sim.cli", "simulated homes: generate, paths, contact sheets"),
     "train": ("scenepolicy.training.cli", "train the classifier or the policy"),
     "eval": ("scenepolicy.training.evaluate", "evaluate methods on homes (`eval classifier` scores a classifier on photos)"),
