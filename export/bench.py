@@ -22,8 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "places5"
-DEFAULT_CALIB, DEFAULT_IMAGES = SHARED / "train", SHARED / "val"
+from scenepolicy.data.places import require_places
+from scenepolicy.errors import UserError
+
 
 
 def _time(sess, feeds: dict, repeats: int, warmup: int = 5) -> tuple[float, float]:
@@ -86,8 +87,8 @@ def _export_fp32(args, work: Path):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m scenepolicy.export.bench", description=__doc__.strip().splitlines()[0])
     p.add_argument("--backbone", default="efficientnet_lite0", help="efficientnet_lite0 (default) or resnet18")
-    p.add_argument("--calib", default=str(DEFAULT_CALIB), help="real frames to calibrate int8 on (default places5/train)")
-    p.add_argument("--images", default=str(DEFAULT_IMAGES), help="held-out real frames to time and compare on (default places5/val)")
+    p.add_argument("--calib", default=None, help="real frames to calibrate int8 on (default places5/train: `make places5`)")
+    p.add_argument("--images", default=None, help="held-out real frames to time and compare on (default places5/val)")
     p.add_argument("--n-calib", type=int, default=64)
     p.add_argument("--n-images", type=int, default=32, help="frames for the int8-vs-fp32 comparison")
     p.add_argument("--repeats", type=int, default=40)
@@ -97,6 +98,14 @@ def main(argv=None) -> int:
     p.add_argument("--reuse", action="store_true", help="reuse fp32 graphs already in --keep (skip the export)")
     p.add_argument("--calibration", choices=("minmax", "percentile", "entropy"), default="minmax")
     args = p.parse_args(argv)
+    try:
+        if args.images is None:
+            args.images = str(require_places("val"))
+        if args.calib is None and not args.bundle:
+            args.calib = str(require_places("train"))
+    except UserError as e:
+        print(f"{p.prog}: {e}", file=sys.stderr)
+        return 2
 
     from scenepolicy.export.parity import cosine, load_image_set, ort_session
 

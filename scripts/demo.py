@@ -1,7 +1,8 @@
 """`make demo`: the main job on the shipped model, end to end on this machine.
 
 1. Render one simulated home with a seed no test or training split uses, with photo panels from
-   places5/val like the default validation and test homes (when that folder is there).
+   places5/val like the default validation and test homes (``scenepolicy.data.places``: without
+   the photos it stops and names ``make places5``; ``--photos ''`` renders a home without them).
 2. Start the service on models/default (a real uvicorn process on a free loopback port, through
    scenepolicy.clients.local_server like the tests).
 3. Replay paths through it with two robots in parallel, through the client SDK, and print
@@ -17,6 +18,8 @@ import sys
 from pathlib import Path
 
 from scenepolicy.clients.local_server import ServerProcess
+from scenepolicy.data.places import require_places
+from scenepolicy.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -34,8 +37,9 @@ def main() -> int:
     ap.add_argument("--bundle", default="models/default")
     ap.add_argument("--paths", type=int, default=30, help="paths to replay")
     ap.add_argument("--robots", type=int, default=2)
-    ap.add_argument("--photos", default=str(ROOT.parent / "shared" / "data" / "places5" / "val"),
-                    help="photos for the demo home's panels (one folder per scene type); '' for none")
+    ap.add_argument("--photos", default=None,
+                    help="photos for the demo home's panels (one folder per scene type; default: places5/val, "
+                         "`make places5`); '' for a home without photo panels (lower accuracy than the default homes)")
     args = ap.parse_args()
 
     bundle = ROOT / args.bundle
@@ -47,11 +51,16 @@ def main() -> int:
     scenepolicy = str(BIN / "scenepolicy")
     if not any(homes.glob("Home_*")):
         panels: list[str] = []
-        if args.photos and Path(args.photos).is_dir():  # every wall face, as in the default split
-            panels = ["--photos", args.photos, "--photo-panels", "1"]
-        elif args.photos:
-            print(f"demo: no photo folder at {args.photos}: the demo home has no photo panels, so expect lower "
-                  f"accuracy than on the default homes (pass --photos DIR)", file=sys.stderr)
+        if args.photos != "":  # every wall face, as in the default split
+            try:
+                photos = Path(args.photos) if args.photos else require_places("val")
+            except UserError as e:
+                print(f"demo: {e}; or --photos '' for a home without photo panels", file=sys.stderr)
+                return 2
+            if not photos.is_dir():
+                print(f"demo: --photos {photos}: no such folder (one sub-folder per scene type)", file=sys.stderr)
+                return 2
+            panels = ["--photos", str(photos), "--photo-panels", "1"]
         sh(scenepolicy, "sim", "generate", "--homes", "1", "--seed", str(DEMO_SEED), "--first-scene", "901", "--out", str(homes), *panels)
     home = sorted(homes.glob("Home_*"))[0]
     sh(scenepolicy, "sim", "contact-sheet", str(home), "--point", "0", "--out", str(out / "contact_sheet.png"))

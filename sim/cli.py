@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from scenepolicy.data import paths as data_paths
+from scenepolicy.data.places import HOW_TO_GET, places_root, require_places
 from scenepolicy.errors import UserError
 
 
@@ -30,11 +31,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--seed", type=int, default=0, help="seed; home i is drawn from (seed, i)")
     g.add_argument("--split", choices=["default"], help="write the default train (5) / val (2) / test (5) split (fixed seeds: --seed, --homes and --first-scene do not apply)")
     g.add_argument("--photos", type=Path, help="photo folder with one sub-folder per scene type (e.g. places5/train); "
-                   "with --split, a folder holding train/ and val/ such trees (e.g. places5): training homes take "
-                   "photos from train/, validation and test homes from val/")
+                   "with --split, a folder holding train/ and val/ such trees (default: the places5 folder, "
+                   "`make places5`): training homes take photos from train/, validation and test homes from val/")
     g.add_argument("--photo-panels", default=None,
                    help="fraction 0-1 of wall faces showing a photo, or MIN-MAX to draw one per home "
-                        "(default 0; with --split and --photos 1: every wall face of 1 m or more)")
+                        "(default 0; with --split 1: every wall face of 1 m or more, and --split with 0 needs no photos)")
     g.add_argument("--size", type=int, default=224, help="image width and height in pixels (default 224)")
     g.add_argument("--workers", type=int, default=2, help="render processes (default 2)")
     g.add_argument("--first-scene", type=int, default=1, help="scene number of the first home (Home_XXX_1)")
@@ -95,6 +96,8 @@ def _gen_config(args: argparse.Namespace):
     from scenepolicy.sim.home import HomeConfig
     from scenepolicy.sim.render import Camera
 
+    if args.split and args.photos is None and args.photo_panels is None:  # the default split's homes carry photos
+        args.photos = require_places()
     if args.photo_panels is None:
         args.photo_panels = DEFAULT_SPLIT_PHOTO_PANELS if args.split and args.photos is not None else 0.0
     elif isinstance(args.photo_panels, str):
@@ -104,7 +107,8 @@ def _gen_config(args: argparse.Namespace):
     if args.photos is not None:
         if not args.photos.is_dir():
             raise UserError(f"--photos {args.photos}: folder not found (give a folder with one sub-folder per scene type, "
-                            f"e.g. ../shared/data/places5/train; with --split, one holding train/ and val/, e.g. ../shared/data/places5)")
+                            f"e.g. {places_root() / 'train'}; with --split, one holding train/ and val/, e.g. "
+                            f"{places_root()}; no photos yet: {HOW_TO_GET})")
         for folder in (sorted(set(split_photo_dirs(args.photos).values())) if args.split else [args.photos]):
             _check_photo_tree(folder)
     elif density > 0:
@@ -129,11 +133,11 @@ def run(args: argparse.Namespace) -> int:
     if args.action == "generate":
         from scenepolicy.sim.generate import generate, generate_split
 
+        if args.split and args.homes is not None:
+            raise UserError("--split default writes a fixed number of homes: leave out --homes")
         cfg = _gen_config(args)
         t0 = time.perf_counter()
         if args.split:
-            if args.homes is not None:
-                raise UserError("--split default writes a fixed number of homes: leave out --homes")
             parts = generate_split(args.out, cfg, photo_root=args.photos)
             n = sum(len(v) for v in parts.values())
             print(f"wrote {n} homes to {args.out} ({', '.join(f'{k}: {len(v)}' for k, v in parts.items())}) "
@@ -148,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
         if args.photos is None:
             print("note: no --photos, so these homes have no photo panels; the bundle in models/default was trained on "
                   "homes with them and labels bare homes less well (for like homes: --photos DIR --photo-panels 1, "
-                  "e.g. --photos ../shared/data/places5/val)")
+                  f"e.g. --photos {places_root() / 'val'})")
         return 0
     if args.action == "contact-sheet":
         from scenepolicy.sim.contact_sheet import point_sheet, showcase

@@ -7,34 +7,41 @@ the three-room fixture home.
 - ``server``: one server on the tiny shared bundle for a test module.
 - ``redis_server``: one redis-server for the session (``flush()`` between uses).
 A module-scoped server on another bundle is ``with ServerProcess(bundle, log_dir, ...) as s: yield s``.
+
+A test that needs what a machine may lack skips outside CI and fails under CI (tests/requires.py);
+the run ends with one line that counts the skipped tests by reason.
 """
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
 
+import requires
+from skip_summary import pytest_unconfigure  # noqa: F401  (the run's last line: skips by reason)
 from scenepolicy.clients.local_server import RedisServer, ServerProcess, redis_binary
+
+REDIS_HOW = "apt-get install redis-server; .ci/run installs it"
 
 
 @pytest.fixture(scope="session")
 def redis_server(tmp_path_factory):
-    """A real redis-server on loopback; skipped only where the binary is absent and CI is not set."""
-    if redis_binary() is None:
-        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
-            pytest.fail("redis-server is not installed, and CI is set: install it (apt-get install redis-server)")
-        pytest.skip("redis-server not installed (apt-get install redis-server); Redis store tests skipped")
+    """A real redis-server on loopback (skipped where the binary is absent, a failure under CI)."""
+    need_redis_binary()
     with RedisServer(tmp_path_factory.mktemp("redis")) as server:
         yield server
 
 
 @pytest.fixture
 def need_redis():
-    """Skip a test that starts its own redis-server where none is installed."""
+    """For a test that starts its own redis-server: skipped where none is installed, a failure under CI."""
+    need_redis_binary()
+
+
+def need_redis_binary() -> None:
     if redis_binary() is None:
-        pytest.skip("redis-server not installed (apt-get install redis-server)")
+        requires.missing("redis-server not installed", REDIS_HOW)
 
 
 @pytest.fixture

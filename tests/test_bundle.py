@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+import requires
 from scenepolicy import gated_state as G
 from scenepolicy.actions import ACTIONS, DEFAULT_LABELS
 from scenepolicy.bundle import (
@@ -28,8 +29,14 @@ from scenepolicy.preprocess import InputSpec
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_BUNDLE = ROOT / "models" / "default"
 FORMAT1_DEFAULT = Path(__file__).with_name("default_manifest_format1.json")  # models/default 2.0.0 as format 1 had it
+
 # models/default 2.0.0's own files; its other graphs are byte-identical in the current models/default
 DEFAULT_2_0_0 = Path(__file__).with_name("default_2_0_0")
+
+
+def need_default_bundle() -> None:
+    if not (DEFAULT_BUNDLE / "manifest.json").is_file():  # committed: absent only in a partial checkout
+        requires.missing("models/default/ is not in this checkout", "git checkout -- models/default, or make models")
 
 
 @pytest.fixture(scope="module")
@@ -229,7 +236,7 @@ def test_committed_schema_is_the_generated_one():
 
 
 def test_manifests_validate_against_the_schema(tiny_root, gated_bundle):
-    jsonschema = pytest.importorskip("jsonschema")
+    jsonschema = requires.module("jsonschema", requires.DEV_EXTRA)
     schema = json.loads((ROOT / SCHEMA_PATH).read_text())
     for root in (tiny_root, gated_bundle, DEFAULT_BUNDLE):
         jsonschema.validate(json.loads((root / "manifest.json").read_text()), schema)
@@ -280,9 +287,8 @@ def test_notice_is_generated_from_manifest_and_provenance(tiny_root):
     assert (tiny_root / "NOTICE").read_text().startswith("tiny 0.0.1: a scenepolicy model bundle")
 
 
-@pytest.mark.skipif(not (DEFAULT_BUNDLE / "manifest.json").is_file(),
-                    reason="models/default/ not produced yet (make models)")
 def test_default_bundle_matches_its_files_provenance_and_notice():
+    need_default_bundle()
     from scenepolicy.export.provenance import Provenance, notice_text
 
     b = load_bundle(DEFAULT_BUNDLE)  # checks every sha256
@@ -327,7 +333,7 @@ def _as_format1(root: Path, abs_checkpoint: str) -> dict:
 
 
 def test_migrate_manifest_converts_a_format1_bundle_in_place(bundle, capsys):
-    pytest.importorskip("onnx")
+    requires.module("onnx", requires.TRAIN_EXTRA)
     from scenepolicy.cli import main
 
     shas = {p.name: sha256_file(p) for p in bundle.glob("*.onnx")}
@@ -350,7 +356,7 @@ def test_migrate_manifest_converts_a_format1_bundle_in_place(bundle, capsys):
 
 
 def test_migrate_manifest_refuses_what_does_not_describe_the_files(bundle, capsys):
-    pytest.importorskip("onnx")
+    requires.module("onnx", requires.TRAIN_EXTRA)
     from scenepolicy.export.migrate import migrate
 
     _as_format1(bundle, "runs/p.pt")
@@ -372,7 +378,7 @@ def test_migrate_manifest_refuses_what_does_not_describe_the_files(bundle, capsy
 def test_migration_reproduces_the_committed_default_bundle(tmp_path):
     """scripts/migrate_default_bundle.py on the format-1 manifest gives the committed files: the
     manifest byte for byte, the provenance and NOTICE but for the migration step's own record."""
-    pytest.importorskip("onnx")
+    requires.module("onnx", requires.TRAIN_EXTRA)
     sys.path.insert(0, str(ROOT / "scripts"))
     try:
         from migrate_default_bundle import BUILD_CHECKOUT, STEPS
@@ -402,10 +408,10 @@ def _default_2_0_0_graphs(work: Path) -> Path:
     return work
 
 
-@pytest.mark.skipif(not (DEFAULT_BUNDLE / "manifest.json").is_file(), reason="models/default/ not produced yet (make models)")
 def test_the_2_0_0_default_bundle_still_serves(tmp_path):
     """A bundle whose policy was trained on the state without run_similarity is served with its own
     layout: the real 2.0.0 bundle loads, labels a frame over HTTP and keeps its state size."""
+    need_default_bundle()
     import io
 
     from fastapi.testclient import TestClient

@@ -8,6 +8,8 @@ import importlib
 
 import pytest
 
+import requires
+
 from scenepolicy.cli import COMMANDS, SUBCOMMANDS, command_parser, main
 from scenepolicy.helptext import description, epilog, plain, summary
 
@@ -19,7 +21,8 @@ def _parsers():
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as e:  # an extra that is not installed
-            pytest.skip(f"{module_name}: needs {e.name}")
+            requires.missing(f"{module_name} needs the Python package {e.name}, not installed",
+                             "pip install -e '.[serve,train,dev]'")
         stack = [(name, command_parser(name, module))]
         while stack:
             n, p = stack.pop()

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 
+import requires
+
 import scenepolicy_client as sc
 
 REPO = Path(__file__).resolve().parents[1]
@@ -27,10 +29,7 @@ MYPY_STRICT = ["--strict", "--disallow-any-expr", "--no-error-summary", "--hide-
 
 
 def _need_mypy() -> None:
-    if importlib.util.find_spec("mypy") is None:
-        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
-            pytest.fail("mypy is not installed, and CI is set: pip install -e '.[dev]'")
-        pytest.skip("mypy not installed (pip install -e '.[dev]')")
+    requires.module("mypy", requires.DEV_EXTRA)
 
 
 def mypy(args: list[str], cwd: Path, pythonpath: Path | None = None) -> subprocess.CompletedProcess[str]:

@@ -9,10 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
-pytest.importorskip("onnxscript")
-ort = pytest.importorskip("onnxruntime")
-onnx = pytest.importorskip("onnx")
+import requires
+
+torch = requires.module("torch", requires.TRAIN_EXTRA)
+requires.module("onnxscript", requires.TRAIN_EXTRA)
+ort = requires.module("onnxruntime", requires.TRAIN_EXTRA)
+onnx = requires.module("onnx", requires.TRAIN_EXTRA)
 
 from scenepolicy.export.bundle_builder import build_bundle, quantize_bundle  # noqa: E402
 from scenepolicy.export.parity import ParityError, check_parity, load_image_set, ort_session  # noqa: E402
@@ -316,8 +318,8 @@ def test_cli_refuses_missing_and_wrong_checkpoints(tmp_path, capsys):
 
 def test_cli_exports_real_training_checkpoints(tmp_path, capsys):
     """``scenepolicy export --int8`` on checkpoints written by the training code (ResNet-18 at 32 px)."""
-    classifier_mod = pytest.importorskip("scenepolicy.training.classifier")
-    policy_mod = pytest.importorskip("scenepolicy.training.policy_model")
+    classifier_mod = requires.module("scenepolicy.training.classifier", requires.TRAIN_EXTRA)
+    policy_mod = requires.module("scenepolicy.training.policy_model", requires.TRAIN_EXTRA)
     torch.manual_seed(0)
     cls = classifier_mod.build_classifier("resnet18", DEFAULT_LABELS, pretrained=False, size=SIZE)
     cls.eval()

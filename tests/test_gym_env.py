@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
+import requires
+
 from synthetic_homes import LABELS, synthetic_arrays, synthetic_home
 
 from scenepolicy.labelling import LabellingRule
@@ -46,7 +48,7 @@ def test_env_spaces_and_rewards(tmp_path):
 
 
 def test_stable_baselines3_dqn_runs(tmp_path):
-    sb3 = pytest.importorskip("stable_baselines3")
+    sb3 = requires.module("stable_baselines3", requires.DEV_EXTRA)
     import torch
 
     torch.set_num_threads(1)

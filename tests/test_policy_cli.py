@@ -6,12 +6,14 @@ import json
 
 import pytest
 
+import requires
+
 from avd_fixture import write_avd_folder
 
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
-    torch = pytest.importorskip("torch")
+    torch = requires.module("torch", requires.TRAIN_EXTRA)
     from scenepolicy.training.classifier import build_classifier, save_classifier
 
     torch.set_num_threads(1)

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+import requires
+
 ROOT = Path(__file__).resolve().parents[1]
 TREES = ["service", "scenepolicy", "clients/python/scenepolicy_client", "clients/ros2/scenepolicy_ros2"]
 
@@ -22,11 +24,9 @@ def _vermin() -> str | None:
 
 
 def _run_vermin(paths: list[str], cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([_vermin(), "-t=3.10-", "--violations", "--no-tips", "--eval-annotations", *paths],
+    vermin = requires.tool(_vermin(), "vermin", f"part of the dev extra: {requires.DEV_EXTRA}")
+    return subprocess.run([vermin, "-t=3.10-", "--violations", "--no-tips", "--eval-annotations", *paths],
                           cwd=cwd, capture_output=True, text=True)
-
-
-pytestmark = pytest.mark.skipif(_vermin() is None, reason="vermin not installed (pip install vermin, part of the dev extra)")
 
 
 def test_served_and_robot_side_code_needs_at_most_python_3_10():
@@ -60,7 +60,10 @@ def _python310() -> str | None:
 PY310 = _python310()
 
 
-@pytest.mark.skipif(PY310 is None, reason="no working python3.10 interpreter on this machine")
+# A platform limit, not a missing install: .ci/run installs no python3.10 (Debian 12 packages none), so CI
+# skips this one too and relies on vermin above; a machine with 3.10 (a Jetson, pyenv) runs it.
+@pytest.mark.skipif(PY310 is None, reason="no python3.10 interpreter on this machine (a platform limit; CI has none "
+                    "either and checks 3.10 with vermin)")
 def test_python_3_10_compiles_every_file():
     files = [str(p) for t in TREES for p in sorted((ROOT / t).rglob("*.py"))]
     code = "import sys\nfor f in sys.argv[1:]:\n    compile(open(f, encoding='utf-8').read(), f, 'exec')\n"

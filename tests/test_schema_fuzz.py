@@ -19,7 +19,9 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("schemathesis")
+import requires
+
+requires.module("schemathesis", requires.DEV_EXTRA)
 TESTS = Path(__file__).resolve().parent
 ROOT = TESTS.parent
 ST = shutil.which("st", path=str(Path(sys.executable).parent)) or shutil.which("st")

@@ -13,6 +13,8 @@ from PIL import Image
 import pytest
 import scipy.io
 
+import requires
+
 from scenepolicy.cli import main
 from scenepolicy.sim.avd_writer import STRUCT_FIELDS, image_name
 from scenepolicy.sim.furnishing import REQUIRED
@@ -208,6 +210,14 @@ def test_cli_errors(argv, needle, tmp_path, capsys):
     assert rc == 2 and needle in err and len(err.splitlines()) == 1
 
 
+def test_default_split_without_photos_names_make_places5(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("PLACES5", str(tmp_path / "no-photos"))
+    rc = main(["sim", "generate", "--split", "default", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "make places5" in err and str(tmp_path / "no-photos") in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "o").exists()
+
+
 def test_cli_photo_folder_without_classes(tmp_path, capsys):
     (tmp_path / "photos" / "kitchen").mkdir(parents=True)
     rc = main(["sim", "generate", "--out", str(tmp_path / "o"), "--homes", "1", "--photos", str(tmp_path / "photos"), "--photo-panels", "0.5"])
@@ -273,7 +283,7 @@ def test_contact_sheet_captions_fit_their_tiles(tiny_home, tmp_path):
 
 
 def test_loader_reads_generated_home(tiny_home):
-    avd = pytest.importorskip("scenepolicy.data.avd")
+    avd = requires.module("scenepolicy.data.avd", "pip install -e '.[replay]' (scipy)")
     home = avd.load_home(tiny_home)
     plan = json.loads((tiny_home / "home.json").read_text())
     assert len(home.points) == len(plan["points"])
