@@ -13,11 +13,12 @@ import torch
 from scenepolicy.preprocess import read_array
 from scenepolicy.training.classifier import load_classifier
 from scenepolicy.training.features import read_augmented
+from scenepolicy.data.places import places_root
 from scenepolicy.data.imagefolder import scan_image_folder
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("checkpoint")
-ap.add_argument("--photos", default="../shared/data/places5/train")
+ap.add_argument("--photos", default=str(places_root() / "train"))
 ap.add_argument("--n", type=int, default=64, help="photos drawn at random (seed 0)")
 ap.add_argument("--batch", type=int, default=32)
 args = ap.parse_args()

@@ -13,6 +13,7 @@ import torch
 
 from scenepolicy.training.classifier import build_classifier
 from scenepolicy.training.features import ort_backbone, run_batched
+from scenepolicy.data.places import places_root
 from scenepolicy.data.imagefolder import first_per_class, scan_image_folder
 from scenepolicy.training.refit_head import accuracy, fit_linear_head
 
@@ -22,7 +23,7 @@ WEIGHT_DECAYS = (1e-3, 1e-2, 3e-2, 1e-1, 3e-1)
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("backbones", nargs="+")
 ap.add_argument("--per-class", type=int, default=0, help="training photos per class (0 = all)")
-ap.add_argument("--places", default="../shared/data/places5")
+ap.add_argument("--places", default=str(places_root()))
 ap.add_argument("--cache", default="runs/probe")
 args = ap.parse_args()
 torch.set_num_threads(1)

@@ -14,11 +14,12 @@ import torch
 
 from scenepolicy.training.classifier import load_classifier
 from scenepolicy.training.features import ort_backbone, run_batched
+from scenepolicy.data.places import places_root
 from scenepolicy.data.imagefolder import scan_image_folder
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("models", nargs="+", help="classifier checkpoint, optionally @SIZE")
-ap.add_argument("--places", default="../shared/data/places5")
+ap.add_argument("--places", default=str(places_root()))
 ap.add_argument("--cache", default="runs/probe_tta")
 args = ap.parse_args()
 torch.set_num_threads(1)

@@ -1,7 +1,7 @@
 """fp16 bundles for GPUs (Jetson: TensorRT / CUDA execution providers), from an exported fp32 bundle:
 
     python -m scenepolicy.export.fp16 models/NAME-fp32 models/NAME-fp16 --version 1.2.0 \
-        --frames data/homes/test ../shared/data/places5/val
+        --frames data/homes/test data/places5/val
 
 Every graph's weights and arithmetic go to float16; inputs and outputs stay float32
 (``keep_io_types``), so the service feeds it as any bundle. A parity check then runs the fp32 and

@@ -18,7 +18,7 @@ Training images are the classifier's own training photos (its hold-out excluded:
 hang in the policy's homes) and every view of homes the policy never walks, each also mirrored;
 the validation homes choose the epoch (lowest validation loss).
 
-    scenepolicy train distilled-gate --teacher models/default --photos ../shared/data/places5/train \\
+    scenepolicy train distilled-gate --teacher models/default --photos data/places5/train \\
         --sim-homes data/homes/train --val-homes data/gated/val --out runs/distilled_gate
 
 writes the same folder as ``scenepolicy train gate`` (``gate_backbone.onnx``, ``gate_head.onnx``,
@@ -67,7 +67,7 @@ class DistillConfig:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--teacher", required=True, help="classifier bundle whose answers the gate learns (e.g. models/default)")
-    p.add_argument("--photos", required=True, help="class-folder photos (e.g. ../shared/data/places5/train)")
+    p.add_argument("--photos", required=True, help="class-folder photos (e.g. places5/train: `make places5`)")
     p.add_argument("--sim-homes", required=True, help="homes whose every view trains the gate (not the policy's homes)")
     p.add_argument("--val-homes", required=True, help="homes that choose the epoch")
     p.add_argument("--cache", default="runs/arrays", help="cache folder for the teacher's arrays and the frozen activations")

@@ -45,6 +45,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from scenepolicy.actions import ROTATE_0
+from scenepolicy.data.places import places_root
 from scenepolicy.errors import UserError
 from scenepolicy.labelling import LabellingRule
 from scenepolicy.training import baselines as B
@@ -333,7 +334,7 @@ def panel_warnings(homes, bundle) -> list[str]:
         return []
     return [f"homes {', '.join(bare)} have no photo panels, but the bundle was trained on homes with them: expect lower "
             "accuracy than the bundle's figures (make homes like its training homes with: scenepolicy sim generate "
-            "--photos DIR --photo-panels F, e.g. --photos ../shared/data/places5/val --photo-panels 1)"]
+            f"--photos DIR --photo-panels F, e.g. --photos {places_root() / 'val'} --photo-panels 1)"]
 
 
 VSM_SKIPPED = ("vsm skipped: no VSM checkpoint given (the bundle ships none); train one with "

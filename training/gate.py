@@ -11,7 +11,7 @@ The head is fitted on photos the classifier trained on (its own hold-out exclude
 hang in the policy's training homes) and on every view of homes the policy never walks, so the
 gate meets the policy's homes as it meets unseen ones.
 
-    scenepolicy train gate --photos ../shared/data/places5/train --sim-homes data/homes/train \\
+    scenepolicy train gate --photos data/places5/train --sim-homes data/homes/train \\
         --val-homes data/gated/val --out runs/gate
 
 writes ``gate_backbone.onnx`` (image -> features), ``gate_head.onnx`` (features -> probs) and
@@ -203,7 +203,7 @@ class GateConfig:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--photos", required=True, help="class-folder photos for the gate's head (e.g. ../shared/data/places5/train)")
+    p.add_argument("--photos", required=True, help="class-folder photos for the gate's head (e.g. places5/train: `make places5`)")
     p.add_argument("--sim-homes", required=True, help="homes whose every view trains the head (not the policy's homes)")
     p.add_argument("--val-homes", required=True, help="homes that choose the weight decay (single-view accuracy)")
     p.add_argument("--cache", default="runs/arrays", help="cache folder for gate features (default runs/arrays)")

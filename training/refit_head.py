@@ -44,7 +44,7 @@ class RefitConfig:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--classifier", required=True, help="classifier checkpoint whose backbone is kept")
-    parser.add_argument("--photos", help="photo folder DIR/<label>/*.jpg (e.g. ../shared/data/places5/train)")
+    parser.add_argument("--photos", help="photo folder DIR/<label>/*.jpg (e.g. places5/train: `make places5`)")
     parser.add_argument("--sim-homes", help="simulated training homes (all 12 views of every point are used)")
     parser.add_argument("--extra-homes", help="more simulated homes for the head only: in every fit, never held out, "
                         "no out-of-fold probabilities unless --extra-out-of-fold")
