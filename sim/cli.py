@@ -106,9 +106,8 @@ def _gen_config(args: argparse.Namespace):
     density = density_range[1] if density_range else args.photo_panels
     if args.photos is not None:
         if not args.photos.is_dir():
-            raise UserError(f"--photos {args.photos}: folder not found (give a folder with one sub-folder per scene type, "
-                            f"e.g. {places_root() / 'train'}; with --split, one holding train/ and val/, e.g. "
-                            f"{places_root()}; no photos yet: {HOW_TO_GET})")
+            raise UserError(f"--photos {args.photos}: folder not found (give a folder with one sub-folder per scene type; "
+                            f"with --split, one holding train/ and val/ such folders); no places5 photos yet: {HOW_TO_GET}")
         for folder in (sorted(set(split_photo_dirs(args.photos).values())) if args.split else [args.photos]):
             _check_photo_tree(folder)
     elif density > 0:

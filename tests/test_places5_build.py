@@ -13,7 +13,7 @@ import pytest
 
 from scenepolicy.cli import main
 from scenepolicy.data.places5_build import build_places5
-from scenepolicy.data.places5_manifest import MANIFEST, read_manifest
+from scenepolicy.data.places5_manifest import MANIFEST, check_folder, read_manifest
 from scenepolicy.errors import UserError
 
 LABELS = ("bathroom", "kitchen")
@@ -135,6 +135,22 @@ def test_an_existing_folder_is_not_overwritten(source, tmp_path):
     with pytest.raises(UserError, match="already exists"):
         build(str(repo), out, commit, manifest)
     assert [p.name for p in out.iterdir()] == ["train"]
+
+
+def test_a_built_folder_is_checked_file_by_file(source, tmp_path):
+    repo, commit, manifest, expected = source
+    out = tmp_path / "places5"
+    build(str(repo), out, commit, manifest)
+    photos = read_manifest(manifest)
+    assert check_folder(out, photos) == len(expected)
+    first, second = photos[0], photos[1]
+    (out / first.folder_path).write_bytes(b"changed")
+    with pytest.raises(UserError, match=f"{re.escape(first.folder_path)}: sha256 .* is not the manifest's"):
+        check_folder(out, photos)
+    (out / first.folder_path).unlink()
+    with pytest.raises(UserError, match=f"{re.escape(first.folder_path)}: missing"):
+        check_folder(out, photos)
+    assert check_folder(out, [second]) == 1
 
 
 def test_cli_errors_are_one_line(tmp_path, capsys):

@@ -15,6 +15,7 @@ import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
+from scenepolicy.bundle import sha256_file
 from scenepolicy.errors import UserError
 
 MANIFEST = Path(__file__).with_name("places5_manifest.csv")
@@ -77,14 +78,6 @@ def split_by_path_hash(files_by_label: dict[str, list[str]], train: int = TRAIN_
     return split
 
 
-def sha256_of(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def check_folder(root: Path, photos: list[Photo]) -> int:
     """Every photo of the manifest is in ``root`` with its sha256 (the number checked), or a one-line
     error naming the first file that is missing or differs."""
@@ -92,7 +85,7 @@ def check_folder(root: Path, photos: list[Photo]) -> int:
         path = root / p.folder_path
         if not path.is_file():
             raise UserError(f"{path}: missing (the manifest lists it)")
-        digest = sha256_of(path)
+        digest = sha256_file(path)
         if digest != p.sha256:
             raise UserError(f"{path}: sha256 {digest[:12]}... is not the manifest's {p.sha256[:12]}...")
     return len(photos)
