@@ -39,14 +39,12 @@ demo: $(STAMP)
 models: $(STAMP)
 	bash scripts/make_models.sh
 
-# speed figures of BENCHMARKS.md: node cost by stage, then the service under load (about 20 min)
+# speed figures of BENCHMARKS.md: node cost by stage, then the service under load (about 20 min),
+# each step's time and the total (bench/run_all.py). BENCH_OUT=docs/bench rewrites the published
+# figures' files; by default they go to runs/bench.
+BENCH_OUT ?= runs/bench
 bench: $(STAMP)
-	mkdir -p docs/bench
-	$(BIN)/python bench/node_cost.py --out docs/bench/node_cost.json
-	$(BIN)/python bench/micro_batching.py --out docs/bench/micro_batching.json
-	$(BIN)/python bench/scaling.py --out docs/bench
-	$(BIN)/python bench/service_load.py --robots 16 --rate 2 --seconds 30 --store memory
-	$(BIN)/python bench/service_load.py --robots 16 --rate 2 --seconds 30 --store redis
+	$(BIN)/python bench/run_all.py --out $(BENCH_OUT)
 
 serve: $(STAMP)
 	$(BIN)/scenepolicy serve --bundle models/default

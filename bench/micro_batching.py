@@ -16,7 +16,7 @@ service today; batch B is what a perfect micro-batcher with B frames per window 
 batch's latency is the wait every frame of it adds on top of the window. The inputs are fixed
 random images of the graph's input size: a graph's cost does not depend on the pixel values.
 
-Prints a table and writes JSON (``--json`` also prints it): per graph and batch size, frames/s,
+Prints a table and writes JSON (``--json`` prints the JSON alone instead of the table): per graph and batch size, frames/s,
 the speedup over batch 1 and the latency of one batched call.
 """
 
@@ -32,9 +32,21 @@ from pathlib import Path
 
 import numpy as np
 
+from bench_main import run_main
 from scenepolicy.bundle import load_bundle
 
-BATCHES = (1, 2, 4, 8, 16)
+BATCHES = "1,2,4,8,16"
+
+
+def batch_sizes(text: str) -> list[int]:
+    """``--batches``: positive sizes, comma-separated, batch 1 first (every speedup is over batch 1)."""
+    try:
+        sizes = [int(b) for b in text.split(",")]
+    except ValueError:
+        sizes = []
+    if not sizes or sizes[0] != 1 or min(sizes) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: give positive batch sizes, comma-separated, 1 first (e.g. {BATCHES})")
+    return sizes
 
 
 def session(path: Path):
@@ -84,10 +96,12 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                     help="concurrent single-thread sessions, as the service's inference slots (default: the cores)")
     ap.add_argument("--rounds", type=int, default=2, help="passes over all batch sizes, interleaved (default 2; the best is kept)")
+    ap.add_argument("--batches", type=batch_sizes, default=BATCHES, help=f"batch sizes, comma-separated, 1 first (default {BATCHES})")
     ap.add_argument("--out", type=Path, default=Path("runs/bench/micro_batching.json"))
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
+    batches = args.batches
     bundle = load_bundle(args.bundle)
     load = os.getloadavg()[0]
     graphs = {"gate backbone": "gate_backbone", "classifier backbone": "backbone"}
@@ -98,14 +112,14 @@ def main() -> int:
         sessions = [session(path) for _ in range(args.workers)]
         feed = sessions[0].get_inputs()[0]
         size = feed.shape[-1]
-        images = rng.standard_normal((max(BATCHES), 3, size, size)).astype(np.float32)
+        images = rng.standard_normal((max(batches), 3, size, size)).astype(np.float32)
         best: dict[int, dict[str, float]] = {}
         for _ in range(args.rounds):  # interleaved rounds: drift of the machine hits every batch size alike
-            for b in BATCHES:
+            for b in batches:
                 fps, ms = frames_per_second(sessions, feed.name, images[:b], args.seconds)
                 if b not in best or fps > best[b]["frames_per_s"]:
                     best[b] = {"frames_per_s": fps, "ms_per_call": ms}
-        for b in BATCHES:
+        for b in batches:
             best[b]["speedup"] = best[b]["frames_per_s"] / best[1]["frames_per_s"]
         table[f"{title} ({path.name}, {size} px)"] = best
 
@@ -114,18 +128,19 @@ def main() -> int:
               "seconds": args.seconds, "rounds": args.rounds, "load_average_before": round(load, 2),
               "graphs": {g: {str(b): v for b, v in rows.items()} for g, rows in table.items()},
               "best_speedup": max(v["speedup"] for rows in table.values() for v in rows.values())}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
     print(f"micro-batching bound on {args.workers} worker(s) x 1 thread, {os.cpu_count()} cores, bundle {bundle.version}, "
           f"load average {load:.2f} before the run")
     for g, rows in table.items():
         print(f"\n{g}\n  batch  frames/s  speedup  ms per call")
         for b, v in rows.items():
             print(f"  {b:>5}  {v['frames_per_s']:8.1f}  {v['speedup']:7.2f}  {v['ms_per_call']:11.1f}")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
-    if args.json:
-        print(json.dumps(result, indent=2))
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_main(main, __file__)

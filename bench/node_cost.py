@@ -3,6 +3,9 @@ measured in one run on the same backend (ONNX Runtime, CPU provider) and thread 
 
     python bench/node_cost.py [--bundle models/default] [--homes data/gated/test_d10] [--json]
 
+Without ``--homes``: the pipeline's test homes after ``make models``, else one generated test home
+(bench/default_homes.py says which, in one stderr line).
+
 1. Every stage's median latency (batch 1) on real frames of the homes: JPEG decode at each
    input size, the classifier backbone and head, the gate backbone and head, the look-around
    head (state built as the service builds it), and the paper's networks: two ResNet-18
@@ -19,7 +22,7 @@ measured in one run on the same backend (ONNX Runtime, CPU provider) and thread 
    node that the gate and the policy head take in each case.
    Faithful: decode + two-branch policy + runs x (decode + ResNet-18 classifier).
 
-Prints a table, writes JSON (``--json`` also prints it).
+Prints a table and writes JSON (``--json`` prints the JSON alone instead of the table).
 """
 
 from __future__ import annotations
@@ -36,6 +39,10 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from bench_main import run_main  # noqa: E402
+from default_homes import add_home_arguments, bench_homes  # noqa: E402
+from scenepolicy.errors import UserError  # noqa: E402
 
 
 def median_ms(fn, reps: int, before=None) -> float:
@@ -90,7 +97,7 @@ def paper_graphs(folder: Path) -> tuple[Path, Path]:
     return pol, clf
 
 
-def decision_mix(bundle, homes_dir: str, cache: str, n_paths: int) -> dict:
+def decision_mix(bundle, homes_dir: Path, cache: Path, n_paths: int) -> dict:
     from scenepolicy.training import gated_eval as GE
     from scenepolicy.data.avd import load_homes
     from scenepolicy.training.baselines import truth_indices
@@ -114,8 +121,7 @@ def decision_mix(bundle, homes_dir: str, cache: str, n_paths: int) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bundle", default="models/default")
-    ap.add_argument("--homes", default="data/gated/test_d10", help="homes whose frames and paths are used")
-    ap.add_argument("--cache", default="runs/arrays", help="per-view array cache (as scenepolicy eval --cache)")
+    add_home_arguments(ap, cache=True)
     ap.add_argument("--paths", type=int, default=60, help="seeded paths per home for the decision mix (default 60)")
     ap.add_argument("--frames", type=int, default=40, help="real frames per stage timing (default 40)")
     ap.add_argument("--threads", type=int, default=1, help="intra-op threads of every session (default 1)")
@@ -132,8 +138,9 @@ def main() -> int:
 
     bundle = load_bundle(args.bundle)
     if bundle.policy_kind != "gated":
-        raise SystemExit(f"{args.bundle}: not a gated bundle (policy kind {bundle.policy_kind}); export one with `scenepolicy export gated`")
-    mix = decision_mix(bundle, args.homes, args.cache, args.paths)
+        raise UserError(f"{args.bundle}: not a gated bundle (policy kind {bundle.policy_kind}); export one with `scenepolicy export gated`")
+    homes = bench_homes(args.homes, "bench/node_cost.py", args.cache)
+    mix = decision_mix(bundle, homes.folder, homes.cache, args.paths)
     rng = np.random.default_rng(0)
     picks = [mix["frames"][i] for i in rng.choice(len(mix["frames"]), size=min(args.frames, len(mix["frames"])), replace=False)]
     files = [h.image_path(v) for h, v in picks]
@@ -192,14 +199,17 @@ def main() -> int:
         "runs_per_node": runs, "decisions_per_node": dec, "faithful_runs_per_node": args.faithful_runs_per_node,
         "default_price": mix["price"], "walk_acc": mix["acc"], "nodes_in_mix": mix["nodes"],
         "stages_ms": stages, "per_node_ms": per_node,
-        "backend": "onnxruntime CPUExecutionProvider", "threads": t, "bundle": str(args.bundle), "homes": args.homes,
+        "backend": "onnxruntime CPUExecutionProvider", "threads": t, "bundle": str(args.bundle), "homes": homes.name,
         "machine": {"cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine(),
                     "load_average": list(os.getloadavg())},
         "note": "ms per node of compute (decode apart: with_decode_ms_per_node adds it); medians of batch-1 calls on real frames",
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=1) + "\n")
-    print(f"node cost on {args.homes}, {t} thread(s), load average {os.getloadavg()[0]:.2f}:")
+    if args.json:
+        print(json.dumps(report, indent=1))
+        return 0
+    print(f"node cost on {homes.name}, {t} thread(s), load average {os.getloadavg()[0]:.2f}:")
     print("| pipeline | compute ms/node | with decode | classifier runs/node |\n|---|---|---|---|")
     print(f"| SRM | {compute['srm']:.2f} | {total['srm']:.2f} | 1.00 |")
     print(f"| paper-faithful (2 x ResNet-18 + ResNet-18, fp32) | {compute['faithful']:.2f} | {total['faithful']:.2f} | {args.faithful_runs_per_node:.2f} |")
@@ -209,10 +219,8 @@ def main() -> int:
     print(f"gate + policy head = {share['default']:.3f} of an SRM node; with the gate timed right after a classifier call "
           f"{share['default_gate_after_classifier']:.3f} (default / SRM = {report['default_gate_after_classifier_over_srm']:.2f})")
     print("stages (median ms): " + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()))
-    if args.json:
-        print(json.dumps(report, indent=1))
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_main(main, __file__)

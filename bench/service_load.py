@@ -12,6 +12,8 @@ Open loop: robot k of K has node n due at ``start + (n + k / K) / rate`` (schedu
 one period; a late answer does not delay the next node's schedule, as with a fleet; the lag is
 reported). Reports labelled nodes/s, latency
 p50/p95/p99 per request kind, errors by status, and the server's peak RSS (sampled from /proc).
+Without ``--homes``: the pipeline's test homes after ``make models``, else one generated test home
+(bench/default_homes.py says which, in one stderr line). ``--json`` prints the report as JSON alone.
 """
 
 from __future__ import annotations
@@ -31,7 +33,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from bench_main import run_main  # noqa: E402
+from default_homes import add_home_arguments, bench_homes, shown  # noqa: E402
 from scenepolicy.clients.local_server import RedisServer, ServerProcess, redis_binary  # noqa: E402
+from scenepolicy.errors import UserError  # noqa: E402
+
+REDIS_MISSING = "--store redis needs redis-server, which is not installed (apt-get install redis-server)"
 
 
 def rss_mb(pid: int) -> float:
@@ -58,7 +65,7 @@ def start_server(bundle: str, store: str, workers: int, log_dir: Path, max_sessi
     url = "memory"
     if store == "redis":
         if redis_binary() is None:
-            raise SystemExit("--store redis needs redis-server (apt-get install redis-server)")
+            raise UserError(REDIS_MISSING)
         redis = RedisServer(tempfile.mkdtemp(prefix="bench-redis-")).start()
         url = redis.url
     server = ServerProcess(bundle, log_dir, store=url, omp_threads=None, ready_timeout=120,
@@ -68,7 +75,7 @@ def start_server(bundle: str, store: str, workers: int, log_dir: Path, max_sessi
     except RuntimeError as e:
         if redis is not None:
             redis.stop()
-        raise SystemExit(str(e)) from None
+        raise UserError(f"{str(e).splitlines()[0]} (its log: {server.log_path})") from None
     return server, redis
 
 
@@ -166,11 +173,19 @@ def pct(xs: list[float], q: float) -> float | None:
     return float(np.percentile(xs, q)) if xs else None
 
 
-def run(args) -> dict:
+def ms(x: float | None) -> str:
+    """A latency for a table: one decimal, or "-" when no request of its kind was answered."""
+    return "-" if x is None else f"{x:.1f}"
+
+
+def run(args, homes_dir: Path) -> dict:
+    """One load run on the homes of ``homes_dir`` (``bench_homes`` picks them)."""
+    from scenepolicy.bundle import load_bundle
     from scenepolicy.data.avd import load_homes
     from scenepolicy.data.paths import generate_paths, home_seed
 
-    homes = load_homes(args.homes)
+    load_bundle(args.bundle)  # a missing or broken bundle is one line here, not a server that dies starting
+    homes = load_homes(homes_dir)
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
     server, redis = start_server(args.bundle, args.store, args.workers, log_dir, args.idle_sessions + args.robots + 100)
@@ -210,13 +225,13 @@ def run(args) -> dict:
         "schedule_lag_p99_ms": pct(stats.lag, 99), "late_nodes": len(stats.lag),
         "rss_mb": max(peak), "rss_start_mb": rss_start, "idle_sessions": args.idle_sessions, "idle_setup_s": idle_s,
         "rss_per_idle_session_kb": (rss_idle - rss_start) * 1024 / args.idle_sessions if args.idle_sessions else None,
-        "bundle": args.bundle, "homes": args.homes, "cpu_count": os.cpu_count(),
+        "bundle": args.bundle, "homes": shown(homes_dir), "cpu_count": os.cpu_count(),
     }
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--bundle", default="models/default")
-    ap.add_argument("--homes", default="data/gated/test_d10", help="generated homes whose frames the robots send")
+    add_home_arguments(ap)
     ap.add_argument("--robots", type=int, default=16)
     ap.add_argument("--rate", type=float, default=0.0, help="nodes/s per robot (open loop); 0 = closed loop (default)")
     ap.add_argument("--seconds", type=float, default=30.0)
@@ -232,13 +247,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_arguments(ap)
     args = ap.parse_args()
-    rep = run(args)
-    print(f"{rep['mode']}, {rep['robots']} robots, {rep['store']} store, {rep['workers']} worker(s): {rep['nodes_per_s']:.1f} nodes/s, "
-          f"p50 {rep['p50_ms']:.1f} ms, p99 {rep['p99_ms']:.1f} ms, errors {rep['errors']}, peak RSS {rep['rss_mb']:.0f} MB")
+    rep = run(args, bench_homes(args.homes, "bench/service_load.py").folder)
     if args.json:
         print(json.dumps(rep, indent=1))
+        return 0
+    print(f"{rep['mode']}, {rep['robots']} robots, {rep['store']} store, {rep['workers']} worker(s): {rep['nodes_per_s']:.1f} nodes/s, "
+          f"p50 {ms(rep['p50_ms'])} ms, p99 {ms(rep['p99_ms'])} ms, errors {rep['errors']}, peak RSS {rep['rss_mb']:.0f} MB")
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_main(main, __file__)
