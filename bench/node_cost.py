@@ -105,9 +105,13 @@ def decision_mix(bundle, homes_dir: Path, cache: Path, n_paths: int) -> dict:
     from scenepolicy.training.onnx_models import OrtClassifier, home_arrays_for
     from scenepolicy.data.paths import generate_paths, home_seed
 
+    from scenepolicy.progress import progress_bar
+
     homes = load_homes(homes_dir)
     clf = OrtClassifier(bundle, threads=2)
-    arrays = [home_arrays_for(h, clf, None, cache) for h in homes]
+    # the classifier's arrays of every view: minutes the first time on a home, then read from the cache
+    with progress_bar(total=sum(len(h.points) for h in homes) * 12, desc=f"classifier arrays ({cache})", unit="views") as bar:
+        arrays = [home_arrays_for(h, clf, None, cache, progress=bar) for h in homes]
     pol = GE.GatedPolicy.from_bundle(bundle, threads=1)
     paths = [generate_paths(h, n_paths, home_seed(0, h.name)) for h in homes]
     ps = PathSet.build(GE.home_arrays(homes, arrays, pol.gate, [truth_indices(h, bundle.labels) for h in homes], cache), paths)

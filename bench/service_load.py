@@ -116,7 +116,7 @@ def robot(url: str, rid: str, home, path, rate: float, t_end: float, t0: float, 
 
     with httpx.Client(base_url=url, timeout=30.0) as c:
         n = 0
-        while time.monotonic() < t_end and n < max_nodes:
+        while n == 0 or (time.monotonic() < t_end and n < max_nodes):  # one node at least, however late the thread starts
             if rate > 0:
                 due = t0 + (n + phase) / rate
                 wait = due - time.monotonic()
