@@ -41,7 +41,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from bench_main import run_main  # noqa: E402
-from default_homes import add_home_arguments, bench_homes  # noqa: E402
+from default_homes import add_home_arguments, bench_homes, shown  # noqa: E402
 from scenepolicy.errors import UserError  # noqa: E402
 
 
@@ -88,12 +88,18 @@ def paper_graphs(folder: Path) -> tuple[Path, Path]:
         def forward(self, image):
             return torch.softmax(self.fc(self.net.forward_features(image)), -1)
 
+    def export_once(module, inputs, input_names, output_names, path: Path) -> None:
+        """Written beside its name and renamed into place: a run beside this one never reads half a graph."""
+        if path.is_file():
+            return
+        partial = path.with_name(f".{path.stem}.{os.getpid()}.onnx")
+        export_graph(module.eval(), inputs, input_names, output_names, partial)
+        partial.replace(path)
+
     torch.manual_seed(0)
     x = torch.zeros(2, 3, 224, 224)
-    if not pol.is_file():
-        export_graph(TwoBranch().eval(), [x, x], ["image_prev", "image_cur"], ["q"], pol)
-    if not clf.is_file():
-        export_graph(Classifier().eval(), [x], ["image"], ["probs"], clf)
+    export_once(TwoBranch(), [x, x], ["image_prev", "image_cur"], ["q"], pol)
+    export_once(Classifier(), [x], ["image"], ["probs"], clf)
     return pol, clf
 
 
@@ -110,7 +116,7 @@ def decision_mix(bundle, homes_dir: Path, cache: Path, n_paths: int) -> dict:
     homes = load_homes(homes_dir)
     clf = OrtClassifier(bundle, threads=2)
     # the classifier's arrays of every view: minutes the first time on a home, then read from the cache
-    with progress_bar(total=sum(len(h.points) for h in homes) * 12, desc=f"classifier arrays ({cache})", unit="views") as bar:
+    with progress_bar(total=sum(len(h.points) for h in homes) * 12, desc=f"classifier arrays ({shown(cache)})", unit="views") as bar:
         arrays = [home_arrays_for(h, clf, None, cache, progress=bar) for h in homes]
     pol = GE.GatedPolicy.from_bundle(bundle, threads=1)
     paths = [generate_paths(h, n_paths, home_seed(0, h.name)) for h in homes]
