@@ -50,17 +50,18 @@ def add_home_arguments(ap: argparse.ArgumentParser, *, cache: bool = False) -> N
                              "pipeline's homes, cache/arrays for any other)")
 
 
-def bench_homes(homes: Path | None, script: str, cache: Path | None = None, *, pipeline: Path = PIPELINE_HOMES,
-                spec: HomeSet | None = None) -> BenchHomes:
+def bench_homes(homes: Path | None, script: str, cache: Path | None = None, *, arrays: bool = False,
+                pipeline: Path = PIPELINE_HOMES, spec: HomeSet | None = None) -> BenchHomes:
     """The homes given, else the pipeline's test homes when present, else generated ones (``spec``,
-    default: ``test_homes(1.0, GENERATED_HOMES)``), said in one stderr line prefixed with ``script``."""
+    default: ``test_homes(1.0, GENERATED_HOMES)``), said in one stderr line prefixed with ``script``
+    (naming the array cache too for a script that reads the per-view ``arrays``)."""
     if homes is None and Path(pipeline).is_dir():
         homes = Path(pipeline)
     if homes is None:
         spec = spec or test_homes(1.0, homes=GENERATED_HOMES)
         print(f"{script}: no {shown(pipeline)} (`make models` makes it): using {spec.homes} generated home(s) "
               f"(seed {spec.seed}, photo panels {spec.photo_panels}, places5/{spec.photos} photos) cached under "
-              f"{shown(CACHE / 'homes')}, arrays from the bundle in {shown(cache or GENERATED_CACHE)}",
+              f"{shown(CACHE / 'homes')}" + (f", their arrays from the bundle in {shown(cache or GENERATED_CACHE)}" if arrays else ""),
               file=sys.stderr, flush=True)
         return BenchHomes(cached_homes(spec), cache or GENERATED_CACHE)
     is_pipeline = Path(homes).resolve() == Path(pipeline).resolve()

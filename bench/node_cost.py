@@ -149,7 +149,7 @@ def main() -> int:
     bundle = load_bundle(args.bundle)
     if bundle.policy_kind != "gated":
         raise UserError(f"{args.bundle}: not a gated bundle (policy kind {bundle.policy_kind}); export one with `scenepolicy export gated`")
-    homes = bench_homes(args.homes, "bench/node_cost.py", args.cache)
+    homes = bench_homes(args.homes, "bench/node_cost.py", args.cache, arrays=True)
     mix = decision_mix(bundle, homes.folder, homes.cache, args.paths)
     rng = np.random.default_rng(0)
     picks = [mix["frames"][i] for i in rng.choice(len(mix["frames"]), size=min(args.frames, len(mix["frames"])), replace=False)]
