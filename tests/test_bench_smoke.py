@@ -104,10 +104,15 @@ def test_scaling_writes_its_tables_on_a_redis_store(tiny_homes, tmp_path):
     assert (tmp_path / "scaling.png").stat().st_size > 0 and "| redis | 1 | 1 |" in proc.stdout
 
 
-@pytest.mark.parametrize("script, homes", [("node_cost.py", True), ("micro_batching.py", False), ("service_load.py", True),
-                                           ("scaling.py", True)])
-def test_a_missing_bundle_is_one_line(script, homes, tmp_path):
-    proc = bench(script, "--bundle", str(tmp_path / "no-bundle"), *(["--homes", str(tmp_path / "no-homes")] if homes else []))
+NO_HOMES = "(a folder that does not exist)"
+
+
+@pytest.mark.parametrize("script, args", [("node_cost.py", ["--homes", NO_HOMES]), ("micro_batching.py", []),
+                                          ("service_load.py", ["--homes", NO_HOMES]),
+                                          ("scaling.py", ["--grid", "memory:1", "--homes", NO_HOMES])])
+def test_a_missing_bundle_is_one_line(script, args, tmp_path):
+    args = [str(tmp_path / "no-homes") if a == NO_HOMES else a for a in args]
+    proc = bench(script, "--bundle", str(tmp_path / "no-bundle"), *args)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"bench/{script}: "), lines
