@@ -21,7 +21,7 @@ from scenepolicy.sim.cached_homes import CACHE, HomeSet, cached_homes, test_home
 PIPELINE_HOMES = REPO / "data" / "gated" / "test_d10"  # written by `make models`
 PIPELINE_CACHE = REPO / "runs" / "arrays"
 GENERATED_CACHE = CACHE / "arrays"
-GENERATED_HOMES = 1  # one home of about 2,900 views keeps a first run of node_cost.py near two minutes
+GENERATED_HOMES = 1  # one home of 2,916 views: a first node_cost.py takes about two CPU-minutes, most in its arrays
 
 # one small room of the first test home's seed (about 34 scan points, 11 s to render): the short
 # forms of the benchmarks that tests/test_bench_smoke.py runs

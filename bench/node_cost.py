@@ -110,7 +110,6 @@ def decision_mix(bundle, homes_dir: Path, cache: Path, n_paths: int) -> dict:
     from scenepolicy.training.lookaround_env import PathSet
     from scenepolicy.training.onnx_models import OrtClassifier, home_arrays_for
     from scenepolicy.data.paths import generate_paths, home_seed
-
     from scenepolicy.progress import progress_bar
 
     homes = load_homes(homes_dir)
