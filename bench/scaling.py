@@ -41,6 +41,14 @@ def grid_points(text: str) -> list[tuple[str, int]]:
     return points
 
 
+def robot_counts(text: str) -> list[int]:
+    """``--robots``: positive counts, comma-separated."""
+    counts = [int(x) for x in text.split(",") if x.isdigit()]
+    if len(counts) != len(text.split(",")) or min(counts, default=0) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: give positive robot counts, comma-separated (e.g. 1,4,16,64)")
+    return counts
+
+
 def load(homes_dir: Path, **kw) -> dict:
     ap = argparse.ArgumentParser()
     service_load.add_arguments(ap)
@@ -58,7 +66,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bundle", default="models/default")
     add_home_arguments(ap)
-    ap.add_argument("--robots", default="1,4,16,64")
+    ap.add_argument("--robots", type=robot_counts, default="1,4,16,64", help="closed-loop robot counts, comma-separated")
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--idle-sessions", type=int, default=10000, help="sessions present in the last point (0: no such point)")
     ap.add_argument("--grid", type=grid_points, default=GRID,
@@ -77,7 +85,7 @@ def main() -> int:
     rows = []
     print(f"scaling on {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}:", flush=True)
     for store, workers in grid:
-        for k in (int(x) for x in args.robots.split(",")):
+        for k in args.robots:
             rows.append(load(homes, robots=k, store=store, workers=workers, **common))
     stores = list(dict.fromkeys(store for store, _ in grid))
     fleet = [load(homes, robots=16, rate=2.0, store=s, **common) for s in stores]
