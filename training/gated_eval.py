@@ -25,7 +25,7 @@ class BundleGate:
     """The bundle's gate graphs (features and scene probabilities of a frame)."""
 
     def __init__(self, bundle, threads: int = 1):
-        from scenepolicy.training.gate import GateRunner
+        from scenepolicy.training.gate_runner import GateRunner
 
         self.runner = GateRunner(bundle.graph_path("gate_backbone"), bundle.graph_path("gate_head"), bundle.gate_spec, threads)
         self.spec = bundle.gate_spec
@@ -108,7 +108,7 @@ def is_gated_checkpoint(path: str) -> bool:
 
 
 def home_arrays(homes, arrays, gate: BundleGate, truths, cache: Path) -> list[HomeArrays]:
-    from scenepolicy.training.gate import home_gate_features
+    from scenepolicy.training.gate_runner import home_gate_features
 
     out = []
     for h, a, tr in zip(homes, arrays, truths):
