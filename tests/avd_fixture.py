@@ -216,3 +216,12 @@ def write_avd_folder(
             raise ValueError(f"labels_by must be 'cluster', 'name' or 'image', not {labels_by!r}")
         (home / "scene_labels.json").write_text(json.dumps(labels, indent=1))
     return home
+
+
+def write_small_homes(root: str | Path, scenes: tuple[int, ...]) -> Path:
+    """Homes ``Home_<scene>_1`` of 12 points (a bathroom and a kitchen, 16 px views) under ``root``,
+    the smallest that Gymnasium envs walk paths of 4-12 nodes in; returns ``root``."""
+    for i, scene in enumerate(scenes):
+        write_avd_folder(root, n_points=12, name=f"Home_{scene:03d}_1", scene=scene, cols=4, image_size=16,
+                         rooms=("bathroom", "kitchen"), seed=i)
+    return Path(root)

@@ -1,5 +1,6 @@
-"""The Gymnasium env: spaces, Algorithm 1 rewards, Stable-Baselines3's DQN runs on it, and
-`gymnasium.make("scenepolicy/NodeLabelling-v0", homes=DIR, bundle=DIR)` builds it from folders."""
+"""The paper's Gymnasium env: spaces, Algorithm 1 rewards, Stable-Baselines3's DQN runs on it, and
+`gymnasium.make("scenepolicy/NodeLabelling-v0", homes=DIR, bundle=DIR)` builds it from folders
+(tests/test_gym_make.py: with no arguments, and after `import gymnasium` alone)."""
 
 from __future__ import annotations
 
@@ -81,14 +82,11 @@ def test_features_observation(tmp_path):
 @pytest.fixture(scope="module")
 def folders(tmp_path_factory):
     """Two small AVD-layout homes and a tiny bundle, as a user has them: folders on disk."""
-    from avd_fixture import write_avd_folder
+    from avd_fixture import write_small_homes
     from tiny_bundle import make_tiny_bundle
 
     root = tmp_path_factory.mktemp("gym")
-    for i, name in enumerate(("Home_021_1", "Home_022_1")):
-        write_avd_folder(root / "homes", n_points=12, name=name, scene=21 + i, cols=4, image_size=16,
-                         rooms=("bathroom", "kitchen"), seed=i)
-    return root / "homes", make_tiny_bundle(root / "bundle", size=32)
+    return write_small_homes(root / "homes", (21, 22)), make_tiny_bundle(root / "bundle", size=32)
 
 
 @pytest.mark.parametrize("obs", ["images", "features"])
@@ -140,13 +138,11 @@ def test_human_render_writes_a_png(folders, tmp_path):
         assert im.mode == "RGB" and im.size[0] > 200
 
 
-def test_make_env_needs_both_folders(folders):
+def test_make_env_names_a_missing_bundle(folders):
     from scenepolicy.errors import UserError
     from scenepolicy.training.gym_env import make_env
 
     homes, _ = folders
-    with pytest.raises(UserError, match="bundle=DIR"):
-        make_env(homes, None)
     with pytest.raises(UserError, match="bundle folder not found"):
         make_env(homes, homes / "no_bundle")
 
@@ -157,9 +153,9 @@ def test_registered_on_import_and_declared_as_plugin():
     from pathlib import Path
 
     code = ("import gymnasium, scenepolicy.training; "
-            "spec = gymnasium.spec('scenepolicy/NodeLabelling-v0'); print(spec.entry_point)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
-    assert out == "scenepolicy.training.gym_env:make_env"
+            "print(gymnasium.spec('scenepolicy/NodeLabelling-v0').entry_point, gymnasium.spec('scenepolicy/LookAround-v0').entry_point)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["scenepolicy.training.gym_env:make_env", "scenepolicy.training.lookaround_gym:make_lookaround_env"]
     text = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
     section = text.split('[project.entry-points."gymnasium.envs"]')[1].split("\n[")[0]
     assert '__root__ = "scenepolicy.training:register_envs"' in section

@@ -4,21 +4,29 @@ Importing this package does not import torch: the loader and path modules are to
 the replay CLI can use them in a serving install.
 """
 
-GYM_ENV_ID = "scenepolicy/NodeLabelling-v0"
+NODE_LABELLING_ID = "scenepolicy/NodeLabelling-v0"  # the paper's six-action task (training/gym_env.py)
+LOOK_AROUND_ID = "scenepolicy/LookAround-v0"  # the shipped look-around task (training/lookaround_gym.py)
+GYM_ENV_ID = NODE_LABELLING_ID
+ENTRY_POINTS = {
+    NODE_LABELLING_ID: "scenepolicy.training.gym_env:make_env",
+    LOOK_AROUND_ID: "scenepolicy.training.lookaround_gym:make_lookaround_env",
+}
 
 
 def register_envs() -> None:
-    """Register ``scenepolicy/NodeLabelling-v0`` with Gymnasium (entry point
-    ``scenepolicy.training.gym_env:make_env``, imported only when an env is made); once, later
-    calls do nothing. Runs on import of this package when Gymnasium is installed, and is the
-    ``gymnasium.envs`` entry-point plugin for Gymnasium versions that load plugins."""
+    """Register both environments with Gymnasium (their modules are imported only when an env is
+    made); once, later calls do nothing. It is the ``gymnasium.envs`` entry-point plugin, which
+    Gymnasium 0.26-0.29 call on ``import gymnasium``; Gymnasium 1.0 dropped plugins, and there
+    ``gym.make("scenepolicy.training:scenepolicy/LookAround-v0")`` imports this package, which
+    calls it."""
     from gymnasium.envs.registration import register, registry
 
-    if GYM_ENV_ID not in registry:
-        register(id=GYM_ENV_ID, entry_point="scenepolicy.training.gym_env:make_env")
+    for env_id, entry_point in ENTRY_POINTS.items():
+        if env_id not in registry:
+            register(id=env_id, entry_point=entry_point)
 
 
-try:  # so that `gymnasium.make("scenepolicy/NodeLabelling-v0", homes=..., bundle=...)` works after `import scenepolicy.training`
+try:  # so that `gymnasium.make("scenepolicy/LookAround-v0")` works after `import scenepolicy.training`
     register_envs()
 except ImportError:  # no gymnasium (a serving install): nothing to register
     pass

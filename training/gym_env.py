@@ -4,15 +4,15 @@ From a folder of homes (AVD layout, e.g. written by ``scenepolicy sim generate``
 bundle (whose classifier gives the per-view features and label probabilities)::
 
     import gymnasium as gym
-    import scenepolicy.training  # registers the id (so does importing this module)
 
-    env = gym.make("scenepolicy/NodeLabelling-v0", homes="data/homes/train", bundle="models/default",
-                   render_mode="rgb_array")
+    env = gym.make("scenepolicy.training:scenepolicy/NodeLabelling-v0", homes="data/homes/train",
+                   bundle="models/default", render_mode="rgb_array")
 
-``make_env`` (the registered entry point) takes the same keywords: ``obs`` ("images" or
-"features"), ``image_size``, ``with_prev_probs``, ``n_paths_per_home``, ``path_seed``,
-``run_cost``, ``labelling`` (default: the bundle's rule), ``cache`` (a folder for the per-view
-arrays; without it they are computed once per process), ``threads`` and ``render_mode``.
+With no folders it runs on one small generated home and the shipped bundle
+(``training.gym_defaults``). ``make_env`` (the registered entry point) takes the same keywords:
+``obs`` ("images" or "features"), ``image_size``, ``with_prev_probs``, ``n_paths_per_home``,
+``path_seed``, ``run_cost``, ``labelling`` (default: the bundle's rule), ``cache`` (the folder of
+the per-view arrays, default ``cache/arrays``), ``threads`` and ``render_mode``.
 ``SceneLabelEnv`` itself takes loaded homes and their arrays.
 
 One step = one node of a generated path; an episode = one path. Observation: the image pair
@@ -48,7 +48,6 @@ from scenepolicy.actions import ACTIONS, N_ACTIONS
 from scenepolicy.errors import UserError
 from scenepolicy.labelling import LabellingRule
 from scenepolicy.data.homes import Home, ViewRef
-from scenepolicy.training import GYM_ENV_ID as ENV_ID
 from scenepolicy.training import register_envs  # noqa: F401  (re-exported; importing the package registered the id)
 
 
@@ -268,8 +267,8 @@ _ARRAYS: dict[tuple, object] = {}  # per process: (home folder, its files, the m
 
 
 def make_env(
-    homes: str | Path,
-    bundle: str | Path,
+    homes: str | Path | None = None,
+    bundle: str | Path | None = None,
     *,
     render_mode: str | None = None,
     obs: str = "images",
@@ -280,27 +279,28 @@ def make_env(
     run_cost: float = 0.0,
     labelling: dict | LabellingRule | None = None,
     cache: str | Path | None = None,
-    threads: int = 1,
+    threads: int = 2,
     render_path: str | Path = "runs/gym/node_labelling.png",
 ) -> SceneLabelEnv:
-    """``SceneLabelEnv`` on the homes under ``homes`` (a home folder or a folder of them), with
-    the per-view features and probabilities of ``bundle``'s classifier (ONNX Runtime; computed
-    once per process, or read from ``cache``). ``labelling``: the rule that turns probabilities
-    into a node's label (default: the bundle's)."""
+    """``SceneLabelEnv`` on the homes under ``homes`` (a home folder or a folder of them; default:
+    one small generated home, ``training.gym_defaults``), with the per-view features and
+    probabilities of ``bundle``'s classifier (default: the shipped ``models/default``; ONNX
+    Runtime, read from ``cache``, default ``cache/arrays``, where an earlier call wrote them).
+    ``labelling``: the rule that turns probabilities into a node's label (default: the bundle's)."""
     from scenepolicy.bundle import load_bundle
     from scenepolicy.data.avd import load_homes
+    from scenepolicy.training.gym_defaults import env_folders
     from scenepolicy.training.onnx_models import OrtClassifier, home_arrays_for
 
-    if homes is None or bundle is None:
-        raise UserError(f"{ENV_ID} needs homes=DIR (AVD-layout homes) and bundle=DIR (a model bundle such as models/default)")
-    loaded = load_homes(homes)
-    b = load_bundle(bundle)
+    homes_dir, bundle_dir, cache_dir = env_folders(homes, bundle, cache)
+    b = load_bundle(bundle_dir)
+    loaded = load_homes(homes_dir)
     clf = OrtClassifier(b, threads)
     arrays = []
     for home in loaded:
         key = (str(Path(home.root).resolve()), home.files_key(), clf.cache_tag)
         if key not in _ARRAYS:
-            _ARRAYS[key] = home_arrays_for(home, clf, None, cache)
+            _ARRAYS[key] = home_arrays_for(home, clf, None, cache_dir)
         arrays.append(_ARRAYS[key])
     if labelling is None:
         rule = b.labelling
