@@ -31,10 +31,10 @@ import numpy as np
 import torch
 
 from scenepolicy.errors import UserError
-from scenepolicy.preprocess import LITE_MEAN, LITE_STD, InputSpec, read_array
+from scenepolicy.preprocess import LITE_MEAN, LITE_STD, InputSpec
 from scenepolicy.training import array_cache
 from scenepolicy.training.config_flags import add_config_flags, config_from_args, option
-from scenepolicy.data.homes import VIEWS_PER_POINT, Home
+from scenepolicy.data.homes import VIEWS_PER_POINT
 from scenepolicy.training.gate_runner import GateRunner, _batched, home_gate_features  # noqa: F401  (their home before)
 
 DEFAULT_SIZE = 128

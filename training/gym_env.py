@@ -70,7 +70,7 @@ class SceneLabelEnv(gym.Env):
         render_mode: str | None = None,
         render_path: str | Path = "runs/gym/node_labelling.png",
     ):
-        from scenepolicy.training.dqn import DQNConfig, HomeSet, make_paths
+        from scenepolicy.training.paper_task import DQNConfig, HomeSet, make_paths
 
         if obs not in ("images", "features"):
             raise ValueError("obs must be 'images' or 'features'")
@@ -145,7 +145,7 @@ class SceneLabelEnv(gym.Env):
         return obs, {"path": i, "first_node": True}
 
     def step(self, action):
-        from scenepolicy.training.dqn import node_outcome
+        from scenepolicy.training.paper_task import node_outcome
 
         a = int(action)
         if not 0 <= a < N_ACTIONS:
