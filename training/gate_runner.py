@@ -5,6 +5,7 @@ Gymnasium env on cached arrays never import torch."""
 
 from __future__ import annotations
 
+import functools
 import hashlib
 from pathlib import Path
 
@@ -19,13 +20,23 @@ class GateRunner:
     """The gate's two ONNX graphs on ONNX Runtime: ``features(images)``, ``probs(features)``."""
 
     def __init__(self, backbone: str | Path, head: str | Path | None, spec: InputSpec, threads: int = 1):
-        from scenepolicy.training.onnx_models import ort_session
-
         self.spec = spec
         self.threads = threads
-        self._bb = ort_session(backbone, threads)
-        self._head = ort_session(head, threads) if head is not None else None
+        self._paths = (backbone, head)
         self.cache_tag = "gate-" + hashlib.sha256(Path(backbone).read_bytes()).hexdigest()[:16] + f"-{spec.height}"
+
+    # opened on first use: where a home's gate features are cached the backbone never runs
+    @functools.cached_property
+    def _bb(self):
+        from scenepolicy.training.onnx_models import ort_session
+
+        return ort_session(self._paths[0], self.threads)
+
+    @functools.cached_property
+    def _head(self):
+        from scenepolicy.training.onnx_models import ort_session
+
+        return ort_session(self._paths[1], self.threads) if self._paths[1] is not None else None
 
     def features(self, images: np.ndarray) -> np.ndarray:
         return self._bb.run(None, {"image": np.ascontiguousarray(images, np.float32)})[0]

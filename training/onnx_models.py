@@ -16,6 +16,7 @@ ORT sessions use ``intra_op_num_threads = threads``, one inter-op thread and
 
 from __future__ import annotations
 
+import functools
 import hashlib
 from pathlib import Path
 
@@ -63,11 +64,18 @@ class OrtClassifier:
         self.labels = bundle.labels
         self.input_spec = bundle.input_spec
         self.backend = f"onnxruntime {bundle.precision}"
-        self._bb = ort_session(bundle.graph_path("backbone"), threads)
-        self._head = ort_session(bundle.graph_path("classifier_head"), threads)
         self.cache_tag = "ort-" + hashlib.sha256(
             (bundle.graph("backbone").sha256 + bundle.graph("classifier_head").sha256).encode()
         ).hexdigest()[:16]
+
+    # opened on first use: where the per-view arrays are cached the classifier never runs
+    @functools.cached_property
+    def _bb(self):
+        return ort_session(self.bundle.graph_path("backbone"), self.threads)
+
+    @functools.cached_property
+    def _head(self):
+        return ort_session(self.bundle.graph_path("classifier_head"), self.threads)
 
     def backbone(self, images: np.ndarray) -> np.ndarray:
         return _run(self._bb, {"image": images})
