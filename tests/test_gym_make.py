@@ -83,18 +83,12 @@ def _photos() -> Path:
 
 @pytest.mark.slow
 def test_no_arguments_on_the_cached_home_and_the_shipped_bundle():
-    """The first call renders the home and runs the shipped models on its views (cache/, once per
-    clone); every later `gym.make` reads them back in 5 s or less."""
+    """scripts/gym_make_time.py: call 1 renders the home and runs the shipped models on its views
+    when cache/ lacks them (once per clone), and every later `gym.make` of either id, each in a new
+    interpreter that imported gymnasium alone, reads them back in 5 s or less."""
     _photos()
-    code = ("import json, time, gymnasium as gym\n"
-            "import scenepolicy.training\n"
-            "out = {}\n"
-            "for env_id in ('scenepolicy/LookAround-v0', 'scenepolicy/NodeLabelling-v0'):\n"
-            "    t0 = time.perf_counter(); env = gym.make(env_id); out[env_id] = time.perf_counter() - t0\n"
-            "    env.reset(seed=0); env.step(2)\n"
-            "print(json.dumps({'seconds': out, 'home': str(env.unwrapped.data.homes[0].root)}))")
-    _fresh(code, timeout=600)  # the first call may render and classify: it is not the one timed
-    out = json.loads(_fresh(code))
-    assert "cache/homes/gym-" in out["home"]
-    for env_id, seconds in out["seconds"].items():
-        assert seconds <= 5.0, (env_id, seconds)
+    script = Path(__file__).resolve().parents[1] / "scripts" / "gym_make_time.py"
+    run = subprocess.run([sys.executable, str(script), "--later", "1"], capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stdout + run.stderr[-3000:]
+    lines = run.stdout.splitlines()
+    assert [line.split(":")[0] for line in lines] == [f"{i} call {n}" for i in sorted(IDS) for n in (1, 2)]
