@@ -3,9 +3,9 @@
 After ``make models`` the benchmarks take the pipeline's density-1.0 test homes
 (``data/gated/test_d10``) and its array cache (``runs/arrays``), as the figures in BENCHMARKS.md
 were measured. A clone has neither, so they take the same seed's first test home(s) instead,
-rendered once from the places5 validation photos into ``cache/homes`` (``scenepolicy.sim.cached_homes``)
+rendered once from the places5 validation photos into ``runs/cache/homes`` (``scenepolicy.sim.cached_homes``)
 and reused afterwards; the classifier and gate arrays of any homes but the pipeline's are computed
-from the bundle into ``cache/arrays`` the first time they are needed. One stderr line says which.
+from the bundle into ``runs/cache/arrays`` the first time they are needed. One stderr line says which.
 """
 
 from __future__ import annotations
@@ -43,11 +43,11 @@ def add_home_arguments(ap: argparse.ArgumentParser, *, cache: bool = False) -> N
     """``--homes`` (and with ``cache``, ``--cache``), both defaulting to what ``bench_homes`` picks."""
     ap.add_argument("--homes", type=Path, default=None,
                     help=f"homes whose frames and paths are used (default: data/gated/test_d10 after `make models`, "
-                         f"else {GENERATED_HOMES} generated test home(s) cached under cache/homes)")
+                         f"else {GENERATED_HOMES} generated test home(s) cached under runs/cache/homes)")
     if cache:
         ap.add_argument("--cache", type=Path, default=None,
                         help="per-view array cache (as scenepolicy eval --cache; default: runs/arrays for the "
-                             "pipeline's homes, cache/arrays for any other)")
+                             "pipeline's homes, runs/cache/arrays for any other)")
 
 
 def bench_homes(homes: Path | None, script: str, cache: Path | None = None, *, arrays: bool = False,

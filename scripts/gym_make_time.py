@@ -2,7 +2,7 @@
 that imports gymnasium alone; call 1 renders the home and runs the shipped models on its views
 when the cache lacks them, the later calls read the cache back.
 
-    python scripts/gym_make_time.py                    # the checkout's cache/ (warm after one call)
+    python scripts/gym_make_time.py                    # the checkout's runs/cache/ (warm after one call)
     python scripts/gym_make_time.py --cache /tmp/c     # an empty cache: a fresh clone's first call
 
 Prints one line per call and exits 1 when a call after the first takes more than 5 s.
@@ -46,7 +46,7 @@ def time_call(env_id: str, env: dict) -> tuple[dict, str]:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--cache", help="cache folder (SCENEPOLICY_CACHE) instead of the checkout's cache/")
+    p.add_argument("--cache", help="cache folder (SCENEPOLICY_CACHE) instead of the checkout's runs/cache/")
     p.add_argument("--later", type=int, default=2, help="later calls per id, timed after the first")
     args = p.parse_args(argv)
     env = dict(os.environ, **({"SCENEPOLICY_CACHE": args.cache} if args.cache else {}))

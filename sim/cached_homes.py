@@ -2,7 +2,7 @@
 
 The benchmarks, ``make reproduce`` and the Gymnasium environments need homes; a clone has none until
 ``make models`` has run for hours. ``cached_homes`` renders a fixed set (seed, scenes, panel density,
-photo folder) once into ``cache/homes/`` and returns that folder on every later call. The folder's
+photo folder) once into ``runs/cache/homes/`` and returns that folder on every later call. The folder's
 name carries the settings and a digest of the photo folder's listing, so other photos or settings
 never reuse a stale render. A render is written beside its final name and renamed into place, so an
 interrupted one is never taken for a finished one.
@@ -19,7 +19,7 @@ from pathlib import Path
 
 from scenepolicy.data.places import REPO, require_places
 
-CACHE = Path(os.environ.get("SCENEPOLICY_CACHE", REPO / "cache"))
+CACHE = Path(os.environ.get("SCENEPOLICY_CACHE", REPO / "runs" / "cache"))
 
 
 @dataclass(frozen=True)
@@ -53,16 +53,16 @@ VALIDATION_HOMES = HomeSet("val", 2, 20266, 36, (0.2, 1.0))
 
 def cached_homes(spec: HomeSet, *, workers: int = 2, cache: Path | None = None, log=None) -> Path:
     """The folder of ``spec``'s homes (each ``Home_XXX_1``), rendered first if the cache lacks it."""
-    from scenepolicy.sim.generate import GenConfig, generate
-    from scenepolicy.sim.home import HomeConfig
-    from scenepolicy.sim.render import Camera
-
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     photo_dir = require_places(spec.photos)
     root = Path(cache or CACHE) / "homes"
     final = root / spec.key(photo_dir)
     if final.is_dir():
         return final
+    from scenepolicy.sim.generate import GenConfig, generate  # only to render: a cache hit stays cheap
+    from scenepolicy.sim.home import HomeConfig
+    from scenepolicy.sim.render import Camera
+
     log(f"generating {spec.homes} home(s) (seed {spec.seed}, photo panels {spec.photo_panels}, photos {photo_dir}) "
         f"into {final}; later runs reuse them")
     rng = spec.photo_panels if isinstance(spec.photo_panels, tuple) else None

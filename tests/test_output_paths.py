@@ -1,5 +1,5 @@
-"""Commands write only where they are told (``--out``) or under ``runs/`` (and the git-ignored
-``cache/``), never into the folder they are run from: a clone's tree stays clean.
+"""Commands write only where they are told (``--out``) or under ``runs/`` (git-ignored; its
+``runs/cache/`` holds rendered homes and per-view arrays), never into the folder they are run from: a clone's tree stays clean.
 
 ``sim paths`` runs for real in an empty working folder; every command of the CLI, ``scripts/`` and
 ``bench/`` is read (its argument parser and its functions' parameters) for default output paths."""
@@ -18,7 +18,7 @@ from avd_fixture import write_avd_folder
 
 ROOT = Path(__file__).resolve().parents[1]
 # the folders a command may write into unasked: both git-ignored at the root (.gitignore)
-UNASKED_OK = ("runs/", "cache/")
+UNASKED_OK = ("runs/",)
 # options and parameters that name something a command writes
 OUTPUT_OPTIONS = {"--out", "--cache", "--cache-dir", "--log-dir", "--picture", "--keep", "--work", "--trt-cache-dir"}
 OUTPUT_PARAMETERS = {"out", "out_dir", "png", "render_path", "cache_dir", "log_dir"}

@@ -2,9 +2,9 @@
 
 ``gym.make("scenepolicy/LookAround-v0")`` with no arguments must work on a fresh clone: the homes
 default to one small generated home (three rooms, about 130 scan points, a photo on every wall)
-rendered once into ``cache/homes`` (``scenepolicy.sim.cached_homes``), the bundle to the shipped
+rendered once into ``runs/cache/homes`` (``scenepolicy.sim.cached_homes``), the bundle to the shipped
 ``models/default``, and the per-view arrays the environments read (classifier features and
-probabilities, gate features) to ``cache/arrays``, keyed by the home's files and the models, so
+probabilities, gate features) to ``runs/cache/arrays``, keyed by the home's files and the models, so
 every later ``gym.make`` reads them instead of running the classifier on every view.
 """
 

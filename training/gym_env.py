@@ -12,7 +12,7 @@ With no folders it runs on one small generated home and the shipped bundle
 (``training.gym_defaults``). ``make_env`` (the registered entry point) takes the same keywords:
 ``obs`` ("images" or "features"), ``image_size``, ``with_prev_probs``, ``n_paths_per_home``,
 ``path_seed``, ``run_cost``, ``labelling`` (default: the bundle's rule), ``cache`` (the folder of
-the per-view arrays, default ``cache/arrays``), ``threads`` and ``render_mode``.
+the per-view arrays, default ``runs/cache/arrays``), ``threads`` and ``render_mode``.
 ``SceneLabelEnv`` itself takes loaded homes and their arrays.
 
 One step = one node of a generated path; an episode = one path. Observation: the image pair
@@ -285,7 +285,7 @@ def make_env(
     """``SceneLabelEnv`` on the homes under ``homes`` (a home folder or a folder of them; default:
     one small generated home, ``training.gym_defaults``), with the per-view features and
     probabilities of ``bundle``'s classifier (default: the shipped ``models/default``; ONNX
-    Runtime, read from ``cache``, default ``cache/arrays``, where an earlier call wrote them).
+    Runtime, read from ``cache``, default ``runs/cache/arrays``, where an earlier call wrote them).
     ``labelling``: the rule that turns probabilities into a node's label (default: the bundle's)."""
     from scenepolicy.bundle import load_bundle
     from scenepolicy.data.avd import load_homes

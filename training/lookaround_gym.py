@@ -153,7 +153,7 @@ def make_lookaround_env(
     one small generated home, ``training.gym_defaults``) with a gated bundle's classifier, gate and
     state layout (default: the shipped ``models/default``). ``run_price`` / ``turn_price``: fixed
     prices (default: drawn per episode as ``train gated`` draws them); ``pose_absent``: the share
-    of episodes without the pose; ``cache``: the per-view array folder (default ``cache/arrays``)."""
+    of episodes without the pose; ``cache``: the per-view array folder (default ``runs/cache/arrays``)."""
     from scenepolicy.bundle import load_bundle
     from scenepolicy.data.avd import load_homes
     from scenepolicy.data.paths import generate_paths, home_seed

@@ -50,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "no out-of-fold probabilities unless --extra-out-of-fold")
     parser.add_argument("--val-homes", help="homes for selection (e.g. data/homes/val)")
     parser.add_argument("--out", required=True, help="output checkpoint")
-    parser.add_argument("--cache", default="cache/features", help="feature cache folder (default: %(default)s)")
+    parser.add_argument("--cache", default="runs/cache/features", help="feature cache folder (default: %(default)s)")
     add_config_flags(parser, RefitConfig)
 
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from scenepolicy.errors import UserError
 
-DEFAULT_CACHE = "cache/features"
+DEFAULT_CACHE = "runs/cache/features"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
