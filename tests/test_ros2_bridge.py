@@ -170,11 +170,11 @@ def test_bridge_labels_a_path_like_the_service_walk(server, home):
         ref.end("ros-ref")
     assert any(a.decision == "rotate" for a in expected)
 
-    frames, published, logs = LatestFrame(), [], []
+    frames, sent, logs = LatestFrame(), [], []
     with SimRobot(home, frames) as bot:
         bridge = Bridge(BridgeConfig(service_url=server.url, robot_id="ros-1", settle_s=0.03, turn_back=True),
-                        frames, SpinTurner(bot.send_goal, 0.5), published.append,
-                        pose=lambda: (1.0, 2.0, math.pi / 2), log=logs.append)
+                        frames, SpinTurner(bot.send_goal, 0.5), lambda topic, fields: sent.append((topic, fields)),
+                        pose=lambda: (1.0, 2.0, math.pi / 2), log=logs.append, now=lambda: (1234, 500))
         for t, view in enumerate(path):
             bot.at = view
             time.sleep(0.03)                       # the camera has seen the new node
@@ -182,13 +182,24 @@ def test_bridge_labels_a_path_like_the_service_walk(server, home):
             assert text is not None, logs
             assert bot.at == view                  # turned back to the arrival heading
     assert not logs
-    got = [json.loads(m) for m in published]
+    got = [json.loads(fields["data"]) for topic, fields in sent if topic == "details"]
     assert [(g["node_id"], g["label"], g["decision"], g["angle_deg"]) for g in got] == \
         [(a.node_id, a.label, a.decision, a.angle_deg) for a in expected]
     for g, a in zip(got, expected):
         assert g["probs"] == pytest.approx(a.probs)
         assert g["pose"] == {"x": 1.0, "y": 2.0, "yaw": pytest.approx(math.pi / 2)}
         assert g["turn_rad"] == (None if a.angle_deg is None else pytest.approx(-math.radians(a.angle_deg)))
+        assert g["stamp"] == pytest.approx(1234.0000005)                 # the node's clock, not the wall clock
+    classifications = [fields for topic, fields in sent if topic == "labels"]
+    assert [c["results"][0]["class_id"] for c in classifications] == [a.label for a in expected]
+    assert all(c["header"] == {"stamp": {"sec": 1234, "nanosec": 500}, "frame_id": "base_link"} for c in classifications)
+    # the class map is sent once (latched), then a map per node
+    assert [topic for topic, _ in sent if topic in ("label_info", "map")] == ["label_info"] + ["map"] * len(path)
+    last_map = [fields for topic, fields in sent if topic == "map"][-1]
+    spheres = [m for m in last_map["markers"] if m["ns"] == "scenepolicy_nodes"]
+    assert len(spheres) == len(path) and all(m["pose"]["position"]["x"] == 1.0 for m in spheres)
+    assert bridge.status.diagnostic(server.url)[:2] == ("OK", "service reachable")
+    assert bridge.status.nodes_labelled == len(path) and bridge.status.last_latency_ms > 0
     turns = [x for a in expected if isinstance(a, Recognized) and a.decision == "rotate"
              for x in (-math.radians(a.angle_deg), math.radians(a.angle_deg))]
     assert bot.goals == pytest.approx(turns)
@@ -207,12 +218,17 @@ def test_bridge_survives_a_failed_turn(server, home):
     frames, published, logs = LatestFrame(), [], []
     with SimRobot(home, frames, fail_turns=1) as bot:
         bridge = Bridge(BridgeConfig(service_url=server.url, robot_id="ros-2", settle_s=0.0, turn_back=False),
-                        frames, SpinTurner(bot.send_goal, 0.5), published.append, log=logs.append)
+                        frames, SpinTurner(bot.send_goal, 0.5), lambda topic, fields: published.append(topic),
+                        log=logs.append)
         for t, view in enumerate(path[: k + 2]):
             bot.at = view
             time.sleep(0.03)
             out = bridge.on_trigger(json.dumps({"node_id": f"m{t}", "new_path": t == 0}))
             assert (out is None) == (t == k), (t, k, logs)
+            if t == k:
+                level, message, values = bridge.status.diagnostic(server.url)
+                assert level == "WARN" and message.startswith(f"node m{k} not labelled: Nav2 Spin by")
+                assert values["reachable"] == "yes"
     assert len(logs) == 1 and logs[0].startswith(f"scenepolicy: node m{k} not labelled: Nav2 Spin by") and "\n" not in logs[0]
     with Client(server.url) as c:
         nodes = c.map("ros-2").nodes
@@ -225,10 +241,11 @@ def test_bridge_survives_a_failed_turn(server, home):
 def test_bridge_without_frames_logs_and_publishes_nothing(server):
     published, logs = [], []
     bridge = Bridge(BridgeConfig(service_url=server.url, robot_id="ros-3"), LatestFrame(),
-                    CallbackTurner(lambda r: None), published.append, log=logs.append)
+                    CallbackTurner(lambda r: None), lambda topic, fields: published.append(topic), log=logs.append)
     assert bridge.on_trigger("") is None and not published
     assert logs == ["scenepolicy: no camera frame on camera/image_raw/compressed yet: node not labelled"]
     assert bridge.on_trigger("{bad") is None and "not valid JSON" in logs[-1]
+    assert bridge.trigger() == (False, "no camera frame on camera/image_raw/compressed yet")
 
 
 def test_label_message_fields():

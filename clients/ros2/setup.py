@@ -1,16 +1,23 @@
-"""ament_python package of the ROS 2 bridge (colcon build). The SDK comes from clients/python:
-pip install it into the Python that runs ROS 2 (it needs httpx and pydantic only)."""
+"""ament_python package of the ROS 2 bridge (colcon build). The SDK (clients/python, httpx +
+pydantic 2) is installed into the Python that runs the node: see README.md."""
+
+from glob import glob
 
 from setuptools import setup
 
+PACKAGE = "scenepolicy_ros2"
+
 setup(
-    name="scenepolicy_ros2",
-    version="0.1.0",
-    packages=["scenepolicy_ros2"],
+    name=PACKAGE,
+    version="0.2.0",
+    packages=[PACKAGE],
     data_files=[
-        ("share/ament_index/resource_index/packages", ["resource/scenepolicy_ros2"]),
-        ("share/scenepolicy_ros2", ["package.xml"]),
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
     ],
     install_requires=["setuptools", "scenepolicy-client"],
+    zip_safe=True,
     entry_points={"console_scripts": ["scenepolicy_node = scenepolicy_ros2.node:main"]},
 )

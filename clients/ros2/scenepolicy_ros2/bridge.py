@@ -4,9 +4,15 @@ so the tests run it where rclpy is not installable. ``node.py`` only wires it to
 Flow of one map node (``Bridge.label_node``): take the newest camera frame
 (``sensor_msgs/CompressedImage``, JPEG or PNG), send it; when the service asks to rotate, turn
 in place through a :class:`Turner` (a Nav2 ``Spin`` action, or a configured callback), wait for a
-frame captured *after* the turn, send it; optionally turn back; publish the label as JSON.
+frame captured *after* the turn, send it; optionally turn back; publish the label.
 Angles follow REP 103 (radians, counter-clockwise positive); the SDK's ``convention="rep103"``
 converts from the service's degrees clockwise-positive.
+
+Messages are built here as plain field dictionaries, in the layout of the ROS message types
+(``vision_msgs/Classification``, ``vision_msgs/LabelInfo``, ``visualization_msgs/MarkerArray``,
+``std_msgs/String``); the node fills them into the real types with ``rosidl_runtime_py``'s
+``set_message_fields``. Stamps come from the node's clock (``now()``: ``(sec, nanosec)``), so
+they follow ``use_sim_time``.
 """
 
 from __future__ import annotations
@@ -14,15 +20,19 @@ from __future__ import annotations
 import importlib
 import json
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from pathlib import Path
+from typing import Any, Callable, Mapping
 
-from scenepolicy_client import REP103, Client, ScenePolicyError
+from scenepolicy_client import REP103, Client, ScenePolicyError, TransportError
 
 __all__ = ["BridgeConfig", "BridgeError", "parse_trigger", "Frame", "LatestFrame", "Turner", "SpinTurner", "CallbackTurner",
-           "Bridge", "quaternion_to_yaw", "frame_bytes", "load_callback", "label_message", "spin_time_allowance"]
+           "Bridge", "quaternion_to_yaw", "frame_bytes", "load_callback", "label_message", "spin_time_allowance",
+           "resolve_api_key", "qos_settings", "header", "classification", "label_info", "label_colour", "map_markers",
+           "pose_from_transform", "PoseSource", "ServiceStatus", "LATCHED"]
 
 
 class BridgeError(RuntimeError):
@@ -31,15 +41,28 @@ class BridgeError(RuntimeError):
 
 @dataclass
 class BridgeConfig:
-    """The node's ROS parameters (same names)."""
+    """The node's ROS parameters (same names; config/scenepolicy.yaml lists them all)."""
 
     service_url: str = "http://127.0.0.1:8000"
     robot_id: str = "robot"
-    api_key: str = ""
+    # the API key never is a ROS parameter (parameters are readable by anyone on the ROS graph):
+    api_key_env: str = "SCENEPOLICY_API_KEY"  # environment variable holding the key ("" = none)
+    api_key_file: str = ""                    # or a file holding it (wins over the variable)
     image_topic: str = "camera/image_raw/compressed"
+    image_qos: str = "sensor_data"            # "sensor_data" (best effort, what cameras publish) or "reliable"
+    image_qos_depth: int = 5
     trigger_topic: str = "scenepolicy/label_node"
-    labels_topic: str = "scenepolicy/labels"
-    odom_topic: str = ""                      # nav_msgs/Odometry for node poses; "" = no pose
+    trigger_service: str = "scenepolicy/label"  # std_srvs/Trigger, the same as an empty trigger message
+    labels_topic: str = "scenepolicy/labels"  # vision_msgs/Classification
+    label_frame_id: str = "base_link"         # header.frame_id of the labels
+    label_info_topic: str = "scenepolicy/label_info"   # vision_msgs/LabelInfo, latched
+    map_topic: str = "scenepolicy/map"        # visualization_msgs/MarkerArray, latched
+    details_topic: str = "scenepolicy/label_details"   # std_msgs/String, JSON of each node ("" = off)
+    map_frame: str = "map"                    # poses: TF map_frame -> base_frame (REP 105) ...
+    base_frame: str = "base_link"
+    tf_timeout_s: float = 0.2
+    odom_topic: str = "odom"                  # ... else nav_msgs/Odometry from here ("" = none)
+    health_period_s: float = 10.0             # how often the service is asked /readyz (diagnostics)
     turn: str = "spin"                        # "spin" (Nav2 Spin action) or "callback"
     spin_action: str = "spin"
     turn_callback: str = ""                   # "package.module:function", called with radians (REP 103)
@@ -59,7 +82,165 @@ class BridgeConfig:
             raise BridgeError(f"parameter max_angular_speed={self.max_angular_speed}: must be > 0 rad/s")
         if self.frame_timeout_s <= 0:
             raise BridgeError(f"parameter frame_timeout_s={self.frame_timeout_s}: must be > 0")
+        if self.image_qos not in QOS_PRESETS:
+            raise BridgeError(f"parameter image_qos={self.image_qos!r}: use one of {', '.join(QOS_PRESETS)}")
+        if self.image_qos_depth < 1:
+            raise BridgeError(f"parameter image_qos_depth={self.image_qos_depth}: must be >= 1")
         return self
+
+
+def resolve_api_key(config: BridgeConfig, environ: Mapping[str, str] = os.environ) -> str | None:
+    """The API key: the first line of ``api_key_file`` if set, else the ``api_key_env`` variable, else None."""
+    if config.api_key_file:
+        try:
+            key = Path(config.api_key_file).read_text().strip()
+        except OSError as e:
+            raise BridgeError(f"api_key_file={config.api_key_file!r} cannot be read ({e.strerror}): "
+                              "mount the key file, or set the key in the environment variable "
+                              f"{config.api_key_env or 'SCENEPOLICY_API_KEY'}") from None
+        if not key:
+            raise BridgeError(f"api_key_file={config.api_key_file!r} is empty: write the API key into it")
+        return key.splitlines()[0].strip()
+    return (environ.get(config.api_key_env) or None) if config.api_key_env else None
+
+
+# QoS as policy names of rclpy.qos (ReliabilityPolicy, DurabilityPolicy, HistoryPolicy).
+# sensor_data is rclpy's qos_profile_sensor_data (SensorDataQoS): a best-effort subscription also
+# matches a reliable publisher, a reliable one never matches a best-effort camera.
+QOS_PRESETS = {
+    "sensor_data": {"reliability": "BEST_EFFORT", "durability": "VOLATILE", "history": "KEEP_LAST"},
+    "reliable": {"reliability": "RELIABLE", "durability": "VOLATILE", "history": "KEEP_LAST"},
+}
+# latched topics (label map, topological map): a subscriber that joins later gets the last message
+LATCHED = {"reliability": "RELIABLE", "durability": "TRANSIENT_LOCAL", "history": "KEEP_LAST", "depth": 1}
+
+
+def qos_settings(preset: str, depth: int) -> dict[str, Any]:
+    """The image subscription's QoS (parameters ``image_qos``, ``image_qos_depth``) as policy names."""
+    return {**QOS_PRESETS[preset], "depth": int(depth)}
+
+
+def header(now: tuple[int, int], frame_id: str) -> dict[str, Any]:
+    """A ``std_msgs/Header`` stamped with the node's clock (``now``: ``(sec, nanosec)``)."""
+    sec, nanosec = now
+    return {"stamp": {"sec": int(sec), "nanosec": int(nanosec)}, "frame_id": frame_id}
+
+
+def classification(result: Any, hdr: dict[str, Any]) -> dict[str, Any]:
+    """``vision_msgs/Classification``: the label as the first hypothesis (``class_id``, score),
+    then the other classes of ``probs`` by falling probability."""
+    probs = dict(result.probs or {})
+    others = sorted((name for name in probs if name != result.label), key=lambda name: -probs[name])
+    return {"header": hdr, "results": [{"class_id": result.label, "score": float(result.score)}] +
+            [{"class_id": name, "score": float(probs[name])} for name in others]}
+
+
+def label_info(labels: list[str], hdr: dict[str, Any]) -> dict[str, Any]:
+    """``vision_msgs/LabelInfo``: the class map (index in the classifier's order -> name)."""
+    return {"header": hdr, "class_map": [{"class_id": i, "class_name": name} for i, name in enumerate(labels)],
+            "threshold": 0.0}
+
+
+# colour of a label: by its index in the class map (RViz shows nodes of one label in one colour)
+PALETTE = [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16), (0.58, 0.4, 0.74),
+           (0.55, 0.34, 0.29), (0.89, 0.47, 0.76), (0.5, 0.5, 0.5), (0.74, 0.74, 0.13), (0.09, 0.75, 0.81)]
+UNKNOWN_COLOUR = (1.0, 1.0, 1.0)
+# visualization_msgs/Marker type and action codes
+SPHERE, LINE_STRIP, TEXT_VIEW_FACING = 2, 4, 9
+ADD, DELETEALL = 0, 3
+
+
+def label_colour(label: str, labels: list[str]) -> dict[str, float]:
+    """``std_msgs/ColorRGBA`` of a label (white for one outside the class map)."""
+    r, g, b = PALETTE[labels.index(label) % len(PALETTE)] if label in labels else UNKNOWN_COLOUR
+    return {"r": r, "g": g, "b": b, "a": 1.0}
+
+
+def map_markers(node_map: Any, labels: list[str], hdr: dict[str, Any]) -> dict[str, Any]:
+    """``visualization_msgs/MarkerArray`` of a robot's map (``GET /v1/robots/{id}/map``) in the
+    frame of ``hdr``: first a DELETEALL (nodes the service dropped vanish), then per node with a
+    pose a sphere coloured by its label and its label as text, and per path a line strip along
+    its edges. Node poses are REP 103 (the service's are converted back)."""
+    where = {n.node_id: REP103.pose_from_service(n.pose) for n in node_map.nodes if n.pose is not None}
+    markers: list[dict[str, Any]] = [{"header": hdr, "ns": "scenepolicy", "id": 0, "action": DELETEALL}]
+
+    def marker(ns: str, ident: int, kind: int, **fields: Any) -> dict[str, Any]:
+        return {"header": hdr, "ns": ns, "id": ident, "type": kind, "action": ADD,
+                "pose": {"orientation": {"w": 1.0}}, **fields}
+
+    for k, node in enumerate(n for n in node_map.nodes if n.node_id in where):
+        x, y, _ = where[node.node_id]
+        colour = label_colour(node.label, labels)
+        markers.append(marker("scenepolicy_nodes", k, SPHERE, scale={"x": 0.3, "y": 0.3, "z": 0.3}, color=colour,
+                              pose={"position": {"x": x, "y": y, "z": 0.15}, "orientation": {"w": 1.0}}))
+        markers.append(marker("scenepolicy_labels", k, TEXT_VIEW_FACING, scale={"z": 0.2}, color=colour,
+                              text=f"{node.node_id}: {node.label}",
+                              pose={"position": {"x": x, "y": y, "z": 0.5}, "orientation": {"w": 1.0}}))
+    paths: dict[int, list[dict[str, float]]] = {}
+    for edge in node_map.edges:
+        if edge.source in where and edge.target in where:
+            strip = paths.setdefault(edge.path, [])
+            a, b = ({"x": where[n][0], "y": where[n][1], "z": 0.15} for n in (edge.source, edge.target))
+            if not strip or strip[-1] != a:
+                strip.append(a)
+            strip.append(b)
+    for path, points in sorted(paths.items()):
+        markers.append(marker("scenepolicy_edges", path, LINE_STRIP, scale={"x": 0.05}, points=points,
+                              color={"r": 0.2, "g": 0.2, "b": 0.2, "a": 1.0}))
+    return {"markers": markers}
+
+
+def pose_from_transform(translation: Any, rotation: Any) -> tuple[float, float, float]:
+    """REP 103 ``(x, y, yaw)`` of a ``geometry_msgs/Transform`` (translation, rotation quaternion)."""
+    return (float(translation.x), float(translation.y),
+            quaternion_to_yaw(rotation.x, rotation.y, rotation.z, rotation.w))
+
+
+class PoseSource:
+    """The robot's pose for a node: TF ``map_frame -> base_frame`` (``lookup_tf()``: a pose or
+    None when the transform is not available), else the latest odometry pose (``odom()``), else
+    None. Logs one line whenever the source changes, not once per node."""
+
+    def __init__(self, lookup_tf: Callable[[], tuple[float, float, float] | None],
+                 odom: Callable[[], tuple[float, float, float] | None], frames: str, log: Callable[[str], None] = print):
+        self.lookup_tf, self.odom, self.frames, self.log = lookup_tf, odom, frames, log
+        self.source = "tf"
+
+    def __call__(self) -> tuple[float, float, float] | None:
+        pose = self.lookup_tf()
+        source = "tf"
+        if pose is None:
+            pose = self.odom()
+            source = "odom" if pose is not None else "none"
+        if source != self.source:
+            self.log({"tf": f"scenepolicy: node poses from TF {self.frames} again",
+                      "odom": f"scenepolicy: no TF {self.frames}: node poses from odometry",
+                      "none": f"scenepolicy: no TF {self.frames} and no odometry: nodes sent without a pose"}[source])
+            self.source = source
+        return pose
+
+
+@dataclass
+class ServiceStatus:
+    """What diagnostics report: whether the service answered, the last latency, the last error."""
+
+    reachable: bool | None = None           # None: not asked yet
+    last_latency_ms: float | None = None
+    last_error: str = ""
+    nodes_labelled: int = 0
+
+    def diagnostic(self, url: str) -> tuple[str, str, dict[str, str]]:
+        """``(level, message, values)``; level is a name of ``diagnostic_msgs/DiagnosticStatus`` (OK, WARN, ERROR)."""
+        values = {"service_url": url, "reachable": {None: "unknown", True: "yes", False: "no"}[self.reachable],
+                  "last_latency_ms": "none" if self.last_latency_ms is None else f"{self.last_latency_ms:.1f}",
+                  "last_error": self.last_error or "none", "nodes_labelled": str(self.nodes_labelled)}
+        if self.reachable is False:
+            return "ERROR", f"service unreachable: {self.last_error}", values
+        if self.last_error:
+            return "WARN", self.last_error, values
+        if self.reachable is None:
+            return "WARN", "service not contacted yet", values
+        return "OK", "service reachable", values
 
 
 def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
@@ -197,7 +378,8 @@ def parse_trigger(text: str) -> tuple[str | None, bool]:
 
 
 def label_message(result: Any, robot_id: str, pose: tuple[float, float, float] | None, stamp: float) -> str:
-    """The JSON published on ``labels_topic`` (``std_msgs/String``) for a labelled node."""
+    """The JSON published on ``details_topic`` (``std_msgs/String``) for a labelled node; ``stamp``
+    is the node clock's time in seconds."""
     return json.dumps({
         "robot_id": robot_id, "node_id": result.node_id, "label": result.label, "score": result.score,
         "probs": dict(result.probs or {}), "decision": result.decision, "angle_deg": result.angle_deg,
@@ -208,29 +390,66 @@ def label_message(result: Any, robot_id: str, pose: tuple[float, float, float] |
     }, sort_keys=True)
 
 
+def _wall_clock() -> tuple[int, int]:
+    ns = time.time_ns()
+    return ns // 1_000_000_000, ns % 1_000_000_000
+
+
 @dataclass
 class Bridge:
-    """One robot's bridge. ``publish(json_text)`` sends a label; ``pose()`` returns the robot's
-    REP 103 pose ``(x, y, yaw)`` or None."""
+    """One robot's bridge. ``publish(topic, fields)`` sends a message: ``topic`` is one of
+    ``labels``, ``label_info``, ``map``, ``details`` (the ``*_topic`` parameters), ``fields`` the
+    message as a dict. ``pose()`` returns the robot's REP 103 pose ``(x, y, yaw)`` or None;
+    ``now()`` the node's clock as ``(sec, nanosec)``."""
 
     config: BridgeConfig
     frames: LatestFrame
     turner: Turner
-    publish: Callable[[str], None]
+    publish: Callable[[str, dict[str, Any]], None]
     pose: Callable[[], tuple[float, float, float] | None] = lambda: None
     client: Client | None = None
     clock: Callable[[], float] = time.monotonic
+    now: Callable[[], tuple[int, int]] = _wall_clock
     log: Callable[[str], None] = print
+    environ: Mapping[str, str] = field(default_factory=lambda: os.environ)
+    status: ServiceStatus = field(default_factory=ServiceStatus)
+    labels: list[str] | None = None          # the service's class map, once it answered
     _lock: threading.Lock = field(default_factory=threading.Lock)
     _labelled_any: bool = False
 
     def __post_init__(self) -> None:
         self.config.check()
         if self.client is None:
-            self.client = Client(self.config.service_url, api_key=self.config.api_key or None,
+            self.client = Client(self.config.service_url, api_key=resolve_api_key(self.config, self.environ),
                                  timeout=self.config.request_timeout_s, retry=self.config.retries, convention=REP103)
         elif self.client.convention is not REP103:
             raise BridgeError("the bridge's client must use convention='rep103' (ROS turns and poses)")
+
+    def _failed(self, what: str, e: Exception) -> None:
+        self.status.last_error = f"{what}: {e}"
+        if isinstance(e, ScenePolicyError):           # no answer at all, or an answer (a refusal, an error)
+            self.status.reachable = not isinstance(e, TransportError)
+        self.log(f"scenepolicy: {self.status.last_error}")
+
+    def probe(self) -> bool:
+        """Ask the service whether it is ready (diagnostics); the first answer also fetches the
+        class map and publishes it on the latched ``label_info`` topic. True when ready."""
+        t0 = time.monotonic()
+        try:
+            ready = self.client.ready().ready
+            if ready and self.labels is None:
+                self.labels = self.client.labels()
+                self.publish("label_info", label_info(self.labels, header(self.now(), self.config.label_frame_id)))
+        except ScenePolicyError as e:
+            self._failed("service check failed", e)
+            return False
+        self.status.reachable = True
+        self.status.last_latency_ms = (time.monotonic() - t0) * 1e3
+        if not ready:
+            self.status.last_error = "service not ready (bundle loading or warming up)"
+        elif self.status.last_error.startswith(("service check failed", "service not ready")):
+            self.status.last_error = ""
+        return ready
 
     def on_trigger(self, text: str) -> str | None:
         try:
@@ -240,37 +459,78 @@ class Bridge:
             return None
         return self.label_node(node_id, new_path)
 
+    def trigger(self) -> tuple[bool, str]:
+        """The ``std_srvs/Trigger`` service: label the node the robot stands at; ``(success, message)``."""
+        text = self.label_node()
+        if text is None:
+            return False, self.status.last_error or "node not labelled"
+        got = json.loads(text)
+        return True, f"node {got['node_id']}: {got['label']} ({got['score']:.2f})"
+
     def label_node(self, node_id: str | None = None, new_path: bool = False) -> str | None:
-        """Label the node the robot stands at; returns the published JSON, or None after a
-        failure (logged in one line; the service's session is unchanged by a failed exchange).
+        """Label the node the robot stands at; returns the node's JSON (as on ``details``), or
+        None after a failure (logged in one line; the service's session is unchanged by a failed
+        exchange). Publishes the classification, the details and the updated map.
         The first node the bridge labels starts a new path. A node left waiting for its view
         (a turn that failed) is labelled from its initial image when the next one comes
         (``abandon_pending``), so one failed turn does not stall the map."""
         with self._lock:                              # one node at a time per robot
             first = self.frames.latest()
             if first is None:
-                self.log(f"scenepolicy: no camera frame on {self.config.image_topic} yet: node not labelled")
+                self.status.last_error = f"no camera frame on {self.config.image_topic} yet"
+                self.log(f"scenepolicy: {self.status.last_error}: node not labelled")
                 return None
             # the initial view is the newest frame; after a turn, only a frame that arrived at
             # least settle_s after the turn ended (no motion blur, no view from mid-turn)
             not_before = [first.received - 1e-9]
+            robot_s = [0.0]                            # time spent turning and waiting for frames
 
             def capture() -> bytes:
-                return self.frames.wait_newer(not_before[0], self.config.frame_timeout_s + self.config.settle_s)
+                t0 = time.monotonic()
+                try:
+                    return self.frames.wait_newer(not_before[0], self.config.frame_timeout_s + self.config.settle_s)
+                finally:
+                    robot_s[0] += time.monotonic() - t0
 
             def rotate(rad: float) -> None:
-                self.turner.turn(rad)
+                self.status.reachable = True          # the service answered: it asked for this turn
+                t0 = time.monotonic()
+                try:
+                    self.turner.turn(rad)
+                finally:
+                    robot_s[0] += time.monotonic() - t0
                 not_before[0] = self.clock() + self.config.settle_s
 
             pose = self.pose()
+            t0 = time.monotonic()
             try:
                 result = self.client.label_node(self.config.robot_id, capture, rotate, node_id=node_id, pose=pose,
                                                 new_path=new_path or not self._labelled_any,
                                                 turn_back=self.config.turn_back, abandon_pending=True)
             except (BridgeError, ScenePolicyError) as e:
-                self.log(f"scenepolicy: node {node_id or '(new)'} not labelled: {e}")
+                self._failed(f"node {node_id or '(new)'} not labelled", e)
                 return None
+            self.status.reachable = True
+            self.status.last_latency_ms = (time.monotonic() - t0 - robot_s[0]) * 1e3
+            self.status.last_error = ""
+            self.status.nodes_labelled += 1
             self._labelled_any = True
-            text = label_message(result, self.config.robot_id, pose, time.time())
-            self.publish(text)
+            now = self.now()
+            hdr = header(now, self.config.label_frame_id)
+            self.publish("labels", classification(result, hdr))
+            text = label_message(result, self.config.robot_id, pose, now[0] + now[1] * 1e-9)
+            if self.config.details_topic:
+                self.publish("details", {"data": text})
+            self._publish_map(now)
             return text
+
+    def _publish_map(self, now: tuple[int, int]) -> None:
+        try:
+            if self.labels is None:
+                self.labels = self.client.labels()
+                self.publish("label_info", label_info(self.labels, header(now, self.config.label_frame_id)))
+            node_map = self.client.map(self.config.robot_id)
+        except ScenePolicyError as e:
+            self._failed("map not updated", e)
+            return
+        self.publish("map", map_markers(node_map, self.labels, header(now, self.config.map_frame)))

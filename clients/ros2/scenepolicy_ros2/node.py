@@ -1,9 +1,10 @@
-"""The rclpy shell of the bridge: ROS parameters, subscriptions, the Nav2 Spin action client and
-the label publisher. All logic is in ``bridge.py`` (tested without ROS); this file only wires it.
-Not runnable on the project's development machines (rclpy is not installable there).
+"""The rclpy shell of the bridge: ROS parameters, subscriptions, publishers, the Trigger service,
+TF, diagnostics and the Nav2 Spin action client. All logic and every message's contents are in
+``bridge.py`` (tested without ROS); this file only wires them to rclpy. It has not run in this
+repository's CI (rclpy is not installable on the project's development machines).
 
-    ros2 run scenepolicy_ros2 scenepolicy_node --ros-args -p service_url:=http://edge-box:8000 \
-        -p robot_id:=robot-1 -p image_topic:=/camera/image_raw/compressed
+    ros2 launch scenepolicy_ros2 scenepolicy.launch.py params_file:=my_robot.yaml
+    ros2 run scenepolicy_ros2 scenepolicy_node --ros-args --params-file my_robot.yaml
 """
 
 from __future__ import annotations
@@ -13,19 +14,35 @@ import queue
 import threading
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_updater import Updater
 from nav2_msgs.action import Spin
 from nav_msgs.msg import Odometry
 from rclpy.action import ActionClient
 from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.duration import Duration
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
+from rosidl_runtime_py.set_message import set_message_fields
 from sensor_msgs.msg import CompressedImage
 from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from tf2_ros import Buffer, TransformException, TransformListener
+from vision_msgs.msg import Classification, LabelInfo
+from visualization_msgs.msg import MarkerArray
 
-from scenepolicy_ros2.bridge import (Bridge, BridgeConfig, BridgeError, CallbackTurner, LatestFrame, SpinTurner,
-                                     load_callback, quaternion_to_yaw)
+from scenepolicy_ros2.bridge import (LATCHED, Bridge, BridgeConfig, BridgeError, CallbackTurner, LatestFrame, PoseSource,
+                                     SpinTurner, load_callback, pose_from_transform, qos_settings, quaternion_to_yaw)
 
 _SUCCEEDED = 4  # action_msgs/GoalStatus.STATUS_SUCCEEDED
+_PROBE = object()  # a work item: ask the service /readyz (diagnostics)
+
+
+def _qos(policies: dict) -> QoSProfile:
+    return QoSProfile(depth=policies["depth"], reliability=ReliabilityPolicy[policies["reliability"]],
+                      durability=DurabilityPolicy[policies["durability"]], history=HistoryPolicy[policies["history"]])
 
 
 class ScenePolicyNode(Node):
@@ -34,24 +51,41 @@ class ScenePolicyNode(Node):
         defaults = BridgeConfig()
         values = {f.name: self.declare_parameter(f.name, getattr(defaults, f.name)).value
                   for f in dataclasses.fields(BridgeConfig)}
-        self.config = BridgeConfig(**values).check()
+        self.config = cfg = BridgeConfig(**values).check()
         group = ReentrantCallbackGroup()
         self.frames = LatestFrame()
-        self._pose = None
-        self.create_subscription(CompressedImage, self.config.image_topic, self._on_image, 2, callback_group=group)
-        if self.config.odom_topic:
-            self.create_subscription(Odometry, self.config.odom_topic, self._on_odom, 10, callback_group=group)
-        self.create_subscription(String, self.config.trigger_topic, self._on_trigger, 10, callback_group=group)
-        self.labels = self.create_publisher(String, self.config.labels_topic, 10)
-        if self.config.turn == "spin":
-            self.spin = ActionClient(self, Spin, self.config.spin_action, callback_group=group)
-            turner = SpinTurner(self._spin, self.config.max_angular_speed)
+        self._odom = None
+        self.create_subscription(CompressedImage, cfg.image_topic, self._on_image,
+                                 _qos(qos_settings(cfg.image_qos, cfg.image_qos_depth)), callback_group=group)
+        if cfg.odom_topic:
+            self.create_subscription(Odometry, cfg.odom_topic, self._on_odom, 10, callback_group=group)
+        self.create_subscription(String, cfg.trigger_topic, self._on_trigger, 10, callback_group=group)
+        self.create_service(Trigger, cfg.trigger_service, self._on_trigger_service, callback_group=group)
+        self.publishers_by_topic = {
+            "labels": (Classification, self.create_publisher(Classification, cfg.labels_topic, 10)),
+            "label_info": (LabelInfo, self.create_publisher(LabelInfo, cfg.label_info_topic, _qos(LATCHED))),
+            "map": (MarkerArray, self.create_publisher(MarkerArray, cfg.map_topic, _qos(LATCHED))),
+        }
+        if cfg.details_topic:
+            self.publishers_by_topic["details"] = (String, self.create_publisher(String, cfg.details_topic, 10))
+        self.tf = Buffer()
+        self.tf_listener = TransformListener(self.tf, self)
+        if cfg.turn == "spin":
+            self.spin = ActionClient(self, Spin, cfg.spin_action, callback_group=group)
+            turner = SpinTurner(self._spin, cfg.max_angular_speed)
         else:
-            turner = CallbackTurner(load_callback(self.config.turn_callback))
-        self.bridge = Bridge(self.config, self.frames, turner, self._publish, pose=lambda: self._pose,
-                             log=lambda m: self.get_logger().warning(m))
+            turner = CallbackTurner(load_callback(cfg.turn_callback))
+        log = self.get_logger().warning
+        pose = PoseSource(self._tf_pose, lambda: self._odom, f"{cfg.map_frame} -> {cfg.base_frame}", log=log)
+        self.bridge = Bridge(cfg, self.frames, turner, self._publish, pose=pose, log=log,
+                             now=lambda: self.get_clock().now().seconds_nanoseconds())
+        self.diagnostics = Updater(self)
+        self.diagnostics.setHardwareID(cfg.service_url)
+        self.diagnostics.add("scenepolicy service", self._diagnose)
         self._work: queue.Queue = queue.Queue()
-        threading.Thread(target=self._worker, daemon=True).start()   # label_node blocks (HTTP, turns)
+        self._work.put(_PROBE)                                       # class map + reachability at start
+        self.create_timer(cfg.health_period_s, lambda: self._work.put(_PROBE), callback_group=group)
+        threading.Thread(target=self._worker, daemon=True).start()   # HTTP and turns block: not in callbacks
 
     def _on_image(self, msg: CompressedImage) -> None:
         try:
@@ -61,17 +95,43 @@ class ScenePolicyNode(Node):
 
     def _on_odom(self, msg: Odometry) -> None:
         p, q = msg.pose.pose.position, msg.pose.pose.orientation
-        self._pose = (p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w))
+        self._odom = (p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w))
+
+    def _tf_pose(self):
+        try:
+            t = self.tf.lookup_transform(self.config.map_frame, self.config.base_frame, Time(),
+                                         timeout=Duration(seconds=self.config.tf_timeout_s))
+        except TransformException:
+            return None
+        return pose_from_transform(t.transform.translation, t.transform.rotation)
 
     def _on_trigger(self, msg: String) -> None:
         self._work.put(msg.data)
 
+    def _on_trigger_service(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        response.success, response.message = self.bridge.trigger()
+        return response
+
     def _worker(self) -> None:
         while rclpy.ok():
-            self.bridge.on_trigger(self._work.get())
+            item = self._work.get()
+            if item is _PROBE:
+                self.bridge.probe()
+            else:
+                self.bridge.on_trigger(item)
 
-    def _publish(self, text: str) -> None:
-        self.labels.publish(String(data=text))
+    def _publish(self, topic: str, fields: dict) -> None:
+        kind, publisher = self.publishers_by_topic[topic]
+        msg = kind()
+        set_message_fields(msg, fields)
+        publisher.publish(msg)
+
+    def _diagnose(self, stat):
+        level, message, values = self.bridge.status.diagnostic(self.config.service_url)
+        stat.summary(getattr(DiagnosticStatus, level), message)
+        for key, value in values.items():
+            stat.add(key, value)
+        return stat
 
     def _spin(self, target_yaw: float, time_allowance_s: float) -> tuple[bool, str]:
         if not self.spin.wait_for_server(timeout_sec=5.0):
