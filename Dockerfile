@@ -20,7 +20,8 @@
 #                     scripts/image_base.sh makes a Debian bookworm one locally (debootstrap).
 #   ORT_PREINSTALLED  1: use the onnxruntime the base image already has (the virtual environment
 #                     sees the base's site-packages) instead of installing the CPU wheel from
-#                     deploy/requirements-onnxruntime.txt. For the Jetson GPU image:
+#                     deploy/requirements-onnxruntime.txt, with the numpy of
+#                     deploy/requirements-ort-preinstalled.txt. For the Jetson GPU image:
 #                         docker build --build-arg BASE=<JetPack 6 image with NVIDIA's onnxruntime-gpu> \
 #                             --build-arg ORT_PREINSTALLED=1 -t scenepolicy:jetson .
 #                         docker run --rm --runtime nvidia -p 8000:8000 \
@@ -40,7 +41,8 @@ ENV PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_CONSTRAINT=/src/deploy/requirements-build.txt
 WORKDIR /src
-COPY deploy/requirements-serve.txt deploy/requirements-onnxruntime.txt deploy/requirements-build.txt ./deploy/
+COPY deploy/requirements-serve.txt deploy/requirements-onnxruntime.txt deploy/requirements-ort-preinstalled.txt \
+     deploy/requirements-build.txt ./deploy/
 RUN set -e; \
     if [ "$ORT_PREINSTALLED" = 1 ]; then \
       python3 -c "import onnxruntime" \
@@ -51,7 +53,11 @@ RUN set -e; \
     fi \
     || { echo "Dockerfile: python3 -m venv failed: the base image needs python3's venv module (Debian/Ubuntu: python3-venv)" >&2; exit 1; }; \
     /opt/venv/bin/pip install --no-cache-dir -r deploy/requirements-serve.txt; \
-    if [ "$ORT_PREINSTALLED" != 1 ]; then /opt/venv/bin/pip install --no-cache-dir -r deploy/requirements-onnxruntime.txt; fi
+    if [ "$ORT_PREINSTALLED" != 1 ]; then \
+      /opt/venv/bin/pip install --no-cache-dir -r deploy/requirements-onnxruntime.txt; \
+    else \
+      /opt/venv/bin/pip install --no-cache-dir -r deploy/requirements-ort-preinstalled.txt; \
+    fi
 COPY pyproject.toml setup.py README.md ./
 COPY scenepolicy ./scenepolicy
 COPY service ./service

@@ -16,7 +16,9 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import statistics
 import sys
+import time
 import urllib.error
 import urllib.request
 import uuid
@@ -156,13 +158,16 @@ def run(url: str, bundle: Path, nodes: int = 6) -> int:
         raise AssertionError(f"GET /v1/labels answered {status}: {info}")
     labels = info["labels"]
     robot = "image-smoke"
-    decisions = []
+    decisions, round_trips_ms = [], []
     for i in range(nodes):
         fields = {"robot_id": robot, "node_id": f"n{i}", "new_path": "true" if i in (0, nodes // 2) else "false"}
         img = frame(100 + i // 2)   # pairs of equal frames: a path that stays in a room now and then
         answers = []
         for side in (remote, local):
+            t0 = time.perf_counter()
             st, ans = side.request("POST", "/v1/node", fields, img)
+            if side is remote:
+                round_trips_ms.append((time.perf_counter() - t0) * 1e3)
             if st != 200:
                 raise AssertionError(f"POST /v1/node (node {i}) answered {st}: {ans}")
             if ans["decision"] == "rotate":
@@ -188,6 +193,8 @@ def run(url: str, bundle: Path, nodes: int = 6) -> int:
     if st != 200 or len(m.get("nodes", [])) != nodes:
         raise AssertionError(f"GET map answered {st} with {len(m.get('nodes', []))} nodes, expected {nodes}")
     _docs_offline(url)
+    print(f"latency of POST /v1/node (round trip from this machine): median {statistics.median(round_trips_ms):.0f} ms, "
+          f"max {max(round_trips_ms):.0f} ms over {nodes} nodes")
     print(f"smoke test passed: {nodes} nodes ({', '.join(decisions)}), map of {nodes} nodes")
     return 0
 
