@@ -55,9 +55,11 @@ serve: $(STAMP)
 image:
 	docker build $(if $(BASE),--build-arg BASE=$(BASE)) -t $(IMAGE) .
 
-# Build on a local Debian base when no registry answers, run it, check it (scripts/image_test.sh).
+# Build on a local Debian base when no registry answers, run it, check it (scripts/image_test.sh);
+# then the Jetson build path (ORT_PREINSTALLED=1) on that base with onnxruntime installed system-wide.
 image-test: $(STAMP)
 	bash scripts/image_test.sh
+	bash scripts/image_test.sh --ort-preinstalled
 
 # The same for linux/arm64 under qemu emulation (needs qemu-user-static and binfmt-support).
 image-test-arm64: $(STAMP)

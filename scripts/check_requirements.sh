@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Resolve the image's pinned requirements (deploy/requirements-*.txt) for every target the
 # Dockerfile builds, without installing anything: CPython 3.11 on x86_64 and aarch64 (Debian
-# bookworm, the CPU images) and 3.10 on aarch64 (JetPack 6, onnxruntime from the base image).
+# bookworm, the CPU images) and 3.10 on aarch64 (JetPack 6, onnxruntime from the base image, numpy of
+# requirements-ort-preinstalled.txt), and the stand-in base of that path `make image-test` builds
+# (requirements-ort-base.txt, 3.11 x86_64).
 # Fails when a pin has no wheel for a target, or when the pins miss a dependency.
 #   bash scripts/check_requirements.sh [PIP]       (default .venv/bin/pip)
 set -euo pipefail
@@ -10,15 +12,17 @@ PIP=${1:-.venv/bin/pip}
 tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT
 platforms() { for g in manylinux_2_28 manylinux_2_17 manylinux2014; do echo "--platform ${g}_$1"; done; }
 status=0
-for target in "3.11 x86_64 ort" "3.11 aarch64 ort" "3.10 aarch64 -"; do
-  read -r py arch ort <<<"$target"
-  files=(-r deploy/requirements-serve.txt)
-  [ "$ort" = ort ] && files+=(-r deploy/requirements-onnxruntime.txt)
-  # pip evaluates requirement markers with its own interpreter, not --python-version: select the lines here
-  sed -E "s/; python_version (>=|<) \"3.11\"$/ \1/" deploy/requirements-serve.txt \
-    | awk -v py="$py" '{ if ($NF == ">=") { if (py >= "3.11") print $1 } else if ($NF == "<") { if (py < "3.11") print $1 } else print }' \
-    > "$tmp/serve-$py.txt"
-  files[1]=$tmp/serve-$py.txt
+for target in "3.11 x86_64 serve,onnxruntime" "3.11 aarch64 serve,onnxruntime" "3.10 aarch64 serve,ort-preinstalled" \
+              "3.11 x86_64 ort-base"; do
+  read -r py arch names <<<"$target"
+  files=()
+  for name in ${names//,/ }; do
+    # pip evaluates requirement markers with its own interpreter, not --python-version: select the lines here
+    sed -E "s/; python_version (>=|<) \"3.11\"$/ \1/" "deploy/requirements-$name.txt" \
+      | awk -v py="$py" '{ if ($NF == ">=") { if (py >= "3.11") print $1 } else if ($NF == "<") { if (py < "3.11") print $1 } else print }' \
+      > "$tmp/$name-$py.txt"
+    files+=(-r "$tmp/$name-$py.txt")
+  done
   # shellcheck disable=SC2046
   if ! "$PIP" install -q --dry-run --ignore-installed --target "$tmp/t" --python-version "$py" $(platforms "$arch") \
         --only-binary=:all: --report "$tmp/report.json" "${files[@]}" >"$tmp/log" 2>&1; then
