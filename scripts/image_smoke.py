@@ -6,7 +6,8 @@ Posts two paths of real JPEG frames (rendered here: a room-like picture per node
 when the service asks to rotate) and checks every answer: its form (decision, angle, label among
 the bundle's labels, probabilities summing to 1, Q values), and that it equals the answer of the
 same bundle served in-process from this checkout (same decision, label, and Q values and
-probabilities within 1e-4), so the image serves the model of the checkout. Then reads the map,
+probabilities within 1e-4, or --tolerance for an image on another onnxruntime build: its kernels,
+int8 ones above all, round differently), so the image serves the model of the checkout. Then reads the map,
 and checks that /docs and /redoc load their scripts from the service itself (no other host).
 Prints one line per node and exits 1 with a one-line reason on the first mismatch.
 """
@@ -27,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-TOL = 1e-4
+TOL = 1e-4      # the same onnxruntime release as the checkout's
 
 
 def frame(seed: int, size: tuple[int, int] = (320, 240)) -> bytes:
@@ -120,7 +121,9 @@ def _check_form(ans: dict, labels: list[str], where: str) -> None:
         raise AssertionError(f"{where}: score {ans.get('score')!r}")
 
 
-def _same(a: dict, b: dict, where: str) -> None:
+def _same(a: dict, b: dict, where: str, tol: float) -> float:
+    """Raises on a difference; returns the largest difference of Q values and probabilities."""
+    largest = 0.0
     for key in ("decision", "angle_deg", "label", "recognized", "index"):
         if a.get(key) != b.get(key):
             raise AssertionError(f"{where}: {key} is {a.get(key)!r} in the image, {b.get(key)!r} from the checkout")
@@ -128,8 +131,14 @@ def _same(a: dict, b: dict, where: str) -> None:
         va, vb = a.get(key), b.get(key)
         if isinstance(va, dict):
             va, vb = [va[k] for k in sorted(va)], [vb[k] for k in sorted(vb)]
-        if (va is None) != (vb is None) or (va is not None and np.max(np.abs(np.subtract(va, vb))) > TOL):
-            raise AssertionError(f"{where}: {key} differs from the checkout's: {va} vs {vb}")
+        if (va is None) != (vb is None):
+            raise AssertionError(f"{where}: {key} is {va} in the image, {vb} from the checkout")
+        if va is not None:
+            diff = float(np.max(np.abs(np.subtract(va, vb))))
+            if diff > tol:
+                raise AssertionError(f"{where}: {key} differs from the checkout's by {diff:.2g} (> {tol:g}): {va} vs {vb}")
+            largest = max(largest, diff)
+    return largest
 
 
 def _docs_offline(url: str) -> None:
@@ -151,14 +160,14 @@ def _docs_offline(url: str) -> None:
     print("documentation pages: /docs and /redoc served with their own scripts")
 
 
-def run(url: str, bundle: Path, nodes: int = 6) -> int:
+def run(url: str, bundle: Path, nodes: int = 6, tol: float = TOL) -> int:
     remote, local = Remote(url), Local(bundle)
     status, info = remote.request("GET", "/v1/labels")
     if status != 200:
         raise AssertionError(f"GET /v1/labels answered {status}: {info}")
     labels = info["labels"]
     robot = "image-smoke"
-    decisions, round_trips_ms = [], []
+    decisions, round_trips_ms, largest = [], [], 0.0
     for i in range(nodes):
         fields = {"robot_id": robot, "node_id": f"n{i}", "new_path": "true" if i in (0, nodes // 2) else "false"}
         img = frame(100 + i // 2)   # pairs of equal frames: a path that stays in a room now and then
@@ -179,10 +188,10 @@ def run(url: str, bundle: Path, nodes: int = 6) -> int:
                 answers.append((ans, None))
         (r1, r2), (l1, l2) = answers
         _check_form(r1, labels, f"node {i}")
-        _same(r1, l1, f"node {i}")
+        largest = max(largest, _same(r1, l1, f"node {i}", tol))
         if r2 is not None:
             _check_form(r2, labels, f"node {i} view")
-            _same(r2, l2, f"node {i} view")
+            largest = max(largest, _same(r2, l2, f"node {i} view", tol))
         final = r2 or r1
         decisions.append(r1["decision"])
         print(f"node {i}: {r1['decision']}{' %+d' % r1['angle_deg'] if r1['decision'] == 'rotate' else ''} -> "
@@ -193,6 +202,7 @@ def run(url: str, bundle: Path, nodes: int = 6) -> int:
     if st != 200 or len(m.get("nodes", [])) != nodes:
         raise AssertionError(f"GET map answered {st} with {len(m.get('nodes', []))} nodes, expected {nodes}")
     _docs_offline(url)
+    print(f"largest difference of Q values and probabilities from the checkout's: {largest:.2g} (tolerance {tol:g})")
     print(f"latency of POST /v1/node (round trip from this machine): median {statistics.median(round_trips_ms):.0f} ms, "
           f"max {max(round_trips_ms):.0f} ms over {nodes} nodes")
     print(f"smoke test passed: {nodes} nodes ({', '.join(decisions)}), map of {nodes} nodes")
@@ -204,9 +214,11 @@ def main() -> int:
     ap.add_argument("url")
     ap.add_argument("--bundle", type=Path, default=Path("models/default"))
     ap.add_argument("--nodes", type=int, default=6)
+    ap.add_argument("--tolerance", type=float, default=TOL,
+                    help=f"largest difference of Q values and probabilities (default {TOL:g}: the checkout's onnxruntime)")
     args = ap.parse_args()
     try:
-        return run(args.url, args.bundle, args.nodes)
+        return run(args.url, args.bundle, args.nodes, args.tolerance)
     except AssertionError as e:
         print(f"image_smoke.py: {e}", file=sys.stderr)
         return 1
