@@ -19,6 +19,7 @@ for target in "3.11 x86_64 serve,onnxruntime" "3.11 aarch64 serve,onnxruntime" "
   for name in ${names//,/ }; do
     # pip evaluates requirement markers with its own interpreter, not --python-version: select the lines here
     sed -E "s/; python_version (>=|<) \"3.11\"$/ \1/" "deploy/requirements-$name.txt" \
+      | awk -v arch="$arch" '{ if (match($0, /; platform_machine == "[a-z0-9_]+"$/)) { m = substr($0, RSTART); gsub(/.*== "|"$/, "", m); line = $0; sub(/ *;.*/, "", line); if (m == arch) print line } else print }' \
       | awk -v py="$py" '{ if ($NF == ">=") { if (py >= "3.11") print $1 } else if ($NF == "<") { if (py < "3.11") print $1 } else print }' \
       > "$tmp/$name-$py.txt"
     files+=(-r "$tmp/$name-$py.txt")

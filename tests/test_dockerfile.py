@@ -98,7 +98,8 @@ def test_runtime_stage_copies_only_the_environment_and_the_bundle():
 def test_pip_installs_are_pinned():
     for line in (line for f in sorted((ROOT / "deploy").glob("requirements-*.txt")) for line in f.read_text().splitlines()):
         if line.strip() and not line.startswith("#"):
-            assert re.match(r"^[A-Za-z0-9_.-]+==[0-9][^;\s]*(; python_version [<>=]+ \"3\.\d+\")?$", line), line
+            assert re.match(r"^[A-Za-z0-9_.-]+==[0-9][^;\s]*"
+                            r"(; python_version [<>=]+ \"3\.\d+\"|; platform_machine == \"(x86_64|aarch64)\")?$", line), line
     run = " ".join(a for i, a in INSTR if i == "RUN")
     for m in re.finditer(r"pip install ([^;&|]*)", run):
         targets = [w for w in m.group(1).split() if not w.startswith("-")]
