@@ -129,7 +129,12 @@ until "$PY" -c "import sys, urllib.request; sys.exit(urllib.request.urlopen('$UR
   sleep 1
 done
 echo "ready after $(secs "$t0") s"
-"$PY" scripts/image_smoke.py "$URL" --bundle models/default || { docker logs --tail 20 "$NAME" >&2; fail "the smoke test failed (above)"; }
+# arm64: another onnxruntime release (deploy/requirements-onnxruntime.txt) on other CPU kernels than
+# the checkout's, so the same decisions and labels, and Q values and probabilities within
+# SMOKE_TOLERANCE (the largest difference is printed)
+smoke_args=()
+[ "$ARCH" = arm64 ] && smoke_args=(--tolerance "${SMOKE_TOLERANCE:-0.05}")
+"$PY" scripts/image_smoke.py "$URL" --bundle models/default "${smoke_args[@]}" || { docker logs --tail 20 "$NAME" >&2; fail "the smoke test failed (above)"; }
 
 # healthcheck: the image's own HEALTHCHECK, on port $PORT; interval 10 s, so healthy within ~15 s
 deadline=$(( $(date +%s) + 60 ))
