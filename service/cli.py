@@ -12,6 +12,8 @@ import argparse
 import json
 import logging
 import os
+import signal
+import sys
 import types
 import typing
 from pathlib import Path
@@ -124,6 +126,13 @@ def settings_from(args: argparse.Namespace):
         raise UserError("bad setting: " + "; ".join(f"{'.'.join(map(str, x['loc']))}: {x['msg']}" for x in e.errors())) from None
 
 
+def _exit_cleanly_on_sigterm() -> None:
+    """SIGTERM means "stop": after uvicorn drains, the process exits 0. Uvicorn raises the signal again with
+    the handler it found once it has shut down; with the default action a process died of it (-15), and a
+    container's PID 1 under qemu-user emulation hung there. A handler of ours turns it into ``SystemExit(0)``."""
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(0))
+
+
 def run(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -135,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
     from scenepolicy.service.app import create_app
 
     http = "scenepolicy.service.protocol:JsonErrorH11Protocol"
+    _exit_cleanly_on_sigterm()
     if settings.workers == 1:
         app = create_app(settings)  # a corrupt bundle stops here with its message (exit 2)
         uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level, timeout_graceful_shutdown=10,

@@ -249,5 +249,15 @@ def test_body_limit_before_reading(shared_bundle, serve):
         assert get(server, "/v1/robots/big/map").json()["error"] == "unknown_robot"
     finally:
         server.stop()
-    # SIGTERM -> uvicorn shuts down within the wait (it re-raises the signal afterwards: -15), not killed (-9)
-    assert server.proc.returncode in (0, -15)
+    # SIGTERM -> uvicorn drains and the process exits 0 within the wait, not killed (-9)
+    assert server.proc.returncode == 0
+
+
+def test_sigterm_ends_serve_with_exit_0(shared_bundle, serve):
+    """A stop is a clean exit, 0, whether the process is a container's PID 1 or not. Uvicorn restores the
+    handler it found and raises SIGTERM again after draining: with the default action a process that is not
+    PID 1 died of the signal (-15), and PID 1 under qemu-user emulation hung at that point."""
+    server = serve(shared_bundle)
+    assert httpx.get(server.url + "/healthz", timeout=10).status_code == 200
+    server.stop()
+    assert server.proc.returncode == 0, server.log_tail()
