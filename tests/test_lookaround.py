@@ -293,6 +293,16 @@ def test_eval_runs_the_gated_bundle_with_its_frontier_and_counts_its_runs(gated_
     assert f01["runs_per_node"] == pytest.approx(2.0, abs=1e-9)
     assert f07["runs_per_node"] == pytest.approx(2 * paths / nodes, rel=0.2)
     assert ours["avg"]["runs_per_node"] == pytest.approx(2.0, abs=1e-9)
+    # its turns: 0 then -30 at a path's first node; +60 then back to -30 at every other node
+    first_share = paths / nodes
+    assert ours["avg"]["rotations_per_node"] == pytest.approx(1.0, abs=1e-9)
+    assert ours["avg"]["views_per_node"] == pytest.approx(2.0, abs=1e-9)
+    assert ours["pooled"]["turn_deg_per_node"] == pytest.approx(30 * first_share + 150 * (1 - first_share), abs=1e-9)
+    assert f07["rotations_per_node"] == pytest.approx(first_share, rel=0.2)
+    for f in (f01, f07):
+        assert f["views_per_node"] == pytest.approx(f["runs_per_node"], abs=1e-9) and f["turn_deg_per_node"] > 0
+    assert rep["methods"]["srm"]["avg"]["rotations_per_node"] == 0.0
+    assert "turn deg/node" in (tmp_path / "out" / "results.md").read_text()
     # mct counts the gate, the policy head per decision and the classifier on each classified view
     parts = ours["mct"]["parts_ms"]
     assert parts["gate"] > 0 and parts["backbone"] > 0 and parts["policy"] > 0

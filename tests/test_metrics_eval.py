@@ -5,7 +5,7 @@ import math
 import pytest
 
 from scenepolicy.actions import INHERIT, ROTATE_0
-from scenepolicy.data.metrics import NodeResult, as_result, average, home_metrics, mean_std
+from scenepolicy.data.metrics import NodeResult, as_result, average, decision_of, home_metrics, mean_std
 
 
 def node(correct, inherited, action, runs):
@@ -16,7 +16,7 @@ def node(correct, inherited, action, runs):
 def test_home_metrics_hand_computed():
     path1 = [node(True, False, ROTATE_0, 1), node(True, True, INHERIT, 0)]
     path2 = [node(True, False, 2, 1), node(False, True, INHERIT, 0)]
-    path2[0].action = 4  # rotate_+60: two hops
+    path2[0].action, path2[0].classified = 4, ((0, 2),)  # rotate_+60: two 30-degree steps
     m = home_metrics([path1, path2])
     assert m["nodes"] == 4
     assert m["acc"] == pytest.approx(3 / 4)
@@ -25,7 +25,21 @@ def test_home_metrics_hand_computed():
     assert m["inherit_rate"] == pytest.approx(0.5)
     assert m["inherit_precision"] == pytest.approx(0.5)
     assert m["rotations_per_node"] == pytest.approx(0.25)
-    assert m["hops_per_node"] == pytest.approx(0.5)
+    assert m["views_per_node"] == pytest.approx(0.5)
+    assert m["turn_deg_per_node"] == pytest.approx(60 / 4)
+
+
+def test_turns_are_counted_from_the_views_when_the_record_has_no_action():
+    """The look-around walk decides several times at a node and records no single action: its
+    turns come from the arrival view and the classified views, in order."""
+    looked = NodeResult(3, (3, 11), None, ((3, 11), (3, 1), (3, 10)), 0, 0.9, True, False)  # 0, +60, back -90
+    turned = NodeResult(3, (3, 0), None, ((3, 10),), 0, 0.9, True, False)  # -60 across view 0
+    kept = NodeResult(3, (3, 5), None, ((3, 5),), 0, 0.9, True, False)
+    m = home_metrics([[looked, turned, kept, node(True, True, None, 0)]])
+    assert m["rotations_per_node"] == pytest.approx(2 / 4)
+    assert m["views_per_node"] == pytest.approx(5 / 4)
+    assert m["turn_deg_per_node"] == pytest.approx((60 + 90 + 60) / 4)
+    assert [decision_of(r) for r in (looked, turned, kept)] == ["rotate", "rotate", "recognize"]
 
 
 def test_re_infinite_when_nothing_right_and_precision_none_without_inherit():

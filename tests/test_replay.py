@@ -139,7 +139,8 @@ def test_replay_equals_the_evaluation_harness(replayed, bundle, data, tmp_path, 
     out = capsys.readouterr()
     assert rc == 0, out.err[-3000:]
     ours = json.loads(out.out)["methods"]["ours"]
-    for key in ("acc", "re", "runs_per_node", "inherit_rate", "inherit_precision", "rotations_per_node", "hops_per_node"):
+    for key in ("acc", "re", "runs_per_node", "inherit_rate", "inherit_precision", "rotations_per_node", "views_per_node",
+                "turn_deg_per_node"):
         assert replayed["avg"][key] == pytest.approx(ours["avg"][key], abs=1e-9), key
         for home, figs in ours["per_home"].items():
             assert replayed["per_home"][home][key] == pytest.approx(figs[key], abs=1e-9), (home, key)

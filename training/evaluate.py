@@ -48,7 +48,7 @@ from scenepolicy.actions import ROTATE_0
 from scenepolicy.errors import UserError
 from scenepolicy.labelling import LabellingRule
 from scenepolicy.training import baselines as B
-from scenepolicy.data.metrics import NodeResult, as_result, average, count, mean_std, pooled
+from scenepolicy.data.metrics import LOOK_AROUND, NodeResult, as_result, average, count, mean_std, pooled
 
 METHODS = ("srm", "srm-bayes", "srm-bayes-k2", "srm-bayes-k3", "threshold", "vsm", "none", "random", "faithful", "ours", "oracle")
 ORACLES = ("oracle-confident", "oracle-best", "oracle-any")
@@ -598,7 +598,7 @@ def gated_method(models: Models, entries, homes, paths, arrays, timed, cache) ->
     for c in models.prices:
         per_seed = [_figures_of(GE.walk_results(e["walk"], path_set, paths, (c, e["walk"].default_price[1]), pose=True), homes)["avg"]
                     for e in entries]
-        frontier.append({"run_price": c, **{k: mean_std([f[k] for f in per_seed])["mean"] for k in ("acc", "re", "runs_per_node")},
+        frontier.append({"run_price": c, **{k: mean_std([f[k] for f in per_seed])["mean"] for k in ("acc", "re", "runs_per_node") + LOOK_AROUND},
                          "acc_std": mean_std([f["acc"] for f in per_seed])["std"]})
     keys = seeds[0]["avg"]
     return {
@@ -685,7 +685,8 @@ def _pm(r: dict, key: str, nd: int = 3) -> str:
 def _table(report: dict, keys: Sequence[str]) -> list[str]:
     ms = report["methods"]
     homes = [h["name"] for h in report["homes"]]
-    head = ["method"] + homes + ["avg acc", "avg re", "runs/node", "inherit rate", "inherit prec.", "rot./node", "mct ms", "decode ms"]
+    head = ["method"] + homes + ["avg acc", "avg re", "runs/node", "inherit rate", "inherit prec.", "rot./node", "views/node",
+                                 "turn deg/node", "mct ms", "decode ms"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for k in keys:
         if k not in ms:
@@ -698,7 +699,8 @@ def _table(report: dict, keys: Sequence[str]) -> list[str]:
         row = [r["name"] + (f" ({r['n_seeds']} seeds)" if r.get("n_seeds", 1) > 1 else "")]
         row += [_fmt(r["per_home"][h]["acc"]) for h in homes]
         row += [_pm(r, "acc"), _pm(r, "re", 2), _pm(r, "runs_per_node", 2), _pm(r, "inherit_rate", 2),
-                _pm(r, "inherit_precision", 2), _pm(r, "rotations_per_node", 2), mct_s, _fmt(mct["decode_ms_per_node"], 2)]
+                _pm(r, "inherit_precision", 2), _pm(r, "rotations_per_node", 2), _pm(r, "views_per_node", 2),
+                _pm(r, "turn_deg_per_node", 1), mct_s, _fmt(mct["decode_ms_per_node"], 2)]
         lines.append("| " + " | ".join(row) + " |")
     return lines
 
@@ -735,8 +737,10 @@ def markdown(report: dict) -> str:
     if ours.get("frontier"):
         from scenepolicy.training.frontier_plot import frontier_table
 
-        lines += ["## Ours across prices (one model, mean over seeds)", "", "| run price | acc | runs/node | re |", "|---|---|---|---|"]
-        lines += [f"| {f['run_price']:g} | {_fmt(f['acc'])} ± {_fmt(f.get('acc_std'))} | {_fmt(f['runs_per_node'], 3)} | {_fmt(f['re'], 3)} |"
+        lines += ["## Ours across prices (one model, mean over seeds)", "",
+                  "| run price | acc | runs/node | re | rot./node | views/node | turn deg/node |", "|---|---|---|---|---|---|---|"]
+        lines += [f"| {f['run_price']:g} | {_fmt(f['acc'])} ± {_fmt(f.get('acc_std'))} | {_fmt(f['runs_per_node'], 3)} | {_fmt(f['re'], 3)} "
+                  f"| {_fmt(f.get('rotations_per_node'), 3)} | {_fmt(f.get('views_per_node'), 3)} | {_fmt(f.get('turn_deg_per_node'), 1)} |"
                   for f in ours["frontier"]]
         np_ = ours.get("no_pose") or {}
         lines += ["", f"Without pose (robots without odometry), default price: acc {_fmt(np_.get('acc'))}, "

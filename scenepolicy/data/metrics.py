@@ -7,7 +7,9 @@ record per node. Records only need these attributes (``NodeResult`` below has th
 - ``correct``: the node's label equals the scan point's label;
 - ``inherited``: the node took the previous node's label without running the classifier;
 - ``n_classifier_runs``: classified views at this node (a classifier run = one view classified);
-- ``action``: index into ``scenepolicy.actions.ACTIONS`` (None where a method has no action).
+- ``initial`` and ``classified``: the arrival view and the views classified at the node, in the
+  order the camera faced them; the turns are counted from these, so a method that decides
+  several times at a node (the look-around walk, the service) is counted as it turned.
 
 Figures (``home_metrics``):
 
@@ -16,8 +18,11 @@ Figures (``home_metrics``):
 - ``runs_per_node`` = classifier runs / nodes;
 - ``inherit_rate`` = inherited nodes / nodes; ``inherit_precision`` = correct inherited /
   inherited (None when nothing was inherited);
-- ``rotations_per_node`` = nodes whose action turned the camera (a non-zero angle) / nodes, and
-  ``hops_per_node`` = 30-degree steps turned / nodes.
+- ``rotations_per_node`` = nodes where the camera turned away from the arrival view / nodes;
+- ``views_per_node`` = classified views / nodes (each is one classifier run, so it equals
+  ``runs_per_node``; it is the look-around figure the service's ``views_deg`` lists);
+- ``turn_deg_per_node`` = degrees turned / nodes: from the arrival view to each classified view
+  in turn, the short way round (the oracles that classify all 12 views turn 330 degrees or more).
 
 ``average`` takes the plain mean over homes of each figure (the paper averages per-home
 accuracies); ``pooled`` figures over all nodes of all homes are given beside it.
@@ -30,8 +35,8 @@ import math
 from dataclasses import asdict, dataclass, field
 from typing import Any, Iterable, Sequence
 
-from scenepolicy.actions import ANGLES, INHERIT, VIEW_STEP_DEG
-from scenepolicy.data.homes import ViewRef
+from scenepolicy.actions import VIEW_STEP_DEG
+from scenepolicy.data.homes import VIEWS_PER_POINT, ViewRef
 
 
 @dataclass
@@ -76,11 +81,23 @@ def as_result(rec: Any) -> NodeResult:
     )
 
 
-def _rotation_hops(action: int | None) -> int:
-    if action is None or action == INHERIT:
-        return 0
-    angle = ANGLES[action]
-    return abs(angle) // VIEW_STEP_DEG
+def turn_steps(initial: ViewRef, classified: Sequence[ViewRef]) -> list[int]:
+    """Signed 30-degree steps of each turn at a node (positive = clockwise): from the arrival
+    view to each classified view in order, the short way round; a view already faced is no turn."""
+    steps, facing = [], int(initial[1])
+    for _, k in classified:
+        step = (int(k) - facing + VIEWS_PER_POINT // 2) % VIEWS_PER_POINT - VIEWS_PER_POINT // 2
+        if step:
+            steps.append(step)
+        facing = int(k)
+    return steps
+
+
+def decision_of(r: Any) -> str:
+    """The service's word for a node (``inherit``, ``recognize`` the frame in hand, ``rotate``)."""
+    if r.inherited:
+        return "inherit"
+    return "rotate" if turn_steps(r.initial, r.classified) else "recognize"
 
 
 @dataclass
@@ -90,8 +107,8 @@ class Counts:
     runs: int = 0
     inherited: int = 0
     inherited_correct: int = 0
-    rotations: int = 0
-    hops: int = 0
+    rotations: int = 0  # nodes that turned
+    turn_deg: int = 0
 
     def add(self, r: Any) -> None:
         self.nodes += 1
@@ -100,9 +117,9 @@ class Counts:
         if r.inherited:
             self.inherited += 1
             self.inherited_correct += int(bool(r.correct))
-        h = _rotation_hops(getattr(r, "action", None))
-        self.rotations += int(h > 0)
-        self.hops += h
+        steps = turn_steps(r.initial, r.classified)
+        self.rotations += int(bool(steps))
+        self.turn_deg += VIEW_STEP_DEG * sum(abs(s) for s in steps)
 
     def __iadd__(self, other: "Counts") -> "Counts":
         for k in asdict(self):
@@ -121,11 +138,14 @@ class Counts:
             "inherit_rate": self.inherited / n,
             "inherit_precision": (self.inherited_correct / self.inherited) if self.inherited else None,
             "rotations_per_node": self.rotations / n,
-            "hops_per_node": self.hops / n,
+            "views_per_node": self.runs / n,
+            "turn_deg_per_node": self.turn_deg / n,
         }
 
 
-FIGURES = ("acc", "re", "runs_per_node", "inherit_rate", "inherit_precision", "rotations_per_node", "hops_per_node")
+FIGURES = ("acc", "re", "runs_per_node", "inherit_rate", "inherit_precision", "rotations_per_node", "views_per_node",
+           "turn_deg_per_node")
+LOOK_AROUND = ("rotations_per_node", "views_per_node", "turn_deg_per_node")  # how often a method looks around
 
 
 def count(paths: Iterable[Sequence[Any]]) -> Counts:
