@@ -9,7 +9,7 @@ export OMP_NUM_THREADS ?= 2
 
 IMAGE ?= scenepolicy
 
-.PHONY: demo test soak venv data models serve bench clean image image-test image-test-arm64 fleet-test
+.PHONY: demo test soak venv data models serve bench clean image image-test image-test-arm64 fleet-test reproduce
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -47,6 +47,11 @@ bench: $(STAMP)
 	$(BIN)/python bench/scaling.py --out docs/bench
 	$(BIN)/python bench/service_load.py --robots 16 --rate 2 --seconds 30 --store memory
 	$(BIN)/python bench/service_load.py --robots 16 --rate 2 --seconds 30 --store redis
+
+# Table II at one panel density on the shipped bundle from a clone (no `make models`), printed beside
+# RESULTS.md's figures (scripts/reproduce.py; REPRODUCE_ARGS="--density 0.6" for another density)
+reproduce: $(STAMP)
+	$(BIN)/python scripts/reproduce.py $(REPRODUCE_ARGS)
 
 serve: $(STAMP)
 	$(BIN)/scenepolicy serve --bundle models/default
