@@ -30,6 +30,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))  # noqa: E402 - run as a script from any folder
 
+from scenepolicy.data.metrics import LOOK_AROUND  # noqa: E402
 from scenepolicy.errors import UserError  # noqa: E402
 
 METHODS = ("srm", "srm-bayes", "srm-bayes-k2", "threshold", "ours", "oracle-best")
@@ -79,12 +80,12 @@ def rows(rep: dict, ref: dict, seed: int | None) -> list[dict]:
             if theirs is not None:
                 src = same_seed or theirs
                 row["committed"] = src["mct"]["ms_per_node"] if key == "mct" else src["avg"].get(key)
-                if m == "ours" and key != "mct":
+                if m == "ours" and key not in ("mct",) + LOOK_AROUND:  # the committed look-around counts missed Ours' turns
                     seeds = [s["avg"][key] for s in theirs.get("seeds") or [] if s["avg"].get(key) is not None]
                     row["seeds_mean"] = theirs["avg"].get(key)
                     row["seeds_range"] = [min(seeds), max(seeds)] if seeds else None
-                    row["within_seed_range"] = (bool(seeds) and value is not None
-                                                and min(seeds) - 1e-9 <= value <= max(seeds) + 1e-9)
+                    row["within_seed_range"] = (None if not seeds or value is None
+                                                else min(seeds) - 1e-9 <= value <= max(seeds) + 1e-9)
             row["difference"] = _diff(value, row.get("committed"))
             out.append(row)
     return out
@@ -124,8 +125,8 @@ def markdown(summary: dict) -> str:
                                                          "differences are not only noise)") + ".",
              "", f"Ours: the committed figure is that of seed {s['seed']} (the bundle's), beside it the five seeds' "
                  "mean and range (RESULTS.md's seed spread); 'in range' says whether the reproduced value lies in it.",
-             "Committed rot./node are 0.00 for every method: that evaluation did not count the look-around walk's turns, "
-             "and views/node and turn deg/node did not exist then.", "",
+             "The committed evaluation counted a node's turns from its one action, which the look-around walk does not "
+             "record: its rot./node for Ours is 0.00, and views/node and turn deg/node did not exist then.", "",
              "| method | figure | reproduced | committed | difference | 5 seeds mean | 5 seeds range | in range |",
              "|---|---|---|---|---|---|---|---|"]
     for r in s["rows"]:
@@ -134,7 +135,7 @@ def markdown(summary: dict) -> str:
         lines.append(f"| {r['name']} | {r['figure']} | {_f(r['reproduced'], nd)} | {_f(r.get('committed'), nd)} | "
                      f"{_f(r['difference'], nd, sign=True)} | {_f(r.get('seeds_mean'), nd)} | "
                      f"{'-' if not rng else _f(rng[0], nd) + ' - ' + _f(rng[1], nd)} | "
-                     f"{'-' if 'within_seed_range' not in r else ('yes' if r['within_seed_range'] else 'no')} |")
+                     f"{ {True: 'yes', False: 'no'}.get(r.get('within_seed_range'), '-')} |")
     lines += ["", f"mct Ours / SRM (this run): {_f(s['mct_ratio'], 2)}; committed (5 seeds' mean / SRM): "
                   f"{_f(s['committed_mct_ratio'], 2)}; machine load average at the start {s['load_start']}, at the end {s['load_end']}.",
               "", "## Ours across prices (reproduced: the bundle's seed; committed: mean of 5 seeds)", "",
