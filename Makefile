@@ -11,7 +11,7 @@ export OMP_NUM_THREADS ?= 2
 
 IMAGE ?= scenepolicy
 
-.PHONY: demo test soak venv data places5 models serve bench clean image image-test image-test-arm64 fleet-test
+.PHONY: demo test soak venv data places5 models serve bench clean image image-test image-test-arm64 fleet-test reproduce
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -53,6 +53,11 @@ models: $(STAMP)
 BENCH_OUT ?= runs/bench
 bench: $(STAMP)
 	$(BIN)/python bench/run_all.py --out $(BENCH_OUT)
+
+# Table II at one panel density on the shipped bundle from a clone (no `make models`), printed beside
+# RESULTS.md's figures (scripts/reproduce.py; REPRODUCE_ARGS="--density 0.6" for another density)
+reproduce: $(STAMP)
+	$(BIN)/python scripts/reproduce.py $(REPRODUCE_ARGS)
 
 serve: $(STAMP)
 	$(BIN)/scenepolicy serve --bundle models/default
