@@ -2,11 +2,11 @@
 beside the committed figures (`make reproduce`).
 
 It renders the pipeline's test homes at one panel density (`sim.cached_homes.test_homes`: seed 20263,
-scenes 8-12, places5/val photos) and its validation homes (`VALIDATION_HOMES`) once into `cache/homes`,
+scenes 8-12, places5/val photos) and its validation homes (`VALIDATION_HOMES`) once into `runs/cache/homes`,
 then runs `scenepolicy eval` on the shipped bundle (`models/default`) with the methods of Table II
 that need nothing a clone lacks: SRM, SRM-Bayes and its every-2nd-node variant (tuned on the
 validation homes), the threshold baseline, Ours (the bundle's own policy, one training seed) with
-its price frontier, and the best-actions oracle. The per-view arrays go to `cache/arrays` and are
+its price frontier, and the best-actions oracle. The per-view arrays go to `runs/cache/arrays` and are
 reused by later runs. The printed table gives, per row, the reproduced value, the committed one
 (`docs/results/density_XX/results.json`, the evaluation RESULTS.md quotes) and their difference;
 Ours is set beside the committed run of the same seed and beside the five seeds' range.
