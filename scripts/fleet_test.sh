@@ -5,7 +5,7 @@
 #
 # 1. images: the service image with `make image` on the base of scripts/image_base.sh (or $BASE),
 #    HAProxy and Redis from Debian's packages on the same base (deploy/haproxy, deploy/redis).
-# 2. frames: one generated home (scenepolicy sim generate, cached in cache/fleet/homes).
+# 2. frames: one generated home (scenepolicy sim generate, cached in runs/cache/fleet/homes).
 # 3. the stack (project scenepolicy-fleet-test-PID, balancer on a free loopback port, a random
 #    API key in a mounted keys file) with 1 replica: scripts/fleet_load.py replays the robots'
 #    paths through the balancer -> throughput with 1 replica.
@@ -37,7 +37,7 @@ done
 [ "$REPLICAS" -ge 2 ] || { echo "fleet_test.sh: --replicas must be at least 2 (one is killed)" >&2; exit 2; }
 PY=${PY:-.venv/bin/python}
 IMAGE=${FLEET_IMAGE:-scenepolicy-fleet:local}
-HOMES=${FLEET_HOMES:-cache/fleet/homes}
+HOMES=${FLEET_HOMES:-runs/cache/fleet/homes}
 PROJECT=scenepolicy-fleet-test-$$
 t_start=$(date +%s)
 fail() { echo "fleet_test.sh: FAIL: $*" >&2; exit 1; }
