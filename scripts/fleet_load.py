@@ -1,7 +1,7 @@
 """Load generator for a scenepolicy fleet: K robots walk paths of AVD-format homes through one URL
 (the load balancer) with the real protocol, then each robot's map is compared with what it walked.
 
-    python scripts/fleet_load.py --server http://127.0.0.1:8080 --data cache/fleet/homes \\
+    python scripts/fleet_load.py --server http://127.0.0.1:8080 --data runs/cache/fleet/homes \\
         --robots 16 --paths 3 [--api-key-file F] [--fault 0.3='docker kill X' ...] [--json out.json]
 
 Each robot walks its own paths (``scenepolicy.data.paths.generate_paths`` of the homes, seeded); at each
