@@ -185,9 +185,7 @@ class Engine:
                 "pending": {"node_id": p.node_id, "angle_deg": p.angle_deg, "action": p.action, "since": p.seen_at},
             })
         if p.gated:  # the belief after the views seen so far labels it
-            n = p.look.n_views
-            done = self.lookaround.finish(state, p.node, p.look, req.now, view="initial_abandoned", recognized=n > 0,
-                                          classifier_runs=n)
+            done = self.lookaround.abandon(state, p, req.now, clock)
         else:
             with clock.stage("classifier"):
                 probs = self.rt.classify(self._classifier_features(p))

@@ -15,9 +15,10 @@ setting (sticky, from any node request that gives ``price``/``turn_price``) or t
 from __future__ import annotations
 
 import numpy as np
+from PIL import Image
 
 from scenepolicy import gated_state as G
-from scenepolicy.actions import ACTIONS
+from scenepolicy.actions import ACTIONS, ROTATE_0
 from scenepolicy.labelling import fuse, transition, uniform
 from scenepolicy.service.schemas import Pose
 from scenepolicy.service.state import Encoded, LookPending, LookState, NodeDraft, NodeRecord, PrevNode, SessionState
@@ -77,6 +78,8 @@ class LookAroundSteps:
             state.pending = LookPending(node_id=node.node_id, gated=True, action=ACTIONS[action], angle_deg=turn, look=look,
                                         first_node=look.first, seen_at=now, q=q,
                                         node=node.model_copy(update=dict(decision="rotate", angle_deg=turn, inherited=False)))
+            if look.first and look.n_views == 0 and img is not None:
+                state.pending.initial_crop = Encoded.of(self.rt.crop(img))
             return {"decision": "rotate", "action": ACTIONS[action], "angle_deg": turn, "status": "awaiting_view",
                     "classifier_runs": look.n_views, "q": q, "views_deg": list(look.angles)}
 
@@ -89,9 +92,21 @@ class LookAroundSteps:
         prev.gate_probs, prev.pose = look.gate_cur, node.pose
         prev.since_run = 0 if n else look.since_run + 1
         prev.run_pose = node.pose if n else look.run_pose
-        # the frame where the classifier last ran: this node's own (None: ``memory``), else the one inherited with the label
-        prev.run_memory = None if n else (before.run_memory or before.memory)
+        # the frame where the classifier last ran: this node's own (None: ``memory``), else the one inherited
+        # with the label; a node labelled without any view and with nothing before it (a state stored by an
+        # older build) has only its own
+        prev.run_memory = None if n or before is None else (before.run_memory or before.memory)
         return done
+
+    def abandon(self, state: SessionState, pending: LookPending, now: float, clock) -> NodeRecord:
+        """Label a pending node from the views seen so far; a first node that has seen none is labelled
+        from its initial frame (kept for this), never from the uniform prior."""
+        look = pending.look
+        if look.n_views == 0 and pending.initial_crop is not None:
+            self._classify(look, Image.fromarray(pending.initial_crop.array(), "RGB"), ROTATE_0, clock)
+        n = look.n_views
+        return self.finish(state, pending.node, look, now, view="initial_abandoned", recognized=n > 0, classifier_runs=n,
+                           views_deg=list(look.angles))
 
     def _accept(self, state: SessionState, node: NodeDraft, look: LookState, now: float, q) -> dict:
         n = look.n_views

@@ -171,6 +171,9 @@ class LookPending(Record):
     seen_at: float
     q: list[float]
     node: NodeDraft
+    # a path's first node that turned before any view has nothing to inherit: its initial frame
+    # (the classifier's crop) is kept, so that abandoning the node labels it from that frame
+    initial_crop: Encoded | None = None
 
 
 class StoredAnswer(TypedDict):

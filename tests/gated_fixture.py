@@ -36,10 +36,12 @@ class _TinyGate(torch.nn.Module):
         return torch.relu(self.lin(torch.relu(self.conv(image)).mean(dim=(2, 3))))
 
 
-def _scripted_head(n_labels: int, parts=G.LAYOUT_PARTS, jitter: float = 0.0, seed: int = 5) -> torch.nn.Module:
+def _scripted_head(n_labels: int, parts=G.LAYOUT_PARTS, jitter: float = 0.0, seed: int = 5,
+                   first_node_turns: bool = False) -> torch.nn.Module:
     """The scripted head over the state of ``parts``; ``jitter`` > 0 adds three hidden units with
     small random weights on every input, so that every part of the state moves the q values
-    (by far less than the script's margins, which still decide)."""
+    (by far less than the script's margins, which still decide). ``first_node_turns``: the first
+    node turns +60 before any view, like every other node at a low price."""
     from scenepolicy.training.train_gated import QNet
 
     layout = G.state_layout(n_labels, parts)
@@ -62,7 +64,8 @@ def _scripted_head(n_labels: int, parts=G.LAYOUT_PARTS, jitter: float = 0.0, see
             l2.weight[i, i] = 1.0
         l3.bias[:] = -5.0
         l3.weight[ROT_P60, 0] = 4.0   # no view yet: +60 ...
-        l3.weight[ROT_0, 3] = 20.0    # ... unless first node: classify the frame in hand
+        if not first_node_turns:
+            l3.weight[ROT_0, 3] = 20.0    # ... unless first node: classify the frame in hand
         l3.weight[INHERIT, 0] = 3.0   # no view yet and price >= 0.5: inherit wins over +60
         l3.weight[INHERIT, 4] = 2.0
         l3.weight[ROT_M30, 1] = 6.0   # one view: turn to -30
@@ -79,6 +82,12 @@ def _scripted_head(n_labels: int, parts=G.LAYOUT_PARTS, jitter: float = 0.0, see
 def jittered_head(n_labels: int, parts=G.LAYOUT_PARTS) -> torch.nn.Module:
     """The scripted decisions, with q values that depend on the whole state (state parity tests)."""
     return _scripted_head(n_labels, parts, jitter=0.1)
+
+
+def first_turn_head(n_labels: int, parts=G.LAYOUT_PARTS) -> torch.nn.Module:
+    """The scripted decisions, except that a path's first node turns +60 before any view (its
+    answer is ``rotate`` with no view classified yet)."""
+    return _scripted_head(n_labels, parts, first_node_turns=True)
 
 
 def make_tiny_gated_bundle(out: Path, shared_bundle: Path, default_price=(0.25, 0.02), head=None,

@@ -4,7 +4,9 @@ through the service (TestClient and real HTTP with the SDK), the price knob."""
 from __future__ import annotations
 
 import io
+from pathlib import Path
 
+import httpx
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
@@ -13,6 +15,7 @@ from PIL import Image
 from scenepolicy import gated_state as G
 from scenepolicy.actions import INHERIT
 from scenepolicy.bundle import load_bundle
+from scenepolicy.labelling import uniform
 from scenepolicy.service.app import create_app
 from scenepolicy.service.settings import Settings
 
@@ -437,3 +440,44 @@ def test_each_seed_checkpoint_runs_at_its_own_default_price(gated_bundle, tmp_pa
     save_policy(older, _scripted_head(n), GatedConfig(hidden=8), bundle.labels, {"seed": 2})
     assert GatedPolicy.from_checkpoint(str(own), bundle).default_price == (0.45, 0.03)
     assert GatedPolicy.from_checkpoint(str(older), bundle).default_price == bundle.default_price == (0.25, 0.02)
+
+
+# --- a path's first node that turns before any view, then abandoned (real server) ----------------
+
+
+@pytest.fixture(scope="module")
+def first_turn_bundle(tmp_path_factory, shared_bundle) -> Path:
+    from gated_fixture import first_turn_head, make_tiny_gated_bundle
+
+    n = len(load_bundle(shared_bundle).labels)
+    return make_tiny_gated_bundle(tmp_path_factory.mktemp("bundles") / "first-turn", shared_bundle, head=first_turn_head(n))
+
+
+def _classified_alone(bundle: Path, data: bytes) -> dict[str, float]:
+    """The label distribution of one frame classified by the bundle's classifier with a uniform prior."""
+    from scenepolicy.labelling import fuse
+    from scenepolicy.service.images import decode
+    from scenepolicy.service.runtime import Runtime
+
+    rt = Runtime(bundle)
+    img = decode(data, 4096, 4096, draft_to=(rt.spec.width, rt.spec.height))
+    probs = rt.classify(rt.features(rt.normalise(rt.crop(img))))
+    return dict(zip(rt.labels, (float(v) for v in fuse(uniform(len(rt.labels)), probs))))
+
+
+@pytest.mark.parametrize("new_path", [False, True], ids=["same-path", "new-path"])
+def test_abandoning_a_first_node_that_turned_before_any_view_labels_it_from_its_image(first_turn_bundle, serve, new_path):
+    server = serve(first_turn_bundle)
+    with httpx.Client(base_url=server.url, timeout=10) as c:
+        a = _post(c, "f1", jpeg(1), "n1").json()
+        assert (a["status"], a["angle_deg"], a["views_deg"], a["first_node"]) == ("awaiting_view", 60, [], True)
+        extra = {"new_path": "true"} if new_path else {}
+        b = _post(c, "f1", jpeg(2), "n2", abandon_pending="true", **extra)
+        assert b.status_code == 200, b.text
+        assert b.json()["abandoned"]["node_id"] == "n1"
+        nodes = {n["node_id"]: n for n in c.get("/v1/robots/f1/map").json()["nodes"]}
+    n1 = nodes["n1"]
+    assert (n1["view"], n1["recognized"], n1["decision"]) == ("initial_abandoned", True, "rotate")
+    expected = _classified_alone(first_turn_bundle, jpeg(1))
+    assert n1["probs"] == pytest.approx(expected, abs=1e-5)
+    assert max(expected.values()) > 1.0 / len(expected) + 1e-3  # not the uniform prior
