@@ -152,12 +152,15 @@ def redis_binary() -> str | None:
 
 class RedisServer:
     """``redis-server`` on loopback with its files in ``workdir``; with ``aof``, append-only
-    persistence (fsync on every write), so a restart keeps the data."""
+    persistence (fsync on every write), so a restart keeps the data. ``args`` adds options
+    (``("--maxmemory", "4mb", "--maxmemory-policy", "noeviction")``)."""
 
-    def __init__(self, workdir: str | Path, *, aof: bool = False, port: int | None = None) -> None:
+    def __init__(self, workdir: str | Path, *, aof: bool = False, port: int | None = None,
+                 args: tuple[str, ...] = ()) -> None:
         self.workdir = Path(workdir)
         self.aof = aof
         self.port = port or free_port()
+        self.args = tuple(args)
         self.proc: subprocess.Popen | None = None
 
     @property
@@ -173,6 +176,7 @@ class RedisServer:
                 "--appendonly", "yes" if self.aof else "no", "--daemonize", "no"]
         if self.aof:
             args += ["--appendfsync", "always"]
+        args += self.args
         self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         return self.wait_ready(timeout)
 

@@ -143,6 +143,9 @@ def run(args: argparse.Namespace) -> int:
     from scenepolicy.service.runtime import Runtime
 
     Runtime(settings.bundle, threads=settings.threads, providers=settings.providers).warmup()  # check once before forking
+    from scenepolicy.service.store import make_store
+
+    make_store(settings).close()  # the store's start-up checks (Redis's eviction policy), once before forking
     uvicorn.run("scenepolicy.service.app:create_app", factory=True, host=settings.host, port=settings.port, workers=settings.workers,
                 log_level=settings.log_level, timeout_graceful_shutdown=10, http=http)
     return 0

@@ -28,6 +28,11 @@ from scenepolicy.service.store import ANONYMOUS, BaseStore, make_store
 log = logging.getLogger("scenepolicy.service")
 
 
+def _damaged(robot_id: str, damage: str) -> str:
+    return (f"the store lost part of the session of robot {robot_id} ({damage}): Redis evicted keys or they were "
+            "deleted; the map is incomplete and is not served")
+
+
 class ServiceCore:
     def __init__(self, settings: Settings, runtime: Runtime | None = None, store: BaseStore | None = None):
         self.settings = settings
@@ -84,7 +89,14 @@ class ServiceCore:
               owner: str = ANONYMOUS) -> tuple[SessionState, bool]:
         """(the robot's session, whether it is new). A request that names the session it continues
         (``session_id``) gets ``session_lost`` when the store no longer has that session (memory
-        store restarted, Redis restarted without persistence): never a silent restart."""
+        store restarted, Redis restarted without persistence): never a silent restart. A session
+        whose keys fell out of step (Redis evicted some) is ``session_lost`` with the cause; with
+        ``new_path`` what is left of it is dropped and a new session starts."""
+        if txn.damage is not None:
+            if not new_path:
+                raise ApiError("session_lost", _damaged(robot_id, txn.damage) + ". Send the next node with new_path=true "
+                               "(without session_id) to start a new session")
+            txn.discard()
         if txn.blob is not None:
             if session_id and txn.session_id and session_id != txn.session_id and not new_path:
                 raise ApiError("session_lost", f"robot {robot_id} now has another session than {session_id}; "
@@ -94,6 +106,9 @@ class ServiceCore:
             raise ApiError("session_expired", f"the session of robot {robot_id} expired after {self.settings.ttl_s:.0f} s idle; "
                            "send the next node with new_path=true to start a new session, or DELETE the robot")
         if session_id and not new_path:
+            if session_id == txn.ended_session:
+                raise ApiError("session_lost", f"the session {session_id} of robot {robot_id} was ended by a DELETE; its map "
+                               "is gone. Send the next node with new_path=true (without session_id) to start a new session")
             raise ApiError("session_lost", f"the session {session_id} of robot {robot_id} is not in the store (the store "
                            "lost its data); its map is gone. Send the next node with new_path=true to start a new session")
         if not create:
@@ -200,6 +215,8 @@ class ServiceCore:
     # ---- reading and ending sessions ---------------------------------------------------------------
     def map(self, robot_id: str) -> dict:
         snap = self.store.snapshot(robot_id)
+        if snap.damage is not None:  # never a partial map served as complete
+            raise ApiError("session_lost", _damaged(robot_id, snap.damage))
         if snap.blob is None:
             if snap.expired:
                 raise ApiError("session_expired", f"the session of robot {robot_id} expired after {self.settings.ttl_s:.0f} s idle")
@@ -217,14 +234,15 @@ class ServiceCore:
 
     def readiness(self) -> dict:
         rt = self.runtime
-        store_ok = self.store.ping()
+        store_problem = self.store.problem()
+        store_ok = store_problem is None
         ready = rt.ready and store_ok
         import onnxruntime as ort
         return {
             "ready": ready, "bundle": rt.describe(), "providers": rt.active_providers, "provider": rt.provider,
             "available_providers": ort.get_available_providers(), "warmup_ms": rt.warmup_ms,
             "store": self.store.name, "store_ok": store_ok,
-            "detail": None if ready else ("session store unreachable" if not store_ok else "warming up"),
+            "detail": None if ready else (store_problem or "warming up"),
         }
 
     def close(self) -> None:

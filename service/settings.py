@@ -49,6 +49,9 @@ class Settings(BaseSettings):
     max_lock_waiters_per_robot: int = Field(8, ge=1, description="requests waiting for one busy robot at once; more get robot_busy")
     redis_socket_timeout_s: float = Field(0.5, gt=0, description="Redis socket timeout in seconds (an outage answers 503 within about a second)")
     redis_retries: int = Field(1, ge=0, le=5, description="quick retries of a Redis command that timed out")
+    allow_evicting_redis: bool = Field(
+        False, description="start even when Redis's maxmemory-policy is not noeviction: an evicting Redis drops "
+                           "session keys, and the robots it hits get session_lost")
     log_level: str = Field("info", description="debug, info, warning or error")
 
     @field_validator("api_keys")

@@ -44,6 +44,7 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Iterator
 
+from scenepolicy.errors import UserError
 from scenepolicy.service.schemas import ApiError
 
 log = logging.getLogger("scenepolicy.service")
@@ -69,6 +70,8 @@ class Txn:
         self.owner: str | None = None
         self.map_len = 0
         self.legacy = False  # Redis: a state of the older layout (whole map inside the state)
+        self.damage: str | None = None  # Redis: how the session's keys fell out of step (evicted keys), if they did
+        self.ended_session: str | None = None  # the session id a DELETE ended, while its tombstone lasts
 
     def save(self, blob: bytes, records: list[bytes] = (), ids: list[str] = (), session_id: str | None = None,
              owner: str | None = None) -> None:
@@ -81,6 +84,12 @@ class Txn:
 
     def delete(self) -> bool:
         return self.store._delete(self)
+
+    def discard(self) -> None:
+        """Drops what is left of a damaged session, so that a new one starts in its place."""
+        self.store._delete(self, ended=False)
+        self.blob, self.expired, self.session_id, self.owner, self.map_len = None, False, None, None, 0
+        self.legacy, self.damage = False, None
 
     def has_node(self, node_id: str) -> bool:
         return self.store._has_node(self, node_id)
@@ -98,6 +107,7 @@ class Snapshot:
     session_id: str | None = None
     records: list[bytes] = field(default_factory=list)
     legacy: bool = False
+    damage: str | None = None  # the session's keys are out of step: never served as a complete map
 
 
 class BaseStore:
@@ -159,6 +169,10 @@ class BaseStore:
     def _lock_remaining_s(self, robot_id: str) -> float:
         return 1.0
 
+    def problem(self) -> str | None:
+        """Why the store cannot take sessions now (/readyz's detail); None when it can."""
+        raise NotImplementedError
+
     def close(self) -> None:
         pass
 
@@ -182,6 +196,7 @@ class MemoryStore(BaseStore):
         self._data: OrderedDict[str, _Entry] = OrderedDict()  # by expiry
         self._owners: dict[str, int] = {}
         self._tombs: dict[str, float] = {}
+        self._ended: dict[str, tuple[str, float]] = {}  # robot -> (session id a DELETE ended, until)
         self._locks: dict[str, list] = {}
 
     def _forget(self, robot: str) -> _Entry | None:  # under _guard
@@ -203,6 +218,8 @@ class MemoryStore(BaseStore):
             gone.append(robot)
         if len(self._tombs) > 4 * self.max_sessions + 1000:
             self._tombs = {r: t for r, t in self._tombs.items() if t > now}
+        if len(self._ended) > 4 * self.max_sessions + 1000:
+            self._ended = {r: e for r, e in self._ended.items() if e[1] > now}
         self._evicted(gone)
 
     def _fill(self, txn: Txn) -> None:
@@ -215,6 +232,9 @@ class MemoryStore(BaseStore):
                 return
             t = self._tombs.get(txn.robot_id)
             txn.expired = t is not None and t > now
+            ended = self._ended.get(txn.robot_id)
+            if ended is not None and ended[1] > now:
+                txn.ended_session = ended[0]
 
     @contextlib.contextmanager
     def transaction(self, robot_id: str) -> Iterator[Txn]:
@@ -266,9 +286,11 @@ class MemoryStore(BaseStore):
             self._owners[e.owner] = self._owners.get(e.owner, 0) + 1
             self._tombs.pop(txn.robot_id, None)
 
-    def _delete(self, txn: Txn) -> bool:
+    def _delete(self, txn: Txn, ended: bool = True) -> bool:
         with self._guard:
             self._tombs.pop(txn.robot_id, None)
+            if ended and txn.session_id:
+                self._ended[txn.robot_id] = (txn.session_id, time.monotonic() + self.ttl_s + self.tombstone_s)
             return self._forget(txn.robot_id) is not None
 
     def _has_node(self, txn: Txn, node_id: str) -> bool:
@@ -310,8 +332,8 @@ class MemoryStore(BaseStore):
             self._purge(time.monotonic())
             return len(self._data)
 
-    def ping(self) -> bool:
-        return True
+    def problem(self) -> str | None:
+        return None
 
 
 _NOW = """
@@ -387,13 +409,66 @@ _UNLOCK = "if redis.call('GET', KEYS[1]) == ARGV[1] then return redis.call('DEL'
 _RENEW = "if redis.call('GET', KEYS[1]) == ARGV[1] then return redis.call('PEXPIRE', KEYS[1], ARGV[2]) end return 0"
 
 _DELETE = """
--- KEYS: state, seen, live, lock, map, ids, own, legacy; ARGV: token, robot
+-- KEYS: state, seen, live, lock, map, ids, own, legacy; ARGV: token, robot, ended session id (or ''), its tombstone ms
 if redis.call('GET', KEYS[4]) ~= ARGV[1] then return -1 end
 redis.call('DEL', KEYS[2], KEYS[5], KEYS[6])
+if ARGV[3] ~= '' then redis.call('SET', KEYS[2], 'ended:' .. ARGV[3], 'PX', ARGV[4]) end
 redis.call('ZREM', KEYS[3], ARGV[2])
 redis.call('ZREM', KEYS[7], ARGV[2])
 return redis.call('DEL', KEYS[1], KEYS[8])
 """
+
+# One read of a robot's keys, atomic and read-only (allowed when Redis is at maxmemory, unlike MULTI):
+# the state hash, the tombstone, the map records (ARGV[1] == '1'), the older layout's state, the epoch,
+# and the map's and the id index's lengths, which must equal the state's `len`.
+_READ = """
+-- KEYS: state, seen, map, legacy, epoch, ids; ARGV: with_records
+local records = {}
+if ARGV[1] == '1' then records = redis.call('LRANGE', KEYS[3], 0, -1) end
+local legacy = redis.call('GET', KEYS[4])
+local epoch = redis.call('GET', KEYS[5])
+return {redis.call('HGETALL', KEYS[1]), redis.call('GET', KEYS[2]) or '', records, legacy and {legacy} or {},
+        epoch and {epoch} or {}, redis.call('LLEN', KEYS[3]), redis.call('ZCARD', KEYS[6])}
+"""
+
+
+@dataclass
+class _Read:
+    """What ``_READ`` found for one robot."""
+
+    state: dict
+    seen: bytes
+    records: list
+    legacy: bytes | None
+    epoch: bytes | None
+    map_len: int
+    index_len: int
+
+    @classmethod
+    def of(cls, reply) -> "_Read":
+        h, seen, records, legacy, epoch, map_len, index_len = reply
+        return cls(dict(zip(h[::2], h[1::2])), seen, records, legacy[0] if legacy else None, epoch[0] if epoch else None,
+                   int(map_len), int(index_len))
+
+    @property
+    def ended_session(self) -> str | None:
+        return self.seen[6:].decode() if self.seen.startswith(b"ended:") else None
+
+    def damage(self) -> str | None:
+        """How the session's keys disagree (a Redis that evicts keys, or keys deleted by hand); None if they agree."""
+        if self.state:
+            if b"len" not in self.state:
+                return None
+            want = int(self.state[b"len"])
+            parts = []
+            if self.map_len != want:
+                parts.append(f"its map has {self.map_len} of its {want} nodes")
+            if self.index_len != want:
+                parts.append(f"its node-id index has {self.index_len} of {want} ids")
+            return "; ".join(parts) or None
+        if self.map_len or self.index_len:
+            return f"its state is gone while {self.map_len} of its map records remain"
+        return None
 
 
 class _Renewer:
@@ -430,7 +505,7 @@ class _Renewer:
                 try:
                     if not int(self.store._renew_script(keys=[key], args=[token, self.store.lease_ms])):
                         lost.set()
-                except Exception as e:  # Redis unreachable: the lease runs out, the save then fails
+                except Exception as e:  # Redis unreachable or full: the lease runs out, the save then fails
                     log.warning("could not renew the lock %s: %s", key, e)
 
 
@@ -438,13 +513,15 @@ class RedisStore(BaseStore):
     name = "redis"
 
     def __init__(self, url: str, *args, prefix: str = "scenepolicy:", socket_timeout_s: float = 0.5, retries: int = 1,
-                 lock_lease_s: float = 3.0, **kwargs):
+                 lock_lease_s: float = 3.0, allow_evicting: bool = False, **kwargs):
         super().__init__(*args, **kwargs)
         import redis
         from redis.backoff import ConstantBackoff
         from redis.retry import Retry
 
         self._redis_errors = (redis.ConnectionError, redis.TimeoutError, redis.BusyLoadingError)
+        self._full_errors = (redis.exceptions.OutOfMemoryError,)  # at maxmemory with noeviction: writes refused
+        self._store_errors = self._redis_errors + self._full_errors
         self.client = redis.Redis.from_url(
             url,
             socket_timeout=socket_timeout_s,
@@ -461,11 +538,36 @@ class RedisStore(BaseStore):
         self._unlock_script = self.client.register_script(_UNLOCK)
         self._renew_script = self.client.register_script(_RENEW)
         self._delete_script = self.client.register_script(_DELETE)
+        self._read_script = self.client.register_script(_READ)
         self._renewer = _Renewer(self)
         self._epoch: bytes | None = None
         self._epoch_guard = threading.Lock()
-        with contextlib.suppress(*self._redis_errors):
+        self.allow_evicting = allow_evicting
+        with contextlib.suppress(*self._store_errors):
             self._check_epoch(self.client.get(self.p + "epoch"))
+            self._check_policy_at_start()
+
+    def eviction_policy(self) -> str | None:
+        """Redis's ``maxmemory-policy``; None where CONFIG is not allowed (a managed Redis)."""
+        import redis
+
+        try:
+            return (self.client.config_get("maxmemory-policy") or {}).get("maxmemory-policy")
+        except redis.ResponseError:
+            return None
+
+    def _check_policy_at_start(self) -> None:
+        policy = self.eviction_policy()
+        if policy is None:
+            log.warning("redis at %s does not tell its maxmemory-policy (CONFIG GET refused): make sure it is "
+                        "noeviction, or sessions lose keys when it is full", self.url_shown)
+        elif policy != "noeviction" and not self.allow_evicting:
+            raise UserError(f"redis at {self.url_shown} has maxmemory-policy {policy}, which evicts session keys (maps "
+                            "lose nodes): set maxmemory-policy noeviction (CONFIG SET maxmemory-policy noeviction), or "
+                            "pass --allow-evicting-redis to start anyway")
+        elif policy != "noeviction":
+            log.warning("redis at %s has maxmemory-policy %s (allowed by --allow-evicting-redis): evicted sessions "
+                        "answer session_lost", self.url_shown, policy)
 
     def _keys(self, robot_id: str, owner: str | None = None) -> list[str]:
         p = self.p
@@ -493,32 +595,42 @@ class RedisStore(BaseStore):
     def _guarded(self) -> Iterator[None]:
         try:
             yield
+        except self._full_errors:
+            log.warning("redis at %s is at its maxmemory and refuses writes", self.url_shown)
+            raise ApiError("store_unavailable", "session store full: Redis is at its maxmemory and refuses writes; "
+                           "retry later", headers={"Retry-After": str(self.retry_after_s)}) from None
         except self._redis_errors as e:
             log.warning("redis at %s unavailable: %s", self.url_shown, e)
             raise ApiError("store_unavailable", f"session store unavailable ({type(e).__name__})",
                            headers={"Retry-After": "1"}) from None
 
+    def _read(self, robot_id: str, with_records: bool) -> _Read:
+        k = self._keys(robot_id)
+        read = _Read.of(self._read_script(keys=[k[0], k[1], k[4], k[7], self.p + "epoch", k[5]],
+                                          args=["1" if with_records else "0"]))
+        self._check_epoch(read.epoch)
+        damage = read.damage()
+        if damage is not None:
+            log.warning("session of robot %s is damaged in redis at %s: %s", robot_id, self.url_shown, damage)
+            self.on_lost()
+        return read
+
     def _fill(self, txn: Txn) -> None:
-        k = self._keys(txn.robot_id)
-        pipe = self.client.pipeline(transaction=False)
-        pipe.hgetall(k[0])
-        pipe.exists(k[1])
-        pipe.get(self.p + "epoch")
-        pipe.get(k[7])
-        h, seen, epoch, legacy = pipe.execute()
-        self._check_epoch(epoch)
+        read = self._read(txn.robot_id, with_records=False)
+        h = read.state
+        txn.damage, txn.ended_session = read.damage(), read.ended_session
         if h:
             txn.blob, txn.session_id = h[b"state"], h.get(b"sid", b"").decode() or None
             txn.owner, txn.map_len = h.get(b"owner", ANONYMOUS.encode()).decode(), int(h.get(b"len", 0))
-        elif legacy is not None:
-            txn.blob, txn.legacy = legacy, True
+        elif read.legacy is not None:
+            txn.blob, txn.legacy = read.legacy, True
         else:
-            txn.expired = bool(seen)
+            txn.expired = bool(read.seen) and read.ended_session is None
 
     def _lock_remaining_s(self, robot_id: str) -> float:
         try:
             ms = self.client.pttl(self._keys(robot_id)[3])
-        except self._redis_errors:
+        except self._store_errors:
             return 1.0
         return max(1.0, ms / 1000.0) if ms and ms > 0 else 1.0
 
@@ -546,7 +658,7 @@ class RedisStore(BaseStore):
             self._renewer.remove(token)
             try:
                 self._unlock_script(keys=[k[3]], args=[token])
-            except self._redis_errors as e:  # the lease frees it
+            except self._store_errors as e:  # the lease frees it
                 log.warning("could not release the lock of robot %s: %s", robot_id, e)
 
     def _save(self, txn: Txn, blob: bytes, records: list[bytes], ids: list[str], session_id: str, owner: str) -> None:
@@ -564,9 +676,11 @@ class RedisStore(BaseStore):
         if status in (-2, -3):
             raise self._full(per_key=status == -3)
 
-    def _delete(self, txn: Txn) -> bool:
+    def _delete(self, txn: Txn, ended: bool = True) -> bool:
+        tomb_ms = max(1, int((self.ttl_s + self.tombstone_s) * 1000))
+        args = [txn.token, txn.robot_id, (txn.session_id or "") if ended else "", tomb_ms]
         with self._guarded():
-            res = int(self._delete_script(keys=self._keys(txn.robot_id, txn.owner), args=[txn.token, txn.robot_id]))
+            res = int(self._delete_script(keys=self._keys(txn.robot_id, txn.owner), args=args))
         if res == -1:
             raise self._busy(txn.robot_id, 1, "lost its lock during the request")
         return res > 0
@@ -582,21 +696,14 @@ class RedisStore(BaseStore):
             return self.client.lrange(self._keys(robot_id)[4], 0, -1)
 
     def snapshot(self, robot_id: str) -> Snapshot:
-        k = self._keys(robot_id)
         with self._guarded():
-            pipe = self.client.pipeline(transaction=True)
-            pipe.hgetall(k[0])
-            pipe.exists(k[1])
-            pipe.lrange(k[4], 0, -1)
-            pipe.get(k[7])
-            pipe.get(self.p + "epoch")
-            h, seen, records, legacy, epoch = pipe.execute()
-            self._check_epoch(epoch)
+            read = self._read(robot_id, with_records=True)
+        h, damage = read.state, read.damage()
         if h:
-            return Snapshot(h[b"state"], False, h.get(b"sid", b"").decode() or None, records)
-        if legacy is not None:
-            return Snapshot(legacy, False, None, [], legacy=True)
-        return Snapshot(None, bool(seen))
+            return Snapshot(h[b"state"], False, h.get(b"sid", b"").decode() or None, read.records, damage=damage)
+        if read.legacy is not None:
+            return Snapshot(read.legacy, False, None, [], legacy=True)
+        return Snapshot(None, bool(read.seen) and read.ended_session is None, damage=damage)
 
     def peek(self, robot_id: str) -> tuple[bytes | None, bool]:
         s = self.snapshot(robot_id)
@@ -620,14 +727,21 @@ class RedisStore(BaseStore):
     def count(self) -> int:
         return self._prune()[0]
 
-    def ping(self) -> bool:
+    def problem(self) -> str | None:
+        """Why the store cannot take sessions now (None: it can): unreachable, or full (a write is
+        refused at maxmemory)."""
         try:
-            ok = bool(self.client.ping())
-            if ok:
-                self._check_epoch(self.client.get(self.p + "epoch"))
-            return ok
+            self.client.ping()
+            self._check_epoch(self.client.get(self.p + "epoch"))
+            self.client.set(self.p + "probe", b"1", px=10_000)  # refused when Redis is at maxmemory (noeviction)
+        except self._full_errors:
+            return "session store full: Redis is at its maxmemory and refuses writes"
         except self._redis_errors:
-            return False
+            return "session store unreachable"
+        policy = self.eviction_policy()
+        if policy not in (None, "noeviction") and not self.allow_evicting:
+            return f"Redis maxmemory-policy is {policy}: it evicts session keys (set noeviction)"
+        return None
 
     def close(self) -> None:
         self._renewer.stopped = True
@@ -644,4 +758,5 @@ def make_store(settings, on_evict=None, on_lost=None, n_keys: int = 1) -> BaseSt
     if not settings.uses_redis:
         return MemoryStore(**common)
     return RedisStore(settings.store, prefix=settings.store_prefix, socket_timeout_s=settings.redis_socket_timeout_s,
-                      retries=settings.redis_retries, lock_lease_s=settings.lock_lease_s, **common)
+                      retries=settings.redis_retries, lock_lease_s=settings.lock_lease_s,
+                      allow_evicting=settings.allow_evicting_redis, **common)
