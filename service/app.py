@@ -17,7 +17,7 @@ from fastapi.routing import APIRoute
 from scenepolicy.service import handlers, openapi
 from scenepolicy.service.core import ServiceCore
 from scenepolicy.service.deps import api_key
-from scenepolicy.service.middleware import BodyLimitMiddleware, MetricsMiddleware
+from scenepolicy.service.middleware import BodyLimitMiddleware, ConnectionCloseMiddleware, MetricsMiddleware
 from scenepolicy.service.routes import docs, health, labels, maps, nodes
 from scenepolicy.service.runtime import Runtime
 from scenepolicy.service.settings import Settings
@@ -51,6 +51,7 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
     app.state.ops_limiter = anyio.CapacityLimiter(2)  # /readyz's own threads
     handlers.install(app)
     openapi.install(app)
+    app.add_middleware(ConnectionCloseMiddleware, metrics=core.metrics)  # innermost: sees the routes' own reads
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=core.metrics)
     # with keys on, every route but the ops ones needs one, and the schema says so

@@ -1,13 +1,78 @@
-"""The service's ASGI middleware: the body limit (checked before the app reads a body) and the
-request metrics (every answer, the body limit's 413s and unrouted 404s included)."""
+"""The service's ASGI middleware: the body limit (checked before the app reads a body), the
+request metrics (every answer, the body limit's 413s and unrouted 404s included), and the
+connection's end on error paths (``Connection: close`` whenever the server closes after an answer)."""
 
 from __future__ import annotations
 
 import json
+import logging
 import time
 
-from scenepolicy.service.metrics import Metrics
+from starlette.requests import ClientDisconnect
+
+from scenepolicy.service.metrics import Metrics, method_label
 from scenepolicy.service.schemas import ApiError
+
+log = logging.getLogger("scenepolicy.service")
+CLOSE = (b"connection", b"close")
+
+
+def _has_body(scope) -> bool:
+    for k, v in scope.get("headers", ()):
+        if (k == b"content-length" and v.strip() not in (b"", b"0")) or k == b"transfer-encoding":
+            return True
+    return False
+
+
+def _closing(headers) -> bool:
+    return any(k.lower() == b"connection" and b"close" in v.lower() for k, v in headers)
+
+
+class ConnectionCloseMiddleware:
+    """Answers that end the connection say so. An unexpected exception answers 500
+    ``internal_error`` (logged once) with ``Connection: close``, and the server closes after it;
+    an answer sent before the request's body was read (a 401/403/415 refused from the headers)
+    also closes, so the rest of an unwanted upload is never read. A client that went away while
+    its body was read (a body timeout) gets nothing and logs nothing."""
+
+    def __init__(self, app, metrics: Metrics):
+        self.app, self.metrics = app, metrics
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        body_read = not _has_body(scope)
+        started = False
+
+        async def tracking_receive():
+            nonlocal body_read
+            message = await receive()
+            if message["type"] != "http.request" or not message.get("more_body", False):
+                body_read = True
+            return message
+
+        async def closing_send(message):
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+                headers = list(message.get("headers", ()))
+                if (not body_read or message["status"] >= 500) and not _closing(headers):
+                    message = {**message, "headers": headers + [CLOSE]}
+            await send(message)
+
+        try:
+            await self.app(scope, tracking_receive, closing_send)
+        except ClientDisconnect:
+            return
+        except Exception as e:
+            if started:
+                raise
+            log.exception("internal error on %s %s", method_label(scope.get("method", "")), scope.get("path", ""))
+            self.metrics.errors.labels("internal_error").inc()
+            body = json.dumps({"error": "internal_error", "detail": f"{type(e).__name__} (see the server log)"}).encode()
+            await send({"type": "http.response.start", "status": 500,
+                        "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()), CLOSE]})
+            await send({"type": "http.response.body", "body": body})
 
 
 class BodyLimitMiddleware:
@@ -84,5 +149,5 @@ class MetricsMiddleware:
         finally:
             route = scope.get("route")
             name = getattr(route, "path", None) or "unmatched"
-            self.metrics.requests.labels(name, scope.get("method", ""), str(status["code"])).inc()
+            self.metrics.requests.labels(name, method_label(scope.get("method", "")), str(status["code"])).inc()
             self.metrics.request_seconds.labels(name).observe(time.perf_counter() - t0)

@@ -15,6 +15,7 @@ from typing import Any
 from fastapi import Request
 from pydantic import BaseModel
 from starlette.datastructures import UploadFile
+from starlette.requests import ClientDisconnect
 
 from scenepolicy.service.schemas import ApiError, NodeQuery
 
@@ -35,7 +36,7 @@ async def read_image_request(request: Request, query: dict[str, str | None]) -> 
     if ctype == "multipart/form-data":
         try:
             form = await request.form(max_files=1, max_fields=len(FIELDS), max_part_size=MAX_PART_BYTES)
-        except ApiError:
+        except (ApiError, ClientDisconnect):
             raise
         except Exception as e:  # starlette answers malformed multipart with HTTPException(400)
             raise ApiError("invalid_request", f"malformed multipart body: {getattr(e, 'detail', e)}") from None

@@ -8,7 +8,7 @@ import math
 from dataclasses import dataclass
 from typing import Mapping
 
-from scenepolicy.service.schemas import ID_RE, ID_RULE, POSE_RE, ApiError, Pose
+from scenepolicy.service.schemas import ID_RE, ID_RULE, NUMBER_RE, POSE_RE, ApiError, Pose
 
 FLAG_TRUE = ("true", "True", "1", "yes", "on")
 FLAG_FALSE = ("false", "False", "0", "no", "off")
@@ -45,12 +45,10 @@ def parse_flag(value: str | None, name: str) -> bool:
 
 
 def parse_price(value: str | None, name: str) -> float | None:
+    """A price as a plain decimal number (ASCII digits, no ``_``): the one parser of every route's prices."""
     if value is None or value == "":
         return None
-    try:
-        v = float(str(value).strip())
-    except ValueError:
-        v = float("nan")
+    v = float(value) if isinstance(value, str) and NUMBER_RE.fullmatch(value) else math.nan
     if not math.isfinite(v) or not 0.0 <= v <= 10.0:
         raise ApiError("invalid_parameter", f"{name} must be a number from 0 to 10 (reward units), got {str(value)[:40]!r}")
     return v

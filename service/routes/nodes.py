@@ -17,7 +17,7 @@ from scenepolicy.service.auth import Grant
 from scenepolicy.service.core import ServiceCore
 from scenepolicy.service.deps import NodeIdPath, RobotIdPath, authenticated, get_core
 from scenepolicy.service.multipart import FIELDS, multipart_body, raw_image_body, read_image_request, read_raw_image
-from scenepolicy.service.parsing import (NodeParams, check_id, node_params, parse_pose, parse_session_id,
+from scenepolicy.service.parsing import (NodeParams, check_id, node_params, parse_pose, parse_price, parse_session_id,
                                          refuse_node_fields)
 from scenepolicy.service.schemas import COMMON_ERRORS, NodeForm, NodeQuery, NodeResponse, ViewForm, ViewQuery, error_responses
 from scenepolicy.service.store import ANONYMOUS
@@ -39,6 +39,13 @@ def _robot(core: ServiceCore, allowed: Grant | None, robot_id: str | None) -> st
     rid = check_id(robot_id, "robot_id")
     core.auth.authorise(allowed, rid)
     return rid
+
+
+def _robot_before_body(core: ServiceCore, allowed: Grant | None, request: Request) -> None:
+    """The multipart routes learn the robot from the form; given as a query parameter it is checked
+    before the body is read."""
+    if request.query_params.get("robot_id"):
+        _robot(core, allowed, request.query_params["robot_id"])
 
 
 def _answer(result: tuple[dict, bool]) -> JSONResponse:
@@ -66,6 +73,7 @@ async def post_node(request: Request, core: Core, allowed: Allowed):
     `/v1/node/{node_id}/view`. The same robot + node_id + image bytes (+ pose and new_path)
     again returns the stored answer (header `Idempotent-Replay: true`) without advancing the
     session. To send the image as the raw body instead, use `POST /v1/robots/{robot_id}/nodes`."""
+    _robot_before_body(core, allowed, request)
     fields, data = await read_image_request(request, _query(request, FIELDS[:-1]))
     rid = _robot(core, allowed, fields.get("robot_id"))
     return await _node(core, allowed, rid, node_params(fields), data)
@@ -78,11 +86,12 @@ async def post_robot_node(request: Request, core: Core, allowed: Allowed, robot_
                           query: Annotated[NodeQuery, Query()]):
     """`POST /v1/node` with the image as the body, the robot in the path and the other fields as
     query parameters."""
+    rid = _robot(core, allowed, robot_id)  # before the body is read: another robot's key reads none of it
     data = await read_raw_image(request)
-    rid = _robot(core, allowed, robot_id)
     p = NodeParams(node_id=query.node_id, pose=parse_pose(query.pose), new_path=query.new_path,
-                   abandon_pending=query.abandon_pending, session_id=query.session_id, price=query.price,
-                   turn_price=query.turn_price)
+                   abandon_pending=query.abandon_pending, session_id=query.session_id,
+                   price=parse_price(request.query_params.get("price"), "price"),
+                   turn_price=parse_price(request.query_params.get("turn_price"), "turn_price"))
     return await _node(core, allowed, rid, p, data)
 
 
@@ -98,6 +107,7 @@ async def _view(core: ServiceCore, allowed: Grant | None, robot_id: str | None, 
 async def post_view(request: Request, core: Core, allowed: Allowed, node_id: NodeIdPath):
     """The image after turning by the `angle_deg` of the `rotate` answer; classified, it gives
     the node's label and score. Retrying with the same image returns the stored answer."""
+    _robot_before_body(core, allowed, request)
     fields, data = await read_image_request(request, _query(request, ("robot_id", "session_id")))
     refuse_node_fields(fields)
     return await _view(core, allowed, fields.get("robot_id"), node_id, fields.get("session_id"), data)
@@ -109,5 +119,6 @@ async def post_view(request: Request, core: Core, allowed: Allowed, node_id: Nod
 async def post_robot_view(request: Request, core: Core, allowed: Allowed, robot_id: RobotIdPath, node_id: NodeIdPath,
                           query: Annotated[ViewQuery, Query()]):
     """`POST /v1/node/{node_id}/view` with the image as the body and the robot in the path."""
+    _robot(core, allowed, robot_id)  # before the body is read
     data = await read_raw_image(request)
     return await _view(core, allowed, robot_id, node_id, query.session_id, data)
