@@ -132,8 +132,11 @@ def run(args: argparse.Namespace) -> int:
     if settings.workers > 1 and not settings.uses_redis:
         raise UserError(f"--workers {settings.workers} needs --store redis://...: with the in-memory store each worker "
                         "would keep its own sessions")
+    from scenepolicy.service import protocol
     from scenepolicy.service.app import create_app
 
+    protocol.raise_open_files_limit()  # idle connections past the cap are closed, never refused for want of files
+    protocol.configure(settings)
     http = "scenepolicy.service.protocol:JsonErrorH11Protocol"
     if settings.workers == 1:
         app = create_app(settings)  # a corrupt bundle stops here with its message (exit 2)

@@ -1,16 +1,239 @@
-"""uvicorn's HTTP/1.1 protocol (h11) with its own parse errors answered like every other error of
-the service: a JSON body ``{"error": "invalid_request", "detail": ...}`` instead of plain text (a
-bad Content-Length, a malformed request line or header never reaches the app)."""
+"""uvicorn's HTTP/1.1 protocol (h11) with the service's guards on every connection, below the app:
+
+- its own parse errors answered like every other error of the service: a JSON body
+  ``{"error": "invalid_request", "detail": ...}`` instead of plain text (a bad Content-Length, a
+  malformed request line or header never reaches the app);
+- a cap on open connections (``max_connections``): past it the connection idle longest (no
+  request in progress, or a request head still arriving) is closed to make room, or, when every
+  connection is busy with a request, the new one is refused with 503 ``too_many_connections``
+  and closed;
+- timeouts by phase: ``idle_timeout_s`` with no request in progress (before the first request and
+  between keep-alive requests), ``header_timeout_s`` for a request's line and headers from their
+  first byte (slowloris), ``body_timeout_s`` for its body after the headers (a stalled or
+  unterminated upload). A late head or body is answered 408 ``request_timeout`` with
+  ``Connection: close``, its buffered bytes dropped, and the connection closed; the app sees the
+  client gone.
+
+uvicorn has no header or body timeout of its own, hence this subclass; its keep-alive timeout is
+set to the same ``idle_timeout_s``. Closed connections are summed up in one log line at most every
+10 seconds, never one line per connection.
+"""
 
 from __future__ import annotations
 
 import json
+import logging
+import resource
+import time
+from collections import Counter, OrderedDict
+from dataclasses import dataclass
 
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
+log = logging.getLogger("scenepolicy.service")
+
+RESERVED_FILES = 64  # descriptors kept for everything but client connections: Redis, the bundle, logs
+ACCEPT_BURST = 2048  # uvicorn's listen backlog: how many connections one accept burst can open at once
+EVICTABLE = ("idle", "head")
+DEADLINES = {"idle": "idle_timeout_s", "head": "header_timeout_s", "body": "body_timeout_s"}
+
+
+@dataclass(frozen=True)
+class ConnectionLimits:
+    max_connections: int = 1000
+    idle_timeout_s: float = 5.0
+    header_timeout_s: float = 10.0
+    body_timeout_s: float = 30.0
+
+    @classmethod
+    def of(cls, settings) -> "ConnectionLimits":
+        return cls(effective_connection_cap(settings.max_connections), settings.idle_timeout_s, settings.header_timeout_s,
+                   settings.body_timeout_s)
+
+
+_limits: ConnectionLimits | None = None
+
+
+def configure(settings) -> ConnectionLimits:
+    """The limits of this process's connections, from the settings (``scenepolicy serve`` calls it)."""
+    global _limits
+    _limits = ConnectionLimits.of(settings)
+    return _limits
+
+
+def current_limits() -> ConnectionLimits:
+    if _limits is None:  # a worker process of --workers N: the settings are in its environment
+        from scenepolicy.service.settings import Settings
+
+        return configure(Settings())
+    return _limits
+
+
+def raise_open_files_limit() -> int:
+    """Raises this process's soft limit of open files to its hard limit; returns the soft limit now."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if hard == resource.RLIM_INFINITY or hard > soft:
+        target = hard if hard != resource.RLIM_INFINITY else max(soft, 1 << 20)
+        try:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (target, hard))
+            soft = target
+        except (ValueError, OSError):
+            pass
+    return soft
+
+
+def effective_connection_cap(wanted: int) -> int:
+    """``wanted``, lowered where the open-files limit could not hold it plus one accept burst."""
+    soft = resource.getrlimit(resource.RLIMIT_NOFILE)[0]
+    if soft == resource.RLIM_INFINITY:
+        return wanted
+    room = soft - RESERVED_FILES - ACCEPT_BURST
+    if room < wanted:
+        log.warning("max_connections %d lowered to %d: the open-files limit is %d (raise ulimit -n)", wanted,
+                    max(1, room), soft)
+        return max(1, room)
+    return wanted
+
+
+class _Closings:
+    """Counts connections closed by the guards; logs the sums at most every 10 s."""
+
+    def __init__(self, period_s: float = 10.0):
+        self.period_s = period_s
+        self.counts: Counter[str] = Counter()
+        self.last = time.monotonic()
+
+    def add(self, why: str) -> None:
+        self.counts[why] += 1
+        now = time.monotonic()
+        if now - self.last >= self.period_s:
+            log.warning("connections closed in the last %.0f s: %s", now - self.last,
+                        ", ".join(f"{n} {why}" for why, n in sorted(self.counts.items())))
+            self.counts.clear()
+            self.last = now
+
+
+CLOSINGS = _Closings()
+
+
+def _raw_answer(status: int, reason: str, code: str, detail: str, extra: tuple[tuple[str, str], ...] = ()) -> bytes:
+    """A whole JSON answer as bytes, for a connection whose request never reached h11's request state."""
+    body = json.dumps({"error": code, "detail": detail}).encode()
+    head = [f"HTTP/1.1 {status} {reason}", "content-type: application/json", f"content-length: {len(body)}",
+            "connection: close", *(f"{k}: {v}" for k, v in extra)]
+    return ("\r\n".join(head) + "\r\n\r\n").encode() + body
+
 
 class JsonErrorH11Protocol(H11Protocol):
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.limits = current_limits()
+        self.timeout_keep_alive = self.limits.idle_timeout_s
+        self.phase: str | None = None
+        self._timer = None
+
+    # ---- the guards --------------------------------------------------------------------------------
+    def _evictable(self) -> OrderedDict:
+        """This server's connections that may be closed to make room, longest idle first."""
+        table = getattr(self.server_state, "scenepolicy_evictable", None)
+        if table is None:
+            table = self.server_state.scenepolicy_evictable = OrderedDict()
+        return table
+
+    def _enter(self, phase: str | None) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        self.phase = phase
+        table = self._evictable()
+        table.pop(self, None)
+        if phase in EVICTABLE:
+            table[self] = None
+        if phase in DEADLINES:
+            self._timer = self.loop.call_later(getattr(self.limits, DEADLINES[phase]), self._expired)
+
+    def _sync(self) -> None:
+        """The phase h11's state says the connection is in (timers restart only on a change)."""
+        their = self.conn.their_state
+        if their is h11.SEND_BODY:
+            phase = "body"
+        elif their is h11.IDLE:
+            phase = "head" if self.phase == "head" or self.conn.trailing_data[0] else "idle"
+            if self.cycle is not None and not self.cycle.response_complete:
+                phase = "app"
+        else:
+            phase = "app"  # the app works, or uvicorn is closing the connection
+        if phase != self.phase:
+            self._enter(phase)
+
+    def _close(self, why: str, answer: bytes = b"") -> None:
+        self._enter(None)
+        if self.transport.is_closing():
+            return
+        CLOSINGS.add(why)
+        if answer:
+            self.transport.write(answer)
+        self.transport.close()
+
+    def _expired(self) -> None:
+        self._timer = None
+        phase = self.phase
+        if phase == "idle":
+            return self._close("idle")
+        if phase == "head":
+            s = self.limits.header_timeout_s
+            return self._close("header timeout", _raw_answer(408, "Request Timeout", "request_timeout",
+                                                            f"the request's headers did not arrive within {s:g} s"))
+        cycle = self.cycle
+        answer = b""
+        if cycle is not None and not cycle.response_started:
+            s = self.limits.body_timeout_s
+            body = json.dumps({"error": "request_timeout", "detail": f"the request's body did not arrive within {s:g} s"}).encode()
+            headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+                       (b"connection", b"close")]
+            try:
+                answer = (self.conn.send(h11.Response(status_code=408, headers=headers, reason=b"Request Timeout"))
+                          + self.conn.send(h11.Data(data=body)) + self.conn.send(h11.EndOfMessage()))
+            except h11.LocalProtocolError:
+                answer = b""
+        if cycle is not None:  # the app's reads end (the client is gone to it) and its answer goes nowhere
+            cycle.response_started = cycle.response_complete = True
+            cycle.disconnected = True
+            cycle.body = bytearray()
+            cycle.message_event.set()
+        self._close("body timeout", answer)
+
+    # ---- uvicorn's protocol --------------------------------------------------------------------------
+    def connection_made(self, transport) -> None:
+        super().connection_made(transport)
+        self._enter("idle")
+        if len(self.connections) <= self.limits.max_connections:
+            return
+        oldest = next((c for c in self._evictable() if c is not self), None)
+        if oldest is not None:
+            oldest._close("idle, over the connection cap")
+            return
+        self._close("refused, over the connection cap", _raw_answer(
+            503, "Service Unavailable", "too_many_connections",
+            f"{self.limits.max_connections} connections are busy with requests; retry", (("retry-after", "1"),)))
+
+    def data_received(self, data: bytes) -> None:
+        if self.phase == "idle":
+            self._enter("head")
+        super().data_received(data)
+        if not self.transport.is_closing():
+            self._sync()
+
+    def on_response_complete(self) -> None:
+        super().on_response_complete()
+        if not self.transport.is_closing():
+            self._sync()
+
+    def connection_lost(self, exc) -> None:
+        self._enter(None)
+        super().connection_lost(exc)
+
     def send_400_response(self, msg: str) -> None:
         body = json.dumps({"error": "invalid_request", "detail": f"malformed HTTP request ({msg.rstrip('.')})"}).encode()
         headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),

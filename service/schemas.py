@@ -41,6 +41,8 @@ ERRORS: dict[str, tuple[int, str]] = {
     "unsupported_media_type": (415, "the request's Content-Type is not multipart/form-data, image/jpeg, image/png or application/octet-stream"),
     "unsupported_image_type": (415, "the bytes are not a JPEG or PNG (the type is read from the content, not the name)"),
     "body_too_large": (413, "the request body exceeds the limit (default 8 MB)"),
+    "request_timeout": (408, "the request's headers or body did not arrive in time (header_timeout_s, body_timeout_s); "
+                        "the connection is closed"),
     "image_too_large": (413, "the image exceeds the pixel limit (default 4096x4096) or is a decompression bomb"),
     "unauthorized": (401, "no API key or an unknown one (send `Authorization: Bearer <key>` or `X-API-Key`)"),
     "forbidden": (403, "the API key may not use this robot id"),
@@ -58,6 +60,7 @@ ERRORS: dict[str, tuple[int, str]] = {
     "robot_busy": (503, "another request of this robot held its lock too long; retry"),
     "store_unavailable": (503, "the session store (Redis) cannot be reached; retry"),
     "not_ready": (503, "the service is still loading or warming up its models"),
+    "too_many_connections": (503, "every connection the server keeps (max_connections) is busy with a request; retry"),
     "internal_error": (500, "unexpected server error (logged)"),
 }
 
@@ -163,7 +166,8 @@ def error_responses(*codes: str) -> dict:
     return out
 
 
-COMMON_ERRORS = ("unauthorized", "forbidden", "store_unavailable", "not_ready", "internal_error", "invalid_request")
+COMMON_ERRORS = ("unauthorized", "forbidden", "store_unavailable", "not_ready", "internal_error", "invalid_request",
+                 "request_timeout", "too_many_connections")
 
 # ---- request fields: each declared once -----------------------------------------------------------
 RobotId = Annotated[str, Field(pattern=ID_PATTERN, description="the robot (" + ID_RULE + ")", examples=["robot-1"])]

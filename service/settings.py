@@ -38,6 +38,15 @@ class Settings(BaseSettings):
     max_sessions: int = Field(10_000, ge=1, description="live sessions; past it a new robot gets 503 + Retry-After")
     retry_after_s: int = Field(30, ge=1, description="Retry-After of a 503 for a full store")
     max_body_bytes: int = Field(8 * MB, ge=1024, description="request body limit, enforced before reading")
+    max_connections: int = Field(
+        1000, ge=1, description="open HTTP connections per process; past it the longest idle one is closed, or the "
+                                "new one refused with 503 too_many_connections when all are busy (lowered to fit ulimit -n)")
+    idle_timeout_s: float = Field(5.0, gt=0, description="a connection with no request in progress (before the first, "
+                                                         "between keep-alive requests) is closed after this long")
+    header_timeout_s: float = Field(10.0, gt=0, description="a request's line and headers must arrive within this long "
+                                                            "of their first byte, else 408 and the connection closes")
+    body_timeout_s: float = Field(30.0, gt=0, description="a request's body must arrive within this long after its "
+                                                          "headers, else 408, the bytes so far dropped, the connection closed")
     max_width: int = Field(4096, ge=1, description="widest image accepted, pixels")
     max_height: int = Field(4096, ge=1, description="tallest image accepted, pixels")
     max_map_nodes: int = Field(5000, ge=10, description="nodes kept in a robot's map (oldest dropped first)")

@@ -1,0 +1,183 @@
+"""Hostile clients against a real ``scenepolicy serve`` on loopback, each bounded in time and count:
+idle connections up to and past the cap, slowloris heads, stalled and unterminated bodies, and
+method-name floods. Each asserts that another robot's request still succeeds within a stated bound
+and that the server's RSS stays within a stated bound. The server runs with small caps and short
+timeouts so that the whole file takes well under a minute; ``scripts/hostile_probe.py`` runs the
+same attacks at the default caps (20,000 idle connections)."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import httpx
+import pytest
+
+from sample_images import candidates
+
+IMAGE = candidates()[7]
+CAP = 60
+LIMITS = {"SCENEPOLICY_MAX_CONNECTIONS": str(CAP), "SCENEPOLICY_IDLE_TIMEOUT_S": "2",
+          "SCENEPOLICY_HEADER_TIMEOUT_S": "2", "SCENEPOLICY_BODY_TIMEOUT_S": "2"}
+VICTIM_BOUND_S = 1.0  # another robot's node, answered while the attack holds its connections
+RSS_BOUND_MB = 120  # growth of the server's RSS over the attack
+
+
+@pytest.fixture(scope="module")
+def guarded(shared_bundle, tmp_path_factory):
+    from scenepolicy.clients.local_server import ServerProcess
+
+    with ServerProcess(shared_bundle, tmp_path_factory.mktemp("hostile-logs"), env=LIMITS) as server:
+        yield server
+
+
+def rss_mb(pid: int) -> float:
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    raise RuntimeError("no VmRSS")
+
+
+def victim_node_s(server, robot: str = "victim") -> float:
+    """Seconds for a well-behaved robot's node (a fresh connection), asserted 200."""
+    t0 = time.perf_counter()
+    r = httpx.post(f"{server.url}/v1/robots/{robot}/nodes", params={"abandon_pending": "true"}, content=IMAGE,
+                   headers={"content-type": "image/png"}, timeout=10)
+    assert r.status_code == 200, r.text
+    return time.perf_counter() - t0
+
+
+def open_sockets(server, n: int) -> list[socket.socket]:
+    out = []
+    for _ in range(n):
+        out.append(socket.create_connection(("127.0.0.1", server.port), timeout=5))
+    return out
+
+
+def closed_count(socks: list[socket.socket], wait_s: float) -> int:
+    """How many of the sockets the server has closed, waiting up to ``wait_s`` in all."""
+    deadline = time.monotonic() + wait_s
+    closed = 0
+    for s in socks:
+        s.settimeout(max(0.01, deadline - time.monotonic()))
+        try:
+            while True:
+                chunk = s.recv(4096)
+                if not chunk:
+                    closed += 1
+                    break
+        except (socket.timeout, TimeoutError):
+            pass
+        except OSError:
+            closed += 1
+    return closed
+
+
+def close_all(socks) -> None:
+    for s in socks:
+        s.close()
+
+
+def test_idle_connections_past_the_cap_leave_other_robots_served(guarded):
+    rss0 = rss_mb(guarded.proc.pid)
+    socks = open_sockets(guarded, 3 * CAP)  # three times the cap, never a byte sent
+    try:
+        assert victim_node_s(guarded) < VICTIM_BOUND_S
+        t0 = time.perf_counter()
+        assert httpx.get(guarded.url + "/healthz", timeout=5).status_code == 200
+        assert time.perf_counter() - t0 < VICTIM_BOUND_S
+        # the oldest idle ones made room: at least all but the cap are closed at once, the rest after the idle timeout
+        assert closed_count(socks[: 2 * CAP], 1.0) >= 2 * CAP - 2
+        assert closed_count(socks, 4.0) == len(socks)
+        assert rss_mb(guarded.proc.pid) - rss0 < RSS_BOUND_MB
+    finally:
+        close_all(socks)
+
+
+def test_slowloris_heads_are_closed_at_the_header_timeout(guarded):
+    socks = open_sockets(guarded, 40)
+    stop = threading.Event()
+
+    def drip():  # one header byte per socket every 0.5 s: never a whole head
+        line = b"GET /healthz HTTP/1.1\r\nHost: x\r\nX-Slow: " + b"a" * 1000
+        i = 0
+        while not stop.is_set() and i < len(line):
+            for s in socks:
+                try:
+                    s.send(line[i:i + 1])
+                except OSError:
+                    pass
+            i += 1
+            stop.wait(0.5)
+
+    t = threading.Thread(target=drip, daemon=True)
+    t.start()
+    try:
+        time.sleep(0.6)
+        assert victim_node_s(guarded) < VICTIM_BOUND_S
+        assert closed_count(socks, 4.0) == len(socks)  # header timeout 2 s
+        assert httpx.get(guarded.url + "/healthz", timeout=5).status_code == 200
+    finally:
+        stop.set()
+        t.join(5)
+        close_all(socks)
+
+
+def _stalled(server, n: int, *, form: str) -> list[socket.socket]:
+    """``n`` uploads that send their headers and part of their body, then nothing."""
+    declared = 4 << 20
+    socks = open_sockets(server, n)
+    for i, s in enumerate(socks):
+        path = f"/v1/robots/stall-{i}/nodes"
+        if form == "multipart":
+            part = (f"--b\r\nContent-Disposition: form-data; name=\"robot_id\"\r\n\r\nstall-{i}\r\n--b\r\n"
+                    "Content-Disposition: form-data; name=\"image\"; filename=\"i.png\"\r\nContent-Type: image/png\r\n\r\n").encode()
+            s.sendall(f"POST /v1/node HTTP/1.1\r\nHost: x\r\nContent-Type: multipart/form-data; boundary=b\r\n"
+                      f"Content-Length: {declared}\r\n\r\n".encode() + part + b"\0" * (declared - len(part) - 1))
+        elif form == "chunked":
+            s.sendall(f"POST {path} HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nTransfer-Encoding: chunked\r\n\r\n"
+                      .encode() + b"100000\r\n" + b"\0" * (1 << 20))
+        else:
+            s.sendall(f"POST {path} HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nContent-Length: {declared}\r\n\r\n"
+                      .encode() + b"\0" * (declared - 1))
+    return socks
+
+
+@pytest.mark.parametrize("form", ["raw", "multipart", "chunked"])
+def test_stalled_bodies_are_answered_408_and_their_memory_freed(guarded, form):
+    rss0 = rss_mb(guarded.proc.pid)
+    socks = _stalled(guarded, 16, form=form)
+    try:
+        assert victim_node_s(guarded) < VICTIM_BOUND_S
+        answers = []
+        for s in socks:
+            s.settimeout(5)
+            data = b""
+            try:
+                while chunk := s.recv(65536):
+                    data += chunk
+            except (socket.timeout, TimeoutError, ConnectionResetError):
+                pass
+            answers.append(data)
+        assert all(a.startswith(b"HTTP/1.1 408") and b"request_timeout" in a and b"connection: close" in a.lower()
+                   for a in answers), answers[:2]
+        time.sleep(0.5)
+        assert rss_mb(guarded.proc.pid) - rss0 < RSS_BOUND_MB
+    finally:
+        close_all(socks)
+    assert "Traceback" not in guarded.log_tail(200_000)
+
+
+def test_a_flood_of_method_names_leaves_the_metrics_small(guarded):
+    for i in range(300):
+        with socket.create_connection(("127.0.0.1", guarded.port), timeout=5) as s:
+            s.sendall(f"{'X' * 2000}{i} / HTTP/1.1\r\nHost: x\r\n\r\n".encode())
+            s.recv(4096)
+    t0 = time.perf_counter()
+    metrics = httpx.get(guarded.url + "/metrics", timeout=5)
+    assert time.perf_counter() - t0 < VICTIM_BOUND_S
+    assert b"XXXX" not in metrics.content and len(metrics.content) < 200_000
+    assert 'method="other"' in metrics.text
+    assert victim_node_s(guarded) < VICTIM_BOUND_S
