@@ -27,6 +27,7 @@
 #   SCENEPOLICY_BUNDLE_HOST      the bundle folder on the host (default models/default)
 #   SCENEPOLICY_REPLICAS         replicas without --scale (default 3)
 #   SCENEPOLICY_FLEET_BIND / SCENEPOLICY_FLEET_PORT   where the balancer listens (127.0.0.1:8080)
+#   SCENEPOLICY_REDIS_MAXMEMORY  Redis's memory limit (default 768mb); at it, writes are refused
 #   SCENEPOLICY_REDIS_APPENDONLY yes (default) | no (no persistence: a Redis restart loses every
 #                                session); SCENEPOLICY_REDIS_SAVE RDB snapshot points besides the
 #                                append-only file, e.g. "3600 1" (default none)
@@ -40,7 +41,9 @@ services:
         BASE: ${SCENEPOLICY_BASE:-scenepolicy-base:bookworm-amd64}
     # Append-only file, fsync once a second (a clean restart loses nothing; a host crash at most
     # about a second of updates), rewritten as it grows; in the redis-data volume. No RDB
-    # snapshots unless SCENEPOLICY_REDIS_SAVE sets them.
+    # snapshots unless SCENEPOLICY_REDIS_SAVE sets them. Full at maxmemory, Redis refuses writes
+    # (noeviction: the service answers 503 store_unavailable) instead of evicting session keys;
+    # the service refuses to start on an evicting policy.
     command:
       - --dir
       - /data
@@ -54,6 +57,10 @@ services:
       - everysec
       - --save
       - ${SCENEPOLICY_REDIS_SAVE:-}
+      - --maxmemory
+      - ${SCENEPOLICY_REDIS_MAXMEMORY:-768mb}
+      - --maxmemory-policy
+      - noeviction
     volumes:
       - redis-data:/data
     healthcheck:

@@ -228,3 +228,13 @@ def test_fleet_load_sees_sessions_wiped_mid_replay(server, fleet_home, tmp_path)
     assert r["faults"][0]["rc"] == 0, r["faults"]
     assert r["nodes_done"] == r["nodes"]
     assert r["lost"] > 0 and r["robots_with_loss"] >= 1, r
+
+
+def test_redis_refuses_writes_when_full_rather_than_evicting_sessions():
+    """Both deployments run Redis with noeviction and a maxmemory below the container's limit."""
+    container = next(c for c in k8s("StatefulSet", "scenepolicy-redis")["spec"]["template"]["spec"]["containers"] if c["name"] == "redis")
+    k8s_args = [str(a) for a in container["args"]]
+    for args in ([str(a) for a in compose()["services"]["redis"]["command"]], k8s_args):
+        assert args[args.index("--maxmemory-policy") + 1] == "noeviction" and "--maxmemory" in args
+    limit_gi = int(container["resources"]["limits"]["memory"].removesuffix("Gi"))
+    assert int(k8s_args[k8s_args.index("--maxmemory") + 1].removesuffix("mb")) < 1024 * limit_gi

@@ -41,8 +41,11 @@ spec:
         - name: redis
           image: scenepolicy-fleet-redis:local
           imagePullPolicy: IfNotPresent
+          # noeviction below the container's limit: full, Redis refuses writes (503 store_unavailable)
+          # instead of evicting session keys or being killed; the service refuses an evicting policy
           args: ["--dir", "/data", "--bind", "0.0.0.0", "--protected-mode", "no",
-                 "--appendonly", "yes", "--appendfsync", "everysec", "--save", ""]
+                 "--appendonly", "yes", "--appendfsync", "everysec", "--save", "",
+                 "--maxmemory", "768mb", "--maxmemory-policy", "noeviction"]
           ports:
             - {name: redis, containerPort: 6379}
           readinessProbe:
