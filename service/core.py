@@ -8,13 +8,13 @@ import json
 import logging
 import os
 import secrets
-import threading
 import time
 
 from PIL import Image
 
 from scenepolicy.service.auth import Auth, load_keys_file
 from scenepolicy.service.engine import Engine, NodeRequest, ViewRequest, sha256
+from scenepolicy.service.fairshare import FairSlots
 from scenepolicy.service.images import decode
 from scenepolicy.service.memory import bound_large_allocations
 from scenepolicy.service.metrics import Metrics
@@ -54,21 +54,22 @@ class ServiceCore:
             log.warning("serving on %s without API keys: anyone who reaches the port can use every robot "
                         "(set --api-key or --keys-file on an edge box)", settings.host)
         n = settings.max_concurrent_inference or default_concurrency(settings.threads)
-        self._inference = threading.BoundedSemaphore(n)
-        self._decoding = threading.BoundedSemaphore(settings.max_concurrent_decode or max(1, os.cpu_count() or 1))
+        # shared fairly by API key, then robot: one client's queue of large frames never delays another's small one
+        self._inference = FairSlots(n)
+        self._decoding = FairSlots(settings.max_concurrent_decode or max(1, os.cpu_count() or 1))
         self.metrics.watch_sessions(self.store.count)
         self.metrics.ready.set(1)
         log.info("store %s (ttl %.0f s, max %d sessions); auth %s; %d inference calls at once",
                  self.store.name, settings.ttl_s, settings.max_sessions, "on" if self.auth.enabled else "off", n)
 
     # ---- node requests -----------------------------------------------------------------------------
-    def _decode(self, data: bytes):
+    def _decode(self, data: bytes, who: tuple[str, str] = (ANONYMOUS, "")):
         """Decode and resize/crop to the network's input, at most ``max_concurrent_decode`` at once,
         before the robot's lock and the inference slot are taken (the engine's own crop of a
         crop-sized image is a copy)."""
         t0 = time.perf_counter()
         rt = self.runtime
-        with self._decoding:
+        with self._decoding.slot(who):
             img = decode(data, self.settings.max_width, self.settings.max_height, draft_to=(rt.spec.width, rt.spec.height))
             crop = Image.fromarray(rt.crop(img), "RGB")
             if rt.kind == "gated":  # the gate reads the frame at its own size, resized from the original as in training
@@ -150,7 +151,7 @@ class ServiceCore:
              owner: str = ANONYMOUS, prices: tuple[float | None, float | None] = (None, None)) -> tuple[dict, bool]:
         """A new node's initial image: (answer, replayed)."""
         t0 = time.perf_counter()
-        img, t_dec = self._decode(data)
+        img, t_dec = self._decode(data, (owner, robot_id))
         sha = self._fingerprint(data, pose, new_path)
         with self.store.transaction(robot_id) as txn:
             state, created = self._load(txn, robot_id, new_path=new_path, create=True, session_id=session_id, owner=owner)
@@ -164,7 +165,7 @@ class ServiceCore:
                 state.price = (prices[0] if prices[0] is not None else run, prices[1] if prices[1] is not None else turn)
             req = NodeRequest(image=img, sha=sha, node_id=node_id, pose=pose, new_path=new_path,
                               abandon_pending=abandon_pending, now=time.time(), decode_ms=t_dec, started=t0)
-            with self._inference:
+            with self._inference.slot((owner, robot_id)):
                 answer, replayed, events = self.engine.start(state, req)
             if replayed:
                 answer = dict(answer)
@@ -192,16 +193,17 @@ class ServiceCore:
             detail += f" awaiting a view (node {p.node_id} does)"
         raise ApiError("unknown_node", detail)
 
-    def view(self, robot_id: str, node_id: str, data: bytes, session_id: str | None = None) -> tuple[dict, bool]:
+    def view(self, robot_id: str, node_id: str, data: bytes, session_id: str | None = None,
+             owner: str = ANONYMOUS) -> tuple[dict, bool]:
         """The post-rotation view of the robot's pending node: (answer, replayed)."""
         t0 = time.perf_counter()
-        img, t_dec = self._decode(data)
+        img, t_dec = self._decode(data, (owner, robot_id))
         sha = sha256(data)
         with self.store.transaction(robot_id) as txn:
             state, _ = self._load(txn, robot_id, session_id=session_id)
             sid = txn.session_id or secrets.token_hex(8)
             self._check_view_target(txn, state, node_id, sha)
-            with self._inference:
+            with self._inference.slot((owner, robot_id)):
                 req = ViewRequest(node_id=node_id, image=img, sha=sha, now=time.time(), decode_ms=t_dec, started=t0)
                 answer, replayed, events = self.engine.view(state, req)
             if replayed:

@@ -181,3 +181,54 @@ def test_a_flood_of_method_names_leaves_the_metrics_small(guarded):
     assert b"XXXX" not in metrics.content and len(metrics.content) < 200_000
     assert 'method="other"' in metrics.text
     assert victim_node_s(guarded) < VICTIM_BOUND_S
+
+
+def _large_png() -> bytes:
+    """A 4096x4096 PNG of about 50 KB: small to send, about half a second to decode here."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    a = np.zeros((4096, 4096, 3), np.uint8)
+    a[::64] = 200
+    buf = io.BytesIO()
+    Image.fromarray(a).save(buf, "PNG")
+    return buf.getvalue()
+
+
+def test_a_small_frame_is_not_queued_behind_another_clients_large_ones(shared_bundle, serve):
+    """One decode slot; 6 robots of one client keep sending 4096x4096 PNGs. The victim's 40x40
+    frame waits at most for the decode in progress, not for the client's whole queue."""
+    server = serve(shared_bundle, env={"SCENEPOLICY_MAX_CONCURRENT_DECODE": "1", "SCENEPOLICY_MAX_CONCURRENT_INFERENCE": "1"})
+    big = _large_png()
+
+    def send(robot: str, data: bytes) -> float:
+        t0 = time.perf_counter()
+        r = httpx.post(f"{server.url}/v1/robots/{robot}/nodes", params={"abandon_pending": "true"}, content=data,
+                       headers={"content-type": "image/png"}, timeout=60)
+        assert r.status_code == 200, r.text
+        return time.perf_counter() - t0
+
+    alone = min(send("big-alone", big) for _ in range(2))
+    stop = threading.Event()
+
+    def flood(i: int) -> None:
+        while not stop.is_set():
+            send(f"big-{i}", big)
+
+    threads = [threading.Thread(target=flood, args=(i,), daemon=True) for i in range(6)]
+    for t in threads:
+        t.start()
+    try:
+        time.sleep(3 * alone)  # the flood's robots have used the slot; six requests queue at every moment
+        waits = []
+        for k in range(4):
+            waits.append(send("small-victim", IMAGE))
+            time.sleep(0.2)
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(60)
+    # first come, first served would make it wait for the queue: about 6 decodes of `alone` each
+    assert sorted(waits)[len(waits) // 2] < 2.0 * alone + 0.3, (waits, alone)

@@ -99,7 +99,8 @@ async def _view(core: ServiceCore, allowed: Grant | None, robot_id: str | None, 
                 data: bytes) -> JSONResponse:
     rid = _robot(core, allowed, robot_id)
     nid = check_id(node_id, "node_id")
-    return _answer(await run_in_threadpool(core.view, rid, nid, data, parse_session_id(session_id)))
+    owner = getattr(allowed, "owner", ANONYMOUS)
+    return _answer(await run_in_threadpool(core.view, rid, nid, data, parse_session_id(session_id), owner))
 
 
 @router.post("/v1/node/{node_id}/view", operation_id="postView", response_model=NodeResponse, responses=VIEW_ERRORS,
