@@ -11,10 +11,16 @@ import socket
 import threading
 import time
 
+import sys
+from pathlib import Path
+
 import httpx
 import pytest
 
 from sample_images import candidates
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+from hostile_load import Slowloris, answers, close_all, closed_by_server, open_sockets, stalled_uploads  # noqa: E402
 
 IMAGE = candidates()[7]
 CAP = 60
@@ -49,99 +55,49 @@ def victim_node_s(server, robot: str = "victim") -> float:
     return time.perf_counter() - t0
 
 
-def open_sockets(server, n: int) -> list[socket.socket]:
-    out = []
-    for _ in range(n):
-        out.append(socket.create_connection(("127.0.0.1", server.port), timeout=5))
-    return out
-
-
-def closed_count(socks: list[socket.socket], wait_s: float) -> int:
-    """How many of the sockets the server has closed, waiting up to ``wait_s`` in all."""
-    deadline = time.monotonic() + wait_s
-    closed = 0
-    for s in socks:
-        s.settimeout(max(0.01, deadline - time.monotonic()))
-        try:
-            while True:
-                chunk = s.recv(4096)
-                if not chunk:
-                    closed += 1
-                    break
-        except (socket.timeout, TimeoutError):
-            pass
-        except OSError:
-            closed += 1
-    return closed
-
-
-def close_all(socks) -> None:
-    for s in socks:
-        s.close()
-
-
 def test_idle_connections_past_the_cap_leave_other_robots_served(guarded):
     rss0 = rss_mb(guarded.proc.pid)
-    socks = open_sockets(guarded, 3 * CAP)  # three times the cap, never a byte sent
+    socks = open_sockets(guarded.port, 3 * CAP)  # three times the cap, never a byte sent
     try:
         assert victim_node_s(guarded) < VICTIM_BOUND_S
         t0 = time.perf_counter()
         assert httpx.get(guarded.url + "/healthz", timeout=5).status_code == 200
         assert time.perf_counter() - t0 < VICTIM_BOUND_S
         # the oldest idle ones made room: at least all but the cap are closed at once, the rest after the idle timeout
-        assert closed_count(socks[: 2 * CAP], 1.0) >= 2 * CAP - 2
-        assert closed_count(socks, 4.0) == len(socks)
+        assert closed_by_server(socks[: 2 * CAP], 1.0) >= 2 * CAP - 2
+        assert closed_by_server(socks, 4.0) == len(socks)
         assert rss_mb(guarded.proc.pid) - rss0 < RSS_BOUND_MB
     finally:
         close_all(socks)
 
 
 def test_slowloris_heads_are_closed_at_the_header_timeout(guarded):
-    socks = open_sockets(guarded, 40)
-    stop = threading.Event()
-
-    def drip():  # one header byte per socket every 0.5 s: never a whole head
-        line = b"GET /healthz HTTP/1.1\r\nHost: x\r\nX-Slow: " + b"a" * 1000
-        i = 0
-        while not stop.is_set() and i < len(line):
-            for s in socks:
-                try:
-                    s.send(line[i:i + 1])
-                except OSError:
-                    pass
-            i += 1
-            stop.wait(0.5)
-
-    t = threading.Thread(target=drip, daemon=True)
-    t.start()
+    loris = Slowloris(guarded.port, 40, every_s=0.5)  # one header byte per socket every 0.5 s: never a whole head
+    loris.start()
     try:
         time.sleep(0.6)
         assert victim_node_s(guarded) < VICTIM_BOUND_S
-        assert closed_count(socks, 4.0) == len(socks)  # header timeout 2 s
+        assert closed_by_server(loris.socks, 4.0) == len(loris.socks)  # header timeout 2 s
         assert httpx.get(guarded.url + "/healthz", timeout=5).status_code == 200
     finally:
-        stop.set()
-        t.join(5)
-        close_all(socks)
+        loris.end()
 
 
 def _stalled(server, n: int, *, form: str) -> list[socket.socket]:
     """``n`` uploads that send their headers and part of their body, then nothing."""
     declared = 4 << 20
-    socks = open_sockets(server, n)
+    if form == "raw":
+        return stalled_uploads(server.port, n, declared)
+    socks = open_sockets(server.port, n)
     for i, s in enumerate(socks):
-        path = f"/v1/robots/stall-{i}/nodes"
         if form == "multipart":
             part = (f"--b\r\nContent-Disposition: form-data; name=\"robot_id\"\r\n\r\nstall-{i}\r\n--b\r\n"
                     "Content-Disposition: form-data; name=\"image\"; filename=\"i.png\"\r\nContent-Type: image/png\r\n\r\n").encode()
             s.sendall(f"POST /v1/node HTTP/1.1\r\nHost: x\r\nContent-Type: multipart/form-data; boundary=b\r\n"
                       f"Content-Length: {declared}\r\n\r\n".encode() + part + b"\0" * (declared - len(part) - 1))
-        elif form == "chunked":
-            s.sendall(f"POST {path} HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nTransfer-Encoding: chunked\r\n\r\n"
-                      .encode() + b"100000\r\n" + b"\0" * (1 << 20))
-        else:
-            s.sendall(f"POST {path} HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nContent-Length: {declared}\r\n\r\n"
-                      .encode() + b"\0" * (declared - 1))
+        else:  # chunked, never its last chunk
+            s.sendall(f"POST /v1/robots/stall-{i}/nodes HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\n"
+                      "Transfer-Encoding: chunked\r\n\r\n".encode() + b"100000\r\n" + b"\0" * (1 << 20))
     return socks
 
 
@@ -151,18 +107,9 @@ def test_stalled_bodies_are_answered_408_and_their_memory_freed(guarded, form):
     socks = _stalled(guarded, 16, form=form)
     try:
         assert victim_node_s(guarded) < VICTIM_BOUND_S
-        answers = []
-        for s in socks:
-            s.settimeout(5)
-            data = b""
-            try:
-                while chunk := s.recv(65536):
-                    data += chunk
-            except (socket.timeout, TimeoutError, ConnectionResetError):
-                pass
-            answers.append(data)
+        got = answers(socks, 5.0)
         assert all(a.startswith(b"HTTP/1.1 408") and b"request_timeout" in a and b"connection: close" in a.lower()
-                   for a in answers), answers[:2]
+                   for a in got), got[:2]
         time.sleep(0.5)
         assert rss_mb(guarded.proc.pid) - rss0 < RSS_BOUND_MB
     finally:
