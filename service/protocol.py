@@ -4,9 +4,9 @@
   ``{"error": "invalid_request", "detail": ...}`` instead of plain text (a bad Content-Length, a
   malformed request line or header never reaches the app);
 - a cap on open connections (``max_connections``): past it the connection idle longest (no
-  request in progress, or a request head still arriving) is closed to make room, or, when every
-  connection is busy with a request, the new one is refused with 503 ``too_many_connections``
-  and closed;
+  request in progress, or a request head still arriving, and no bytes waiting unread) is closed
+  to make room, or, when every connection is busy with a request, the new one is refused with 503
+  ``too_many_connections`` and closed;
 - timeouts by phase: ``idle_timeout_s`` with no request in progress (before the first request and
   between keep-alive requests), ``header_timeout_s`` for a request's line and headers from their
   first byte (slowloris), ``body_timeout_s`` for its body after the headers (a stalled or
@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import logging
 import resource
+import select
 import time
 from collections import Counter, OrderedDict
 from dataclasses import dataclass
@@ -205,12 +206,22 @@ class JsonErrorH11Protocol(H11Protocol):
         self._close("body timeout", answer)
 
     # ---- uvicorn's protocol --------------------------------------------------------------------------
+    def _silent(self) -> bool:
+        """Whether no bytes wait unread on the socket. A connection accepted in a burst of an idle flood
+        has its request waiting before the loop reads it: it is not idle, and is not closed for room."""
+        sock = self.transport.get_extra_info("socket")
+        if sock is None:
+            return True
+        poller = select.poll()
+        poller.register(sock.fileno(), select.POLLIN)
+        return not poller.poll(0)
+
     def connection_made(self, transport) -> None:
         super().connection_made(transport)
         self._enter("idle")
         if len(self.connections) <= self.limits.max_connections:
             return
-        oldest = next((c for c in self._evictable() if c is not self), None)
+        oldest = next((c for c in self._evictable() if c is not self and c._silent()), None)
         if oldest is not None:
             oldest._close("idle, over the connection cap")
             return
