@@ -3,15 +3,18 @@
 Starts a redis-server (loopback, append-only persistence) and two `scenepolicy serve` processes
 sharing it, then drives ROBOTS robots through the SDK at a steady rate (each a thread: one node
 every 1/RATE s, the view when the policy rotates), alternating between the two servers. Faults on
-a schedule: SIGKILL of a server (restarted), Redis hung (SIGSTOP) for a few seconds, Redis killed
-and restarted with its data (AOF), and once, near the end, Redis restarted with its data wiped (a
-restart without persistence: every robot must be told session_lost, then starts a new path).
-After each fault every robot must get an answer again within RECOVER_S seconds ("survived").
+a schedule: SIGKILL of a server (restarted), hostile clients at the caps on a server (2,000 idle
+connections, twice its max_connections, and 24 uploads stalled 1 byte short of the 8 MB body
+limit, for 10 s), Redis hung (SIGSTOP) for a few seconds, Redis killed and restarted with its data
+(AOF), and once, near the end, Redis restarted with its data wiped (a restart without persistence:
+every robot must be told session_lost, then starts a new path). After each fault every robot must
+get an answer again within RECOVER_S seconds ("survived").
 
 Prints: requests, answers by status and error code, transport errors, faults survived, nodes
 acknowledged, nodes lost (acknowledged but missing from the robot's map; sessions reported lost
-are counted apart), nodes duplicated, latency. Exit status 1 when a node was lost or duplicated,
-a fault was not survived, a lost session went unreported, or a server answered 500.
+are counted apart), nodes duplicated, latency, and the robots' requests answered during the
+hostile phases and how many of them late (over LATE_S). Exit status 1 when a node was lost or
+duplicated, a fault was not survived, a lost session went unreported, or a server answered 500.
 """
 
 from __future__ import annotations
@@ -32,8 +35,10 @@ import httpx
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "scripts"))
 sys.path.insert(0, str(ROOT))
 
+from hostile_load import IdleFlood, close_all, raise_open_files, stalled_uploads  # noqa: E402
 from sample_images import candidates  # noqa: E402
 
 from scenepolicy.clients.local_server import RedisServer, ServerProcess, redis_binary  # noqa: E402
@@ -66,17 +71,27 @@ class Counting(httpx.HTTPTransport):
         return resp
 
 
+LATE_S = 2.0  # a robot's answer slower than this during a hostile phase is "served late"
+
+
 class Stats:
     def __init__(self):
         self.lock = threading.Lock()
         self.answers = collections.Counter()
         self.latency: list[float] = []
+        self.answered_at: list[tuple[float, float]] = []  # (monotonic time of the answer, seconds)
 
     def add(self, key, seconds):
         with self.lock:
             self.answers[key] += 1
             if seconds is not None:
                 self.latency.append(seconds)
+                self.answered_at.append((time.monotonic(), seconds))
+
+    def during(self, windows) -> list[float]:
+        """Latencies of the answers that arrived in any of the (start, end) windows."""
+        with self.lock:
+            return [s for t, s in self.answered_at if any(a <= t <= b for a, b in windows)]
 
 
 class Robot(threading.Thread):
@@ -169,6 +184,7 @@ def main(argv=None) -> int:
     if redis_binary() is None:
         print("soak: redis-server not installed (apt-get install redis-server)")
         return 2
+    raise_open_files()  # the hostile phase's idle connections
     work = Path(tempfile.mkdtemp(prefix="soak-"))
     bundle = args.bundle
     if bundle is None:
@@ -197,6 +213,18 @@ def main(argv=None) -> int:
         time.sleep(4.0)
         os.kill(redis.proc.pid, signal.SIGCONT)
 
+    hostile_windows: list[tuple[float, float]] = []
+
+    def hostile_clients():
+        """Idle connections at twice server A's max_connections and stalled uploads at the body limit, 10 s."""
+        t0 = time.monotonic()
+        flood = IdleFlood(servers[0].port, 2000, 10.0).start()
+        stalled = stalled_uploads(servers[0].port, 24, 8 * 1024 * 1024, robot_prefix="soak-stall")
+        time.sleep(10.0)
+        close_all(stalled)
+        flood.join(30)
+        hostile_windows.append((t0, time.monotonic() + args.recover_s))
+
     def restart_redis():
         redis.kill()
         time.sleep(1.0)
@@ -212,7 +240,8 @@ def main(argv=None) -> int:
                 f.unlink()
         redis.start()
 
-    schedule = [("kill -9 server A", kill_server(0)), ("redis SIGSTOP 4 s", hang_redis), ("kill -9 server B", kill_server(1)),
+    schedule = [("kill -9 server A", kill_server(0)), ("hostile clients at the caps on server A", hostile_clients),
+                ("redis SIGSTOP 4 s", hang_redis), ("kill -9 server B", kill_server(1)),
                 ("redis kill + restart (AOF)", restart_redis)]
     faults: list[tuple[str, bool, float]] = []
     n_faults = max(1, int(args.seconds // args.fault_every) - 1)
@@ -268,6 +297,11 @@ def main(argv=None) -> int:
           f"nodes lost: {lost}; nodes duplicated: {dup}")
     print(f"sessions reported lost (session_lost): {sum(r.lost_sessions for r in robots)}, "
           f"{sum(r.lost_nodes_reported for r in robots)} nodes with them; robots not told of a wiped store: {unreported}")
+    if hostile_windows:
+        during = stats.during(hostile_windows)
+        late = sum(1 for x in during if x > LATE_S)
+        print(f"hostile phases: {len(hostile_windows)}; robots' answers during them (and {args.recover_s:g} s after): "
+              f"{len(during)}, served late (over {LATE_S:g} s): {late}, slowest {max(during, default=0) * 1000:.0f} ms")
     print(f"requests that failed after the client's retries: {len(failures)}")
     for f in failures[:10]:
         print("  " + f)

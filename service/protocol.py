@@ -4,8 +4,8 @@
   ``{"error": "invalid_request", "detail": ...}`` instead of plain text (a bad Content-Length, a
   malformed request line or header never reaches the app);
 - a cap on open connections (``max_connections``): past it the connection idle longest (no
-  request in progress, or a request head still arriving, and no bytes waiting unread) is closed
-  to make room, or, when every connection is busy with a request, the new one is refused with 503
+  request in progress, or a request head still arriving, and no bytes waiting unread; those that
+  never had a request answered go first) is closed to make room, or, when every connection is busy with a request, the new one is refused with 503
   ``too_many_connections`` and closed;
 - timeouts by phase: ``idle_timeout_s`` with no request in progress (before the first request and
   between keep-alive requests), ``header_timeout_s`` for a request's line and headers from their
@@ -132,25 +132,33 @@ class JsonErrorH11Protocol(H11Protocol):
         self.limits = current_limits()
         self.timeout_keep_alive = self.limits.idle_timeout_s
         self.phase: str | None = None
+        self.served = False  # a request of this connection was answered
         self._timer = None
 
     # ---- the guards --------------------------------------------------------------------------------
-    def _evictable(self) -> OrderedDict:
-        """This server's connections that may be closed to make room, longest idle first."""
-        table = getattr(self.server_state, "scenepolicy_evictable", None)
-        if table is None:
-            table = self.server_state.scenepolicy_evictable = OrderedDict()
-        return table
+    def _tables(self) -> tuple[OrderedDict, OrderedDict]:
+        """This server's connections that may be closed to make room, longest idle first: those that
+        never completed a request, then kept-alive ones that did (a robot between two nodes)."""
+        tables = getattr(self.server_state, "scenepolicy_evictable", None)
+        if tables is None:
+            tables = self.server_state.scenepolicy_evictable = (OrderedDict(), OrderedDict())
+        return tables
+
+    def _evictable(self):
+        fresh, used = self._tables()
+        yield from fresh
+        yield from used
 
     def _enter(self, phase: str | None) -> None:
         if self._timer is not None:
             self._timer.cancel()
             self._timer = None
         self.phase = phase
-        table = self._evictable()
-        table.pop(self, None)
+        fresh, used = self._tables()
+        fresh.pop(self, None)
+        used.pop(self, None)
         if phase in EVICTABLE:
-            table[self] = None
+            (used if self.served else fresh)[self] = None
         if phase in DEADLINES:
             self._timer = self.loop.call_later(getattr(self.limits, DEADLINES[phase]), self._expired)
 
@@ -237,6 +245,7 @@ class JsonErrorH11Protocol(H11Protocol):
             self._sync()
 
     def on_response_complete(self) -> None:
+        self.served = True
         super().on_response_complete()
         if not self.transport.is_closing():
             self._sync()

@@ -55,10 +55,20 @@ def victim_node_s(server, robot: str = "victim") -> float:
     return time.perf_counter() - t0
 
 
+def _healthz_on(sock: socket.socket) -> bytes:
+    sock.sendall(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
+    sock.settimeout(5)
+    return sock.recv(4096)
+
+
 def test_idle_connections_past_the_cap_leave_other_robots_served(guarded):
     rss0 = rss_mb(guarded.proc.pid)
+    robot = socket.create_connection(("127.0.0.1", guarded.port), timeout=5)  # a robot's kept-alive connection
+    assert _healthz_on(robot).startswith(b"HTTP/1.1 200")
     socks = open_sockets(guarded.port, 3 * CAP)  # three times the cap, never a byte sent
     try:
+        # connections that never sent a request make room first: the robot's stays open
+        assert _healthz_on(robot).startswith(b"HTTP/1.1 200")
         assert victim_node_s(guarded) < VICTIM_BOUND_S
         t0 = time.perf_counter()
         assert httpx.get(guarded.url + "/healthz", timeout=5).status_code == 200
@@ -69,6 +79,7 @@ def test_idle_connections_past_the_cap_leave_other_robots_served(guarded):
         assert rss_mb(guarded.proc.pid) - rss0 < RSS_BOUND_MB
     finally:
         close_all(socks)
+        robot.close()
 
 
 def test_slowloris_heads_are_closed_at_the_header_timeout(guarded):
