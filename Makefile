@@ -30,6 +30,12 @@ SOAK_SECONDS ?= 600
 soak: $(STAMP)
 	$(BIN)/python scripts/soak.py --seconds $(SOAK_SECONDS)
 
+# the hostile-client attacks at the default caps: 20,000 idle connections, 1,000 slowloris, 24 stalled
+# 8 MB uploads, with /healthz and a robot timed during each (scripts/hostile_probe.py, about 2 min)
+.PHONY: hostile-probe
+hostile-probe: $(STAMP)
+	$(BIN)/python scripts/hostile_probe.py
+
 data: $(STAMP)
 	$(BIN)/scenepolicy sim generate --split default --photos $(PLACES) --out $(DATA)
 

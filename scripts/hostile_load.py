@@ -26,6 +26,15 @@ def raise_open_files() -> int:
     return soft
 
 
+def rss_mb(pid: int) -> float:
+    """A process's resident memory, MB (from /proc)."""
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    raise RuntimeError(f"process {pid}: no VmRSS in /proc")
+
+
 def open_sockets(port: int, n: int, timeout: float = 5.0) -> list[socket.socket]:
     """``n`` connections to the server on loopback, nothing sent; stops early at this process's limit."""
     out = []

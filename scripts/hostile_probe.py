@@ -28,20 +28,13 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "scripts"))
 sys.path.insert(0, str(ROOT))
 
-from hostile_load import IdleFlood, Slowloris, answers, close_all, closed_by_server, raise_open_files, stalled_uploads  # noqa: E402
+from hostile_load import (IdleFlood, Slowloris, answers, close_all, closed_by_server, raise_open_files,  # noqa: E402
+                          rss_mb, stalled_uploads)
 from sample_images import candidates  # noqa: E402
 
 from scenepolicy.clients.local_server import ServerProcess  # noqa: E402
 
 HEALTHZ_BOUND_S = 1.0
-
-
-def rss_mb(pid: int) -> float:
-    with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    return float("nan")
 
 
 def open_files(pid: int) -> int:

@@ -20,7 +20,7 @@ import pytest
 from sample_images import candidates
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-from hostile_load import Slowloris, answers, close_all, closed_by_server, open_sockets, stalled_uploads  # noqa: E402
+from hostile_load import Slowloris, answers, close_all, closed_by_server, open_sockets, rss_mb, stalled_uploads  # noqa: E402
 
 IMAGE = candidates()[7]
 CAP = 60
@@ -36,14 +36,6 @@ def guarded(shared_bundle, tmp_path_factory):
 
     with ServerProcess(shared_bundle, tmp_path_factory.mktemp("hostile-logs"), env=LIMITS) as server:
         yield server
-
-
-def rss_mb(pid: int) -> float:
-    with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    raise RuntimeError("no VmRSS")
 
 
 def victim_node_s(server, robot: str = "victim") -> float:
