@@ -48,7 +48,7 @@ def parse_price(value: str | None, name: str) -> float | None:
     """A price as a plain decimal number (ASCII digits, no ``_``): the one parser of every route's prices."""
     if value is None or value == "":
         return None
-    v = float(value) if isinstance(value, str) and NUMBER_RE.fullmatch(value) else math.nan
+    v = float(value) if isinstance(value, str) and len(value) <= 64 and NUMBER_RE.fullmatch(value) else math.nan
     if not math.isfinite(v) or not 0.0 <= v <= 10.0:
         raise ApiError("invalid_parameter", f"{name} must be a number from 0 to 10 (reward units), got {str(value)[:40]!r}")
     return v

@@ -25,7 +25,8 @@ ID_PATTERN = r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$"
 _NUM = r"[+-]?(?:[0-9]{1,15}(?:\.[0-9]{0,15})?|\.[0-9]{1,15})(?:[eE][+-]?[0-9]{1,2})?"
 POSE_PATTERN = rf"^ *{_NUM} *, *{_NUM} *, *{_NUM} *$"
 POSE_RE = re.compile(POSE_PATTERN)
-NUMBER_RE = re.compile(rf"^ *{_NUM} *$")  # one plain decimal number (a price), on every route
+# a price: a plain decimal number of ASCII digits (no "_", no other scripts' digits), any precision
+NUMBER_RE = re.compile(r"^ *[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]{1,3})? *$")
 ID_RULE = "1-64 characters of [A-Za-z0-9._-], not starting with a dot"
 ID_RE = re.compile(ID_PATTERN)
 

@@ -48,6 +48,7 @@ from scenepolicy_client.errors import (  # noqa: E402
     NodeExists,
     NotFound,
     NotReady,
+    RequestTimeout,
     RobotBusy,
     ScenePolicyError,
     ServerError,
@@ -56,6 +57,7 @@ from scenepolicy_client.errors import (  # noqa: E402
     SessionLimit,
     SessionLost,
     StoreUnavailable,
+    TooManyConnections,
     TransportError,
     Unauthorized,
     UnknownNode,
@@ -108,4 +110,5 @@ __all__ = [
     "NotFound", "UnknownRobot", "UnknownNode", "MethodNotAllowed",
     "Conflict", "ViewPending", "NodeExists", "NodeAlreadyLabelled", "SessionExpired", "SessionLost",
     "InternalError", "ServiceUnavailable", "SessionLimit", "RobotBusy", "StoreUnavailable", "NotReady",
+    "RequestTimeout", "TooManyConnections",
 ]

@@ -155,6 +155,12 @@ class BodyTooLarge(ClientError):
     code = "body_too_large"
 
 
+class RequestTimeout(ClientError):
+    """408: the request's headers or body did not reach the service in time; the connection was closed."""
+
+    code = "request_timeout"
+
+
 class Unauthorized(ClientError):
     """401: no API key or an unknown one."""
 
@@ -270,6 +276,12 @@ class NotReady(ServiceUnavailable):
     code = "not_ready"
 
 
+class TooManyConnections(ServiceUnavailable):
+    """503: every connection the service keeps is busy with a request."""
+
+    code = "too_many_connections"
+
+
 # The service's error codes (service/schemas.py ERRORS), each to the one class named after it.
 ERRORS: dict[str, type[ScenePolicyError]] = {
     cls.code: cls
@@ -278,6 +290,7 @@ ERRORS: dict[str, type[ScenePolicyError]] = {
         UnsupportedMediaType, UnsupportedImageType, BodyTooLarge, ImageTooLarge, Unauthorized, Forbidden,
         UnknownRobot, UnknownNode, NotFound, MethodNotAllowed, ViewPending, NodeExists, NodeAlreadyLabelled,
         SessionExpired, SessionLost, SessionLimit, RobotBusy, StoreUnavailable, NotReady, InternalError,
+        RequestTimeout, TooManyConnections,
     )
 }
 
@@ -306,4 +319,5 @@ __all__ = [
     "NotFound", "UnknownRobot", "UnknownNode", "MethodNotAllowed",
     "Conflict", "ViewPending", "NodeExists", "NodeAlreadyLabelled", "SessionExpired", "SessionLost",
     "InternalError", "ServiceUnavailable", "SessionLimit", "RobotBusy", "StoreUnavailable", "NotReady",
+    "RequestTimeout", "TooManyConnections",
 ]
