@@ -25,7 +25,8 @@ venv: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
-# about 10 minutes (SOAK_SECONDS=600): load at a steady rate with faults on a schedule (scripts/soak.py)
+# about 10 minutes (SOAK_SECONDS=600): load at a steady rate with faults on a schedule, hostile clients
+# at the caps among them (scripts/soak.py)
 SOAK_SECONDS ?= 600
 soak: $(STAMP)
 	$(BIN)/python scripts/soak.py --seconds $(SOAK_SECONDS)
