@@ -27,10 +27,17 @@ venv: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
-# about 10 minutes (SOAK_SECONDS=600): load at a steady rate with faults on a schedule (scripts/soak.py)
+# about 10 minutes (SOAK_SECONDS=600): load at a steady rate with faults on a schedule, hostile clients
+# at the caps among them (scripts/soak.py)
 SOAK_SECONDS ?= 600
 soak: $(STAMP)
 	$(BIN)/python scripts/soak.py --seconds $(SOAK_SECONDS)
+
+# the hostile-client attacks at the default caps: 20,000 idle connections, 1,000 slowloris, 24 stalled
+# 8 MB uploads, with /healthz and a robot timed during each (scripts/hostile_probe.py, about 2 min)
+.PHONY: hostile-probe
+hostile-probe: $(STAMP)
+	$(BIN)/python scripts/hostile_probe.py
 
 data: $(STAMP)
 	$(BIN)/scenepolicy sim generate --split default --photos $(PLACES) --out $(DATA)

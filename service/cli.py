@@ -141,8 +141,11 @@ def run(args: argparse.Namespace) -> int:
     if settings.workers > 1 and not settings.uses_redis:
         raise UserError(f"--workers {settings.workers} needs --store redis://...: with the in-memory store each worker "
                         "would keep its own sessions")
+    from scenepolicy.service import protocol
     from scenepolicy.service.app import create_app
 
+    protocol.raise_open_files_limit()  # idle connections past the cap are closed, never refused for want of files
+    protocol.configure(settings)
     http = "scenepolicy.service.protocol:JsonErrorH11Protocol"
     _exit_cleanly_on_sigterm()
     if settings.workers == 1:
@@ -153,6 +156,9 @@ def run(args: argparse.Namespace) -> int:
     from scenepolicy.service.runtime import Runtime
 
     Runtime(settings.bundle, threads=settings.threads, providers=settings.providers).warmup()  # check once before forking
+    from scenepolicy.service.store import make_store
+
+    make_store(settings).close()  # the store's start-up checks (Redis's eviction policy), once before forking
     uvicorn.run("scenepolicy.service.app:create_app", factory=True, host=settings.host, port=settings.port, workers=settings.workers,
                 log_level=settings.log_level, timeout_graceful_shutdown=10, http=http)
     return 0

@@ -8,13 +8,13 @@ import json
 import logging
 import os
 import secrets
-import threading
 import time
 
 from PIL import Image
 
 from scenepolicy.service.auth import Auth, load_keys_file
 from scenepolicy.service.engine import Engine, NodeRequest, ViewRequest, sha256
+from scenepolicy.service.fairshare import FairSlots
 from scenepolicy.service.images import decode
 from scenepolicy.service.memory import bound_large_allocations
 from scenepolicy.service.metrics import Metrics
@@ -26,6 +26,11 @@ from scenepolicy.service.state import SessionState
 from scenepolicy.service.store import ANONYMOUS, BaseStore, make_store
 
 log = logging.getLogger("scenepolicy.service")
+
+
+def _damaged(robot_id: str, damage: str) -> str:
+    return (f"the store lost part of the session of robot {robot_id} ({damage}): Redis evicted keys or they were "
+            "deleted; the map is incomplete and is not served")
 
 
 class ServiceCore:
@@ -49,21 +54,22 @@ class ServiceCore:
             log.warning("serving on %s without API keys: anyone who reaches the port can use every robot "
                         "(set --api-key or --keys-file on an edge box)", settings.host)
         n = settings.max_concurrent_inference or default_concurrency(settings.threads)
-        self._inference = threading.BoundedSemaphore(n)
-        self._decoding = threading.BoundedSemaphore(settings.max_concurrent_decode or max(1, os.cpu_count() or 1))
+        # shared fairly by API key, then robot: one client's queue of large frames never delays another's small one
+        self._inference = FairSlots(n)
+        self._decoding = FairSlots(settings.max_concurrent_decode or max(1, os.cpu_count() or 1))
         self.metrics.watch_sessions(self.store.count)
         self.metrics.ready.set(1)
         log.info("store %s (ttl %.0f s, max %d sessions); auth %s; %d inference calls at once",
                  self.store.name, settings.ttl_s, settings.max_sessions, "on" if self.auth.enabled else "off", n)
 
     # ---- node requests -----------------------------------------------------------------------------
-    def _decode(self, data: bytes):
+    def _decode(self, data: bytes, who: tuple[str, str] = (ANONYMOUS, "")):
         """Decode and resize/crop to the network's input, at most ``max_concurrent_decode`` at once,
         before the robot's lock and the inference slot are taken (the engine's own crop of a
         crop-sized image is a copy)."""
         t0 = time.perf_counter()
         rt = self.runtime
-        with self._decoding:
+        with self._decoding.slot(who):
             img = decode(data, self.settings.max_width, self.settings.max_height, draft_to=(rt.spec.width, rt.spec.height))
             crop = Image.fromarray(rt.crop(img), "RGB")
             if rt.kind == "gated":  # the gate reads the frame at its own size, resized from the original as in training
@@ -84,7 +90,14 @@ class ServiceCore:
               owner: str = ANONYMOUS) -> tuple[SessionState, bool]:
         """(the robot's session, whether it is new). A request that names the session it continues
         (``session_id``) gets ``session_lost`` when the store no longer has that session (memory
-        store restarted, Redis restarted without persistence): never a silent restart."""
+        store restarted, Redis restarted without persistence): never a silent restart. A session
+        whose keys fell out of step (Redis evicted some) is ``session_lost`` with the cause; with
+        ``new_path`` what is left of it is dropped and a new session starts."""
+        if txn.damage is not None:
+            if not new_path:
+                raise ApiError("session_lost", _damaged(robot_id, txn.damage) + ". Send the next node with new_path=true "
+                               "(without session_id) to start a new session")
+            txn.discard()
         if txn.blob is not None:
             if session_id and txn.session_id and session_id != txn.session_id and not new_path:
                 raise ApiError("session_lost", f"robot {robot_id} now has another session than {session_id}; "
@@ -94,6 +107,9 @@ class ServiceCore:
             raise ApiError("session_expired", f"the session of robot {robot_id} expired after {self.settings.ttl_s:.0f} s idle; "
                            "send the next node with new_path=true to start a new session, or DELETE the robot")
         if session_id and not new_path:
+            if session_id == txn.ended_session:
+                raise ApiError("session_lost", f"the session {session_id} of robot {robot_id} was ended by a DELETE; its map "
+                               "is gone. Send the next node with new_path=true (without session_id) to start a new session")
             raise ApiError("session_lost", f"the session {session_id} of robot {robot_id} is not in the store (the store "
                            "lost its data); its map is gone. Send the next node with new_path=true to start a new session")
         if not create:
@@ -135,7 +151,7 @@ class ServiceCore:
              owner: str = ANONYMOUS, prices: tuple[float | None, float | None] = (None, None)) -> tuple[dict, bool]:
         """A new node's initial image: (answer, replayed)."""
         t0 = time.perf_counter()
-        img, t_dec = self._decode(data)
+        img, t_dec = self._decode(data, (owner, robot_id))
         sha = self._fingerprint(data, pose, new_path)
         with self.store.transaction(robot_id) as txn:
             state, created = self._load(txn, robot_id, new_path=new_path, create=True, session_id=session_id, owner=owner)
@@ -149,7 +165,7 @@ class ServiceCore:
                 state.price = (prices[0] if prices[0] is not None else run, prices[1] if prices[1] is not None else turn)
             req = NodeRequest(image=img, sha=sha, node_id=node_id, pose=pose, new_path=new_path,
                               abandon_pending=abandon_pending, now=time.time(), decode_ms=t_dec, started=t0)
-            with self._inference:
+            with self._inference.slot((owner, robot_id)):
                 answer, replayed, events = self.engine.start(state, req)
             if replayed:
                 answer = dict(answer)
@@ -177,16 +193,17 @@ class ServiceCore:
             detail += f" awaiting a view (node {p.node_id} does)"
         raise ApiError("unknown_node", detail)
 
-    def view(self, robot_id: str, node_id: str, data: bytes, session_id: str | None = None) -> tuple[dict, bool]:
+    def view(self, robot_id: str, node_id: str, data: bytes, session_id: str | None = None,
+             owner: str = ANONYMOUS) -> tuple[dict, bool]:
         """The post-rotation view of the robot's pending node: (answer, replayed)."""
         t0 = time.perf_counter()
-        img, t_dec = self._decode(data)
+        img, t_dec = self._decode(data, (owner, robot_id))
         sha = sha256(data)
         with self.store.transaction(robot_id) as txn:
             state, _ = self._load(txn, robot_id, session_id=session_id)
             sid = txn.session_id or secrets.token_hex(8)
             self._check_view_target(txn, state, node_id, sha)
-            with self._inference:
+            with self._inference.slot((owner, robot_id)):
                 req = ViewRequest(node_id=node_id, image=img, sha=sha, now=time.time(), decode_ms=t_dec, started=t0)
                 answer, replayed, events = self.engine.view(state, req)
             if replayed:
@@ -200,6 +217,8 @@ class ServiceCore:
     # ---- reading and ending sessions ---------------------------------------------------------------
     def map(self, robot_id: str) -> dict:
         snap = self.store.snapshot(robot_id)
+        if snap.damage is not None:  # never a partial map served as complete
+            raise ApiError("session_lost", _damaged(robot_id, snap.damage))
         if snap.blob is None:
             if snap.expired:
                 raise ApiError("session_expired", f"the session of robot {robot_id} expired after {self.settings.ttl_s:.0f} s idle")
@@ -217,14 +236,15 @@ class ServiceCore:
 
     def readiness(self) -> dict:
         rt = self.runtime
-        store_ok = self.store.ping()
+        store_problem = self.store.problem()
+        store_ok = store_problem is None
         ready = rt.ready and store_ok
         import onnxruntime as ort
         return {
             "ready": ready, "bundle": rt.describe(), "providers": rt.active_providers, "provider": rt.provider,
             "available_providers": ort.get_available_providers(), "warmup_ms": rt.warmup_ms,
             "store": self.store.name, "store_ok": store_ok,
-            "detail": None if ready else ("session store unreachable" if not store_ok else "warming up"),
+            "detail": None if ready else (store_problem or "warming up"),
         }
 
     def close(self) -> None:

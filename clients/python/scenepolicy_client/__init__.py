@@ -50,6 +50,7 @@ from scenepolicy_client.errors import (  # noqa: E402
     NodeExists,
     NotFound,
     NotReady,
+    RequestTimeout,
     RobotBusy,
     ScenePolicyError,
     ServerError,
@@ -58,6 +59,7 @@ from scenepolicy_client.errors import (  # noqa: E402
     SessionLimit,
     SessionLost,
     StoreUnavailable,
+    TooManyConnections,
     TransportError,
     Unauthorized,
     UnknownNode,
@@ -110,4 +112,5 @@ __all__ = [
     "NotFound", "UnknownRobot", "UnknownNode", "MethodNotAllowed",
     "Conflict", "ViewPending", "NodeExists", "NodeAlreadyLabelled", "SessionExpired", "SessionLost",
     "InternalError", "ServiceUnavailable", "SessionLimit", "RobotBusy", "StoreUnavailable", "NotReady",
+    "RequestTimeout", "TooManyConnections",
 ]
