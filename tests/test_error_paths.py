@@ -9,6 +9,7 @@ import socket
 import httpx
 import pytest
 
+from http_wire import read_response
 from sample_images import candidates
 
 IMAGE = candidates()[3]
@@ -18,26 +19,6 @@ def _request(sock: socket.socket, method: str, path: str, body: bytes = b"", hea
     lines = [f"{method} {path} HTTP/1.1", "Host: 127.0.0.1", f"Content-Length: {len(body)}"]
     lines += [f"{k}: {v}" for k, v in (headers or {}).items()]
     sock.sendall(("\r\n".join(lines) + "\r\n\r\n").encode() + body)
-
-
-def _response(sock: socket.socket) -> tuple[int, dict[str, str], bytes]:
-    """One response: (status, headers in lower case, body); reads exactly its Content-Length."""
-    buf = b""
-    while b"\r\n\r\n" not in buf:
-        chunk = sock.recv(65536)
-        if not chunk:
-            raise ConnectionError(f"closed before a response head ({buf[:200]!r})")
-        buf += chunk
-    head, rest = buf.split(b"\r\n\r\n", 1)
-    lines = head.decode("latin-1").split("\r\n")
-    headers = {k.strip().lower(): v.strip() for k, v in (ln.split(":", 1) for ln in lines[1:])}
-    size = int(headers.get("content-length", "0"))
-    while len(rest) < size:
-        chunk = sock.recv(65536)
-        if not chunk:
-            break
-        rest += chunk
-    return int(lines[0].split()[1]), headers, rest[:size]
 
 
 def _closed_by_server(sock: socket.socket, within_s: float = 2.0) -> bool:
@@ -60,9 +41,9 @@ def test_an_internal_error_says_connection_close_before_closing(redis_server, se
     raw.close()
     with socket.create_connection(("127.0.0.1", server.port), timeout=10) as s:
         _request(s, "GET", "/healthz")
-        assert _response(s)[0] == 200  # a keep-alive connection
+        assert read_response(s)[0] == 200  # a keep-alive connection
         _request(s, "GET", "/v1/robots/broken/map")
-        status, headers, body = _response(s)
+        status, headers, body = read_response(s)
         assert status == 500 and b"internal_error" in body
         assert headers.get("connection") == "close"
         assert _closed_by_server(s)
@@ -78,7 +59,7 @@ def test_an_answer_before_the_body_is_read_says_connection_close(tmp_path, serve
         head = (f"POST /v1/robots/robot-b/nodes HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\n"
                 f"X-API-Key: key-of-robot-a\r\nContent-Length: {1 << 20}\r\n\r\n").encode()
         s.sendall(head + IMAGE)
-        status, headers, body = _response(s)
+        status, headers, body = read_response(s)
         assert (status, headers.get("connection")) == (403, "close") and b"forbidden" in body
         assert _closed_by_server(s)
 

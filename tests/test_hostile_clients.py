@@ -17,6 +17,7 @@ from pathlib import Path
 import httpx
 import pytest
 
+from http_wire import read_response
 from sample_images import candidates
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
@@ -47,20 +48,22 @@ def victim_node_s(server, robot: str = "victim") -> float:
     return time.perf_counter() - t0
 
 
-def _healthz_on(sock: socket.socket) -> bytes:
+def _healthz_on(sock: socket.socket) -> int:
+    """The status of one whole answer to GET /healthz on a kept-alive connection (head and body read, so
+    nothing of it is left to be taken for the next answer)."""
     sock.sendall(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
     sock.settimeout(5)
-    return sock.recv(4096)
+    return read_response(sock)[0]
 
 
 def test_idle_connections_past_the_cap_leave_other_robots_served(guarded):
     rss0 = rss_mb(guarded.proc.pid)
     robot = socket.create_connection(("127.0.0.1", guarded.port), timeout=5)  # a robot's kept-alive connection
-    assert _healthz_on(robot).startswith(b"HTTP/1.1 200")
+    assert _healthz_on(robot) == 200
     socks = open_sockets(guarded.port, 3 * CAP)  # three times the cap, never a byte sent
     try:
         # connections that never sent a request make room first: the robot's stays open
-        assert _healthz_on(robot).startswith(b"HTTP/1.1 200")
+        assert _healthz_on(robot) == 200
         assert victim_node_s(guarded) < VICTIM_BOUND_S
         t0 = time.perf_counter()
         assert httpx.get(guarded.url + "/healthz", timeout=5).status_code == 200
