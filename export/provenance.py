@@ -15,7 +15,8 @@ export knows goes to ``provenance.json``, which the service never reads:
 Paths are stored relative to the folder the command ran in (the repository root for
 ``make models``), never as absolute paths of the machine that built the bundle.
 
-``write_bundle_files`` is what every export path calls last: it reads each graph's tensors and
+``write_bundle_files`` is what every export path calls last: it strips the exporters' stack traces
+from each graph (``build_traces``), reads each graph's tensors and
 opset from its ONNX file into the manifest, validates and writes ``manifest.json``, then
 ``provenance.json`` and the ``NOTICE``. Torch-free (ONNX only).
 """
@@ -463,7 +464,11 @@ def graph_io(path: str | Path) -> dict[str, Any]:
 def write_bundle_files(root: str | Path, manifest: dict[str, Any], provenance: dict[str, Any]) -> Manifest:
     """manifest.json (each graph's tensors and opset read from its file, validated against the
     contract), provenance.json (validated: relative paths only) and the NOTICE, in ``root``."""
+    from scenepolicy.export.build_traces import strip_build_traces
+
     root = Path(root)
+    for g in manifest["graphs"].values():
+        strip_build_traces(root / g["file"])  # exporter stack traces name the build machine's files
     m = dict(manifest)
     m["graphs"] = {role: {"file": g["file"], "precision": g["precision"], **graph_io(root / g["file"])}
                    for role, g in manifest["graphs"].items()}
