@@ -16,11 +16,11 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from scenepolicy.data.places import REPO
-from scenepolicy.sim.cached_homes import CACHE, HomeSet, cached_homes, test_homes
+from scenepolicy.sim.cached_homes import ARRAY_CACHE, CACHE, HomeSet, cached_homes, test_homes
 
 PIPELINE_HOMES = REPO / "data" / "gated" / "test_d10"  # written by `make models`
 PIPELINE_CACHE = REPO / "runs" / "arrays"
-GENERATED_CACHE = CACHE / "arrays"
+GENERATED_CACHE = ARRAY_CACHE
 GENERATED_HOMES = 1  # one home of 2,916 views: a first node_cost.py takes about two CPU-minutes, most in its arrays
 
 # one small room of the first test home's seed (about 34 scan points, 11 s to render): the short

@@ -177,7 +177,7 @@ def main(argv=None) -> int:
 
 def reproduce(args) -> int:
     from scenepolicy.cli import main as scenepolicy
-    from scenepolicy.sim.cached_homes import CACHE, VALIDATION_HOMES, cached_homes, test_homes
+    from scenepolicy.sim.cached_homes import ARRAY_CACHE, VALIDATION_HOMES, cached_homes, test_homes
 
     t0, load_start = time.perf_counter(), _load()
     out = Path(args.out)
@@ -187,7 +187,7 @@ def reproduce(args) -> int:
     val = cached_homes(replace(VALIDATION_HOMES, homes=args.val_homes))
     t_homes = time.perf_counter() - t0
     print(f"reproduce: homes ready in {t_homes:.0f} s ({test}, {val}); load average {_load()}", file=sys.stderr, flush=True)
-    rc = scenepolicy(["eval", "--data", str(test), "--tune-on", str(val), "--bundle", args.bundle, "--cache", str(CACHE / "arrays"),
+    rc = scenepolicy(["eval", "--data", str(test), "--tune-on", str(val), "--bundle", args.bundle, "--cache", str(ARRAY_CACHE),
                       "--methods", ",".join(METHODS), "--paths", str(args.paths), "--tune-paths", str(args.tune_paths),
                       "--timed-nodes", str(args.timed_nodes), "--out", str(out / "eval")])
     if rc != 0:

@@ -20,6 +20,7 @@ from pathlib import Path
 from scenepolicy.data.places import REPO, require_places
 
 CACHE = Path(os.environ.get("SCENEPOLICY_CACHE", REPO / "runs" / "cache"))
+ARRAY_CACHE = CACHE / "arrays"  # per-view arrays of cached homes (as `scenepolicy eval --cache`), keyed by home and models
 
 
 @dataclass(frozen=True)

@@ -13,11 +13,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from scenepolicy.data.places import REPO
-from scenepolicy.sim.cached_homes import CACHE, HomeSet, cached_homes
+from scenepolicy.sim.cached_homes import ARRAY_CACHE, HomeSet, cached_homes
 
 GYM_HOMES = HomeSet("gym", 1, 20268, 60, 1.0, rooms=(3, 3), points=(60, 135))
 SHIPPED_BUNDLE = REPO / "models" / "default"
-ARRAY_CACHE = CACHE / "arrays"
 
 
 def env_folders(homes: str | Path | None, bundle: str | Path | None, cache: str | Path | None) -> tuple[Path, Path, Path]:

@@ -18,12 +18,15 @@ LOCAL = REPO / "data" / "places5"
 HOW_TO_GET = "run `make places5 PLACES5_SOURCE=URL-or-path` (README: Photos) or set PLACES5=/path/to/places5"
 
 
+def places_from_env() -> Path | None:
+    """The folder ``PLACES5`` names, if it is set."""
+    env = os.environ.get("PLACES5")
+    return Path(env) if env else None
+
+
 def places_root() -> Path:
     """The places5 folder the project reads (it may not exist yet: see ``require_places``)."""
-    env = os.environ.get("PLACES5")
-    if env:
-        return Path(env)
-    return SHARED if SHARED.is_dir() else LOCAL
+    return places_from_env() or (SHARED if SHARED.is_dir() else LOCAL)
 
 
 def require_places(split: str | None = None) -> Path:

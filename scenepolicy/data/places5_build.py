@@ -32,7 +32,7 @@ import time
 from collections import Counter, defaultdict
 from pathlib import Path
 
-from scenepolicy.data.places import LOCAL
+from scenepolicy.data.places import LOCAL, places_from_env
 from scenepolicy.data.places5_manifest import (MANIFEST, README, SOURCE_FOLDER, TRAIN_PER_CLASS, VAL_PER_CLASS, Photo,
                                                check_folder, read_manifest, source_path, split_by_path_hash)
 from scenepolicy.errors import UserError
@@ -44,7 +44,7 @@ _SCP_STYLE = re.compile(r"^[\w.-]+@[\w.-]+:")  # user@host:path
 
 def default_out() -> Path:
     """Where ``make places5`` builds: ``$PLACES5`` when set, else data/places5 in the checkout."""
-    return Path(os.environ["PLACES5"]) if os.environ.get("PLACES5") else LOCAL
+    return places_from_env() or LOCAL
 
 
 def build_places5(source: str, out: Path, commit: str = PINNED_COMMIT, manifest: Path = MANIFEST,
