@@ -28,7 +28,7 @@ from scenepolicy.preprocess import InputSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_BUNDLE = ROOT / "models" / "default"
-FORMAT1_DEFAULT = Path(__file__).with_name("default_manifest_format1.json")  # models/default 2.0.0 as format 1 had it
+FORMAT1_DEFAULT = Path(__file__).with_name("default_manifest_format1.json")  # models/default 2.0.0 as format 1 had it, its photo path relative
 
 # models/default 2.0.0's own files; its other graphs are byte-identical in the current models/default
 DEFAULT_2_0_0 = Path(__file__).with_name("default_2_0_0")
