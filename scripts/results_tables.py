@@ -1,7 +1,7 @@
-"""The tables of RESULTS.md from `scenepolicy eval` runs (one per photo-panel density): per density,
-every method's accuracy, re, runs per node and mct, then the gated policy's goals (accuracy
-against SRM-Bayes on every node, mct against SRM's in the same run, the frontier against every
-baseline) and its no-pose row.
+"""The tables of docs/results/table_ii.md (RESULTS.md quotes its density-1.0 rows and its goals) from
+`scenepolicy eval` runs, one per photo-panel density: per density, every method's accuracy, re,
+runs per node and mct, then the gated policy's goals (accuracy against SRM-Bayes on every node, mct
+against SRM's in the same run, the frontier against every baseline) and its no-pose row.
 
 Usage: python scripts/results_tables.py docs/results/density_03 docs/results/density_06 docs/results/density_10"""
 
