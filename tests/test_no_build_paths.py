@@ -1,7 +1,8 @@
-"""Nothing that ships names a file of the machine that built it: no ONNX graph and no JSON file of
-models/default, of tests/ (the 2.0.0 bundle, the fixtures) or of a bundle the export path writes
-holds an absolute path or a package folder (export/build_traces.py: ``build_paths``, and
-``strip_build_traces``, the export's last step over every graph)."""
+"""Nothing that ships names a file of the machine that built it: no ONNX graph or JSON file of
+models/default or tests/ (the 2.0.0 bundle, the fixtures), no other file of those bundles and no
+graph a fresh export writes holds an absolute path or a package folder (export/build_traces.py:
+``build_paths`` says what names one, ``strip_build_traces``, the export's last step, takes the
+exporters' records out of every graph)."""
 
 from __future__ import annotations
 
