@@ -21,11 +21,11 @@ SHIPPED_DIRS = (ROOT / "models" / "default", ROOT / "tests")
 BUNDLE_DIRS = (ROOT / "models" / "default", ROOT / "tests" / "default_2_0_0")  # every file of these ships
 SKIP_DIRS = {"__pycache__", ".pytest_cache"}
 
-# The API's own routes, as service/routes declares them: "/v1/robots/{robot_id}/map" and its kind are
-# URL paths of the service, not files.
-_ROUTE = re.compile(r"@router\.\w+\(\s*\"(/[^\"]*)\"")
+# The API's own routes, as the service's route decorators declare them: "/v1/robots/{robot_id}/map"
+# and its kind are URL paths of the service, not files.
+_ROUTE = re.compile(r"@\w+\.(?:get|post|put|patch|delete)\(\s*\"(/[^\"]*)\"")
 ROUTES = [re.compile(re.sub(r"\\\{[^}]*\\\}", "[^/]+", re.escape(r)))
-          for f in sorted((ROOT / "service" / "routes").glob("*.py")) for r in _ROUTE.findall(f.read_text())]
+          for f in sorted((ROOT / "service").rglob("*.py")) for r in _ROUTE.findall(f.read_text())]
 
 
 def _shipped() -> list[Path]:
