@@ -1,12 +1,15 @@
 """The synchronous client (``Client``) and the asynchronous one (``AsyncClient``): same
-constructor, same methods (the async ones are coroutines)."""
+constructor, same methods (the async ones are coroutines). What they share is ``BaseClient``
+(settings, properties, each method's request and how its answer is read, and the protocol of
+``label_node`` and ``wait_ready``); only sending, sleeping and calling back differ."""
 
 from __future__ import annotations
 
 import asyncio
 import inspect
 import time
-from typing import Any, Awaitable, Callable, Mapping, Union
+from dataclasses import dataclass
+from typing import Any, Awaitable, Callable, Generator, Generic, Mapping, TypeVar, Union, cast
 
 import httpx
 
@@ -60,25 +63,58 @@ _DOC_ARGS = """
 MAX_VIEWS_PER_NODE = 8
 
 
-class Client:
-    __doc__ = "Synchronous client of the scenepolicy service.\n" + _DOC_ARGS
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class Call(Generic[T]):
+    """One method's request and how its answer body becomes the method's result."""
+
+    request: Request
+    parse: Callable[[Any], T]
+
+
+# label_node's protocol (``BaseClient._label_steps``) asks its driver for these, one at a time
+@dataclass(frozen=True)
+class _Capture:
+    pass
+
+
+@dataclass(frozen=True)
+class _Rotate:
+    angle: float  # in the client's convention
+
+
+@dataclass(frozen=True)
+class _Send:
+    call: Call[Any]
+    deadline: Deadline
+
+
+_Step = Union[_Capture, _Rotate, _Send]
+
+
+class BaseClient:
+    """What :class:`Client` and :class:`AsyncClient` share: the settings (``Core``), the
+    properties, every method's :class:`Call`, and the protocols of ``label_node`` and
+    ``wait_ready``."""
 
     def __init__(self, base_url: str = DEFAULT_URL, *, api_key: str | None = None, api_key_header: str = "X-API-Key",
                  timeout: float | httpx.Timeout | None = DEFAULT_TIMEOUT,
                  connect_timeout: float | None = DEFAULT_CONNECT_TIMEOUT,
                  retry: RetryPolicy | int | None = None, deadline: float | None = DEFAULT_DEADLINE,
                  on_retry: RetryHook | None = None, image_format: str = "jpeg", jpeg_quality: int = 95,
-                 headers: Mapping[str, str] | None = None, transport: httpx.BaseTransport | None = None,
-                 max_image_bytes: int | None = DEFAULT_MAX_IMAGE_BYTES,
-                 sleep: Callable[[float], None] = time.sleep, convention: ConventionLike = "service") -> None:
+                 headers: Mapping[str, str] | None = None, max_image_bytes: int | None = DEFAULT_MAX_IMAGE_BYTES,
+                 convention: ConventionLike = "service") -> None:
         self._core = Core(base_url, api_key=api_key, api_key_header=api_key_header, timeout=timeout,
                           connect_timeout=connect_timeout, retry=retry, image_format=image_format,
                           jpeg_quality=jpeg_quality, headers=headers, max_image_bytes=max_image_bytes,
                           deadline=deadline, on_retry=on_retry)
-        self._http = httpx.Client(base_url=self._core.base_url, headers=self._core.headers,
-                                  timeout=self._core.timeout, transport=transport)
-        self._sleep = sleep
         self.convention = get_convention(convention)
+
+    def _http_settings(self) -> dict[str, Any]:
+        """The ``httpx`` client's settings (either kind)."""
+        return {"base_url": self._core.base_url, "headers": self._core.headers, "timeout": self._core.timeout}
 
     @property
     def base_url(self) -> str:
@@ -93,7 +129,116 @@ class Client:
         """The default deadline of a call, seconds (None: none)."""
         return self._core.deadline
 
-    # --- plumbing ---
+    # --- each method's request and answer ---
+
+    def _node_call(self, robot_id: str, image: ImageLike, node_id: str | None, pose: PoseLike, new_path: bool,
+                   abandon_pending: bool, price: float | None, turn_price: float | None) -> Call[NodeResult]:
+        pose = self.convention.pose_to_service(pose)
+        req = self._core.node_request(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price)
+        return Call(req, parse_answer)
+
+    def _view_call(self, robot_id: str, node_id: str, image: ImageLike) -> Call[Recognized | RotateRequest]:
+        return Call(self._core.view_request(robot_id, node_id, image), _view_answer)
+
+    def _map_call(self, robot_id: str) -> Call[NodeMap]:
+        return Call(Request("GET", self._core.robot_path(robot_id, "/map")), NodeMap.model_validate)
+
+    def _map_svg_call(self, robot_id: str) -> Call[str]:
+        return Call(Request("GET", self._core.robot_path(robot_id, "/map.svg")), _text)
+
+    def _end_call(self, robot_id: str) -> Call[Ended]:
+        def ended(body: Any) -> Ended:
+            if body is None:  # a retried DELETE whose first attempt went through
+                return Ended(robot_id=robot_id, deleted=True, nodes=0)
+            return Ended.model_validate(body)
+
+        return Call(Request("DELETE", self._core.robot_path(robot_id), missing_ok_on_retry=True), ended)
+
+    def _labels_call(self) -> Call[list[str]]:
+        return Call(Request("GET", "/v1/labels"), labels_of)
+
+    def _health_call(self) -> Call[dict[str, Any]]:
+        return Call(Request("GET", "/healthz"), _json_object)
+
+    def _ready_call(self) -> Call[Ready]:
+        return Call(Request("GET", "/readyz", accept_status=(503,)), Ready.model_validate)
+
+    # --- protocols: what to do next, the sending left to the client ---
+
+    def _label_steps(self, robot_id: str, node_id: str | None, pose: PoseLike, new_path: bool, turn_back: bool,
+                     abandon_pending: bool, price: float | None, turn_price: float | None,
+                     deadline: float | None) -> Generator[_Step, Any, Labelled]:
+        """``label_node``: yields what to do (capture, rotate, send a call) and is sent its result."""
+        node_id = node_id or new_node_id()
+        dl = _node_deadline(self._core, robot_id, node_id, deadline)
+        image = yield _Capture()
+        _check(dl, "capture()")
+        answer = yield _Send(self._node_call(robot_id, image, node_id, pose, new_path, abandon_pending, price,
+                                             turn_price), dl)
+        turned = 0
+        for _ in range(MAX_VIEWS_PER_NODE):
+            if not isinstance(answer, RotateRequest):
+                break
+            dl.pending = True
+            turn = self.convention.turn(answer.angle_deg)
+            yield _Rotate(turn)
+            turned += answer.angle_deg
+            _check(dl, f"rotate({turn:g})")
+            image = yield _Capture()
+            _check(dl, "capture() after the turn")
+            answer = yield _Send(self._view_call(robot_id, answer.node_id, image), dl)
+            dl.pending = False
+        if turn_back and turned:
+            yield _Rotate(self.convention.turn(-turned))
+        return _labelled(cast(NodeResult, answer))
+
+
+class _ReadyPoll:
+    """``wait_ready``'s polling, the same for both clients: each attempt's timeout (cut to the time
+    left), what an answer or a transport error means, and when to give up."""
+
+    def __init__(self, client: BaseClient, timeout: float) -> None:
+        self.client, self.timeout = client, timeout
+        self.call = client._ready_call()
+        self.deadline = time.monotonic() + timeout
+        self.last: object = None
+
+    def attempt_timeout(self) -> httpx.Timeout:
+        return cap_timeout(self.client._core.timeout, max(0.05, self.deadline - time.monotonic()))
+
+    def answered(self, resp: httpx.Response) -> Ready | None:
+        """The service's readiness when it is ready, else None (a 503 "not ready")."""
+        self.last = self.client._core.finish(self.call.request, resp, 0)
+        return self.call.parse(self.last) if _is_ready(self.last) else None
+
+    def failed(self, exc: httpx.TransportError) -> None:
+        self.last = exc
+
+    def check(self) -> None:
+        """Raise TimeoutError when the time is up."""
+        if time.monotonic() >= self.deadline:
+            raise TimeoutError(f"{self.client.base_url} not ready after {self.timeout:g} s (last: {self.last!r})")
+
+
+class Client(BaseClient):
+    __doc__ = "Synchronous client of the scenepolicy service.\n" + _DOC_ARGS
+
+    def __init__(self, base_url: str = DEFAULT_URL, *, api_key: str | None = None, api_key_header: str = "X-API-Key",
+                 timeout: float | httpx.Timeout | None = DEFAULT_TIMEOUT,
+                 connect_timeout: float | None = DEFAULT_CONNECT_TIMEOUT,
+                 retry: RetryPolicy | int | None = None, deadline: float | None = DEFAULT_DEADLINE,
+                 on_retry: RetryHook | None = None, image_format: str = "jpeg", jpeg_quality: int = 95,
+                 headers: Mapping[str, str] | None = None, transport: httpx.BaseTransport | None = None,
+                 max_image_bytes: int | None = DEFAULT_MAX_IMAGE_BYTES,
+                 sleep: Callable[[float], None] = time.sleep, convention: ConventionLike = "service") -> None:
+        super().__init__(base_url, api_key=api_key, api_key_header=api_key_header, timeout=timeout,
+                         connect_timeout=connect_timeout, retry=retry, deadline=deadline, on_retry=on_retry,
+                         image_format=image_format, jpeg_quality=jpeg_quality, headers=headers,
+                         max_image_bytes=max_image_bytes, convention=convention)
+        self._http = httpx.Client(**self._http_settings(), transport=transport)
+        self._sleep = sleep
+
+    # --- sending ---
 
     def _send(self, req: Request, deadline: float | None | Deadline = None) -> object:
         att = Attempts(self._core, req, self._core.deadline_for(req, deadline))
@@ -110,6 +255,9 @@ class Client:
                 event = retry
             self._core.announce(event)
             self._sleep(event.wait_s)
+
+    def _call(self, call: Call[T], deadline: float | None | Deadline) -> T:
+        return call.parse(self._send(call.request, deadline))
 
     def close(self) -> None:
         self._http.close()
@@ -141,68 +289,55 @@ class Client:
         ``deadline``: seconds this call may take in all (default: the client's); past it
         :class:`DeadlineExceeded`. Every method takes it.
         """
-        return self._node(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price, deadline)
-
-    def _node(self, robot_id: str, image: ImageLike, node_id: str | None, pose: PoseLike, new_path: bool,
-              abandon_pending: bool, price: float | None, turn_price: float | None,
-              deadline: float | None | Deadline) -> NodeResult:
-        pose = self.convention.pose_to_service(pose)
-        req = self._core.node_request(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price)
-        return parse_answer(self._send(req, deadline))
+        return self._call(self._node_call(robot_id, image, node_id, pose, new_path, abandon_pending, price,
+                                          turn_price), deadline)
 
     def view(self, robot_id: str, node_id: str, image: ImageLike, *,
              deadline: float | None = None) -> Recognized | RotateRequest:
         """Send the post-rotation image of a node the service asked to rotate. A gated bundle may
         answer with another :class:`RotateRequest` (look further around; ``angle_deg`` is relative
         to the heading the robot has now)."""
-        return _view_answer(self._send(self._core.view_request(robot_id, node_id, image), deadline))
+        return self._call(self._view_call(robot_id, node_id, image), deadline)
 
     def map(self, robot_id: str, *, deadline: float | None = None) -> NodeMap:
         """The robot's topological semantic map so far."""
-        return NodeMap.model_validate(self._send(Request("GET", self._core.robot_path(robot_id, "/map")), deadline))
+        return self._call(self._map_call(robot_id), deadline)
 
     def map_svg(self, robot_id: str, *, deadline: float | None = None) -> str:
         """The map as an SVG picture."""
-        return _text(self._send(Request("GET", self._core.robot_path(robot_id, "/map.svg")), deadline))
+        return self._call(self._map_svg_call(robot_id), deadline)
 
     def end(self, robot_id: str, *, deadline: float | None = None) -> Ended:
         """End the robot's session and forget its map (``DELETE /v1/robots/{robot_id}``).
         Raises :class:`UnknownRobot` when there is no such session."""
-        req = Request("DELETE", self._core.robot_path(robot_id), missing_ok_on_retry=True)
-        return _ended(robot_id, self._send(req, deadline))
+        return self._call(self._end_call(robot_id), deadline)
 
     def labels(self, *, deadline: float | None = None) -> list[str]:
         """The label set of the served bundle, in the classifier's order."""
-        return labels_of(self._send(Request("GET", "/v1/labels"), deadline))
+        return self._call(self._labels_call(), deadline)
 
     def health(self, *, deadline: float | None = None) -> dict[str, Any]:
         """``GET /healthz``: the process is alive."""
-        return _json_object(self._send(Request("GET", "/healthz"), deadline))
+        return self._call(self._health_call(), deadline)
 
     def ready(self, *, deadline: float | None = None) -> Ready:
         """``GET /readyz`` (a 503 "not ready" is answered, not raised): whether the bundle is
         loaded and warmed up (``.ready``) and which execution provider runs it."""
-        return Ready.model_validate(self._send(Request("GET", "/readyz", accept_status=(503,)), deadline))
+        return self._call(self._ready_call(), deadline)
 
     def wait_ready(self, timeout: float = 30.0, interval: float = 0.2) -> Ready:
         """Poll :meth:`ready` until the service is ready; raise TimeoutError after ``timeout`` s."""
-        deadline = time.monotonic() + timeout
-        last: object = None
+        poll = _ReadyPoll(self, timeout)
         while True:
+            req = poll.call.request
             try:
-                left = max(0.05, deadline - time.monotonic())
-                last = self._send_once(Request("GET", "/readyz", accept_status=(503,)), left)
-                if _is_ready(last):
-                    return Ready.model_validate(last)
+                ready = poll.answered(self._http.request(req.method, req.path, timeout=poll.attempt_timeout()))
+                if ready is not None:
+                    return ready
             except httpx.TransportError as exc:
-                last = exc
-            if time.monotonic() >= deadline:
-                raise TimeoutError(f"{self.base_url} not ready after {timeout:g} s (last: {last!r})")
+                poll.failed(exc)
+            poll.check()
             self._sleep(interval)
-
-    def _send_once(self, req: Request, left: float) -> object:
-        resp = self._http.request(req.method, req.path, timeout=cap_timeout(self._core.timeout, left), **req.kwargs())
-        return self._core.finish(req, resp, 0)
 
     def label_node(self, robot_id: str, capture: Capture, rotate: Rotate, *,
                    node_id: str | None = None, pose: PoseLike = None, new_path: bool = False,
@@ -223,27 +358,20 @@ class Client:
         checks after each). Past it :class:`DeadlineExceeded` (``.node_id``; ``.pending`` when the
         service still awaits the node's view). The turn back, once the label is in, is not cut.
         """
-        node_id = node_id or new_node_id()
-        dl = _node_deadline(self._core, robot_id, node_id, deadline)
-        image = capture()
-        _check(dl, "capture()")
-        answer = self._node(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price, dl)
-        turned = 0
-        for _ in range(MAX_VIEWS_PER_NODE):
-            if not isinstance(answer, RotateRequest):
-                break
-            dl.pending = True
-            turn = self.convention.turn(answer.angle_deg)
-            rotate(turn)
-            turned += answer.angle_deg
-            _check(dl, f"rotate({turn:g})")
-            image = capture()
-            _check(dl, "capture() after the turn")
-            answer = _view_answer(self._send(self._core.view_request(robot_id, answer.node_id, image), dl))
-            dl.pending = False
-        if turn_back and turned:
-            rotate(self.convention.turn(-turned))
-        return _labelled(answer)
+        steps = self._label_steps(robot_id, node_id, pose, new_path, turn_back, abandon_pending, price, turn_price,
+                                  deadline)
+        done: object = None
+        while True:
+            try:
+                step = steps.send(done)
+            except StopIteration as finished:
+                return cast(Labelled, finished.value)
+            if isinstance(step, _Capture):
+                done = capture()
+            elif isinstance(step, _Rotate):
+                done = rotate(step.angle)
+            else:
+                done = self._call(step.call, step.deadline)
 
 
 def _node_deadline(core: Core, robot_id: str, node_id: str, deadline: float | None) -> Deadline:
@@ -277,12 +405,6 @@ def _is_ready(body: object) -> bool:
     return isinstance(body, dict) and body.get("ready") is True
 
 
-def _ended(robot_id: str, body: object) -> Ended:
-    if body is None:  # a retried DELETE whose first attempt went through
-        return Ended(robot_id=robot_id, deleted=True, nodes=0)
-    return Ended.model_validate(body)
-
-
 def _text(body: object) -> str:
     return body if isinstance(body, str) else str(body)
 
@@ -307,7 +429,7 @@ async def _capture(capture: AsyncCapture) -> ImageLike:
     return image
 
 
-class AsyncClient:
+class AsyncClient(BaseClient):
     __doc__ = "Asynchronous client of the scenepolicy service (methods are coroutines).\n" + _DOC_ARGS
 
     def __init__(self, base_url: str = DEFAULT_URL, *, api_key: str | None = None, api_key_header: str = "X-API-Key",
@@ -319,28 +441,13 @@ class AsyncClient:
                  limits: httpx.Limits | None = None, max_image_bytes: int | None = DEFAULT_MAX_IMAGE_BYTES,
                  sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
                  convention: ConventionLike = "service") -> None:
-        self._core = Core(base_url, api_key=api_key, api_key_header=api_key_header, timeout=timeout,
-                          connect_timeout=connect_timeout, retry=retry, image_format=image_format,
-                          jpeg_quality=jpeg_quality, headers=headers, max_image_bytes=max_image_bytes,
-                          deadline=deadline, on_retry=on_retry)
+        super().__init__(base_url, api_key=api_key, api_key_header=api_key_header, timeout=timeout,
+                         connect_timeout=connect_timeout, retry=retry, deadline=deadline, on_retry=on_retry,
+                         image_format=image_format, jpeg_quality=jpeg_quality, headers=headers,
+                         max_image_bytes=max_image_bytes, convention=convention)
         kw: dict[str, Any] = {"limits": limits} if limits is not None else {}
-        self._http = httpx.AsyncClient(base_url=self._core.base_url, headers=self._core.headers,
-                                       timeout=self._core.timeout, transport=transport, **kw)
+        self._http = httpx.AsyncClient(**self._http_settings(), transport=transport, **kw)
         self._sleep = sleep
-        self.convention = get_convention(convention)
-
-    @property
-    def base_url(self) -> str:
-        return self._core.base_url
-
-    @property
-    def retry(self) -> RetryPolicy:
-        return self._core.retry
-
-    @property
-    def deadline(self) -> float | None:
-        """The default deadline of a call, seconds (None: none)."""
-        return self._core.deadline
 
     async def _send(self, req: Request, deadline: float | None | Deadline = None) -> object:
         att = Attempts(self._core, req, self._core.deadline_for(req, deadline))
@@ -358,6 +465,9 @@ class AsyncClient:
             await _maybe_await(self._core.announce(event))
             await self._sleep(event.wait_s)
 
+    async def _call(self, call: Call[T], deadline: float | None | Deadline) -> T:
+        return call.parse(await self._send(call.request, deadline))
+
     async def aclose(self) -> None:
         await self._http.aclose()
 
@@ -371,62 +481,50 @@ class AsyncClient:
                    new_path: bool = False, *, abandon_pending: bool = False, price: float | None = None,
                    turn_price: float | None = None, deadline: float | None = None) -> NodeResult:
         """See :meth:`Client.node`."""
-        return await self._node(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price, deadline)
-
-    async def _node(self, robot_id: str, image: ImageLike, node_id: str | None, pose: PoseLike, new_path: bool,
-                    abandon_pending: bool, price: float | None, turn_price: float | None,
-                    deadline: float | None | Deadline) -> NodeResult:
-        pose = self.convention.pose_to_service(pose)
-        req = self._core.node_request(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price)
-        return parse_answer(await self._send(req, deadline))
+        return await self._call(self._node_call(robot_id, image, node_id, pose, new_path, abandon_pending, price,
+                                                turn_price), deadline)
 
     async def view(self, robot_id: str, node_id: str, image: ImageLike, *,
                    deadline: float | None = None) -> Recognized | RotateRequest:
         """See :meth:`Client.view`."""
-        return _view_answer(await self._send(self._core.view_request(robot_id, node_id, image), deadline))
+        return await self._call(self._view_call(robot_id, node_id, image), deadline)
 
     async def map(self, robot_id: str, *, deadline: float | None = None) -> NodeMap:
         """See :meth:`Client.map`."""
-        return NodeMap.model_validate(await self._send(Request("GET", self._core.robot_path(robot_id, "/map")),
-                                                       deadline))
+        return await self._call(self._map_call(robot_id), deadline)
 
     async def map_svg(self, robot_id: str, *, deadline: float | None = None) -> str:
         """See :meth:`Client.map_svg`."""
-        return _text(await self._send(Request("GET", self._core.robot_path(robot_id, "/map.svg")), deadline))
+        return await self._call(self._map_svg_call(robot_id), deadline)
 
     async def end(self, robot_id: str, *, deadline: float | None = None) -> Ended:
         """See :meth:`Client.end`."""
-        req = Request("DELETE", self._core.robot_path(robot_id), missing_ok_on_retry=True)
-        return _ended(robot_id, await self._send(req, deadline))
+        return await self._call(self._end_call(robot_id), deadline)
 
     async def labels(self, *, deadline: float | None = None) -> list[str]:
         """See :meth:`Client.labels`."""
-        return labels_of(await self._send(Request("GET", "/v1/labels"), deadline))
+        return await self._call(self._labels_call(), deadline)
 
     async def health(self, *, deadline: float | None = None) -> dict[str, Any]:
         """See :meth:`Client.health`."""
-        return _json_object(await self._send(Request("GET", "/healthz"), deadline))
+        return await self._call(self._health_call(), deadline)
 
     async def ready(self, *, deadline: float | None = None) -> Ready:
         """See :meth:`Client.ready`."""
-        return Ready.model_validate(await self._send(Request("GET", "/readyz", accept_status=(503,)), deadline))
+        return await self._call(self._ready_call(), deadline)
 
     async def wait_ready(self, timeout: float = 30.0, interval: float = 0.2) -> Ready:
         """See :meth:`Client.wait_ready`."""
-        deadline = time.monotonic() + timeout
-        last: object = None
+        poll = _ReadyPoll(self, timeout)
         while True:
+            req = poll.call.request
             try:
-                req = Request("GET", "/readyz", accept_status=(503,))
-                left = max(0.05, deadline - time.monotonic())
-                resp = await self._http.request(req.method, req.path, timeout=cap_timeout(self._core.timeout, left))
-                last = self._core.finish(req, resp, 0)
-                if _is_ready(last):
-                    return Ready.model_validate(last)
+                ready = poll.answered(await self._http.request(req.method, req.path, timeout=poll.attempt_timeout()))
+                if ready is not None:
+                    return ready
             except httpx.TransportError as exc:
-                last = exc
-            if time.monotonic() >= deadline:
-                raise TimeoutError(f"{self.base_url} not ready after {timeout:g} s (last: {last!r})")
+                poll.failed(exc)
+            poll.check()
             await self._sleep(interval)
 
     async def label_node(self, robot_id: str, capture: AsyncCapture, rotate: Rotate, *,
@@ -435,24 +533,17 @@ class AsyncClient:
                          turn_price: float | None = None, deadline: float | None = None) -> Labelled:
         """See :meth:`Client.label_node`; ``capture`` and ``rotate`` may be plain functions or
         coroutine functions."""
-        node_id = node_id or new_node_id()
-        dl = _node_deadline(self._core, robot_id, node_id, deadline)
-        image = await _capture(capture)
-        _check(dl, "capture()")
-        answer = await self._node(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price, dl)
-        turned = 0
-        for _ in range(MAX_VIEWS_PER_NODE):
-            if not isinstance(answer, RotateRequest):
-                break
-            dl.pending = True
-            turn = self.convention.turn(answer.angle_deg)
-            await _maybe_await(rotate(turn))
-            turned += answer.angle_deg
-            _check(dl, f"rotate({turn:g})")
-            image = await _capture(capture)
-            _check(dl, "capture() after the turn")
-            answer = _view_answer(await self._send(self._core.view_request(robot_id, answer.node_id, image), dl))
-            dl.pending = False
-        if turn_back and turned:
-            await _maybe_await(rotate(self.convention.turn(-turned)))
-        return _labelled(answer)
+        steps = self._label_steps(robot_id, node_id, pose, new_path, turn_back, abandon_pending, price, turn_price,
+                                  deadline)
+        done: object = None
+        while True:
+            try:
+                step = steps.send(done)
+            except StopIteration as finished:
+                return cast(Labelled, finished.value)
+            if isinstance(step, _Capture):
+                done = await _capture(capture)
+            elif isinstance(step, _Rotate):
+                done = await _maybe_await(rotate(step.angle))
+            else:
+                done = await self._call(step.call, step.deadline)
