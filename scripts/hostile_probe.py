@@ -24,15 +24,13 @@ from pathlib import Path
 import httpx
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "scripts"))
 sys.path.insert(0, str(ROOT))
 
 from hostile_load import (IdleFlood, Slowloris, answers, close_all, closed_by_server, raise_open_files,  # noqa: E402
                           rss_mb, stalled_uploads)
-from sample_images import candidates  # noqa: E402
-
 from scenepolicy.clients.local_server import ServerProcess  # noqa: E402
+from scenepolicy.clients.sample_images import candidates  # noqa: E402
 
 HEALTHZ_BOUND_S = 1.0
 
@@ -115,7 +113,7 @@ def main(argv=None) -> int:
     work = Path(tempfile.mkdtemp(prefix="hostile-"))
     bundle = args.bundle
     if bundle is None:
-        from tiny_bundle import make_tiny_bundle
+        from scenepolicy.export.tiny_bundle import make_tiny_bundle
 
         bundle = make_tiny_bundle(work / "bundle", kind="shared_backbone", seed=8)
     ok = True

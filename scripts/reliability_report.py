@@ -17,20 +17,19 @@ import numpy as np
 from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT))
 
-from reliability_support import measure, png_bytes  # noqa: E402
-from sample_images import candidates  # noqa: E402
+from peak_memory import measure  # noqa: E402
 
 from scenepolicy.clients.local_server import RedisServer, redis_binary  # noqa: E402
+from scenepolicy.clients.sample_images import candidates, png_bytes  # noqa: E402
 
 
 def main() -> int:
     import redis
     from fastapi.testclient import TestClient
 
-    from tiny_bundle import make_tiny_bundle
+    from scenepolicy.export.tiny_bundle import make_tiny_bundle
     from scenepolicy.service.app import create_app
     from scenepolicy.service.settings import Settings
 

@@ -62,7 +62,7 @@ def serve(tmp_path_factory):
 @pytest.fixture(scope="session")
 def shared_bundle(tmp_path_factory) -> Path:
     """Tiny shared-backbone bundle whose policy picks inherit and rotations (seed 8)."""
-    from tiny_bundle import make_tiny_bundle
+    from scenepolicy.export.tiny_bundle import make_tiny_bundle
 
     return make_tiny_bundle(tmp_path_factory.mktemp("bundles") / "shared", kind="shared_backbone", seed=8)
 
@@ -70,7 +70,7 @@ def shared_bundle(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def two_input_bundle(tmp_path_factory) -> Path:
     """Tiny two-input bundle whose policy picks inherit, rotate_0 and rotations (seed 8)."""
-    from tiny_bundle import make_tiny_bundle
+    from scenepolicy.export.tiny_bundle import make_tiny_bundle
 
     return make_tiny_bundle(tmp_path_factory.mktemp("bundles") / "two", kind="two_input", seed=8)
 

@@ -1,81 +1,15 @@
-"""Helpers for the reliability tests: peak memory and time of one call measured in this process,
-and a corpus of bad (and awkward but valid) inputs generated here, each with its expected status.
-No tests here."""
+"""Helpers for the reliability tests: a corpus of bad (and awkward but valid) inputs generated
+here, each with its expected status. No tests here."""
 
 from __future__ import annotations
 
 import io
-import threading
-import time
-import tracemalloc
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
-from sample_images import png_header_claiming, png_zlib_bomb
-
-_CLEAR_REFS = Path("/proc/self/clear_refs")
-_STATUS = Path("/proc/self/status")
-
-
-def _rss_kib(field: str) -> int | None:
-    try:
-        for line in _STATUS.read_text().splitlines():
-            if line.startswith(field + ":"):
-                return int(line.split()[1])
-    except OSError:
-        return None
-    return None
-
-
-def measure(fn, *args, **kwargs):
-    """(result, seconds, peak extra MiB): the process's peak resident memory above its level at the
-    start (Linux: VmHWM reset through /proc/self/clear_refs, which counts what Pillow and ONNX
-    Runtime allocate too), else the tracemalloc peak (Python and numpy allocations only)."""
-    reset = False
-    try:
-        _CLEAR_REFS.write_text("5")
-        reset = _rss_kib("VmHWM") is not None
-    except OSError:
-        reset = False
-    start = _rss_kib("VmRSS") if reset else None
-    if not reset:
-        tracemalloc.start()
-    t0 = time.perf_counter()
-    try:
-        out = fn(*args, **kwargs)
-    finally:
-        took = time.perf_counter() - t0
-        if reset:
-            peak_mib = (_rss_kib("VmHWM") - start) / 1024
-        else:
-            peak_mib = tracemalloc.get_traced_memory()[1] / 2**20
-            tracemalloc.stop()
-    return out, took, peak_mib
-
-
-_guard = threading.Lock()
-
-
-def measure_serial(fn, *args, **kwargs):
-    """``measure`` for one call at a time (the peak is process-wide)."""
-    with _guard:
-        return measure(fn, *args, **kwargs)
-
-
-def png_bytes(img: Image.Image, **kw) -> bytes:
-    buf = io.BytesIO()
-    img.save(buf, "PNG", **kw)
-    return buf.getvalue()
-
-
-def jpeg_bytes(img: Image.Image, **kw) -> bytes:
-    buf = io.BytesIO()
-    img.save(buf, "JPEG", **kw)
-    return buf.getvalue()
-
+from scenepolicy.clients.sample_images import jpeg_bytes, png_bytes, png_header_claiming, png_zlib_bomb
 
 @dataclass
 class Case:

@@ -41,7 +41,7 @@ def need_default_bundle() -> None:
 
 @pytest.fixture(scope="module")
 def tiny_root(tmp_path_factory) -> Path:
-    from tiny_bundle import make_tiny_bundle
+    from scenepolicy.export.tiny_bundle import make_tiny_bundle
 
     return make_tiny_bundle(tmp_path_factory.mktemp("tiny") / "bundle")
 
@@ -212,7 +212,7 @@ def test_missing_folder_or_manifest_is_a_user_error(tmp_path):
 
 
 def test_tiny_bundle_is_deterministic_and_copies(tiny_root, tmp_path):
-    from tiny_bundle import make_tiny_bundle
+    from scenepolicy.export.tiny_bundle import make_tiny_bundle
 
     again = load_bundle(make_tiny_bundle(tmp_path / "again"))
     first = load_bundle(tiny_root)

@@ -65,7 +65,7 @@ def test_the_written_gate_loads_and_speaks_in_the_teachers_space(distilled, shar
 
 
 def test_a_teacher_with_other_labels_is_refused_by_name(tmp_path, capsys):
-    from tiny_bundle import make_tiny_bundle
+    from scenepolicy.export.tiny_bundle import make_tiny_bundle
 
     other = make_tiny_bundle(tmp_path / "other", kind="shared_backbone", labels=("attic", "garage"), seed=1)
     rc = main(["train", "distilled-gate", "--teacher", str(other), "--photos", str(tmp_path), "--sim-homes", str(tmp_path),

@@ -10,7 +10,7 @@ import httpx
 import pytest
 
 from http_wire import read_response
-from sample_images import candidates
+from scenepolicy.clients.sample_images import candidates
 
 IMAGE = candidates()[3]
 

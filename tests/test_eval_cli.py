@@ -27,7 +27,7 @@ def world(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def bundle(world):
-    from tiny_bundle import make_tiny_bundle
+    from scenepolicy.export.tiny_bundle import make_tiny_bundle
 
     return make_tiny_bundle(world / "bundle", size=32, labelling={"kind": "bayes", "stay_prob": 0.9})
 
@@ -218,7 +218,7 @@ def test_eval_bad_inputs_are_user_errors(world, bundle, capsys, tmp_path, monkey
 
 def test_eval_two_input_bundle(world, capsys, tmp_path):
     """The paper's two-input policy: the walk feeds it images (previous node's and this one's)."""
-    from tiny_bundle import make_tiny_bundle
+    from scenepolicy.export.tiny_bundle import make_tiny_bundle
 
     b = make_tiny_bundle(tmp_path / "b2", kind="two_input", size=32, uses_prev_probs=False, labelling={"kind": "overwrite"})
     rc, cap = _eval(capsys, "--data", world / "test" / "Home_011_1", "--bundle", b, "--methods", "srm,ours",

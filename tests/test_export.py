@@ -18,7 +18,7 @@ onnx = requires.module("onnx", requires.TRAIN_EXTRA)
 
 from scenepolicy.export.bundle_builder import build_bundle, quantize_bundle  # noqa: E402
 from scenepolicy.export.parity import ParityError, check_parity, load_image_set, ort_session  # noqa: E402
-from tiny_bundle import synthetic_frames, tiny_models  # noqa: E402
+from scenepolicy.export.tiny_bundle import synthetic_frames, tiny_models  # noqa: E402
 from scenepolicy.actions import DEFAULT_LABELS, N_ACTIONS  # noqa: E402
 from scenepolicy.bundle import load_bundle  # noqa: E402
 from scenepolicy.cli import main as cli_main  # noqa: E402

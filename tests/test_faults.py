@@ -15,7 +15,7 @@ import time
 import httpx
 import pytest
 
-from sample_images import candidates
+from scenepolicy.clients.sample_images import candidates
 from scenepolicy.clients.local_server import RedisServer
 
 IMAGES = candidates(n_noise=6)

@@ -11,7 +11,7 @@ import onnx
 import pytest
 
 from scenepolicy.export.fp16 import Fp16Error, fp16_bundle, main
-from tiny_bundle import synthetic_frames
+from scenepolicy.export.tiny_bundle import synthetic_frames
 from scenepolicy.bundle import load_bundle
 from scenepolicy.errors import UserError
 

@@ -85,7 +85,7 @@ def test_features_observation(tmp_path):
 def folders(tmp_path_factory):
     """Two small AVD-layout homes and a tiny bundle, as a user has them: folders on disk."""
     from avd_fixture import write_small_homes
-    from tiny_bundle import make_tiny_bundle
+    from scenepolicy.export.tiny_bundle import make_tiny_bundle
 
     root = tmp_path_factory.mktemp("gym")
     return write_small_homes(root / "homes", (21, 22)), make_tiny_bundle(root / "bundle", size=32)

@@ -18,7 +18,7 @@ import httpx
 import pytest
 
 from http_wire import read_response
-from sample_images import candidates
+from scenepolicy.clients.sample_images import candidates
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 from hostile_load import Slowloris, answers, close_all, closed_by_server, open_sockets, rss_mb, stalled_uploads  # noqa: E402

@@ -11,7 +11,7 @@ import sys
 import httpx
 import pytest
 
-from sample_images import candidates
+from scenepolicy.clients.sample_images import candidates
 from scenepolicy.clients.local_server import RedisServer
 
 pytestmark = pytest.mark.usefixtures("need_redis")

@@ -7,9 +7,11 @@ silent restart), per-key session caps, short renewed Redis lock leases, a map st
 from __future__ import annotations
 
 import json
+import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,12 +19,15 @@ import redis as redis_lib
 from fastapi.testclient import TestClient
 from PIL import Image
 
-from reliability_support import corpus, measure_serial, png_bytes
-from sample_images import candidates
+from reliability_support import corpus
+from scenepolicy.clients.sample_images import candidates, png_bytes
 from scenepolicy.preprocess import resize_crop
 from scenepolicy.service.app import create_app
 from scenepolicy.service.schemas import ERRORS
 from scenepolicy.service.settings import Settings
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+from peak_memory import measure_serial  # noqa: E402
 
 IMAGES = candidates(n_noise=6)
 LEAK_MARKERS = ("Traceback", "File \"", ".py", "/work/", "site-packages", "\\n  ")

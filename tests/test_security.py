@@ -13,7 +13,7 @@ import sys
 import httpx
 import pytest
 
-from sample_images import candidates
+from scenepolicy.clients.sample_images import candidates
 from scenepolicy.clients.local_server import ServerProcess
 
 IMAGES = candidates(n_noise=2)

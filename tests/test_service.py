@@ -12,7 +12,7 @@ import pytest
 from fastapi.testclient import TestClient
 from PIL import Image
 
-from sample_images import candidates, encode, png_header_claiming
+from scenepolicy.clients.sample_images import candidates, encode, png_header_claiming
 from scenepolicy.labelling import next_belief, uniform
 from scenepolicy.service.app import create_app
 from scenepolicy.service.schemas import ERRORS

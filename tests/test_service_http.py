@@ -17,7 +17,7 @@ import httpx
 import pytest
 from fastapi.testclient import TestClient
 
-from sample_images import candidates
+from scenepolicy.clients.sample_images import candidates
 from scenepolicy.actions import ACTIONS
 from scenepolicy.bundle import BundleError, load_bundle, write_manifest
 from scenepolicy.clients.local_server import RedisServer, ServerProcess, free_port

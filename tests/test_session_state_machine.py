@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, rule
 
-from sample_images import candidates
+from scenepolicy.clients.sample_images import candidates
 from scenepolicy.service.core import ServiceCore
 from scenepolicy.service.runtime import Runtime
 from scenepolicy.service.schemas import ApiError

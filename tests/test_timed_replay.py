@@ -11,7 +11,7 @@ from scenepolicy.training.timed_replay import NodeReplay, time_interleaved
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
     from avd_fixture import write_avd_folder
-    from tiny_bundle import make_tiny_bundle
+    from scenepolicy.export.tiny_bundle import make_tiny_bundle
 
     from scenepolicy.bundle import load_bundle
     from scenepolicy.data.avd import load_homes

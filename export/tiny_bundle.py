@@ -32,7 +32,7 @@ from scenepolicy.preprocess import InputSpec
 FEATURE_DIM = 16
 # the files whose code shapes the bundle: a change to any of them rebuilds the cached one
 _ROOT = Path(__file__).resolve().parents[1]
-_SOURCES = ("tests/tiny_bundle.py", "export/bundle_builder.py", "training/onnx_graphs.py", "export/parity.py",
+_SOURCES = ("export/tiny_bundle.py", "export/bundle_builder.py", "training/onnx_graphs.py", "export/parity.py",
             "export/quantize.py", "export/provenance.py", "scenepolicy/bundle.py")
 
 

@@ -1,6 +1,8 @@
-"""Images for the service tests, the same bytes on every run: solid colours and noise
-(``candidates``), any array encoded (``encode``), and a PNG whose header claims a size it never
-decodes to (``png_header_claiming``) or one that inflates a thousandfold (``png_zlib_bomb``)."""
+"""Images to send to the service, the same bytes on every run (the tests, the soak, the hostile
+probe and the reliability report use them): solid colours and noise (``candidates``), any array
+or PIL image encoded (``encode``, ``png_bytes``, ``jpeg_bytes``), and a PNG whose header claims a
+size it never decodes to (``png_header_claiming``) or one that inflates a thousandfold
+(``png_zlib_bomb``)."""
 
 from __future__ import annotations
 
@@ -15,6 +17,18 @@ from PIL import Image
 def encode(arr: np.ndarray, fmt: str = "PNG", **kw) -> bytes:
     buf = io.BytesIO()
     Image.fromarray(arr).save(buf, fmt, **kw)
+    return buf.getvalue()
+
+
+def png_bytes(img: Image.Image, **kw) -> bytes:
+    buf = io.BytesIO()
+    img.save(buf, "PNG", **kw)
+    return buf.getvalue()
+
+
+def jpeg_bytes(img: Image.Image, **kw) -> bytes:
+    buf = io.BytesIO()
+    img.save(buf, "JPEG", **kw)
     return buf.getvalue()
 
 
