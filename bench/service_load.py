@@ -19,6 +19,7 @@ Without ``--homes``: the pipeline's test homes after ``make models``, else one g
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import os
 import shutil
@@ -105,46 +106,50 @@ class Stats:
 
 def robot(url: str, rid: str, home, path, rate: float, t_end: float, t0: float, stats: Stats, max_nodes: int,
           phase: float = 0.0) -> None:
-    import httpx
+    """One robot's thread: its nodes walked with the walkers' client and retry policy
+    (``scenepolicy.clients.walker``); every answer that is not a label is counted by status and code."""
+    asyncio.run(_walk_robot(url, rid, home, path, rate, t_end, t0, stats, max_nodes, phase))
 
-    frames = {}
 
-    def image(p: int, k: int) -> bytes:
-        if (p, k) not in frames:
-            frames[(p, k)] = home.image_path((p, k)).read_bytes()
-        return frames[(p, k)]
+async def _walk_robot(url: str, rid: str, home, path, rate: float, t_end: float, t0: float, stats: Stats,
+                      max_nodes: int, phase: float) -> None:
+    from scenepolicy.clients.walker import walk_node, walker_client
+    from scenepolicy_client import ScenePolicyError
 
-    with httpx.Client(base_url=url, timeout=30.0) as c:
+    frames: dict = {}
+
+    def image(ref) -> bytes:
+        if ref not in frames:
+            frames[ref] = home.image_path(ref).read_bytes()
+        return frames[ref]
+
+    def retried(event) -> None:  # an answer that was retried is an error the benchmark reports
+        stats.add(event.path.rsplit("/", 1)[-1], 0.0, event.status or 0, event.reason)
+
+    async with walker_client(url, timeout=30.0, on_retry=retried) as client:
         n = 0
         while n == 0 or (time.monotonic() < t_end and n < max_nodes):  # one node at least, however late the thread starts
             if rate > 0:
                 due = t0 + (n + phase) / rate
                 wait = due - time.monotonic()
                 if wait > 0:
-                    time.sleep(wait)
+                    await asyncio.sleep(wait)
                 else:
                     with stats.lock:
                         stats.lag.append(-wait * 1000)
             p, k = path[n % len(path)]
-            data = {"robot_id": rid, "node_id": f"n{n}", "pose": f"{home.points[p].position[0]:.3f},{home.points[p].position[1]:.3f},{30 * k}"}
-            if n % len(path) == 0:
-                data["new_path"] = "true"
-            a = time.perf_counter()
-            r = c.post("/v1/node", data=data, files={"image": ("f.jpg", image(p, k), "image/jpeg")})
-            body = r.json()
-            stats.add("node", (time.perf_counter() - a) * 1000, r.status_code, body.get("error") if r.status_code != 200 else None)
-            heading = k
-            for _ in range(8):
-                if r.status_code != 200 or body.get("status") != "awaiting_view":
-                    break
-                heading = (heading + int(body["angle_deg"]) // 30) % 12
-                a = time.perf_counter()
-                r = c.post(f"/v1/node/n{n}/view", data={"robot_id": rid}, files={"image": ("v.jpg", image(p, heading), "image/jpeg")})
-                body = r.json()
-                stats.add("view", (time.perf_counter() - a) * 1000, r.status_code, body.get("error") if r.status_code != 200 else None)
-            if r.status_code == 200 and body.get("status") == "done":
-                with stats.lock:
-                    stats.nodes += 1
+            pose = (float(home.points[p].position[0]), float(home.points[p].position[1]), 30.0 * k)
+            try:
+                walk = await walk_node(client, rid, f"n{n}", lambda hops: image(home.rotated((p, k), hops)),
+                                       new_path=n % len(path) == 0, pose=pose)
+            except ScenePolicyError as e:
+                stats.add("node", 0.0, e.status or 0, e.code)
+            else:
+                for exchange in walk.exchanges:
+                    stats.add(exchange.kind, exchange.ms, 200, None)
+                if walk.answer is not None:
+                    with stats.lock:
+                        stats.nodes += 1
             n += 1
 
 

@@ -196,9 +196,6 @@ def node_id_for(token: str, home: str, path: int, t: int) -> str:
     return nid
 
 
-MAX_VIEWS = 8  # views per node at most (a guard; the gated policy takes up to 3)
-
-
 def pose_of(home, ref: tuple[int, int]) -> tuple[float, float, float] | None:
     """The scan point's position and the view's heading (degrees), when the home knows them."""
     p = home.points[ref[0]]
@@ -210,38 +207,31 @@ def pose_of(home, ref: tuple[int, int]) -> tuple[float, float, float] | None:
 
 async def walk_path(client, robot_id: str, home, path_index: int, path: Sequence[tuple[int, int]],
                     token: str) -> list[NodeOutcome]:
-    """Walk one path with one robot; one outcome per node."""
-    from scenepolicy_client import RotateRequest
+    """Walk one path with one robot (``clients/walker.py``); one outcome per node."""
+    from scenepolicy.clients.walker import walk_node
 
     out = []
     for t, ref in enumerate(path):
-        nid = node_id_for(token, home.name, path_index, t)
-        image = home.image_path(ref).read_bytes()
-        t0 = time.perf_counter()
-        ans = await client.node(robot_id, image, node_id=nid, new_path=(t == 0), pose=pose_of(home, ref))
-        rts = [(time.perf_counter() - t0) * 1e3]
-        timings = [ans.timings_ms.model_dump()]
-        classified: tuple[tuple[int, int], ...] = ()
-        heading = ref
+        def look(hops: int, ref=ref) -> bytes:
+            return home.image_path(home.rotated(ref, hops)).read_bytes()
+
+        walk = await walk_node(client, robot_id, node_id_for(token, home.name, path_index, t), look,
+                               new_path=(t == 0), pose=pose_of(home, ref))
+        ans = walk.answer
+        if ans is None:
+            raise UserError(f"the server lost node {walk.node_id} of robot {robot_id} ({walk.lost}) mid-path")
         views = list(getattr(ans, "views_deg", None) or [])
-        for _ in range(MAX_VIEWS):  # a gated bundle may ask for several turns at one node
-            if not isinstance(ans, RotateRequest):
-                break
-            heading = home.rotated(heading, ans.angle_deg // VIEW_STEP_DEG)
-            t0 = time.perf_counter()
-            ans = await client.view(robot_id, ans.node_id, home.image_path(heading).read_bytes())
-            rts.append((time.perf_counter() - t0) * 1e3)
-            timings.append(ans.timings_ms.model_dump())
-            views = list(getattr(ans, "views_deg", None) or [])
-            classified += (heading,)
         if views:  # the service lists every classified view (the frame in hand included)
             classified = tuple(home.rotated(ref, d // VIEW_STEP_DEG) for d in views)
         elif ans.decision == "recognize":
             classified = (ref,)
+        else:
+            classified = tuple(home.rotated(ref, hops) for hops in walk.view_hops)
         out.append(NodeOutcome(
             home=home.name, path=path_index, t=t, point=ref[0], initial=ref, decision=ans.decision,
             angle_deg=ans.angle_deg, label=ans.label, score=float(ans.score), truth=home.label_of(ref),
-            classified=classified, timings=timings, roundtrips_ms=rts,
+            classified=classified, timings=[e.answer.timings_ms.model_dump() for e in walk.exchanges],
+            roundtrips_ms=[e.ms for e in walk.exchanges],
         ))
     return out
 
@@ -252,7 +242,8 @@ async def replay(server: str, homes: Sequence, n_paths: int, seed: int, robots: 
     """Replay and return the report (what ``--json`` prints)."""
     import httpx
 
-    from scenepolicy_client import AsyncClient, RetryPolicy, ScenePolicyError, UnknownRobot
+    from scenepolicy.clients.walker import walker_client
+    from scenepolicy_client import ScenePolicyError, UnknownRobot
 
     if robots < 1:
         raise UserError(f"--robots must be at least 1, got {robots}")
@@ -262,10 +253,9 @@ async def replay(server: str, homes: Sequence, n_paths: int, seed: int, robots: 
     robot_ids = [f"replay-{k}" for k in range(min(robots, len(jobs)))]
     token = uuid.uuid4().hex[:8]
     # a batch tool, not a control loop: no overall deadline, --timeout per attempt, --retries of
-    # connection errors and 502/503/504 (a Retry-After up to 10 s is waited for)
-    async with AsyncClient(server, api_key=api_key, timeout=timeout, deadline=None,
-                           retry=RetryPolicy(retries=retries, retry_after_max=10.0),
-                           limits=httpx.Limits(max_connections=len(robot_ids) + 2)) as client:
+    # the walkers' retry policy
+    async with walker_client(server, api_key=api_key, timeout=timeout, retries=retries,
+                             limits=httpx.Limits(max_connections=len(robot_ids) + 2)) as client:
         try:
             ready = await client.wait_ready(timeout=wait)
         except TimeoutError as e:

@@ -8,8 +8,9 @@ Each robot walks its own paths (``scenepolicy.data.paths.generate_paths`` of the
 node it sends ``POST /v1/node`` (robot_id, node_id, image; ``new_path`` on a path's first node)
 and, while the answer says ``status: awaiting_view`` with ``angle_deg``, "turns" by reading the
 rotated view of the same scan point and sends it to ``POST /v1/node/{node_id}/view``, until
-``done``. Connection errors and 502/503/504 answers are retried with the same node_id and image
-bytes (safe: the service answers a repeat from what it stored) until ``--patience`` seconds;
+``done``: the walker of ``scenepolicy.clients.walker`` on the SDK's ``AsyncClient``, with its
+retry policy (connection errors, timeouts and 502/503/504 answers retried with the same node_id
+and image bytes, a Retry-After of up to 10 s waited for) until ``--patience`` seconds per request;
 every answer's status is counted (503s by error code), so a run shows what a client saw.
 
 ``--fault FRACTION=COMMAND`` (repeatable) runs COMMAND in a shell once that fraction of all nodes
@@ -28,7 +29,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import random
+import logging
 import subprocess
 import sys
 import threading
@@ -43,9 +44,9 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from scenepolicy.actions import VIEW_STEP_DEG  # noqa: E402
-
-RETRYABLE = {502, 503, 504}
+from scenepolicy.clients.walker import (UNTIL_DEADLINE, WatchedTransport, error_code, walk_node,  # noqa: E402
+                                        walker_client)
+from scenepolicy_client import ScenePolicyError, UnknownRobot  # noqa: E402
 
 
 class Fatal(Exception):
@@ -71,108 +72,69 @@ class Stats:
         return {k: v for k, v in self.statuses.items() if k[0] == "5" and not k.startswith("503")}
 
 
-def error_code(resp: httpx.Response) -> str:
-    try:
-        body = resp.json()
-    except ValueError:
-        return "non-json"
-    return str(body.get("error", "?")) if isinstance(body, dict) else "?"
+def watched(stats: Stats, robot_id: str) -> WatchedTransport:
+    """The robot's transport: every answer counted by status (and error code), by the replica that
+    served it (X-Served-By of the balancer), and as an idempotent replay; transport errors by type."""
+
+    def answered(resp: httpx.Response, seconds: float) -> None:
+        key = str(resp.status_code)
+        if resp.status_code >= 400:
+            key += ":" + error_code(resp)
+        stats.statuses[key] += 1
+        served = resp.headers.get("x-served-by")
+        if served:
+            stats.served_by[served] += 1
+            if stats.faults_over:
+                stats.served_after[served] += 1
+            stats.robot_replicas.setdefault(robot_id, set()).add(served)
+        if resp.is_success and resp.headers.get("idempotent-replay") == "true":
+            stats.replays += 1
+
+    def failed(exc: httpx.TransportError) -> None:
+        stats.transport[type(exc).__name__] += 1
+
+    return WatchedTransport(answered, failed)
 
 
-async def post(client: httpx.AsyncClient, stats: Stats, robot_id: str, url: str, data: dict, image: bytes,
-               patience: float) -> httpx.Response:
-    """POST with retries on connection errors and 502/503/504 (same node_id, same bytes)."""
-    deadline = time.monotonic() + patience
-    delay = 0.1
-    t0 = time.perf_counter()
-    while True:
-        try:
-            resp = await client.post(url, data=data, files={"image": ("frame.jpg", image, "image/jpeg")})
-        except httpx.TransportError as e:
-            stats.transport[type(e).__name__] += 1
-            resp = None
-        if resp is not None:
-            key = str(resp.status_code)
-            if resp.status_code >= 400:
-                key += ":" + error_code(resp)
-            stats.statuses[key] += 1
-            served = resp.headers.get("x-served-by")
-            if served:
-                stats.served_by[served] += 1
-                if stats.faults_over:
-                    stats.served_after[served] += 1
-                stats.robot_replicas.setdefault(robot_id, set()).add(served)
-            if resp.status_code not in RETRYABLE:
-                if resp.status_code < 400:
-                    stats.latencies.append(time.perf_counter() - t0)
-                    if resp.headers.get("idempotent-replay") == "true":
-                        stats.replays += 1
-                return resp
-        if time.monotonic() > deadline:
-            what = f"HTTP {resp.status_code} {error_code(resp)}" if resp is not None else "connection errors"
-            raise Fatal(f"{url} for robot {robot_id}: still {what} after {patience:.0f} s of retries")
+async def walk(args, stats: Stats, robot_id: str, paths, home, token: str) -> list[str]:
+    """One robot's paths (``scenepolicy.clients.walker``, retried until ``--patience`` seconds per
+    request); returns the node ids it walked, in order."""
+
+    def retried(event) -> None:
         stats.retries += 1
-        wait = delay
-        if resp is not None and resp.headers.get("retry-after", "").isdigit():
-            wait = min(float(resp.headers["retry-after"]), 2.0)
-        await asyncio.sleep(wait * (0.5 + random.random()))
-        delay = min(delay * 2, 2.0)
 
-
-async def walk(client, stats: Stats, robot_id: str, paths, home, token: str, patience: float) -> list[str]:
-    """One robot's paths; returns the node ids it walked (labelled), in order."""
     walked: list[str] = []
     new_path_next = False
-    for i, path in enumerate(paths):
-        for t, ref in enumerate(path):
-            nid = f"{token}.p{i}.n{t}"
-            data = {"robot_id": robot_id, "node_id": nid}
-            if t == 0 or new_path_next:
-                data["new_path"] = "true"
-            r = await post(client, stats, robot_id, "/v1/node", data, home.image_path(ref).read_bytes(), patience)
-            if r.status_code == 410:  # the session is gone (expired or lost): start over, as the SDK says
-                stats.reported_lost[error_code(r)] += 1
-                data["new_path"] = "true"
-                r = await post(client, stats, robot_id, "/v1/node", data, home.image_path(ref).read_bytes(), patience)
-            if r.status_code != 200:
-                raise Fatal(f"POST /v1/node {nid} of robot {robot_id}: HTTP {r.status_code} {r.text[:200]}")
-            new_path_next = False
-            ans = r.json()
-            hops = 0
-            while ans.get("status") == "awaiting_view":
-                hops += int(ans["angle_deg"]) // VIEW_STEP_DEG
-                view = home.image_path(home.rotated(ref, hops)).read_bytes()
-                r = await post(client, stats, robot_id, f"/v1/node/{nid}/view", {"robot_id": robot_id}, view, patience)
-                if r.status_code in (404, 410):  # the pending node went with the session (no persistence)
-                    stats.reported_lost[error_code(r)] += 1
-                    new_path_next = r.status_code == 410
-                    ans = None
-                    break
-                if r.status_code != 200:
-                    raise Fatal(f"POST view of {nid} of robot {robot_id}: HTTP {r.status_code} {r.text[:200]}")
-                ans = r.json()
-            if ans is not None and ans.get("status") != "done":
-                raise Fatal(f"node {nid} of robot {robot_id}: status {ans.get('status')!r}, expected done")
-            walked.append(nid)
-            stats.done_nodes += 1
+    async with walker_client(args.server, retries=UNTIL_DEADLINE, patience=args.patience, timeout=args.timeout,
+                             api_key=args.api_key, transport=watched(stats, robot_id), on_retry=retried) as client:
+        for i, path in enumerate(paths):
+            for t, ref in enumerate(path):
+                nid = f"{token}.p{i}.n{t}"
+
+                def look(hops: int, ref=ref) -> bytes:
+                    return home.image_path(home.rotated(ref, hops)).read_bytes()
+
+                try:
+                    node = await walk_node(client, robot_id, nid, look, new_path=t == 0 or new_path_next)
+                except ScenePolicyError as e:
+                    raise Fatal(f"node {nid} of robot {robot_id}: {type(e).__name__}: {e}") from None
+                if node.lost:  # a session gone (expired or lost), or a pending node gone with it
+                    stats.reported_lost[node.lost] += 1
+                new_path_next = node.answer is None and node.session_gone
+                stats.latencies.extend(e.ms / 1e3 for e in node.exchanges)
+                walked.append(nid)
+                stats.done_nodes += 1
     return walked
 
 
-async def get_map(client, stats: Stats, robot_id: str, patience: float) -> dict:
-    deadline = time.monotonic() + patience
-    while True:
-        try:
-            r = await client.get(f"/v1/robots/{robot_id}/map")
-            if r.status_code == 200:
-                return r.json()
-            if r.status_code not in RETRYABLE:
-                stats.statuses[f"{r.status_code}:{error_code(r)}"] += 1
-                return {"nodes": [], "error": f"HTTP {r.status_code} {error_code(r)}"}
-        except httpx.TransportError:
-            pass
-        if time.monotonic() > deadline:
-            raise Fatal(f"map of robot {robot_id} not readable after {patience:.0f} s")
-        await asyncio.sleep(0.5)
+async def get_map(client, stats: Stats, robot_id: str) -> dict:
+    try:
+        return (await client.map(robot_id)).model_dump()
+    except ScenePolicyError as e:
+        if e.status is None:
+            raise Fatal(f"map of robot {robot_id} not readable: {e}") from None
+        stats.statuses[f"{e.status}:{e.code}"] += 1
+        return {"nodes": [], "error": f"HTTP {e.status} {e.code}"}
 
 
 def compare(walked: list[str], nodes: list[dict]) -> dict:
@@ -221,8 +183,8 @@ def plan(data: Path, robots: int, paths_per_robot: int, seed: int):
 
 
 async def main_async(args) -> dict:
-    key = Path(args.api_key_file).read_text().strip() if args.api_key_file else None
-    headers = {"X-API-Key": key} if key else {}
+    args.api_key = Path(args.api_key_file).read_text().strip() if args.api_key_file else None
+    headers = {"X-API-Key": args.api_key} if args.api_key else {}
     work = plan(args.data, args.robots, args.paths, args.seed)
     total = sum(len(p) for _, paths in work for p in paths)
     token = args.run_id or uuid.uuid4().hex[:8]
@@ -232,8 +194,8 @@ async def main_async(args) -> dict:
     for f in args.fault:
         frac, _, cmd = f.partition("=")
         faults.append((float(frac), cmd))
-    limits = httpx.Limits(max_connections=args.robots + 4, max_keepalive_connections=args.robots + 4)
-    async with httpx.AsyncClient(base_url=args.server, headers=headers, timeout=args.timeout, limits=limits) as client:
+    # readiness is read raw: it counts the replicas that answered (X-Served-By)
+    async with httpx.AsyncClient(base_url=args.server, headers=headers, timeout=args.timeout) as client:
         deadline = time.monotonic() + args.wait
         ready_by: set = set()
         while True:
@@ -249,25 +211,28 @@ async def main_async(args) -> dict:
                 raise SystemExit(f"fleet_load: {args.server}: {len(ready_by)} replica(s) ready after {args.wait:.0f} s, "
                                  f"expected {args.wait_replicas}")
             await asyncio.sleep(0.2)
-        fault_log: list = []
-        stop = threading.Event()
-        th = threading.Thread(target=run_faults, args=(faults, stats, total, fault_log, stop), daemon=True)
-        th.start()
-        t0 = time.perf_counter()
-        try:
-            walked = await asyncio.gather(*(walk(client, stats, rid, paths, home, f"{token}-{k}", args.patience)
-                                            for k, (rid, (home, paths)) in enumerate(zip(robot_ids, work))))
-        finally:
-            wall = time.perf_counter() - t0
-            stop.set()
-            th.join(timeout=200)
-        maps = await asyncio.gather(*(get_map(client, stats, rid, args.patience) for rid in robot_ids))
+    fault_log: list = []
+    stop = threading.Event()
+    th = threading.Thread(target=run_faults, args=(faults, stats, total, fault_log, stop), daemon=True)
+    th.start()
+    t0 = time.perf_counter()
+    try:
+        walked = await asyncio.gather(*(walk(args, stats, rid, paths, home, f"{token}-{k}")
+                                        for k, (rid, (home, paths)) in enumerate(zip(robot_ids, work))))
+    finally:
+        wall = time.perf_counter() - t0
+        stop.set()
+        th.join(timeout=200)
+    # the maps are read (and the sessions ended) apart from the counted requests of the walk
+    async with walker_client(args.server, retries=UNTIL_DEADLINE, patience=args.patience, timeout=args.timeout,
+                             api_key=args.api_key) as client:
+        maps = await asyncio.gather(*(get_map(client, stats, rid) for rid in robot_ids))
         per_robot = {rid: compare(w, m.get("nodes", [])) for rid, w, m in zip(robot_ids, walked, maps)}
         if not args.keep_sessions:
             for rid in robot_ids:
                 try:
-                    await client.delete(f"/v1/robots/{rid}")
-                except httpx.TransportError:
+                    await client.end(rid)
+                except (UnknownRobot, ScenePolicyError):
                     pass
     lat = sorted(stats.latencies)
     pct = lambda q: round(1000 * lat[min(len(lat) - 1, int(q * len(lat)))], 1) if lat else None  # noqa: E731
@@ -325,6 +290,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.robots < 1 or args.paths < 1:
         ap.error("--robots and --paths must be at least 1")
+    logging.getLogger("scenepolicy_client").setLevel(logging.ERROR)  # retries are counted in the report, not logged
     try:
         report = asyncio.run(main_async(args))
     except Fatal as e:

@@ -20,6 +20,7 @@ duplicated, a fault was not survived, a lost session went unreported, or a serve
 from __future__ import annotations
 
 import argparse
+import asyncio
 import collections
 import os
 import random
@@ -34,41 +35,15 @@ from pathlib import Path
 import httpx
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "scripts"))
 sys.path.insert(0, str(ROOT))
 
 from hostile_load import IdleFlood, close_all, raise_open_files, stalled_uploads  # noqa: E402
-from sample_images import candidates  # noqa: E402
-
 from scenepolicy.clients.local_server import RedisServer, ServerProcess, redis_binary  # noqa: E402
+from scenepolicy.clients.sample_images import candidates  # noqa: E402
+from scenepolicy.clients.walker import WatchedTransport, error_code, walk_node, walker_client  # noqa: E402
 
 import scenepolicy_client as sc  # noqa: E402
-
-
-class Counting(httpx.HTTPTransport):
-    """Counts every HTTP answer by status and error code, and every transport error."""
-
-    def __init__(self, stats):
-        super().__init__()
-        self.stats = stats
-
-    def handle_request(self, request):
-        t0 = time.perf_counter()
-        try:
-            resp = super().handle_request(request)
-        except httpx.TransportError as e:
-            self.stats.add("transport_error:" + type(e).__name__, None)
-            raise
-        resp.read()
-        code = ""
-        if resp.status_code >= 400:
-            try:
-                code = ":" + str(resp.json().get("error"))
-            except ValueError:
-                code = ":non-json"
-        self.stats.add(f"{resp.status_code}{code}", time.perf_counter() - t0)
-        return resp
 
 
 LATE_S = 2.0  # a robot's answer slower than this during a hostile phase is "served late"
@@ -80,6 +55,13 @@ class Stats:
         self.answers = collections.Counter()
         self.latency: list[float] = []
         self.answered_at: list[tuple[float, float]] = []  # (monotonic time of the answer, seconds)
+
+    def answer(self, resp, seconds):
+        code = f":{error_code(resp)}" if resp.status_code >= 400 else ""
+        self.add(f"{resp.status_code}{code}", seconds)
+
+    def transport_error(self, exc):
+        self.add("transport_error:" + type(exc).__name__, None)
 
     def add(self, key, seconds):
         with self.lock:
@@ -108,11 +90,13 @@ class Robot(threading.Thread):
         self.rng = random.Random(name)
 
     def client(self, url):
-        retry = sc.RetryPolicy(retries=30, backoff=0.1, backoff_max=1.0, retry_after_max=3.0)
-        # no overall deadline: the retries carry the robot over the scheduled faults
-        return sc.Client(url, retry=retry, timeout=8.0, deadline=None, transport=Counting(self.stats))
+        # no overall deadline: the walkers' retries carry the robot over the scheduled faults
+        return walker_client(url, timeout=8.0, transport=WatchedTransport(self.stats.answer, self.stats.transport_error))
 
     def run(self):
+        asyncio.run(self.walk())
+
+    async def walk(self):
         clients = [self.client(u) for u in self.urls]
         sessions: dict[str, str] = {}
         while not self.stop.is_set():
@@ -121,30 +105,38 @@ class Robot(threading.Thread):
             c._core.sessions.update(sessions)  # one robot, whichever server it reaches
             nid = f"{self.name_}-{self.n}"
             img = self.images[self.rng.randrange(len(self.images))]
+
+            def look(hops, first=img):
+                return first if hops == 0 else self.images[self.rng.randrange(len(self.images))]
+
             try:
-                a = c.node(self.name_, img, node_id=nid, new_path=self.new_path, abandon_pending=True)
-                if isinstance(a, sc.RotateRequest):
-                    c.view(self.name_, nid, self.images[self.rng.randrange(len(self.images))])
-                self.acked.append(nid)
-                self.new_path = False
-                self.last_ok = time.monotonic()
-                self.n += 1
-            except sc.SessionLost:
-                self.lost_sessions += 1
-                self.lost_nodes_reported += len(self.acked)
-                self.acked = []
-                self.new_path = True
-                c._core.sessions.pop(self.name_, None)
+                walk = await walk_node(c, self.name_, nid, look, new_path=self.new_path, abandon_pending=True)
             except sc.ScenePolicyError as e:
                 self.failures.append(f"{nid}: {e.code}: {str(e)[:200]}")
                 self.n += 1  # a fresh node id: the failed one may or may not be stored
                 self.new_path = False
+            else:
+                if walk.session_gone:
+                    self.lost_sessions += 1
+                    self.lost_nodes_reported += len(self.acked)
+                    self.acked = []
+                if walk.answer is not None:
+                    self.acked.append(nid)
+                    self.new_path = False
+                    self.last_ok = time.monotonic()
+                    self.n += 1
+                elif walk.session_gone:  # the node's view went with the session: the node again, on a new path
+                    self.new_path = True
+                else:
+                    self.failures.append(f"{nid}: {walk.lost}: the service no longer knew the node awaiting its view")
+                    self.n += 1
+                    self.new_path = False
             sessions.update(c._core.sessions)
             if self.name_ not in c._core.sessions:
                 sessions.pop(self.name_, None)
-            self.stop.wait(max(0.0, self.period - (time.monotonic() - t0)))
+            await asyncio.sleep(max(0.0, self.period - (time.monotonic() - t0)))
         for cl in clients:
-            cl.close()
+            await cl.aclose()
 
 
 def check_maps(url, robots) -> tuple[int, int, int, bool]:
@@ -188,7 +180,7 @@ def main(argv=None) -> int:
     work = Path(tempfile.mkdtemp(prefix="soak-"))
     bundle = args.bundle
     if bundle is None:
-        from tiny_bundle import make_tiny_bundle
+        from scenepolicy.export.tiny_bundle import make_tiny_bundle
 
         bundle = make_tiny_bundle(work / "bundle", kind="shared_backbone", seed=8)
     redis = RedisServer(work, aof=True).start()
