@@ -19,7 +19,6 @@ Without ``--homes``: the pipeline's test homes after ``make models``, else one g
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import os
 import shutil
@@ -108,12 +107,7 @@ def robot(url: str, rid: str, home, path, rate: float, t_end: float, t0: float, 
           phase: float = 0.0) -> None:
     """One robot's thread: its nodes walked with the walkers' client and retry policy
     (``scenepolicy.clients.walker``); every answer that is not a label is counted by status and code."""
-    asyncio.run(_walk_robot(url, rid, home, path, rate, t_end, t0, stats, max_nodes, phase))
-
-
-async def _walk_robot(url: str, rid: str, home, path, rate: float, t_end: float, t0: float, stats: Stats,
-                      max_nodes: int, phase: float) -> None:
-    from scenepolicy.clients.walker import walk_node, walker_client
+    from scenepolicy.clients.walker import walk_node_sync, walker_sync_client
     from scenepolicy_client import ScenePolicyError
 
     frames: dict = {}
@@ -126,22 +120,22 @@ async def _walk_robot(url: str, rid: str, home, path, rate: float, t_end: float,
     def retried(event) -> None:  # an answer that was retried is an error the benchmark reports
         stats.add(event.path.rsplit("/", 1)[-1], 0.0, event.status or 0, event.reason)
 
-    async with walker_client(url, timeout=30.0, on_retry=retried) as client:
+    with walker_sync_client(url, timeout=30.0, on_retry=retried) as client:
         n = 0
         while n == 0 or (time.monotonic() < t_end and n < max_nodes):  # one node at least, however late the thread starts
             if rate > 0:
                 due = t0 + (n + phase) / rate
                 wait = due - time.monotonic()
                 if wait > 0:
-                    await asyncio.sleep(wait)
+                    time.sleep(wait)
                 else:
                     with stats.lock:
                         stats.lag.append(-wait * 1000)
             p, k = path[n % len(path)]
             pose = (float(home.points[p].position[0]), float(home.points[p].position[1]), 30.0 * k)
             try:
-                walk = await walk_node(client, rid, f"n{n}", lambda hops: image(home.rotated((p, k), hops)),
-                                       new_path=n % len(path) == 0, pose=pose)
+                walk = walk_node_sync(client, rid, f"n{n}", lambda hops: image(home.rotated((p, k), hops)),
+                                      new_path=n % len(path) == 0, pose=pose)
             except ScenePolicyError as e:
                 stats.add("node", 0.0, e.status or 0, e.code)
             else:

@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Generator
 
 import httpx
 
 from scenepolicy.actions import VIEW_STEP_DEG
-from scenepolicy_client import (AsyncClient, NotFound, RetryHook, RetryPolicy, RotateRequest, ScenePolicyError,
-                                SessionExpired, SessionLost)
+from scenepolicy_client import (AsyncClient, Client, NotFound, RetryHook, RetryPolicy, RotateRequest,
+                                ScenePolicyError, SessionExpired, SessionLost)
 
 # The one retry policy of the walkers. Retried: connection errors, timeouts and 502/503/504 answers,
 # each retry the same request (same node id, same image bytes: the service answers a repeat from
@@ -39,17 +39,30 @@ SESSION_GONE = (SessionLost, SessionExpired)
 Look = Callable[[int], bytes]
 
 
+def _settings(retries: int, patience: float | None, timeout: float, api_key: str | None,
+              on_retry: RetryHook | None) -> dict:
+    policy = RetryPolicy(retries=retries, backoff=WALK_RETRY.backoff, backoff_max=WALK_RETRY.backoff_max,
+                         jitter=WALK_RETRY.jitter, retry_after_max=WALK_RETRY.retry_after_max,
+                         statuses=WALK_RETRY.statuses)
+    return {"api_key": api_key, "timeout": timeout, "deadline": patience, "retry": policy, "on_retry": on_retry}
+
+
 def walker_client(server: str, *, retries: int = WALK_RETRY.retries, patience: float | None = None,
                   timeout: float = 30.0, api_key: str | None = None,
                   transport: httpx.AsyncBaseTransport | None = None, limits: httpx.Limits | None = None,
                   on_retry: RetryHook | None = None) -> AsyncClient:
     """The SDK client every walker uses: :data:`WALK_RETRY` with ``retries`` retries, ``timeout``
     seconds per attempt, ``patience`` seconds per call with its retries (None: no deadline)."""
-    policy = RetryPolicy(retries=retries, backoff=WALK_RETRY.backoff, backoff_max=WALK_RETRY.backoff_max,
-                         jitter=WALK_RETRY.jitter, retry_after_max=WALK_RETRY.retry_after_max,
-                         statuses=WALK_RETRY.statuses)
-    return AsyncClient(server, api_key=api_key, timeout=timeout, deadline=patience, retry=policy,
-                       transport=transport, limits=limits, on_retry=on_retry)
+    return AsyncClient(server, transport=transport, limits=limits,
+                       **_settings(retries, patience, timeout, api_key, on_retry))
+
+
+def walker_sync_client(server: str, *, retries: int = WALK_RETRY.retries, patience: float | None = None,
+                       timeout: float = 30.0, api_key: str | None = None,
+                       on_retry: RetryHook | None = None) -> Client:
+    """:func:`walker_client` for a robot that is a thread (synchronous HTTP costs the load
+    generator less CPU than asyncio's, which matters beside a server on the same cores)."""
+    return Client(server, **_settings(retries, patience, timeout, api_key, on_retry))
 
 
 @dataclass
@@ -79,29 +92,30 @@ class NodeWalk:
         return self.lost in (SessionLost.code, SessionExpired.code)
 
 
-async def _timed(walk: NodeWalk, kind: str, call) -> object:
-    t0 = time.perf_counter()
-    answer = await call
-    walk.exchanges.append(Exchange(kind, (time.perf_counter() - t0) * 1e3, answer))
-    return answer
+@dataclass(frozen=True)
+class _Ask:
+    """One SDK call the walk needs next: ``kind`` is the method ("node" or "view")."""
+
+    kind: str
+    args: tuple
+    kwargs: dict
 
 
-async def walk_node(client: AsyncClient, robot_id: str, node_id: str, look: Look, *, new_path: bool = False,
-                    pose: tuple[float, float, float] | None = None, abandon_pending: bool = False) -> NodeWalk:
-    """Label one node: send ``look(0)``, then ``look(hops)`` for each turn the service asks for.
-    Errors other than a lost session or node are the SDK's typed errors, raised."""
-    walk = NodeWalk(node_id, None)
+def _node_steps(walk: NodeWalk, robot_id: str, look: Look, new_path: bool, pose: tuple[float, float, float] | None,
+                abandon_pending: bool) -> Generator[_Ask, object, NodeWalk]:
+    """The walk of one node, for either client: yields each call, is sent its answer (or thrown
+    its error), returns the walk."""
     first = look(0)
 
-    def send(as_new_path: bool):
-        return client.node(robot_id, first, node_id=node_id, new_path=as_new_path, pose=pose,
-                           abandon_pending=abandon_pending)
+    def node(as_new_path: bool) -> _Ask:
+        return _Ask("node", (robot_id, first), {"node_id": walk.node_id, "new_path": as_new_path, "pose": pose,
+                                                "abandon_pending": abandon_pending})
 
     try:
-        answer = await _timed(walk, "node", send(new_path))
+        answer = yield node(new_path)
     except SESSION_GONE as e:
         walk.lost = e.code
-        answer = await _timed(walk, "node", send(True))
+        answer = yield node(True)
     hops = 0
     for _ in range(MAX_VIEWS_PER_NODE):
         if not isinstance(answer, RotateRequest):
@@ -109,13 +123,74 @@ async def walk_node(client: AsyncClient, robot_id: str, node_id: str, look: Look
             return walk
         hops += answer.angle_deg // VIEW_STEP_DEG
         try:
-            answer = await _timed(walk, "view", client.view(robot_id, answer.node_id, look(hops)))
+            answer = yield _Ask("view", (robot_id, answer.node_id, look(hops)), {})
         except (*SESSION_GONE, NotFound) as e:  # the pending node went with the session
             walk.lost = e.code
             return walk
         walk.view_hops.append(hops)
-    raise ScenePolicyError(f"node {node_id} of robot {robot_id}: the service still asks for a view after "
+    raise ScenePolicyError(f"node {walk.node_id} of robot {robot_id}: the service still asks for a view after "
                            f"{MAX_VIEWS_PER_NODE} views, expected a label", code="unexpected_answer")
+
+
+class _Driver:
+    """Feeds one node's steps with the answers (timed) or errors of the calls it asks for."""
+
+    def __init__(self, robot_id: str, node_id: str, look: Look, new_path: bool,
+                 pose: tuple[float, float, float] | None, abandon_pending: bool) -> None:
+        self.walk = NodeWalk(node_id, None)
+        self.steps = _node_steps(self.walk, robot_id, look, new_path, pose, abandon_pending)
+        self.ask: _Ask | None = next(self.steps)
+        self.t0 = 0.0
+
+    def start(self) -> _Ask:
+        assert self.ask is not None
+        self.t0 = time.perf_counter()
+        return self.ask
+
+    def answered(self, answer: object) -> None:
+        assert self.ask is not None
+        self.walk.exchanges.append(Exchange(self.ask.kind, (time.perf_counter() - self.t0) * 1e3, answer))
+        self._next(lambda: self.steps.send(answer))
+
+    def failed(self, error: ScenePolicyError) -> None:
+        self._next(lambda: self.steps.throw(error))
+
+    def _next(self, step: Callable[[], _Ask]) -> None:
+        try:
+            self.ask = step()
+        except StopIteration:
+            self.ask = None
+
+
+async def walk_node(client: AsyncClient, robot_id: str, node_id: str, look: Look, *, new_path: bool = False,
+                    pose: tuple[float, float, float] | None = None, abandon_pending: bool = False) -> NodeWalk:
+    """Label one node: send ``look(0)``, then ``look(hops)`` for each turn the service asks for.
+    Errors other than a lost session or node are the SDK's typed errors, raised."""
+    d = _Driver(robot_id, node_id, look, new_path, pose, abandon_pending)
+    while d.ask is not None:
+        ask = d.start()
+        try:
+            answer = await getattr(client, ask.kind)(*ask.args, **ask.kwargs)
+        except ScenePolicyError as e:
+            d.failed(e)
+        else:
+            d.answered(answer)
+    return d.walk
+
+
+def walk_node_sync(client: Client, robot_id: str, node_id: str, look: Look, *, new_path: bool = False,
+                   pose: tuple[float, float, float] | None = None, abandon_pending: bool = False) -> NodeWalk:
+    """:func:`walk_node` with the SDK's synchronous ``Client`` (a robot that is a thread)."""
+    d = _Driver(robot_id, node_id, look, new_path, pose, abandon_pending)
+    while d.ask is not None:
+        ask = d.start()
+        try:
+            answer = getattr(client, ask.kind)(*ask.args, **ask.kwargs)
+        except ScenePolicyError as e:
+            d.failed(e)
+        else:
+            d.answered(answer)
+    return d.walk
 
 
 class WatchedTransport(httpx.AsyncHTTPTransport):

@@ -10,7 +10,7 @@ import asyncio
 
 import httpx
 
-from scenepolicy.clients.walker import WatchedTransport, walk_node, walker_client
+from scenepolicy.clients.walker import WatchedTransport, walk_node, walk_node_sync, walker_client, walker_sync_client
 from scenepolicy_client import Client, RotateRequest
 from sdk_walks import path_of
 
@@ -51,17 +51,39 @@ def test_a_path_is_walked_with_the_turns_the_service_asks_for(server, home):
         c.end("walker-clean")
 
 
+def test_the_threads_walker_walks_as_the_async_one(server, home):
+    """walk_node_sync (the load benchmark's robots are threads) sends the same requests and gets
+    the same answers as walk_node."""
+    path = path_of(home)
+
+    async def walk_async():
+        async with walker_client(server.url) as client:
+            return [await walk_node(client, "walker-async", f"n{t}", looker(home, ref), new_path=t == 0)
+                    for t, ref in enumerate(path)]
+
+    with walker_sync_client(server.url) as client:
+        threads = [walk_node_sync(client, "walker-sync", f"n{t}", looker(home, ref), new_path=t == 0)
+                   for t, ref in enumerate(path)]
+    asyncs = asyncio.run(walk_async())
+
+    def seen(walks):
+        return [(w.node_id, w.view_hops, [e.kind for e in w.exchanges], w.answer.decision, w.answer.label)
+                for w in walks]
+
+    assert seen(threads) == seen(asyncs)
+    assert any(w.view_hops for w in threads)
+    with Client(server.url) as c:
+        c.end("walker-async")
+        c.end("walker-sync")
+
+
 def test_a_session_ended_under_the_robot_is_reported_and_the_node_sent_on_a_new_path(server, home):
     path = path_of(home)
 
-    async def walk():
-        async with walker_client(server.url) as client:
-            first = await walk_node(client, "walker-ended", "n0", looker(home, path[0]), new_path=True)
-            httpx.delete(f"{server.url}/v1/robots/walker-ended")
-            again = await walk_node(client, "walker-ended", "n1", looker(home, path[1]))
-            return first, again
-
-    first, again = asyncio.run(walk())
+    with walker_sync_client(server.url) as client:
+        first = walk_node_sync(client, "walker-ended", "n0", looker(home, path[0]), new_path=True)
+        httpx.delete(f"{server.url}/v1/robots/walker-ended")
+        again = walk_node_sync(client, "walker-ended", "n1", looker(home, path[1]))
     assert first.lost is None and not first.session_gone
     assert again.lost == "session_lost" and again.session_gone
     assert again.answer is not None and again.answer.index == 1
