@@ -1,8 +1,10 @@
-"""One robot labelling its nodes through the service, on the SDK's ``AsyncClient``: the node's
-first frame, then each view the service asks for, until the node is labelled. The replay
-(``scenepolicy replay``), the load benchmark (bench/service_load.py), the fleet load
-(scripts/fleet_load.py) and the soak (scripts/soak.py) all walk with it, under one retry policy
-(:func:`walker_client`).
+"""One robot labelling its nodes through the service, on the SDK: the node's first frame, then
+each view the service asks for, until the node is labelled. The replay (``scenepolicy replay``),
+the load benchmark (bench/service_load.py), the fleet load (scripts/fleet_load.py) and the soak
+(scripts/soak.py) all walk with it, under one retry policy (:data:`WALK_RETRY`). The node's
+protocol is written once (``_node_steps``) and driven by ``walk_node`` on an ``AsyncClient``
+(:func:`walker_client`) or ``walk_node_sync`` on a ``Client`` (:func:`walker_sync_client`, for
+robots that are threads).
 
 The robot "turns" by asking its ``look(hops)`` for the frame ``hops`` 30-degree steps clockwise
 of the node's first frame (``look(0)`` is the first frame): a replay reads the rotated view of
@@ -14,7 +16,7 @@ up (``NodeWalk.answer`` None) and said so (``NodeWalk.lost``).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Generator
 
 import httpx
@@ -41,10 +43,9 @@ Look = Callable[[int], bytes]
 
 def _settings(retries: int, patience: float | None, timeout: float, api_key: str | None,
               on_retry: RetryHook | None) -> dict:
-    policy = RetryPolicy(retries=retries, backoff=WALK_RETRY.backoff, backoff_max=WALK_RETRY.backoff_max,
-                         jitter=WALK_RETRY.jitter, retry_after_max=WALK_RETRY.retry_after_max,
-                         statuses=WALK_RETRY.statuses)
-    return {"api_key": api_key, "timeout": timeout, "deadline": patience, "retry": policy, "on_retry": on_retry}
+    """What both walker clients are built with."""
+    return {"api_key": api_key, "timeout": timeout, "deadline": patience, "retry": replace(WALK_RETRY, retries=retries),
+            "on_retry": on_retry}
 
 
 def walker_client(server: str, *, retries: int = WALK_RETRY.retries, patience: float | None = None,

@@ -115,3 +115,28 @@ def test_a_node_whose_pending_view_went_with_its_session_is_given_up(server, hom
     w = asyncio.run(walk())
     assert w.answer is None and w.view_hops == []
     assert w.lost == "session_lost" and w.session_gone and [e.kind for e in w.exchanges] == ["node"]
+
+
+def test_a_robot_started_before_its_server_is_carried_over_by_the_retry_policy(shared_bundle, home, tmp_path):
+    """Connection errors are retried (same node id, same bytes) until the server answers; each
+    retry is passed to the hook."""
+    import threading
+
+    from scenepolicy.clients.local_server import ServerProcess, free_port
+
+    port = free_port()
+    retried, out = [], {}
+
+    def robot():
+        with walker_sync_client(f"http://127.0.0.1:{port}", on_retry=retried.append) as client:
+            out["walk"] = walk_node_sync(client, "walker-early", "n0", looker(home, path_of(home)[0]), new_path=True)
+
+    t = threading.Thread(target=robot)
+    t.start()
+    with ServerProcess(shared_bundle, tmp_path, port=port) as server:
+        t.join(60)
+        assert out["walk"].answer is not None and out["walk"].lost is None
+        assert retried and {e.reason for e in retried} == {"connect_error"}
+        assert all(e.path == "/v1/node" for e in retried)
+        with Client(server.url) as c:
+            assert [n.node_id for n in c.map("walker-early").nodes] == ["n0"]
