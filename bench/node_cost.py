@@ -104,10 +104,10 @@ def paper_graphs(folder: Path) -> tuple[Path, Path]:
 
 
 def decision_mix(bundle, homes_dir: Path, cache: Path, n_paths: int) -> dict:
-    from scenepolicy.training import gated_eval as GE
+    from scenepolicy.training.gated import gated_eval as GE
     from scenepolicy.data.avd import load_homes
     from scenepolicy.training.baselines import truth_indices
-    from scenepolicy.training.lookaround_env import PathSet
+    from scenepolicy.training.gated.lookaround_env import PathSet
     from scenepolicy.training.onnx_models import OrtClassifier, home_arrays_for
     from scenepolicy.data.paths import generate_paths, home_seed
     from scenepolicy.progress import progress_bar

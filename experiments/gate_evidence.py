@@ -12,7 +12,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from scenepolicy.training.train_gated import GatedConfig, load_home_arrays, path_set  # noqa: E402
+from scenepolicy.training.gated.train_gated import GatedConfig, load_home_arrays, path_set  # noqa: E402
 
 cfg = GatedConfig()
 V = path_set(load_home_arrays(["data/gated/val"], "models/default", "runs/gate", "runs/arrays"), 150, 2000, cfg)

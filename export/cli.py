@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     from scenepolicy.export.bundle_builder import build_bundle
     from scenepolicy.export.provenance import command_line
     from scenepolicy.training.classifier import load_classifier
-    from scenepolicy.training.policy_model import load_policy
+    from scenepolicy.training.paper.policy_model import load_policy
 
     classifier = load_classifier(args.classifier)
     policy = load_policy(args.policy)

@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     from scenepolicy.export import provenance as P
     from scenepolicy.export.bundle_builder import _prepare_out_dir, _swap_in
     from scenepolicy.training.onnx_graphs import export_lookaround_head
-    from scenepolicy.training.train_gated import load_gated_policy
+    from scenepolicy.training.gated.train_gated import load_gated_policy
 
     check_version(args.version)
     src = load_bundle(args.classifier_bundle)
@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
                         f"({G.state_layout(len(src.labels))}): retrain it")
     price = [float(v) for v in ck["default_price"]]
     if args.max_runs_per_node is not None:
-        from scenepolicy.training.train_gated import pick_default_price
+        from scenepolicy.training.gated.train_gated import pick_default_price
 
         if not ck.get("val_frontier"):
             raise UserError(f"{args.policy}: no validation frontier in the checkpoint (use the best.pt that train gated writes)")

@@ -22,7 +22,7 @@ args = p.parse_args()
 clf = OrtClassifier(load_bundle(args.bundle), threads=2)
 gate = None
 if args.gate:
-    from scenepolicy.training.gate import home_gate_features, load_gate
+    from scenepolicy.training.gated.gate import home_gate_features, load_gate
 
     gate = load_gate(args.gate, threads=2)
 for d in args.homes:

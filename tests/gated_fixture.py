@@ -6,7 +6,7 @@ look-around head whose weights are written by hand so that its decisions are kno
 - after one view: turn -30 (a second view, 90 degrees back counter-clockwise from +60);
 - after two views: accept.
 
-The head is a ``training.train_gated.QNet`` whose first layer copies the views-taken one-hot,
+The head is a ``training.gated.train_gated.QNet`` whose first layer copies the views-taken one-hot,
 the first-node flag and the run price into hidden units and whose last layer scores actions
 from them, so the export and the ONNX parity check run on a real checkpoint.
 """
@@ -42,7 +42,7 @@ def _scripted_head(n_labels: int, parts=G.LAYOUT_PARTS, jitter: float = 0.0, see
     small random weights on every input, so that every part of the state moves the q values
     (by far less than the script's margins, which still decide). ``first_node_turns``: the first
     node turns +60 before any view, like every other node at a low price."""
-    from scenepolicy.training.train_gated import QNet
+    from scenepolicy.training.gated.train_gated import QNet
 
     layout = G.state_layout(n_labels, parts)
     offsets, o = {}, 0
@@ -96,7 +96,7 @@ def make_tiny_gated_bundle(out: Path, shared_bundle: Path, default_price=(0.25, 
     from scenepolicy.export import gated_bundle
     from scenepolicy.training.onnx_graphs import export_graph
     from scenepolicy.bundle import load_bundle
-    from scenepolicy.training.train_gated import GatedConfig, save_policy
+    from scenepolicy.training.gated.train_gated import GatedConfig, save_policy
 
     src = load_bundle(shared_bundle)
     n = len(src.labels)

@@ -69,12 +69,12 @@ def _help(what: str) -> str:
 
 
 @pytest.mark.parametrize("what, module, cls", [
-    ("policy", "scenepolicy.training.dqn", "DQNConfig"),
-    ("gated", "scenepolicy.training.train_gated", "GatedConfig"),
+    ("policy", "scenepolicy.training.paper.dqn", "DQNConfig"),
+    ("gated", "scenepolicy.training.gated.train_gated", "GatedConfig"),
     ("classifier", "scenepolicy.training.train_classifier", "ClassifierConfig"),
     ("head", "scenepolicy.training.refit_head", "RefitConfig"),
-    ("gate", "scenepolicy.training.gate", "GateConfig"),
-    ("distilled-gate", "scenepolicy.training.distilled_gate", "DistillConfig"),
+    ("gate", "scenepolicy.training.gated.gate", "GateConfig"),
+    ("distilled-gate", "scenepolicy.training.gated.distilled_gate", "DistillConfig"),
 ])
 def test_every_config_field_of_every_trainer_is_a_flag_with_its_default(what, module, cls):
     import importlib

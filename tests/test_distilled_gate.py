@@ -12,7 +12,7 @@ import pytest
 from PIL import Image
 
 from scenepolicy.cli import main
-from scenepolicy.training.gate import LABELS
+from scenepolicy.training.gated.gate import LABELS
 
 
 def _photos(root, per_class: int = 4):
@@ -53,7 +53,7 @@ def test_the_fit_moves_the_gate_towards_its_teacher(distilled):
 
 def test_the_written_gate_loads_and_speaks_in_the_teachers_space(distilled, shared_bundle):
     from scenepolicy.bundle import load_bundle
-    from scenepolicy.training.gate import load_gate
+    from scenepolicy.training.gated.gate import load_gate
 
     gate = load_gate(distilled)
     x = np.random.default_rng(1).normal(size=(3, 3, 64, 64)).astype(np.float32)
@@ -82,7 +82,7 @@ def test_without_the_map_the_gate_is_lite0_itself_in_the_teachers_space(tmp_path
 
     from avd_fixture import write_avd_folder
 
-    from scenepolicy.training.gate import load_gate
+    from scenepolicy.training.gated.gate import load_gate
 
     for split, seed in (("train", 1), ("val", 2)):
         write_avd_folder(tmp_path / split, n_points=2, rooms=("kitchen", "bedroom"), image_size=32, seed=seed)

@@ -140,5 +140,5 @@ def test_build_context_holds_every_copied_file():
             if p.startswith("models/default/trt_cache"):
                 continue
             assert not _ignored(p, rules), f"{p} is copied by the Dockerfile but excluded by .dockerignore"
-    assert _ignored("training/train_policy.py", rules) and _ignored("data/homes/x.jpg", rules)
+    assert _ignored("training/paper/train_policy.py", rules) and _ignored("data/homes/x.jpg", rules)
     assert _ignored("service/__pycache__/app.cpython-311.pyc", rules)

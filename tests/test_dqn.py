@@ -16,14 +16,14 @@ from scenepolicy.labelling import LabellingRule
 
 
 def _data(n_homes=2, seed=0):
-    from scenepolicy.training.dqn import HomeSet
+    from scenepolicy.training.paper.dqn import HomeSet
 
     homes = [synthetic_home(f"Home_9{i:02d}_1", rooms=((0, 0, 1, 1, 3, 3), (4, 4, 2, 2, 0, 1))[i % 2]) for i in range(n_homes)]
     return HomeSet(homes, [synthetic_arrays(h, seed=seed + i) for i, h in enumerate(homes)], LABELS)
 
 
 def test_table_one_defaults():
-    from scenepolicy.training.dqn import VARIANTS, DQNConfig, variant_config
+    from scenepolicy.training.paper.dqn import VARIANTS, DQNConfig, variant_config
 
     c = DQNConfig()
     assert set(VARIANTS) == {"paper", "faithful", "vsm"} and variant_config("faithful") == c  # the defaults are the reference row
@@ -43,7 +43,7 @@ def test_table_one_defaults():
 
 
 def test_schedule_functions():
-    from scenepolicy.training.dqn import DQNConfig, is_random_step, should_checkpoint, should_copy_target, should_train
+    from scenepolicy.training.paper.dqn import DQNConfig, is_random_step, should_checkpoint, should_copy_target, should_train
 
     c = DQNConfig()
     rng = np.random.default_rng(0)
@@ -56,7 +56,7 @@ def test_schedule_functions():
 
 
 def test_replay_memory_ring():
-    from scenepolicy.training.dqn import ReplayMemory
+    from scenepolicy.training.paper.dqn import ReplayMemory
 
     m = ReplayMemory(200, 5)
     for i in range(450):
@@ -70,7 +70,7 @@ def test_replay_memory_ring():
 def test_training_loop_follows_the_schedule(tmp_path):
     """Random actions for 200 steps, gradient steps from step 100, target copy every 400 steps,
     a checkpoint every 25 steps, reward per step in the CSV."""
-    from scenepolicy.training.dqn import DQNConfig, Validator, make_paths, train_seed
+    from scenepolicy.training.paper.dqn import DQNConfig, Validator, make_paths, train_seed
 
     data = _data()
     paths = make_paths(data.homes, 60, 0, 4, 12)
@@ -95,8 +95,8 @@ def test_training_loop_follows_the_schedule(tmp_path):
 
 def test_first_node_uses_classifier_on_current_image():
     """Algorithm 2: at a path's first node the previous label/score are f_s on the current image."""
-    from scenepolicy.training.dqn import DQNConfig, node_outcome
-    from scenepolicy.training.reward import reward_vector
+    from scenepolicy.training.paper.dqn import DQNConfig, node_outcome
+    from scenepolicy.training.paper.reward import reward_vector
 
     data = _data(1)
     cfg = DQNConfig()
@@ -115,7 +115,7 @@ def test_first_node_uses_classifier_on_current_image():
 
 
 def test_correct_reward_variant():
-    from scenepolicy.training.dqn import DQNConfig, node_outcome
+    from scenepolicy.training.paper.dqn import DQNConfig, node_outcome
 
     data = _data(1)
     cfg = DQNConfig(reward="correct", run_cost=0.25, labelling="bayes", stay_prob=0.9)
@@ -132,8 +132,8 @@ COSTED = dict(head_parts=("prev", "cur", "absdiff", "prod", "prev_probs"), hidde
 
 @pytest.mark.parametrize("variant, extra", [("faithful", {}), ("faithful", COSTED), ("vsm", {})])
 def test_smoke_training_and_checkpoint_roundtrip(tmp_path, variant, extra):
-    from scenepolicy.training.dqn import Validator, make_paths, train_seed, variant_config
-    from scenepolicy.training.policy_model import head_q_fn, load_policy, save_policy
+    from scenepolicy.training.paper.dqn import Validator, make_paths, train_seed, variant_config
+    from scenepolicy.training.paper.policy_model import head_q_fn, load_policy, save_policy
 
     data = _data()
     val = _data(1, seed=7)
@@ -162,7 +162,7 @@ def test_smoke_training_and_checkpoint_roundtrip(tmp_path, variant, extra):
 def test_all_six_targets_learn_the_reward(tmp_path):
     """Regressing all six Q-values on the reward vector fits it: the greedy policy earns more
     reward on held-out paths than a random one (this test fails if training does nothing)."""
-    from scenepolicy.training.dqn import DQNConfig, make_paths, train_seed
+    from scenepolicy.training.paper.dqn import DQNConfig, make_paths, train_seed
 
     data = _data()
     paths = make_paths(data.homes, 150, 0, 4, 12)
@@ -174,7 +174,7 @@ def test_all_six_targets_learn_the_reward(tmp_path):
 
 @pytest.mark.parametrize("targets", ["taken", "all"])
 def test_discounted_variant_runs(targets):
-    from scenepolicy.training.dqn import DQNConfig, make_paths, train_seed
+    from scenepolicy.training.paper.dqn import DQNConfig, make_paths, train_seed
 
     data = _data(1)
     paths = make_paths(data.homes, 30, 0, 4, 12)
@@ -184,7 +184,7 @@ def test_discounted_variant_runs(targets):
 
 
 def test_replay_waits_for_the_next_state():
-    from scenepolicy.training.dqn import ReplayMemory
+    from scenepolicy.training.paper.dqn import ReplayMemory
 
     m = ReplayMemory(10, 5)
     for i in range(4):
@@ -202,8 +202,8 @@ def test_image_mode_two_input_policy(tmp_path):
     from PIL import Image
 
     from scenepolicy.preprocess import InputSpec
-    from scenepolicy.training.dqn import HomeSet, make_paths, train_seed, variant_config
-    from scenepolicy.training.policy_model import load_policy, save_policy
+    from scenepolicy.training.paper.dqn import HomeSet, make_paths, train_seed, variant_config
+    from scenepolicy.training.paper.policy_model import load_policy, save_policy
 
     home = synthetic_home("Home_950_1", rows=2, cols=4, rooms=(0, 0, 3, 3), root=tmp_path / "Home_950_1")
     (home.root / "jpg_rgb").mkdir(parents=True)
@@ -228,7 +228,7 @@ def test_image_mode_two_input_policy(tmp_path):
 
 def test_load_policy_errors(tmp_path):
     from scenepolicy.errors import UserError
-    from scenepolicy.training.policy_model import load_policy
+    from scenepolicy.training.paper.policy_model import load_policy
 
     with pytest.raises(UserError, match="not found"):
         load_policy(tmp_path / "missing.pt")

@@ -1,5 +1,5 @@
 """The evaluation counts what the service does: the same paths walked by the eval's look-around walk
-(``training.gated_eval``, on the per-view arrays) and through a real server by ``make demo``'s replay
+(``training.gated.gated_eval``, on the per-view arrays) and through a real server by ``make demo``'s replay
 (``clients.replay.walk_path``) give the same decision, the same classified views (so the same turns)
 and the same label at every node, and so the same rotations, views and turn degrees per node.
 
@@ -24,8 +24,8 @@ def eval_walk(bundle_dir, home, paths, cache):
     """Records per path, per node, as ``scenepolicy eval`` walks Ours on a gated bundle."""
     from scenepolicy.bundle import load_bundle
     from scenepolicy.training.baselines import truth_indices
-    from scenepolicy.training.gated_eval import GatedPolicy, home_arrays, walk_results
-    from scenepolicy.training.lookaround_env import PathSet
+    from scenepolicy.training.gated.gated_eval import GatedPolicy, home_arrays, walk_results
+    from scenepolicy.training.gated.lookaround_env import PathSet
     from scenepolicy.training.onnx_models import OrtClassifier, home_arrays_for
 
     bundle = load_bundle(bundle_dir)

@@ -16,7 +16,7 @@ from scenepolicy.labelling import LabellingRule
 
 
 def _env(tmp_path, **kw):
-    from scenepolicy.training.gym_env import SceneLabelEnv
+    from scenepolicy.training.paper.gym_env import SceneLabelEnv
 
     home = synthetic_home("Home_960_1", rows=3, cols=4, rooms=(0, 0, 3, 3), root=tmp_path / "Home_960_1")
     (home.root / "jpg_rgb").mkdir(parents=True)
@@ -142,7 +142,7 @@ def test_human_render_writes_a_png(folders, tmp_path):
 
 def test_make_env_names_a_missing_bundle(folders):
     from scenepolicy.errors import UserError
-    from scenepolicy.training.gym_env import make_env
+    from scenepolicy.training.paper.gym_env import make_env
 
     homes, _ = folders
     with pytest.raises(UserError, match="bundle folder not found"):
@@ -157,7 +157,7 @@ def test_registered_on_import_and_declared_as_plugin():
     code = ("import gymnasium, scenepolicy.training; "
             "print(gymnasium.spec('scenepolicy/NodeLabelling-v0').entry_point, gymnasium.spec('scenepolicy/LookAround-v0').entry_point)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
-    assert out == ["scenepolicy.training.gym_env:make_env", "scenepolicy.training.lookaround_gym:make_lookaround_env"]
+    assert out == ["scenepolicy.training.paper.gym_env:make_env", "scenepolicy.training.gated.lookaround_gym:make_lookaround_env"]
     text = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
     section = text.split('[project.entry-points."gymnasium.envs"]')[1].split("\n[")[0]
     assert '__root__ = "scenepolicy.training:register_envs"' in section

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-IDS = {"scenepolicy/NodeLabelling-v0": "scenepolicy.training.gym_env:make_env",
-       "scenepolicy/LookAround-v0": "scenepolicy.training.lookaround_gym:make_lookaround_env"}
+IDS = {"scenepolicy/NodeLabelling-v0": "scenepolicy.training.paper.gym_env:make_env",
+       "scenepolicy/LookAround-v0": "scenepolicy.training.gated.lookaround_gym:make_lookaround_env"}
 
 
 def _fresh(code: str, env: dict | None = None, timeout: float = 300) -> str:

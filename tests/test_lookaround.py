@@ -111,7 +111,7 @@ def test_one_robot_state_and_choice_equal_the_batched_ones():
 def _toy_paths(n_points: int = 6, gate_features: np.ndarray | None = None):
     """One home of ``n_points`` points in two rooms; the classifier is right only on view 3."""
     from scenepolicy.data.homes import Home, ScanPoint
-    from scenepolicy.training.lookaround_env import HomeArrays, PathSet
+    from scenepolicy.training.gated.lookaround_env import HomeArrays, PathSet
 
     pts = [ScanPoint(i, str(i), tuple(f"{i}_{k}" for k in range(12)), (float(i), 0.0), "kitchen" if i < 3 else "bedroom")
            for i in range(n_points)]
@@ -127,7 +127,7 @@ def _toy_paths(n_points: int = 6, gate_features: np.ndarray | None = None):
 
 
 def test_walk_counts_views_and_inherits_as_the_policy_says():
-    from scenepolicy.training.lookaround_env import walk_all, walk_metrics
+    from scenepolicy.training.gated.lookaround_env import walk_all, walk_metrics
 
     ps, _ = _toy_paths()
 
@@ -154,7 +154,7 @@ def test_walk_counts_views_and_inherits_as_the_policy_says():
 def test_run_similarity_compares_with_the_last_classified_node():
     """The drift part: the arrival frame against the frame of the last node that ran the classifier,
     not the previous node's (which ``gate_similarity`` covers)."""
-    from scenepolicy.training.lookaround_env import LookAround
+    from scenepolicy.training.gated.lookaround_env import LookAround
 
     feats = np.zeros((6 * 12, 4), np.float32)
     for i in range(6):
@@ -180,7 +180,7 @@ def test_run_similarity_compares_with_the_last_classified_node():
 
 def test_all_action_outcomes_match_the_step_taken():
     """clone() + step(a) gives what stepping the walker itself with a gives (the training targets)."""
-    from scenepolicy.training.lookaround_env import LookAround
+    from scenepolicy.training.gated.lookaround_env import LookAround
 
     ps, _ = _toy_paths()
     env = LookAround(ps, np.array([0]), np.array([[0.3, 0.05]]), np.array([True]), 0.9)
@@ -340,7 +340,7 @@ def test_service_gate_reads_the_frame_as_training_does(gated_bundle, tmp_path):
     training and the evaluation read), not a resize of the classifier's crop."""
     from scenepolicy.preprocess import read_array
     from scenepolicy.service.core import ServiceCore
-    from scenepolicy.training.gated_eval import BundleGate
+    from scenepolicy.training.gated.gated_eval import BundleGate
 
     f = tmp_path / "frame.jpg"
     f.write_bytes(jpeg(11, size=60))  # under twice the input size: no draft decoding
@@ -376,8 +376,8 @@ def test_service_builds_the_state_the_walk_builds(shared_bundle, tmp_path, layou
     from scenepolicy.data.avd import load_homes
     from scenepolicy.data.paths import generate_paths
     from scenepolicy.training.baselines import truth_indices
-    from scenepolicy.training.gated_eval import GatedPolicy, home_arrays
-    from scenepolicy.training.lookaround_env import PathSet, walk_all
+    from scenepolicy.training.gated.gated_eval import GatedPolicy, home_arrays
+    from scenepolicy.training.gated.lookaround_env import PathSet, walk_all
     from scenepolicy.training.onnx_models import OrtClassifier, home_arrays_for
 
     parts = G.KNOWN_LAYOUTS[0] if layout == "current" else G.KNOWN_LAYOUTS[1]
@@ -440,8 +440,8 @@ def test_each_seed_checkpoint_runs_at_its_own_default_price(gated_bundle, tmp_pa
     """Seeds differ in how many runs a price buys, so ``train gated`` gives each seed's checkpoint
     its own default price; a checkpoint without one (older ones) runs at the bundle's."""
     from gated_fixture import _scripted_head
-    from scenepolicy.training.gated_eval import GatedPolicy
-    from scenepolicy.training.train_gated import GatedConfig, save_policy
+    from scenepolicy.training.gated.gated_eval import GatedPolicy
+    from scenepolicy.training.gated.train_gated import GatedConfig, save_policy
 
     bundle = load_bundle(gated_bundle)
     n = len(bundle.labels)

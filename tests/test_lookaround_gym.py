@@ -1,5 +1,5 @@
 """`scenepolicy/LookAround-v0`: Gymnasium's checker passes, its rewards and states are the training
-walk's (training.lookaround_env.LookAround) step for step, forbidden actions fall back as
+walk's (training.gated.lookaround_env.LookAround) step for step, forbidden actions fall back as
 documented, and Stable-Baselines3's DQN learns on it."""
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def test_steps_are_the_training_walk(make, gated_bundle):
     """Random allowed actions at a fixed price: every state and reward equals LookAround's, the
     episode ends with the path, and the node records give the labels."""
     from scenepolicy.bundle import load_bundle
-    from scenepolicy.training.lookaround_env import LookAround
+    from scenepolicy.training.gated.lookaround_env import LookAround
 
     env = make(run_price=0.3, turn_price=0.02)
     inner = env.unwrapped
@@ -96,7 +96,7 @@ def test_prices_drawn_per_episode_within_the_space(make):
 
 def test_a_bundle_without_a_gate_is_refused(homes, shared_bundle, tmp_path):
     from scenepolicy.errors import UserError
-    from scenepolicy.training.lookaround_gym import make_lookaround_env
+    from scenepolicy.training.gated.lookaround_gym import make_lookaround_env
 
     with pytest.raises(UserError, match="needs a gated bundle"):
         make_lookaround_env(homes, shared_bundle, cache=tmp_path)

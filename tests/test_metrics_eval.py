@@ -67,7 +67,7 @@ def test_mean_std():
 def test_as_result_from_walk_like_record():
     import numpy as np
 
-    from scenepolicy.training.walk import NodeRecord
+    from scenepolicy.training.paper.walk import NodeRecord
 
     rec = NodeRecord(3, 5, ROTATE_0, ((3, 5),), 1, 0.8, np.ones(5) / 5, 1, True, False, 1)
     r = as_result(rec)

@@ -31,7 +31,7 @@ def setup(tmp_path_factory):
 
 def test_train_policy_command(setup, tmp_path):
     from scenepolicy.cli import main
-    from scenepolicy.training.policy_model import load_policy
+    from scenepolicy.training.paper.policy_model import load_policy
 
     out = tmp_path / "out"
     rc = main(["train", "policy", "--data", str(setup / "train"), "--val", str(setup / "val"), "--classifier", str(setup / "clf.pt"),

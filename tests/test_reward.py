@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from scenepolicy.actions import ACTIONS, INHERIT
-from scenepolicy.training.reward import reward, reward_vector, reward_vectors
+from scenepolicy.training.paper.reward import reward, reward_vector, reward_vectors
 
 TRUTH = 3
 OTHER = 1

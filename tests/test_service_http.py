@@ -143,7 +143,7 @@ def home(tmp_path_factory):
 def test_whole_paths_equal_the_evaluation_harness(kind, home, shared_bundle, two_input_bundle, serve):
     from scenepolicy.training.onnx_models import OrtClassifier, OrtPolicy, home_arrays_for
     from scenepolicy.data.paths import generate_paths
-    from scenepolicy.training.walk import rotated_ref, walk_path
+    from scenepolicy.training.paper.walk import rotated_ref, walk_path
 
     bundle_dir = shared_bundle if kind == "shared_backbone" else two_input_bundle
     bundle = load_bundle(bundle_dir)

@@ -35,7 +35,7 @@ def _path(home):
 
 
 def test_first_node_never_inherits_and_inherit_keeps_belief(world):
-    from scenepolicy.training.walk import walk_path
+    from scenepolicy.training.paper.walk import walk_path
 
     home, arr = world
     path = _path(home)
@@ -57,7 +57,7 @@ def test_first_node_never_inherits_and_inherit_keeps_belief(world):
 def test_policy_inputs_follow_the_walk(world):
     """f_prev = f_cur and uniform prev_probs at the first node; later the previous initial view
     and the previous belief."""
-    from scenepolicy.training.walk import walk_path
+    from scenepolicy.training.paper.walk import walk_path
 
     home, arr = world
     path = _path(home)
@@ -82,7 +82,7 @@ def test_policy_inputs_follow_the_walk(world):
 
 
 def test_metrics(world):
-    from scenepolicy.training.walk import metrics, walk_path
+    from scenepolicy.training.paper.walk import metrics, walk_path
 
     home, arr = world
     path = _path(home)
@@ -99,7 +99,7 @@ def test_metrics(world):
 def test_batch_walk_equals_walk_path(world):
     """The vectorised walk used for checkpoint selection gives the same actions and labels."""
     from scenepolicy.data.paths import generate_paths
-    from scenepolicy.training.walk import truth_indices, walk_batch, walk_path
+    from scenepolicy.training.paper.walk import truth_indices, walk_batch, walk_path
 
     home, arr = world
     home2 = synthetic_home("Home_901_1", rooms=(4, 4, 2, 2, 0, 0))
@@ -120,7 +120,7 @@ def test_batch_walk_equals_walk_path(world):
         np.testing.assert_array_equal(bw.action, [r.action for r in recs])
         np.testing.assert_array_equal(bw.label, [r.label for r in recs])
         assert (bw.action == INHERIT).any() and (bw.action != INHERIT).any()
-        from scenepolicy.training.walk import metrics
+        from scenepolicy.training.paper.walk import metrics
 
         for k, v in metrics(recs).items():
             if k in bw.metrics() and not (isinstance(v, float) and np.isnan(v)):
@@ -128,7 +128,7 @@ def test_batch_walk_equals_walk_path(world):
 
 
 def test_vsm_walk_classifies_initial_and_new_view(world):
-    from scenepolicy.training.walk import walk_vsm
+    from scenepolicy.training.paper.walk import walk_vsm
 
     home, arr = world
     path = _path(home)
@@ -143,7 +143,7 @@ def test_vsm_walk_classifies_initial_and_new_view(world):
 
 def test_unknown_label_is_a_user_error(world):
     from scenepolicy.errors import UserError
-    from scenepolicy.training.walk import walk_path
+    from scenepolicy.training.paper.walk import walk_path
 
     home, arr = world
     with pytest.raises(UserError, match="not among the classifier's labels"):

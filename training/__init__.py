@@ -1,15 +1,16 @@
-"""Data loading, paths, reward, classifier and DQN training, baselines and evaluation.
+"""Classifier training, per-view arrays, baselines and evaluation; the two policy stacks live in
+``training/gated`` (the product) and ``training/paper`` (the paper's reference).
 
 Importing this package does not import torch: the loader and path modules are torch-free so
 the replay CLI can use them in a serving install.
 """
 
-NODE_LABELLING_ID = "scenepolicy/NodeLabelling-v0"  # the paper's six-action task (training/gym_env.py)
-LOOK_AROUND_ID = "scenepolicy/LookAround-v0"  # the shipped look-around task (training/lookaround_gym.py)
+NODE_LABELLING_ID = "scenepolicy/NodeLabelling-v0"  # the paper's six-action task (training/paper/gym_env.py)
+LOOK_AROUND_ID = "scenepolicy/LookAround-v0"  # the shipped look-around task (training/gated/lookaround_gym.py)
 GYM_ENV_ID = NODE_LABELLING_ID
 ENTRY_POINTS = {
-    NODE_LABELLING_ID: "scenepolicy.training.gym_env:make_env",
-    LOOK_AROUND_ID: "scenepolicy.training.lookaround_gym:make_lookaround_env",
+    NODE_LABELLING_ID: "scenepolicy.training.paper.gym_env:make_env",
+    LOOK_AROUND_ID: "scenepolicy.training.gated.lookaround_gym:make_lookaround_env",
 }
 
 

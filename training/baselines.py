@@ -17,7 +17,7 @@ Methods (labels are argmax of the node's belief; see ``scenepolicy.labelling``):
 - ``fixed_action`` (``rotate_0`` = the "No action + SRM" ablation, identical to SRM by
   construction) and ``random_action`` (uniform over the six actions, inherit masked on the first
   node; a rotation classifies the rotated view).
-- VSM and Ours are policy walks (``training.walk.walk_vsm`` / ``walk_path``), run by
+- VSM and Ours are policy walks (``training.paper.walk.walk_vsm`` / ``walk_path``), run by
   ``training.evaluate``. VSM: the classifier runs on the initial and on the selected view, fused
   with the Bayes filter (stay probability tuned as for SRM-Bayes); AVD-layout homes only have
   30-degree steps, so its action set is {-60, -30, 0, +30, +60}, not the paper's {-30, -15, 0, +15, +30}.
@@ -40,21 +40,26 @@ from scenepolicy.actions import INHERIT, N_ACTIONS, ROTATE_0, view_hops
 from scenepolicy.labelling import LabellingRule, label_and_score, next_belief
 from scenepolicy.data.homes import VIEWS_PER_POINT, Home, ViewRef
 from scenepolicy.data.metrics import NodeResult, count
-from scenepolicy.training.walk import truth_indices  # noqa: F401  (re-exported for callers)
+from scenepolicy.errors import UserError
 
 Path = Sequence[ViewRef]
+
+
+def truth_indices(home: Home, labels: Sequence[str]) -> np.ndarray:
+    """Ground-truth label index (in the classifier's label order) of every scan point."""
+    index = {name: i for i, name in enumerate(labels)}
+    missing = sorted({p.label for p in home.points} - set(index))
+    if missing:
+        raise UserError(
+            f"{home.root}: scene labels {missing} are not among the classifier's labels {list(labels)}; "
+            "relabel the home (scene_labels.json) or use a classifier trained on these labels"
+        )
+    return np.array([index[p.label] for p in home.points], dtype=np.int64)
+
 
 OVERWRITE = LabellingRule("overwrite")
 STAY_GRID = (0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995, 1.0)
 TAU_GRID = tuple(round(x, 2) for x in np.arange(0.20, 1.0001, 0.05))
-
-
-def check_probs(home: Home, probs: np.ndarray, n_labels: int) -> np.ndarray:
-    probs = np.asarray(probs)
-    want = (len(home.points) * VIEWS_PER_POINT, n_labels)
-    if probs.shape != want:
-        raise ValueError(f"{home.name}: per-view probs have shape {probs.shape}, expected {want}")
-    return probs
 
 
 def rotated(view: ViewRef, action: int) -> ViewRef:

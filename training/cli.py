@@ -9,11 +9,11 @@ from scenepolicy.helptext import PlainFormatter, description, epilog, summary
 
 TRAINERS = {
     "classifier": "scenepolicy.training.train_classifier",
-    "policy": "scenepolicy.training.train_policy",
+    "policy": "scenepolicy.training.paper.train_policy",
     "head": "scenepolicy.training.refit_head",
-    "gate": "scenepolicy.training.gate",
-    "distilled-gate": "scenepolicy.training.distilled_gate",
-    "gated": "scenepolicy.training.train_gated",
+    "gate": "scenepolicy.training.gated.gate",
+    "distilled-gate": "scenepolicy.training.gated.distilled_gate",
+    "gated": "scenepolicy.training.gated.train_gated",
 }
 
 

@@ -1,8 +1,8 @@
 """The evaluation metrics of the paper's Table II, per home and averaged over homes.
 
-Every method (baselines, oracles, the policy through ``training.walk``) produces, per path, one
+Every method (baselines, oracles, the policy through ``training.paper.walk``) produces, per path, one
 record per node. Records only need these attributes (``NodeResult`` below has them;
-``training.walk.NodeRecord`` is converted by ``as_result``):
+``training.paper.walk.NodeRecord`` is converted by ``as_result``):
 
 - ``correct``: the node's label equals the scan point's label;
 - ``inherited``: the node took the previous node's label without running the classifier;
@@ -57,7 +57,7 @@ class NodeResult:
 
 
 def as_result(rec: Any) -> NodeResult:
-    """A ``training.walk.NodeRecord`` (or anything with its fields) -> ``NodeResult``."""
+    """A ``training.paper.walk.NodeRecord`` (or anything with its fields) -> ``NodeResult``."""
     if isinstance(rec, NodeResult):
         return rec
     initial = getattr(rec, "initial", None)

@@ -17,7 +17,7 @@ import numpy as np
 
 from scenepolicy import gated_state as G
 from scenepolicy.errors import UserError
-from scenepolicy.training.lookaround_env import HomeArrays, PathSet, walk_all
+from scenepolicy.training.gated.lookaround_env import HomeArrays, PathSet, walk_all
 from scenepolicy.data.metrics import NodeResult
 
 
@@ -25,7 +25,7 @@ class BundleGate:
     """The bundle's gate graphs (features and scene probabilities of a frame)."""
 
     def __init__(self, bundle, threads: int = 1):
-        from scenepolicy.training.gate_runner import GateRunner
+        from scenepolicy.training.gated.gate_runner import GateRunner
 
         self.runner = GateRunner(bundle.graph_path("gate_backbone"), bundle.graph_path("gate_head"), bundle.gate_spec, threads)
         self.spec = bundle.gate_spec
@@ -74,7 +74,7 @@ class GatedPolicy:
 
         from scenepolicy.training.onnx_graphs import export_lookaround_head
         from scenepolicy.training.onnx_models import ort_session
-        from scenepolicy.training.train_gated import load_gated_policy
+        from scenepolicy.training.gated.train_gated import load_gated_policy
 
         if bundle is None or bundle.policy_kind != "gated":
             raise UserError(f"{path}: a gated policy checkpoint is evaluated next to a gated bundle's gate: pass --bundle DIR "
@@ -108,7 +108,7 @@ def is_gated_checkpoint(path: str) -> bool:
 
 
 def home_arrays(homes, arrays, gate: BundleGate, truths, cache: Path) -> list[HomeArrays]:
-    from scenepolicy.training.gate_runner import home_gate_features
+    from scenepolicy.training.gated.gate_runner import home_gate_features
 
     out = []
     for h, a, tr in zip(homes, arrays, truths):

@@ -5,7 +5,7 @@ field is a flag with its default shown in ``--help``):
 
 1. Per-view arrays of the training and validation homes: the classifier's probabilities (the
    bundle's own graphs, cached) and the gate's features and scene probabilities.
-2. Seeded paths of every home. ``n_envs`` walkers (``training.lookaround_env.LookAround``) each
+2. Seeded paths of every home. ``n_envs`` walkers (``training.gated.lookaround_env.LookAround``) each
    walk a random path at a random price (per classifier run, log-uniform in ``run_price``; per
    30 degrees turned, uniform in ``turn_price``), with the pose hidden on ``pose_absent`` of them.
 3. Each step, for every walker, the outcome of all six actions is computed offline (reward, next
@@ -38,7 +38,7 @@ import torch
 from scenepolicy import gated_state as G
 from scenepolicy.errors import UserError
 from scenepolicy.training.config_flags import add_config_flags, config_from_args, option
-from scenepolicy.training.lookaround_env import HomeArrays, LookAround, PathSet, walk_all, walk_metrics
+from scenepolicy.training.gated.lookaround_env import HomeArrays, LookAround, PathSet, walk_all, walk_metrics
 
 
 @dataclass
@@ -121,7 +121,7 @@ def load_home_arrays(folders, bundle_dir: str, gate_dir: str, cache: str) -> lis
     from scenepolicy.bundle import load_bundle
     from scenepolicy.data.avd import load_homes
     from scenepolicy.training.baselines import truth_indices
-    from scenepolicy.training.gate import home_gate_features, load_gate
+    from scenepolicy.training.gated.gate import home_gate_features, load_gate
     from scenepolicy.training.onnx_models import OrtClassifier, home_arrays_for
 
     bundle = load_bundle(bundle_dir)

@@ -1,8 +1,8 @@
 """The paper's task without torch: the typed config of its DQN (``DQNConfig``, Table I + the variants;
 its fields are the flags of ``scenepolicy train policy``), the per-home training data (``HomeSet``,
 ``make_paths``) and the outcome of all six actions at one node (``node_outcome``: Algorithm 1
-through ``training.reward``). ``training.dqn`` trains on them; the Gymnasium env of the paper's
-task (``training.gym_env``) steps with them, and builds without importing torch."""
+through ``training.paper.reward``). ``training.paper.dqn`` trains on them; the Gymnasium env of the paper's
+task (``training.paper.gym_env``) steps with them, and builds without importing torch."""
 
 from __future__ import annotations
 
@@ -16,8 +16,8 @@ from scenepolicy.actions import INHERIT, view_hops
 from scenepolicy.labelling import LabellingRule
 from scenepolicy.data.homes import VIEWS_PER_POINT, Home, ViewRef
 from scenepolicy.training.config_flags import option
-from scenepolicy.training.reward import reward_vectors
-from scenepolicy.training.walk import beliefs_next, truth_indices
+from scenepolicy.training.paper.reward import reward_vectors
+from scenepolicy.training.paper.walk import beliefs_next, truth_indices
 
 # --------------------------------------------------------------------------------------------
 # 1. Config: Table I of the paper, then what the variants change.
@@ -25,7 +25,7 @@ from scenepolicy.training.walk import beliefs_next, truth_indices
 
 
 # Named variants the pipelines train: the paper (two ResNet-18 inputs, fine-tuned), its reference row on the
-# frozen shared backbone, and the VSM baseline. The shipped policy is the gated one (training/train_gated.py).
+# frozen shared backbone, and the VSM baseline. The shipped policy is the gated one (training/gated/train_gated.py).
 VARIANTS: dict[str, dict] = {
     # the paper: two ResNet-18 extractors fine-tuned on images, linear head, Algorithm 1
     "paper": dict(model="two_input", freeze_backbone=False),

@@ -22,7 +22,7 @@ node's label distribution, uniform at the first node, in [0, 1]). ``obs="feature
 cached backbone features instead (a flat ``Box`` of the two nodes' features, plus
 ``prev_probs``): its bounds are, per feature, the smallest and largest value over every view of
 the env's homes, which are exactly the values it can show. Six discrete actions
-(``scenepolicy.actions``); reward = Algorithm 1 (``training.reward``), with the classifier's
+(``scenepolicy.actions``); reward = Algorithm 1 (``training.paper.reward``), with the classifier's
 per-view probabilities and the labelling rule deciding the node label the next node sees.
 
 Render modes: ``"rgb_array"`` returns an image (uint8, H x W x 3) of the current node's view
@@ -70,7 +70,7 @@ class SceneLabelEnv(gym.Env):
         render_mode: str | None = None,
         render_path: str | Path = "runs/gym/node_labelling.png",
     ):
-        from scenepolicy.training.paper_task import DQNConfig, HomeSet, make_paths
+        from scenepolicy.training.paper.paper_task import DQNConfig, HomeSet, make_paths
 
         if obs not in ("images", "features"):
             raise ValueError("obs must be 'images' or 'features'")
@@ -145,7 +145,7 @@ class SceneLabelEnv(gym.Env):
         return obs, {"path": i, "first_node": True}
 
     def step(self, action):
-        from scenepolicy.training.paper_task import node_outcome
+        from scenepolicy.training.paper.paper_task import node_outcome
 
         a = int(action)
         if not 0 <= a < N_ACTIONS:

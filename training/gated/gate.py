@@ -35,7 +35,7 @@ from scenepolicy.preprocess import LITE_MEAN, LITE_STD, InputSpec
 from scenepolicy.training import array_cache
 from scenepolicy.training.config_flags import add_config_flags, config_from_args, option
 from scenepolicy.data.homes import VIEWS_PER_POINT
-from scenepolicy.training.gate_runner import GateRunner, _batched, home_gate_features  # noqa: F401  (their home before)
+from scenepolicy.training.gated.gate_runner import GateRunner, _batched, home_gate_features  # noqa: F401  (their home before)
 
 DEFAULT_SIZE = 128
 WEIGHT_DECAYS = (1e-4, 1e-3, 1e-2)

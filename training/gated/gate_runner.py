@@ -1,6 +1,6 @@
 """The gate's exported graphs at work, without torch: ``GateRunner`` runs the two ONNX graphs on ONNX
 Runtime, and ``home_gate_features`` gives every view's gate features of a home, cached. Kept apart
-from ``training.gate`` (which trains the gate, with torch) so that walking and the look-around
+from ``training.gated.gate`` (which trains the gate, with torch) so that walking and the look-around
 Gymnasium env on cached arrays never import torch."""
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ Writes to ``--out``: ``config.json``; per seed ``seed_<s>/rewards.csv`` (reward 
 ``best.pt`` (the best seed's), ``reward_curve.png`` (mean reward per 100 steps, mean and std
 over seeds, like the paper's Figure 5) and ``summary.json``.
 
-Every field of ``training.dqn.DQNConfig`` is a flag (Table I's schedule included: ``--help`` shows
+Every field of ``training.paper.dqn.DQNConfig`` is a flag (Table I's schedule included: ``--help`` shows
 each default); ``--variant`` sets some of them first, the flags given override it.
 
 With ``--freeze-backbone`` (the default for every variant but ``paper``) the policy head trains on
@@ -37,7 +37,7 @@ DEFAULT_CACHE = "runs/cache/features"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from scenepolicy.training.config_flags import add_config_flags
-    from scenepolicy.training.dqn import VARIANTS, DQNConfig
+    from scenepolicy.training.paper.dqn import VARIANTS, DQNConfig
 
     parser.add_argument("--data", required=True, nargs="+", metavar="DIR",
                         help="training homes: one or more folders of home folders (AVD layout)")
@@ -69,7 +69,7 @@ def build_homeset(homes, classifier, cache: str, progress: bool, out_of_fold: bo
     """Per-view arrays of homes; training homes take out-of-fold probabilities when the
     classifier's head was fitted on them (see training/refit_head.py). A bundle's classifier
     (``training.onnx_models.OrtClassifier``) gives the arrays the evaluation itself uses."""
-    from scenepolicy.training.dqn import HomeSet
+    from scenepolicy.training.paper.dqn import HomeSet
     from scenepolicy.training.features import home_arrays
     from scenepolicy.training.onnx_models import OrtClassifier, home_arrays_for
 
@@ -110,8 +110,8 @@ def _std(values) -> float:
 def run(args: argparse.Namespace) -> int:
     from scenepolicy.training.classifier import load_classifier
     from scenepolicy.training.config_flags import given
-    from scenepolicy.training.dqn import DQNConfig, SeedResult, Validator, make_paths, plot_reward_curve, selection_key, train_seed, variant_config
-    from scenepolicy.training.policy_model import save_policy
+    from scenepolicy.training.paper.dqn import DQNConfig, SeedResult, Validator, make_paths, plot_reward_curve, selection_key, train_seed, variant_config
+    from scenepolicy.training.paper.policy_model import save_policy
 
     progress = not args.no_progress
     try:

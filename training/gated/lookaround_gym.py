@@ -1,6 +1,6 @@
 """The shipped look-around task as a Gymnasium env (``scenepolicy/LookAround-v0``): one robot
 walking one path with the walk, state, mask and rewards that ``scenepolicy train gated`` learns on
-(``training.lookaround_env.LookAround``) and that the service decides with.
+(``training.gated.lookaround_env.LookAround``) and that the service decides with.
 
 One episode = one path; one step = one decision. At each node the robot may turn and classify a
 view (actions 0-4: -60, -30, 0, +30, +60 degrees from the arrival heading), then accept the
@@ -28,9 +28,9 @@ from gymnasium import spaces
 from scenepolicy import gated_state as G
 from scenepolicy.actions import ACTIONS, N_ACTIONS, ROTATE_0
 from scenepolicy.errors import UserError
-from scenepolicy.training.lookaround_env import HomeArrays, LookAround, PathSet
+from scenepolicy.training.gated.lookaround_env import HomeArrays, LookAround, PathSet
 
-# the price ranges `scenepolicy train gated` draws from (training.train_gated.GatedConfig's defaults)
+# the price ranges `scenepolicy train gated` draws from (training.gated.train_gated.GatedConfig's defaults)
 RUN_PRICE_RANGE = (0.01, 0.8)  # per classifier run, log-uniform
 TURN_PRICE_RANGE = (0.0, 0.05)  # per 30 degrees turned, uniform
 POSE_ABSENT = 0.5  # share of episodes walked without the pose
@@ -126,9 +126,9 @@ class LookAroundEnv(gym.Env):
 def lookaround_arrays(homes, bundle, cache: Path, threads: int = 1) -> list[HomeArrays]:
     """Per-view arrays of ``homes`` for the walk: ``bundle``'s classifier probabilities and its gate's
     features and scene probabilities, read from ``cache`` when there (computed and written otherwise)."""
-    from scenepolicy.training.gated_eval import BundleGate, home_arrays
+    from scenepolicy.training.gated.gated_eval import BundleGate, home_arrays
     from scenepolicy.training.onnx_models import OrtClassifier, home_arrays_for
-    from scenepolicy.training.walk import truth_indices
+    from scenepolicy.training.paper.walk import truth_indices
 
     clf = OrtClassifier(bundle, threads)
     arrays = [home_arrays_for(h, clf, None, cache) for h in homes]

@@ -262,7 +262,7 @@ def load_policy(path: str | Path) -> nn.Module:
 
 
 def head_q_fn(head: nn.Module):
-    """numpy policy_fn for ``training.walk``: works on single rows (D,) or batches (N, D)."""
+    """numpy policy_fn for ``training.paper.walk``: works on single rows (D,) or batches (N, D)."""
 
     @torch.no_grad()
     def fn(f_prev, f_cur, prev_probs):

@@ -22,9 +22,9 @@ from typing import Callable, Sequence
 import numpy as np
 
 from scenepolicy.actions import ACTIONS, INHERIT, N_ACTIONS, view_hops
-from scenepolicy.errors import UserError
 from scenepolicy.labelling import LabellingRule, label_and_score, masked_argmax, next_belief, uniform
 from scenepolicy.data.homes import Home, ViewRef
+from scenepolicy.training.baselines import truth_indices
 
 PolicyFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
@@ -47,18 +47,6 @@ class NodeRecord:
     @property
     def action_name(self) -> str:
         return ACTIONS[self.action]
-
-
-def truth_indices(home: Home, labels: Sequence[str]) -> np.ndarray:
-    """Ground-truth label index (in the classifier's label order) of every scan point."""
-    index = {name: i for i, name in enumerate(labels)}
-    missing = sorted({p.label for p in home.points} - set(index))
-    if missing:
-        raise UserError(
-            f"{home.root}: scene labels {missing} are not among the classifier's labels {list(labels)}; "
-            "relabel the home (scene_labels.json) or use a classifier trained on these labels"
-        )
-    return np.array([index[p.label] for p in home.points], dtype=np.int64)
 
 
 def _labels_for(home: Home, arrays, labels: Sequence[str] | None) -> Sequence[str]:

@@ -1,9 +1,9 @@
 """DQN training of the inherit-or-rotate policy: Algorithm 2 of the paper with Table I defaults.
 
-Read top to bottom, with ``training.paper_task`` (torch-free) for the typed config (``DQNConfig``,
+Read top to bottom, with ``training.paper.paper_task`` (torch-free) for the typed config (``DQNConfig``,
 Table I + the variants; its fields are the flags of ``scenepolicy train policy``), the per-home
 training data and the outcome of all six actions at one node (Algorithm 1 through
-``training.reward``): the replay memory, the epsilon schedule,
+``training.paper.reward``): the replay memory, the epsilon schedule,
 the networks, checkpoint selection, and the training loop of one seed (``train_seed``: one loop
 over the steps, the loss chosen once by ``targets``).
 
@@ -37,13 +37,13 @@ import torch.nn.functional as F
 from scenepolicy.actions import INHERIT, N_ACTIONS
 from scenepolicy.labelling import LabellingRule
 from scenepolicy.data.homes import VIEWS_PER_POINT, ViewRef
-from scenepolicy.training.paper_task import (  # noqa: F401  (their home before; train_policy and the tests import them from here)
+from scenepolicy.training.paper.paper_task import (  # noqa: F401  (their home before; train_policy and the tests import them from here)
     ROT_HOPS, VARIANTS, DQNConfig, HomeSet, NodeOutcome, make_paths, node_outcome, variant_config)
-from scenepolicy.training.policy_model import HeadConfig, SiamesePolicy, TwoInputPolicy, head_q_fn
-from scenepolicy.training.walk import walk_batch
+from scenepolicy.training.paper.policy_model import HeadConfig, SiamesePolicy, TwoInputPolicy, head_q_fn
+from scenepolicy.training.paper.walk import walk_batch
 
 # --------------------------------------------------------------------------------------------
-# 1. Config, 3. training data and 4. one node's outcome: training/paper_task.py (torch-free, so the
+# 1. Config, 3. training data and 4. one node's outcome: training/paper/paper_task.py (torch-free, so the
 #    Gymnasium env of the paper's task builds without torch).
 # --------------------------------------------------------------------------------------------
 

@@ -44,7 +44,7 @@ from scenepolicy.preprocess import read_array
 from scenepolicy.progress import progress_bar
 from scenepolicy.training import array_cache
 from scenepolicy.training.config_flags import add_config_flags, config_from_args, option
-from scenepolicy.training.gate import LABELS, export_gate_head, gate_spec, parse_holdout, photo_items
+from scenepolicy.training.gated.gate import LABELS, export_gate_head, gate_spec, parse_holdout, photo_items
 
 
 @dataclass
