@@ -50,15 +50,9 @@ def batch_sizes(text: str) -> list[int]:
 
 
 def session(path: Path):
-    import onnxruntime as ort
+    from scenepolicy.onnx_session import open_session
 
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = 1
-    so.inter_op_num_threads = 1
-    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    so.add_session_config_entry("session.inter_op.allow_spinning", "0")
-    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    return open_session(path, threads=1)
 
 
 def frames_per_second(sessions, feed_name: str, batch: np.ndarray, seconds: float) -> tuple[float, float]:

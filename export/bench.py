@@ -1,6 +1,6 @@
 """Inference cost of the exported graphs with ONNX Runtime on this CPU: ms per image.
 
-``python -m scenepolicy.export.bench [--backbone efficientnet_lite0] [--calib DIR] [--images DIR]``
+``scenepolicy export bench [--backbone efficientnet_lite0] [--calib DIR] [--images DIR]``
 
 Exports the backbone (pretrained weights where the project has them) and a classifier head,
 quantises the backbone to int8 (static QDQ, per-channel, calibrated on real frames from
@@ -23,7 +23,6 @@ from pathlib import Path
 import numpy as np
 
 from scenepolicy.data.places import require_places
-from scenepolicy.errors import UserError
 
 
 
@@ -84,8 +83,7 @@ def _export_fp32(args, work: Path):
     return bb.path, head.path, spec
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m scenepolicy.export.bench", description=__doc__.strip().splitlines()[0])
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backbone", default="efficientnet_lite0", help="efficientnet_lite0 (default) or resnet18")
     p.add_argument("--calib", default=None, help="real frames to calibrate int8 on (default places5/train: `make places5`)")
     p.add_argument("--images", default=None, help="held-out real frames to time and compare on (default places5/val)")
@@ -97,17 +95,16 @@ def main(argv=None) -> int:
     p.add_argument("--keep", default=None, help="keep the exported graphs in this folder")
     p.add_argument("--reuse", action="store_true", help="reuse fp32 graphs already in --keep (skip the export)")
     p.add_argument("--calibration", choices=("minmax", "percentile", "entropy"), default="minmax")
-    args = p.parse_args(argv)
-    try:
-        if args.images is None:
-            args.images = str(require_places("val"))
-        if args.calib is None and not args.bundle:
-            args.calib = str(require_places("train"))
-    except UserError as e:
-        print(f"{p.prog}: {e}", file=sys.stderr)
-        return 2
 
-    from scenepolicy.export.parity import cosine, load_image_set, ort_session
+
+def run(args: argparse.Namespace) -> int:
+    if args.images is None:
+        args.images = str(require_places("val"))
+    if args.calib is None and not args.bundle:
+        args.calib = str(require_places("train"))
+
+    from scenepolicy.export.parity import cosine, load_image_set
+    from scenepolicy.onnx_session import open_session as ort_session
 
     def images(src, n, spec):
         return load_image_set(src, spec, limit=n)
@@ -155,6 +152,3 @@ def main(argv=None) -> int:
     print(f"# load average before {load0[0]:.2f}, after {load1[0]:.2f} (1 min) on {os.cpu_count()} CPUs")
     return 0
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -136,19 +136,10 @@ def load_image_set(
 Runner = Callable[[str, Mapping[str, np.ndarray]], np.ndarray]
 
 
-def ort_session(path: str | Path, threads: int = 1):
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    so.log_severity_level = 3
-    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
-
-
 def ort_runner(paths: Mapping[str, str | Path], threads: int = 1) -> Runner:
-    sessions = {role: ort_session(p, threads) for role, p in paths.items()}
+    from scenepolicy.onnx_session import open_session
+
+    sessions = {role: open_session(p, threads) for role, p in paths.items()}
 
     def run(role: str, feeds: Mapping[str, np.ndarray]) -> np.ndarray:
         sess = sessions[role]

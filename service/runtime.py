@@ -21,6 +21,7 @@ from PIL import Image
 from scenepolicy.actions import N_ACTIONS
 from scenepolicy.bundle import Bundle, BundleError, load_bundle
 from scenepolicy.labelling import uniform
+from scenepolicy.onnx_session import open_session
 from scenepolicy.preprocess import InputSpec, resize_crop
 
 log = logging.getLogger("scenepolicy.service")
@@ -97,15 +98,8 @@ class Runtime:
 
     def _open(self, role: str) -> ort.InferenceSession:
         path = self.bundle.graph_path(role)
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = self.threads
-        so.inter_op_num_threads = 1
-        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        so.add_session_config_entry("session.inter_op.allow_spinning", "0")
-        so.log_severity_level = 3
         try:
-            sess = ort.InferenceSession(str(path), sess_options=so, providers=self.provider_request)
+            sess = open_session(path, self.threads, self.provider_request)
         except Exception as e:  # ORT raises its own exception types for unreadable graphs
             raise BundleError(f"{path}: ONNX Runtime cannot load graph {role!r} ({type(e).__name__}: {e}); re-export the bundle") from None
         ins = {i.name for i in sess.get_inputs()}

@@ -17,7 +17,8 @@ ort = requires.module("onnxruntime", requires.TRAIN_EXTRA)
 onnx = requires.module("onnx", requires.TRAIN_EXTRA)
 
 from scenepolicy.export.bundle_builder import build_bundle, quantize_bundle  # noqa: E402
-from scenepolicy.export.parity import ParityError, check_parity, load_image_set, ort_session  # noqa: E402
+from scenepolicy.export.parity import ParityError, check_parity, load_image_set  # noqa: E402
+from scenepolicy.onnx_session import open_session as ort_session  # noqa: E402
 from tiny_bundle import synthetic_frames, tiny_models  # noqa: E402
 from scenepolicy.actions import DEFAULT_LABELS, N_ACTIONS  # noqa: E402
 from scenepolicy.bundle import load_bundle  # noqa: E402
@@ -319,7 +320,7 @@ def test_cli_refuses_missing_and_wrong_checkpoints(tmp_path, capsys):
 def test_cli_exports_real_training_checkpoints(tmp_path, capsys):
     """``scenepolicy export --int8`` on checkpoints written by the training code (ResNet-18 at 32 px)."""
     classifier_mod = requires.module("scenepolicy.training.classifier", requires.TRAIN_EXTRA)
-    policy_mod = requires.module("scenepolicy.training.policy_model", requires.TRAIN_EXTRA)
+    policy_mod = requires.module("scenepolicy.training.paper.policy_model", requires.TRAIN_EXTRA)
     torch.manual_seed(0)
     cls = classifier_mod.build_classifier("resnet18", DEFAULT_LABELS, pretrained=False, size=SIZE)
     cls.eval()
@@ -362,17 +363,15 @@ def test_cli_exports_real_training_checkpoints(tmp_path, capsys):
 
 
 def test_every_export_command_takes_a_semantic_version(tmp_path, capsys):
-    from scenepolicy.export.fp16 import main as fp16_main
-
     gated = ["export", "gated", "--classifier-bundle", str(tmp_path), "--gate", str(tmp_path), "--policy", "p.pt",
              "--out", str(tmp_path / "o")]
     migrate = ["export", "migrate-manifest", str(tmp_path)]
-    fp16 = [str(tmp_path), str(tmp_path / "o"), "--frames", str(tmp_path)]
-    for run, argv in ((cli_main, gated), (fp16_main, fp16)):
+    fp16 = ["export", "fp16", str(tmp_path), str(tmp_path / "o"), "--frames", str(tmp_path)]
+    for argv in (gated, fp16):
         with pytest.raises(SystemExit):
-            run(argv)
+            cli_main(argv)
         assert "--version" in capsys.readouterr().err
-        assert run(argv + ["--version", "2.0"]) == 2
+        assert cli_main(argv + ["--version", "2.0"]) == 2
         assert "--version '2.0': not a Semantic Versioning version" in capsys.readouterr().err
     assert cli_main(migrate + ["--version", "v2"]) == 2  # keeps the bundle's version unless given a new one
     assert capsys.readouterr().err.strip().endswith("manifest.json: not found: not a bundle folder")

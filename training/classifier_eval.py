@@ -2,7 +2,7 @@
 per-class recall and the confusion matrix; ``--json`` prints them as one JSON object.
 
 ``--checkpoint CKPT`` runs the torch classifier; ``--bundle DIR`` runs the bundle's ``backbone``
-and ``classifier_head`` graphs with ONNX Runtime (tensor names in ``scenepolicy/bundle.py``).
+and ``classifier_head`` graphs with ONNX Runtime (tensor names in ``scenepolicy/bundle/schema.py``).
 Both use ``scenepolicy.preprocess`` with the model's own input spec.
 """
 
@@ -96,16 +96,12 @@ def checkpoint_predictor(path: str | Path):
 
 
 def bundle_predictor(root: str | Path, threads: int = 1):
-    import onnxruntime as ort
-
     from scenepolicy.bundle import load_bundle
+    from scenepolicy.onnx_session import open_session
 
     b = load_bundle(root)
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    sb = ort.InferenceSession(str(b.graph_path("backbone")), opts, providers=["CPUExecutionProvider"])
-    sh = ort.InferenceSession(str(b.graph_path("classifier_head")), opts, providers=["CPUExecutionProvider"])
+    sb = open_session(b.graph_path("backbone"), threads)
+    sh = open_session(b.graph_path("classifier_head"), threads)
 
     def fn(x: np.ndarray) -> np.ndarray:
         # graphs may be exported with batch 1: run one image at a time when the batch dim is fixed

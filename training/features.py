@@ -131,7 +131,7 @@ def ort_backbone(backbone, spec: InputSpec, cache_dir: str | Path, threads: int 
     for one size) and checked against torch on two inputs; a mismatch above 1e-3 raises instead of
     silently caching wrong features.
     """
-    import onnxruntime as ort
+    from scenepolicy.onnx_session import open_session
 
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
@@ -147,11 +147,7 @@ def ort_backbone(backbone, spec: InputSpec, cache_dir: str | Path, threads: int 
                 dynamic_axes={"image": {0: "N"}, "features": {0: "N"}}, opset_version=17, dynamo=False,
             )
             os.replace(tmp, path)
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = threads
-        so.inter_op_num_threads = 1
-        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+        sess = open_session(path, threads)
         with torch.no_grad():
             ref = _features_fn(backbone)(x).numpy()
     finally:

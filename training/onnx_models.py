@@ -5,7 +5,7 @@ checkpoints, behind one small interface (``training.timed_replay`` times them fo
   ``head(features) -> probs``.
 - ``OrtPolicy(bundle)`` / ``TorchPolicy(policy)``: ``q(f_prev, f_cur, prev_probs)`` (shared
   backbone; with ``backbone(images)`` when the policy has its own) or ``q_images(image_prev,
-  image_cur, prev_probs)`` (two-input), ``policy_fn()`` for ``training.walk``.
+  image_cur, prev_probs)`` (two-input), ``policy_fn()`` for ``training.paper.walk``.
 - ``home_arrays_for(home, classifier, policy, cache_dir)``: per-view arrays of a home computed with
   these runners (the features row is what the policy reads: the policy's own backbone where it
   has one; for a two-input policy, the row index, which its ``policy_fn`` turns back into images).
@@ -25,21 +25,15 @@ import numpy as np
 from scenepolicy.bundle import Bundle
 from scenepolicy.errors import UserError
 from scenepolicy.labelling import LabellingRule
+from scenepolicy.onnx_session import open_session
 from scenepolicy.preprocess import InputSpec, load_array, read_array
 from scenepolicy.training import array_cache
 from scenepolicy.data.homes import VIEWS_PER_POINT, Home
 
 
 def ort_session(path: str | Path, threads: int = 1):
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = int(threads)
-    so.inter_op_num_threads = 1
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    so.log_severity_level = 3
     try:
-        return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+        return open_session(path, threads)
     except Exception as e:  # noqa: BLE001 - a broken graph file is the user's to fix
         raise UserError(f"{path}: ONNX Runtime cannot load this graph ({str(e)[:300]}); re-export the bundle") from None
 
@@ -125,7 +119,7 @@ class _PolicyBase:
     has_backbone: bool = False
 
     def policy_fn(self, home: Home | None = None, spec: InputSpec | None = None):
-        """``policy_fn(f_prev, f_cur, prev_probs) -> q`` for ``training.walk`` (rows or batches).
+        """``policy_fn(f_prev, f_cur, prev_probs) -> q`` for ``training.paper.walk`` (rows or batches).
         For a two-input policy the "features" are view row indices of ``home``
         (``home_arrays_for`` writes them) and the images are read from disk."""
         if self.policy_kind == "shared_backbone":
@@ -196,7 +190,7 @@ class OrtPolicy(_PolicyBase):
 
 
 class TorchPolicy(_PolicyBase):
-    """A module from ``training.policy_model.load_policy``."""
+    """A module from ``training.paper.policy_model.load_policy``."""
 
     def __init__(self, policy, threads: int = 1):
         import torch
