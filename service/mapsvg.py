@@ -29,10 +29,6 @@ MAP_PX = 560.0  # the longer side of the drawn map area, in pixels
 MIN_W = 460.0  # narrowest picture (room for the legend)
 
 
-def _attr(text: str) -> str:
-    return escape(text, {'"': "&quot;"})
-
-
 def _text_w(text: str, size: float, bold: bool = True) -> float:
     """About how wide ``text`` is in a sans-serif font (no font metrics in a self-contained SVG)."""
     return len(text) * size * (0.64 if bold else 0.56)
