@@ -15,7 +15,7 @@ HERE = Path(__file__).parent
 PARTS = {"sim": "sim", "training": "training", "export": "export", "service": "service", "clients": "clients"}
 
 package_dir = {"scenepolicy": "scenepolicy"}
-packages = ["scenepolicy", "scenepolicy.data"]
+packages = ["scenepolicy", "scenepolicy.bundle", "scenepolicy.data"]
 for part, folder in PARTS.items():
     if not (HERE / folder / "__init__.py").is_file():
         continue

@@ -1,6 +1,6 @@
 """Build a model bundle (``scenepolicy.bundle``) from a trained classifier and policy.
 
-Graphs written (roles and tensor names of ``scenepolicy/bundle.py``):
+Graphs written (roles and tensor names of ``scenepolicy/bundle/schema.py``):
 
 - shared-backbone policy: ``backbone`` (classifier's), ``classifier_head``, ``policy_head``, and
   ``policy_backbone`` only when the policy fine-tuned a backbone of its own;

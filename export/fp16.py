@@ -1,6 +1,6 @@
-"""fp16 bundles for GPUs (Jetson: TensorRT / CUDA execution providers), from an exported fp32 bundle:
+"""Make an fp16 bundle for GPUs (Jetson: TensorRT / CUDA execution providers) from an exported fp32 bundle.
 
-    python -m scenepolicy.export.fp16 models/NAME-fp32 models/NAME-fp16 --version 1.2.0 \
+    scenepolicy export fp16 models/NAME-fp32 models/NAME-fp16 --version 1.2.0 \
         --frames data/homes/test data/places5/val
 
 Every graph's weights and arithmetic go to float16; inputs and outputs stay float32
@@ -18,10 +18,9 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import sys
 import tempfile
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 from scenepolicy.bundle import MANIFEST, check_version, load_bundle
 from scenepolicy.errors import UserError
@@ -119,8 +118,7 @@ def fp16_bundle(src: str | Path, out_dir: str | Path, frames: Any, *, n_frames: 
     return out_dir, agreement
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m scenepolicy.export.fp16", description=__doc__.splitlines()[0])
+def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("src", help="an fp32 bundle folder")
     ap.add_argument("out", help="the fp16 bundle folder to write")
     ap.add_argument("--version", required=True,
@@ -129,21 +127,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--n-frames", type=int, default=64)
     ap.add_argument("--min-agreement", type=float, default=None,
                     help="label and action agreement required (default %.2f)" % FP16_TOLERANCES["label_agreement"])
-    args = ap.parse_args(argv)
-    tol = None if args.min_agreement is None else {"label_agreement": args.min_agreement, "action_agreement": args.min_agreement}
-    try:
-        from scenepolicy.export.provenance import command_line
 
-        out, rep = fp16_bundle(args.src, args.out, args.frames, n_frames=args.n_frames, tolerances=tol,
-                               version=check_version(args.version),
-                               command=command_line("python -m scenepolicy.export.fp16", args, positional=("src", "out")))
-    except UserError as e:
-        print(f"export.fp16: {e}", file=sys.stderr)
-        return 2
+
+def run(args: argparse.Namespace) -> int:
+    from scenepolicy.export.provenance import command_line
+
+    tol = None if args.min_agreement is None else {"label_agreement": args.min_agreement, "action_agreement": args.min_agreement}
+    out, rep = fp16_bundle(args.src, args.out, args.frames, n_frames=args.n_frames, tolerances=tol,
+                           version=check_version(args.version),
+                           command=command_line("scenepolicy export fp16", args, positional=("src", "out")))
     figures = ", ".join(f"{k} {v:.4f}" for k, v in rep.items() if isinstance(v, float))
     print(f"fp16 bundle {out} on {rep['n_images']} frames from {rep['source']}: {figures}")
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

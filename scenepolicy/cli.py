@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("scenepolicy.training.evaluate", "evaluate methods on homes (`eval classifier` scores a classifier on photos)"),
     "import": ("scenepolicy.training.import_cli", "import external checkpoints (places365)"),
     "export": ("scenepolicy.export.cli", "export trained models to an ONNX bundle"),
+    "bundle": ("scenepolicy.bundle.cli", "print the manifest's JSON Schema, or check a bundle folder"),
     "serve": ("scenepolicy.service.cli", "run the HTTP service"),
     "replay": ("scenepolicy.clients.replay", "replay paths of AVD-format homes through a live server"),
 }
@@ -28,7 +29,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
 # `scenepolicy eval classifier ...` is its own command with its own arguments.
 SUBCOMMANDS: dict[tuple[str, str], str] = {("eval", "classifier"): "scenepolicy.training.classifier_eval",
                                            ("export", "gated"): "scenepolicy.export.gated_bundle",
-                                           ("export", "migrate-manifest"): "scenepolicy.export.migrate"}
+                                           ("export", "migrate-manifest"): "scenepolicy.export.migrate",
+                                           ("export", "fp16"): "scenepolicy.export.fp16",
+                                           ("export", "bench"): "scenepolicy.export.bench"}
 
 
 def command_parser(name: str, module) -> argparse.ArgumentParser:

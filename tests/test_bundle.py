@@ -229,8 +229,8 @@ def test_tiny_bundle_is_deterministic_and_copies(tiny_root, tmp_path):
 def test_committed_schema_is_the_generated_one():
     committed = (ROOT / SCHEMA_PATH).read_text()
     assert committed == json.dumps(manifest_json_schema(), indent=2) + "\n", \
-        f"{SCHEMA_PATH} is stale: python -m scenepolicy.bundle schema > {SCHEMA_PATH}"
-    out = subprocess.run([sys.executable, "-m", "scenepolicy.bundle", "schema"], capture_output=True, text=True,
+        f"{SCHEMA_PATH} is stale: scenepolicy bundle schema > {SCHEMA_PATH}"
+    out = subprocess.run([sys.executable, "-m", "scenepolicy.cli", "bundle", "schema"], capture_output=True, text=True,
                          timeout=60, cwd=ROOT)
     assert out.returncode == 0 and out.stdout == committed
 
@@ -375,20 +375,56 @@ def test_migrate_manifest_refuses_what_does_not_describe_the_files(bundle, capsy
     assert (bundle / "manifest.json").read_text() == before and not (bundle / "provenance.json").exists()
 
 
+# models/default 2.0.0 went from manifest format 1 to 2 by `scenepolicy export migrate-manifest` with these
+# two steps, the export commands format 1 did not record as command lines (provenance.json names the
+# one-shot script that ran it). What the steps rest on:
+# - the classifier graphs (backbone.int8.onnx, classifier_head.onnx) are those of models/default
+#   1.0.0 (same sha256 in `git show 3e78231:models/default/manifest.json`), whose manifest recorded
+#   the commit ae2ee6d, a tree with uncommitted changes, the checkpoints
+#   runs/policy/bayes_correct_cost/best.pt and runs/classifier/final.pt, the parity frames
+#   data/homes/test + places5/val and the calibration frames data/homes/train + places5/train:
+#   the export line of scripts/make_models.sh at 3e78231 (VARIANT=bayes_correct_cost);
+# - the gate and look-around graphs come from `scenepolicy export gated` on that bundle, at the
+#   commit the 2.0.0 manifest recorded (fdf61db), with the options of scripts/make_gated.sh step
+#   g6 at that commit: --max-runs-per-node 0.37 is the one that picks the recorded default run
+#   price 0.5 from the recorded validation frontier (0.35 would pick 0.6).
+DEFAULT_2_0_0_STEPS = [
+    {
+        "command": "scenepolicy export --policy runs/policy/bayes_correct_cost/best.pt --classifier runs/classifier/final.pt "
+                   "--out models/default --name default --version 1.0.0 --int8 --calib data/homes/train "
+                   "../shared/data/places5/train --parity data/homes/test ../shared/data/places5/val",
+        "git_commit": "ae2ee6d3023f2f8f4c0a780061be7734d267c846",
+        "git_dirty": True,
+        "at": "2026-12-15T02:39:55+00:00",
+        "note": "made the classifier graphs (and a policy head 2.0.0 no longer has); the commit, dirty tree, "
+                "checkpoints and frames are what the 1.0.0 manifest recorded, the command line that of "
+                "scripts/make_models.sh at 3e78231",
+    },
+    {
+        "command": "scenepolicy export gated --classifier-bundle models/default --gate runs/gate --policy runs/gated/best.pt "
+                   "--out models/default --version 2.0.0 --max-runs-per-node 0.37",
+        "git_commit": "fdf61db4a80ec6fd085b64d5ea339b1b6ab9c916",
+        "at": "2026-12-15T21:45:40+00:00",
+        "note": "the commit as the 2.0.0 manifest recorded it (that writer did not record whether the tree had "
+                "uncommitted changes); the command line is scripts/make_gated.sh step g6 at that commit",
+    },
+]
+
+
+# The checkout models/default was built in: its format-1 manifest's one absolute path (the photos,
+# beside it in ../shared) is made relative to it, so the migration gives the same files wherever it runs.
+BUILD_CHECKOUT = "/work/main"
+
+
 def test_migration_reproduces_the_committed_default_bundle(tmp_path):
-    """scripts/migrate_default_bundle.py on the format-1 manifest gives the committed files: the
+    """The migration with the recorded steps on the format-1 manifest gives the committed files: the
     manifest byte for byte, the provenance and NOTICE but for the migration step's own record."""
     requires.module("onnx", requires.TRAIN_EXTRA)
-    sys.path.insert(0, str(ROOT / "scripts"))
-    try:
-        from migrate_default_bundle import BUILD_CHECKOUT, STEPS
-    finally:
-        sys.path.remove(str(ROOT / "scripts"))
     from scenepolicy.export.migrate import migrate
 
     work = _default_2_0_0_graphs(tmp_path / "default")
     shutil.copy2(FORMAT1_DEFAULT, work / "manifest.json")
-    migrate(work, STEPS, command="python scripts/migrate_default_bundle.py", paths_from=BUILD_CHECKOUT)
+    migrate(work, DEFAULT_2_0_0_STEPS, command="python scripts/migrate_default_bundle.py", paths_from=BUILD_CHECKOUT)
     assert (work / "manifest.json").read_bytes() == (DEFAULT_2_0_0 / "manifest.json").read_bytes()
     got, want = (json.loads((d / "provenance.json").read_text()) for d in (work, DEFAULT_2_0_0))
     for p in (got, want):

@@ -10,7 +10,8 @@ import numpy as np
 import onnx
 import pytest
 
-from scenepolicy.export.fp16 import Fp16Error, fp16_bundle, main
+from scenepolicy.cli import main as cli_main
+from scenepolicy.export.fp16 import Fp16Error, fp16_bundle
 from tiny_bundle import synthetic_frames
 from scenepolicy.bundle import load_bundle
 from scenepolicy.errors import UserError
@@ -76,6 +77,6 @@ def test_only_from_fp32_and_clear_errors(fp16, shared_bundle, frames, tmp_path, 
         fp16_bundle(fp16[0], tmp_path / "again", frames)
     with pytest.raises(UserError, match="another folder than its fp32 source"):
         fp16_bundle(shared_bundle, shared_bundle, frames)
-    assert main([str(fp16[0]), str(tmp_path / "x"), "--version", "1.0.0", "--frames", str(tmp_path)]) == 2
+    assert cli_main(["export", "fp16", str(fp16[0]), str(tmp_path / "x"), "--version", "1.0.0", "--frames", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("export.fp16: ") and "\n" not in err
+    assert err.startswith("scenepolicy export fp16: ") and "\n" not in err

@@ -33,7 +33,8 @@ FEATURE_DIM = 16
 # the files whose code shapes the bundle: a change to any of them rebuilds the cached one
 _ROOT = Path(__file__).resolve().parents[1]
 _SOURCES = ("tests/tiny_bundle.py", "export/bundle_builder.py", "training/onnx_graphs.py", "export/parity.py",
-            "export/quantize.py", "export/provenance.py", "scenepolicy/bundle.py")
+            "export/quantize.py", "export/provenance.py", "scenepolicy/bundle/schema.py", "scenepolicy/bundle/loader.py",
+            "scenepolicy/bundle/writer.py")
 
 
 def tiny_models(kind: str = "shared_backbone", labels=DEFAULT_LABELS, size: int = 32, seed: int = 0,

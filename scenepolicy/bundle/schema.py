@@ -1,51 +1,14 @@
-"""The model bundle: a versioned folder of ONNX graphs and the ``manifest.json`` that says what
-they expect. Written by ``export/``, read (and verified) by ``service/`` and the evaluation.
-
-A bundle folder holds three kinds of file:
-
-- ``manifest.json``: the serving contract, everything the service needs and nothing else: the
-  graphs (file, sha256, precision, opset, each tensor's name, dtype and shape), the preprocessing
-  of the classifier's (and the gate's) input, the labels and action order, the labelling rule,
-  the policy kind (and, for a gated policy, its state layout and default price) and the bundle's
-  name and version. ``Manifest`` below is that contract, stated once: ``load_bundle`` validates
-  a manifest with it, and ``docs/bundle-manifest.schema.json`` is its JSON Schema
-  (``python -m scenepolicy.bundle schema`` prints it).
-- ``provenance.json``: how the bundle was made (commands, commits, checkpoints and data,
-  parity and int8 figures, training configs); written by ``scenepolicy.export.provenance``,
-  never needed to serve (``Bundle.read_provenance`` reads it for people and reports).
-- ``NOTICE``: what the weights are and under which terms, generated from the two.
-
-Graph roles and their fixed tensor names:
-
-- ``backbone``:        ``image`` (N,3,H,W) -> ``features`` (N,D)
-- ``classifier_head``: ``features`` (N,D) -> ``probs`` (N,C)    (softmax over ``labels``)
-- ``policy_head``:     ``f_prev``, ``f_cur`` (N,D) [, ``prev_probs`` (N,C)] -> ``q`` (N,6)
-  (policy kind ``shared_backbone``: features of the previous image are cached)
-- ``policy``:          ``image_prev``, ``image_cur`` (N,3,H,W) [, ``prev_probs``] -> ``q`` (N,6)
-  (policy kind ``two_input``: the paper's two-ResNet-18 network)
-- ``gate_backbone``:   ``image`` (N,3,h,w) at the manifest's ``gate.input`` -> ``features`` (N,G)
-- ``gate_head``:       ``features`` (N,G) -> ``probs`` (N,C)
-- ``lookaround_head``: ``state`` (N,S) -> ``q`` (N,6)
-  (policy kind ``gated``: the gate runs on every frame, the classifier only on the views the
-  policy asks for; ``scenepolicy.gated_state`` defines the state, ``policy.state_layout`` lists
-  its parts and ``policy.default_price`` the price of a classifier run and of a 30-degree turn)
-
-The classifier is always ``backbone`` + ``classifier_head``. A shared-backbone policy uses the
-``backbone`` features unless the bundle has an optional ``policy_backbone`` graph (same tensor
-names as ``backbone``), used when the policy fine-tuned a backbone of its own.
-"""
+"""The serving contract of a bundle, stated once: the file names, the graph roles and their fixed
+tensor names, and ``Manifest``, the pydantic model of ``manifest.json`` (``manifest_json_schema``
+is its JSON Schema, committed as ``docs/bundle-manifest.schema.json``). The package docstring
+(``scenepolicy.bundle``) describes the roles."""
 
 from __future__ import annotations
 
-import hashlib
-import json
 import re
-import sys
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from scenepolicy import gated_state as G
 from scenepolicy.actions import ACTIONS, N_ACTIONS
@@ -96,15 +59,9 @@ def check_version(version: str, what: str = "--version") -> str:
     return str(version)
 
 
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-# --- the contract ---------------------------------------------------------------------------------
+def short_repr(value: Any, limit: int = 60) -> str:
+    r = repr(value)
+    return r if len(r) <= limit else r[: limit - 3] + "..."
 
 
 class _Part(BaseModel):
@@ -166,7 +123,7 @@ class Graph(_Part):
     @classmethod
     def _hex(cls, v: str) -> str:
         if not re.match(SHA256, v):
-            raise ValueError(f"{_short(v)} is not a SHA-256 (64 lower-case hex digits)")
+            raise ValueError(f"{short_repr(v)} is not a SHA-256 (64 lower-case hex digits)")
         return v
 
 
@@ -222,7 +179,7 @@ class Manifest(_Part):
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True, title="scenepolicy bundle manifest",
                               json_schema_extra={"$comment": "generated from scenepolicy.bundle.Manifest: "
-                                                             "python -m scenepolicy.bundle schema"})
+                                                             "scenepolicy bundle schema"})
 
     format_version: Literal[2] = Field(description="layout of this file; this build reads 2")
     name: str = Field(json_schema_extra={"pattern": NAME}, description="the bundle's name (no spaces)")
@@ -243,14 +200,14 @@ class Manifest(_Part):
     @classmethod
     def _name(cls, v: str) -> str:
         if not re.match(NAME, v):
-            raise ValueError(f"{_short(v)} must be a non-empty name without spaces")
+            raise ValueError(f"{short_repr(v)} must be a non-empty name without spaces")
         return v
 
     @field_validator("version")
     @classmethod
     def _semver(cls, v: str) -> str:
         if not re.match(SEMVER, v):
-            raise ValueError(f"{_short(v)} is not a Semantic Versioning version (MAJOR.MINOR.PATCH, e.g. 2.1.0): "
+            raise ValueError(f"{short_repr(v)} is not a Semantic Versioning version (MAJOR.MINOR.PATCH, e.g. 2.1.0): "
                              "give one with the export command's --version")
         return v
 
@@ -351,257 +308,3 @@ def manifest_json_schema() -> dict:
     """The JSON Schema of manifest.json (committed as docs/bundle-manifest.schema.json)."""
     schema = Manifest.model_json_schema()
     return {"$schema": "https://json-schema.org/draft/2020-12/schema", **schema}
-
-
-# --- reading ----------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Bundle:
-    root: Path
-    manifest: Manifest
-
-    @property
-    def name(self) -> str:
-        return self.manifest.name
-
-    @property
-    def version(self) -> str:
-        return self.manifest.version
-
-    @property
-    def labels(self) -> tuple[str, ...]:
-        return tuple(self.manifest.labels)
-
-    @property
-    def policy_kind(self) -> str:
-        return self.manifest.policy.kind
-
-    @property
-    def policy_role(self) -> str:
-        return POLICY_ROLE[self.policy_kind]
-
-    @property
-    def policy_inputs(self) -> tuple[str, ...]:
-        return tuple(self.graph(self.policy_role).inputs)
-
-    @property
-    def uses_prev_probs(self) -> bool:
-        return "prev_probs" in self.policy_inputs
-
-    @property
-    def roles(self) -> tuple[str, ...]:
-        return tuple(self.manifest.graphs)
-
-    def has_graph(self, role: str) -> bool:
-        return role in self.manifest.graphs
-
-    @property
-    def input_spec(self) -> InputSpec:
-        return self.manifest.input.spec()
-
-    @property
-    def gate_spec(self) -> InputSpec:
-        if self.manifest.gate is None:
-            raise BundleError(f"{self.root}: policy kind {self.policy_kind!r} has no gate")
-        return self.manifest.gate.input.spec()
-
-    @property
-    def default_price(self) -> tuple[float, float]:
-        p = self._gated().default_price
-        return float(p.run), float(p.turn)
-
-    @property
-    def state_dim(self) -> int:
-        return self._gated().state_dim
-
-    @property
-    def state_parts(self) -> tuple[str, ...]:
-        """The names of the policy state's parts, in order (``scenepolicy.gated_state.state_vector``'s ``parts``)."""
-        return tuple(name for name, _ in self._gated().state_layout)
-
-    @property
-    def labelling(self) -> LabellingRule:
-        return self.manifest.labelling.rule()
-
-    @property
-    def precision(self) -> str:
-        return self.manifest.precision
-
-    @property
-    def providers(self) -> list[str] | None:
-        return list(self.manifest.providers) if self.manifest.providers else None
-
-    def graph(self, role: str) -> Graph:
-        return self.manifest.graphs[role]  # type: ignore[index]
-
-    def graph_path(self, role: str) -> Path:
-        return self.root / self.graph(role).file
-
-    def read_provenance(self) -> dict[str, Any]:
-        """provenance.json (how the bundle was made), or {} where the bundle has none. Never
-        needed to serve: for reports and people."""
-        p = self.root / PROVENANCE
-        if not p.is_file():
-            return {}
-        try:
-            d = json.loads(p.read_text())
-        except json.JSONDecodeError as e:
-            raise BundleError(f"{p}: not valid JSON ({e})") from None
-        return d if isinstance(d, dict) else {}
-
-    def _gated(self) -> GatedPolicy:
-        if not isinstance(self.manifest.policy, GatedPolicy):
-            raise BundleError(f"{self.root}: policy kind {self.policy_kind!r} has no state or price (a gated bundle has)")
-        return self.manifest.policy
-
-
-def _require(cond: bool, where: Path, msg: str) -> None:
-    if not cond:
-        raise BundleError(f"{where}: {msg}")
-
-
-def _short(value: Any, limit: int = 60) -> str:
-    r = repr(value)
-    return r if len(r) <= limit else r[: limit - 3] + "..."
-
-
-def _location(loc: tuple) -> str:
-    parts: list[str] = []
-    for i, p in enumerate(loc):
-        if i == 1 and loc[0] == "policy" and p in POLICY_KINDS:
-            continue  # the union's tag, not a field
-        if p == "[key]":
-            continue
-        parts.append(f"[{p}]" if isinstance(p, int) else str(p))
-    return ".".join(parts).replace(".[", "[")
-
-
-def explain(error: ValidationError, where: Path | str) -> BundleError:
-    """The first problem pydantic found, as one line naming the file and the field."""
-    errors = error.errors(include_url=False)
-    e = errors[0]
-    loc, typ, msg = _location(e["loc"]), e["type"], e["msg"]
-    if msg.startswith("Value error, "):
-        msg = msg[len("Value error, "):]
-    if typ == "missing":
-        text = f"required field {loc!r} missing"
-    elif typ == "extra_forbidden":
-        text = (f"unknown field {loc!r} (not part of manifest format {FORMAT_VERSION}: how the bundle was made "
-                f"belongs in {PROVENANCE})")
-    elif typ == "union_tag_not_found":
-        text = f"required field '{loc}.kind' missing (one of {', '.join(POLICY_KINDS)})"
-    elif typ == "union_tag_invalid":
-        text = f"{loc}.kind: {_short(e['input'].get('kind'))} unknown (expected one of {', '.join(POLICY_KINDS)})"
-    elif typ == "literal_error" and e["loc"][-1:] == ("[key]",):
-        text = f"{loc}: unknown graph role {_short(e['input'])} (expected one of {list(ROLE_TENSORS)})"
-    elif typ == "value_error" and not e["loc"]:
-        text = msg
-    else:
-        text = f"{loc}: {msg}" + (f" (got {_short(e['input'])})" if typ != "value_error" and not isinstance(e["input"], dict) else "")
-    more = f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})" if len(errors) > 1 else ""
-    return BundleError(f"{where}: {text}{more}")
-
-
-def parse_manifest(data: Any, where: Path | str = MANIFEST) -> Manifest:
-    """Validate a manifest (the parsed JSON) against the contract; BundleError naming ``where``."""
-    _require(isinstance(data, dict), Path(where), "manifest must be a JSON object")
-    fv = data.get("format_version")
-    if fv == 1:
-        raise BundleError(f"{where}: format_version 1 (manifest and provenance in one file) is no longer read; "
-                          f"convert it in place with `scenepolicy export migrate-manifest {Path(where).parent}` "
-                          "(the graphs stay as they are)")
-    _require(fv == FORMAT_VERSION, Path(where), f"format_version {fv!r} unsupported (this build reads {FORMAT_VERSION})")
-    try:
-        return Manifest.model_validate_json(json.dumps(data))
-    except ValidationError as e:
-        raise explain(e, where) from None
-
-
-def read_manifest(root: str | Path) -> Manifest:
-    """The manifest of the bundle folder ``root``, checked against the contract (the graphs are not
-    opened); BundleError naming the file and what to fix."""
-    root = Path(root)
-    _require(root.is_dir(), root, "bundle folder not found (make one with `scenepolicy export`)")
-    mpath = root / MANIFEST
-    _require(mpath.is_file(), mpath, "manifest.json missing: not a scenepolicy bundle")
-    try:
-        data = json.loads(mpath.read_text())
-    except json.JSONDecodeError as e:
-        raise BundleError(f"{mpath}: not valid JSON ({e})") from None
-    return parse_manifest(data, mpath)
-
-
-def load_bundle(root: str | Path, verify_hashes: bool = True) -> Bundle:
-    """Read and check a bundle; raise BundleError naming the file and what to fix."""
-    root = Path(root)
-    m = read_manifest(root)
-    for role, g in m.graphs.items():
-        f = root / g.file
-        _require(f.is_file(), f, f"file of graph {role!r} missing")
-        if verify_hashes:
-            actual = sha256_file(f)
-            _require(
-                actual == g.sha256,
-                f,
-                f"sha256 mismatch for graph {role!r}: manifest says {g.sha256[:12]}..., file is {actual[:12]}... "
-                "(the file was changed after export: re-export the bundle)",
-            )
-    return Bundle(root=root, manifest=m)
-
-
-# --- writing ----------------------------------------------------------------------------------------
-
-
-def json_text(value: Any, indent: int = 0) -> str:
-    """JSON with two-space indents, short lists of numbers and names on one line (readable diffs)."""
-    pad = " " * indent
-    flat = lambda v: not isinstance(v, (dict, list)) or (isinstance(v, list) and all(map(flat, v)))  # noqa: E731
-    if isinstance(value, (dict, list)) and value and all(map(flat, value.values() if isinstance(value, dict) else value)) \
-            and len(json.dumps(value)) + indent <= 100:
-        return json.dumps(value)
-    if isinstance(value, dict) and value:
-        items = [f'{pad}  {json.dumps(k)}: {json_text(v, indent + 2)}' for k, v in value.items()]
-        return "{\n" + ",\n".join(items) + f"\n{pad}}}"
-    if isinstance(value, list) and value:
-        return "[\n" + ",\n".join(f"{pad}  {json_text(v, indent + 2)}" for v in value) + f"\n{pad}]"
-    return json.dumps(value)
-
-
-def manifest_text(manifest: Manifest) -> str:
-    return json_text(manifest.model_dump(mode="json", exclude_none=True)) + "\n"
-
-
-def write_manifest(root: str | Path, manifest: Manifest | dict[str, Any]) -> Path:
-    """Fill in format_version, actions and each graph's sha256, validate against ``Manifest``,
-    then write manifest.json. (``scenepolicy.export.provenance.write_bundle_files`` also reads
-    each graph's tensors and opset from its file and writes provenance.json and the NOTICE.)"""
-    root = Path(root)
-    m = manifest.model_dump(mode="json", exclude_none=True) if isinstance(manifest, Manifest) else dict(manifest)
-    m["format_version"] = FORMAT_VERSION
-    m["actions"] = list(ACTIONS)
-    m["graphs"] = {role: {**g, "sha256": sha256_file(root / g["file"])} for role, g in m["graphs"].items()}
-    path = root / MANIFEST
-    path.write_text(manifest_text(parse_manifest(m, path)))
-    return path
-
-
-def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if argv == ["schema"]:
-        print(json.dumps(manifest_json_schema(), indent=2))
-        return 0
-    if len(argv) == 2 and argv[0] == "check":
-        b = load_bundle(argv[1])
-        print(f"{b.root}: bundle {b.name} {b.version} ({b.policy_kind}, {b.precision}), graphs {', '.join(b.roles)}: ok")
-        return 0
-    print("usage: python -m scenepolicy.bundle schema | check DIR", file=sys.stderr)
-    return 2
-
-
-if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except UserError as e:
-        print(f"scenepolicy.bundle: {e}", file=sys.stderr)
-        sys.exit(2)
