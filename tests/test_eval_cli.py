@@ -39,13 +39,13 @@ def _eval(capsys, *argv):
 
 
 def _ort_reference(home_dir, bundle_dir, paths, rule):
-    """Ours recomputed independently: ORT sessions on the bundle graphs + training.walk."""
+    """Ours recomputed independently: ORT sessions on the bundle graphs + training.paper.walk."""
     import onnxruntime as ort
 
     from scenepolicy.bundle import load_bundle
     from scenepolicy.preprocess import load_array
     from scenepolicy.data.avd import load_home
-    from scenepolicy.training.walk import walk_path
+    from scenepolicy.training.paper.walk import walk_path
 
     b = load_bundle(bundle_dir)
     s = {r: ort.InferenceSession(str(b.graph_path(r)), providers=["CPUExecutionProvider"]) for r in ("backbone", "classifier_head", "policy_head")}
@@ -96,7 +96,7 @@ def test_eval_bundle_end_to_end(world, bundle, capsys, tmp_path):
     # the replay runs exactly the method's graphs: no policy for the baselines, the policy head for ours
     assert m["srm"]["mct"]["parts_ms"]["policy"] == 0.0 and m["oracle-best"]["mct"]["parts_ms"]["policy"] == 0.0
     assert m["ours"]["mct"]["parts_ms"]["policy"] > 0 and m["ours"]["mct"]["parts_ms"]["backbone"] > 0
-    # Ours is the bundle's policy with the bundle's labelling rule, walked as training.walk does
+    # Ours is the bundle's policy with the bundle's labelling rule, walked as training.paper.walk does
     from scenepolicy.data.paths import generate_paths, home_seed
     from scenepolicy.data.avd import load_home
 
@@ -117,7 +117,7 @@ def test_eval_bundle_end_to_end(world, bundle, capsys, tmp_path):
 def _checkpoints(tmp: Path):
     from scenepolicy.training.backbones import build_backbone
     from scenepolicy.training.classifier import SceneClassifier, save_classifier
-    from scenepolicy.training.policy_model import HeadConfig, SiamesePolicy, save_policy
+    from scenepolicy.training.paper.policy_model import HeadConfig, SiamesePolicy, save_policy
     from scenepolicy.preprocess import InputSpec
     import torch
 
@@ -178,7 +178,7 @@ def test_eval_faithful_reference_row(world, capsys, tmp_path):
 def test_eval_vsm_checkpoint_next_to_bundle_is_timed_on_ort(world, bundle, capsys, tmp_path):
     import torch
 
-    from scenepolicy.training.policy_model import HeadConfig, SiamesePolicy, save_policy
+    from scenepolicy.training.paper.policy_model import HeadConfig, SiamesePolicy, save_policy
 
     torch.manual_seed(4)
     vsm = SiamesePolicy(HeadConfig(feature_dim=16, n_labels=5, n_outputs=5))
@@ -232,7 +232,7 @@ def test_eval_two_input_bundle(world, capsys, tmp_path):
 def test_eval_policy_trained_on_another_classifier_is_a_user_error(world, bundle, capsys, tmp_path):
     import torch
 
-    from scenepolicy.training.policy_model import HeadConfig, SiamesePolicy, save_policy
+    from scenepolicy.training.paper.policy_model import HeadConfig, SiamesePolicy, save_policy
 
     torch.manual_seed(0)
     p = save_policy(tmp_path / "p1280.pt", SiamesePolicy(HeadConfig(feature_dim=1280, n_labels=5)), variant="siamese",
