@@ -13,5 +13,6 @@ Modules, in the order a home is made:
 - ``avd_writer``: jpg_rgb/, annotations.json, image_structs.mat, scene_labels.json, cameras.txt,
   home.json (docs/FORMATS.md);
 - ``generate``: rendering on a process pool, the default train/val/test split;
-- ``contact_sheet`` and ``cli``: ``scenepolicy sim generate | contact-sheet | paths``.
+- ``contact_sheet`` and ``cli``: ``scenepolicy sim generate | contact-sheet | paths``; ``paths_cli``: the
+  statistics, charts and picture of ``sim paths`` (the paths themselves are ``scenepolicy.data.paths``).
 """

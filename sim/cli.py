@@ -7,7 +7,7 @@ import argparse
 import time
 from pathlib import Path
 
-from scenepolicy.data import paths as data_paths
+from scenepolicy.sim import paths_cli
 from scenepolicy.data.places import HOW_TO_GET, places_root, require_places
 from scenepolicy.errors import UserError
 
@@ -57,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     h.add_argument("--out", required=True, type=Path, help="folder to write (links only)")
 
     p = sub.add_parser("paths", help="path statistics of homes (scenepolicy.data.paths)", add_help=True)
-    data_paths.paths_add_arguments(p)
+    paths_cli.paths_add_arguments(p)
 
 
 def _fraction_or_range(text: str) -> float | tuple[float, float]:
@@ -170,5 +170,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"linked {sum(counts.values())} photos into {args.out} ({', '.join(f'{k}: {v}' for k, v in counts.items())})")
         return 0
     if args.action == "paths":
-        return int(data_paths.paths_run(args) or 0)
+        return int(paths_cli.paths_run(args) or 0)
     raise UserError(f"unknown action {args.action!r}")

@@ -14,15 +14,12 @@ from scenepolicy.data.homes import Home
 from scenepolicy.data.paths import (
     PathError,
     generate_paths,
-    path_picture,
     is_valid_path,
     path_stats,
-    paths_add_arguments,
-    paths_run,
-    plot_path_stats,
     point_rooms,
     room_changes,
 )
+from scenepolicy.sim.paths_cli import path_picture, paths_add_arguments, paths_run, plot_path_stats
 
 try:
     from avd_fixture import write_avd_folder
