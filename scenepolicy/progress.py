@@ -109,14 +109,17 @@ class LineProgress:
 def progress_bar(iterable: Iterable | None = None, *, total: int | None = None, desc: str = "", unit: str = "it",
                  enabled: bool = True, file: TextIO | None = None, mininterval: float = 2.0, step_pct: float = 10.0,
                  **kw: Any):
-    """A tqdm bar on a terminal, ``LineProgress`` elsewhere; nothing at all when not ``enabled``.
-    Writes to ``file`` (default stderr)."""
+    """A tqdm bar on a terminal (where tqdm is installed), ``LineProgress`` elsewhere; nothing at
+    all when not ``enabled``. Writes to ``file`` (default stderr)."""
     file = file or sys.stderr
     mode = _mode(file)
     if not enabled or mode == "off":
         return LineProgress(iterable, total=total, desc=desc, unit=unit, file=file, disable=True)
     if mode == "bar":
-        from tqdm import tqdm
-
-        return tqdm(iterable, total=total, desc=desc, unit=unit, file=file, mininterval=mininterval, **kw)
+        try:
+            from tqdm import tqdm
+        except ImportError:  # tqdm comes with the train extra; the core does without it
+            pass
+        else:
+            return tqdm(iterable, total=total, desc=desc, unit=unit, file=file, mininterval=mininterval, **kw)
     return LineProgress(iterable, total=total, desc=desc, unit=unit, file=file, step_pct=step_pct)

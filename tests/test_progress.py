@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import sys
 
 from scenepolicy.progress import LineProgress, progress_bar
 
@@ -54,6 +55,17 @@ def test_bar_on_a_terminal(monkeypatch):
     bar.close()
     monkeypatch.setenv("SCENEPOLICY_PROGRESS", "lines")
     assert isinstance(progress_bar(total=3, desc="x", file=_Tty()), LineProgress)
+
+
+def test_lines_on_a_terminal_without_tqdm(monkeypatch):
+    """The core needs only numpy, pillow and pydantic: without tqdm (a serving install) a terminal gets the lines."""
+    monkeypatch.delenv("SCENEPOLICY_PROGRESS", raising=False)
+    monkeypatch.setitem(sys.modules, "tqdm", None)  # import tqdm raises ImportError
+    tty = _Tty()
+    with progress_bar(total=2, desc="x", unit="views", file=tty) as bar:
+        assert isinstance(bar, LineProgress)
+        bar.update(2)
+    assert tty.getvalue().splitlines()[0] == "x: 0/2 views (0%)"
 
 
 def test_no_raw_tqdm_left():
