@@ -30,6 +30,7 @@ def progress_for(args, total: int, desc: str, unit: str, **kw):
 
 
 def load_homes_arg(path: str, what: str):
+    """The homes under the folder an argument (``what``) names; a missing folder is the user's to fix."""
     from scenepolicy.data.avd import load_homes
 
     p = Path(path)
@@ -39,6 +40,7 @@ def load_homes_arg(path: str, what: str):
 
 
 def seeded_paths(home, n: int, seed: int, args) -> list:
+    """``n`` paths of ``home``, seeded by the home's name so that every method walks the same ones."""
     from scenepolicy.data.paths import generate_paths, home_seed
 
     return generate_paths(home, n, home_seed(seed, home.name), args.min_nodes, args.max_nodes)
