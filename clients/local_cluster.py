@@ -17,11 +17,35 @@ import subprocess
 import time
 from pathlib import Path
 
-from scenepolicy.clients.local_server import _end, free_port, redis_binary
+from scenepolicy.clients.local_server import _end, redis_binary
 
 
 def redis_cli_binary() -> str | None:
     return shutil.which("redis-cli")
+
+
+def _port_is_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_cluster_ports(n: int) -> list[int]:
+    """``n`` ports that are free together with their cluster bus ports (port + 10000, so below 55536)."""
+    ports: list[int] = []
+    for _ in range(10_000):
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        port = 20_000 + port % 30_000
+        if port not in ports and _port_is_free(port) and _port_is_free(port + 10_000):
+            ports.append(port)
+            if len(ports) == n:
+                return ports
+    raise RuntimeError("no free loopback ports for a local cluster")
 
 
 class LocalCluster:
@@ -32,7 +56,7 @@ class LocalCluster:
         self.primaries = primaries
         self.node_timeout_ms = node_timeout_ms
         self.appendfsync = appendfsync
-        self.ports = [free_port() for _ in range(self.n)]
+        self.ports = free_cluster_ports(self.n)
         self.procs: dict[int, subprocess.Popen] = {}
 
     @property

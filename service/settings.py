@@ -22,7 +22,8 @@ class Settings(BaseSettings):
     host: str = Field("127.0.0.1", description="listen address (0.0.0.0: every interface; then set API keys)")
     port: int = Field(8000, ge=0, le=65535, description="listen port")
     workers: int = Field(1, ge=1, description="uvicorn worker processes (more than one needs a redis store)")
-    store: str = Field("memory", description="'memory' (one process) or a redis:// / rediss:// / unix:// URL")
+    store: str = Field("memory", description="'memory' (one process), a redis:// / rediss:// / unix:// URL, or a Redis "
+                                             "Cluster's rediscluster://HOST:PORT[,HOST:PORT...] (redisclusters:// with TLS)")
     store_prefix: str = Field("scenepolicy:", description="prefix of every Redis key")
     threads: int = Field(1, ge=1, le=256, description="ONNX Runtime intra-op threads per session (spinning off)")
     max_concurrent_inference: int = Field(0, ge=0, description="inference calls at once per process; 0 = cores // threads")
@@ -74,8 +75,14 @@ class Settings(BaseSettings):
     @field_validator("store")
     @classmethod
     def _store(cls, v: str) -> str:
+        if v.startswith(("rediscluster://", "redisclusters://")):
+            from scenepolicy.service.store.cluster_store import cluster_nodes
+
+            cluster_nodes(v)  # a ValueError names the part that is not HOST:PORT
+            return v
         if v != "memory" and not v.startswith(("redis://", "rediss://", "unix://")):
-            raise ValueError("store must be 'memory' or a redis://, rediss:// or unix:// URL")
+            raise ValueError("store must be 'memory', a redis://, rediss:// or unix:// URL, or "
+                             "rediscluster://HOST:PORT[,HOST:PORT...]")
         return v
 
     @property
