@@ -64,6 +64,12 @@ class Monitor(threading.Thread):
         self.client = self.scripts = 0
 
     def run(self) -> None:
+        try:
+            self._count()
+        except (OSError, ValueError):  # closed by close()
+            pass
+
+    def _count(self) -> None:
         for line in self.file:
             head, _, rest = line.partition(b"] ")
             words = rest.split(b" ", 2)
@@ -78,6 +84,9 @@ class Monitor(threading.Thread):
                     self.client += 1
 
     def close(self) -> None:
+        """Ends the MONITOR (the socket stays open while its file object lives, so both are shut)."""
+        self.sock.shutdown(socket.SHUT_RDWR)
+        self.file.close()
         self.sock.close()
 
 

@@ -43,7 +43,7 @@ log = logging.getLogger("scenepolicy.service")
 
 CLUSTER_SCHEMES = ("rediscluster://", "redisclusters://")
 SLOTS = 16384
-LIVE_BUCKETS = 128
+LIVE_BUCKETS = 32
 COUNT_PERIOD_S = 2.0
 REPLICA_WAIT_MS = 500
 UNREPLICATED_BACKOFF_S = 5.0
