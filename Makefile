@@ -11,7 +11,7 @@ export OMP_NUM_THREADS ?= 2
 
 IMAGE ?= scenepolicy
 
-.PHONY: demo test soak venv data places5 models serve bench clean image image-test image-test-arm64 fleet-test reproduce
+.PHONY: demo test soak venv data places5 models serve bench clean image image-test image-test-arm64 fleet-test cluster-test reproduce
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -87,6 +87,11 @@ image-test-arm64: $(STAMP)
 # killed and Redis restarted during the replay (scripts/fleet_test.sh).
 fleet-test: $(STAMP)
 	bash scripts/fleet_test.sh
+
+# The session store on a local Redis Cluster (3 primaries, 3 replicas), a primary killed mid-load
+# (tests/test_redis_cluster.py; about a minute).
+cluster-test: $(STAMP)
+	$(BIN)/python -m pytest -q tests/test_redis_cluster.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache

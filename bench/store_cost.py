@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import queue
 import shutil
 import socket
@@ -194,7 +195,8 @@ def run(args) -> dict:
     work = Path(tempfile.mkdtemp(prefix="store-cost-"))
     store = Redises(args.store, work / "redis")
     server = ServerProcess(args.bundle, work, store=store.url, omp_threads=None, ready_timeout=120,
-                           args=("--log-level", "warning", "--max-map-nodes", str(args.max_map_nodes)))
+                           args=("--log-level", "warning", "--max-map-nodes", str(args.max_map_nodes),
+                                 "--max-stored-answers", str(args.max_stored_answers)))
     try:
         server.start()
     except RuntimeError as e:
@@ -266,6 +268,7 @@ def run(args) -> dict:
     total_requests = sum(r["requests"] for r in per_kind.values())
     return {
         "store": args.store, "primaries": len(store.ports), "robots": args.robots, "nodes_per_robot": args.nodes,
+        "max_stored_answers": args.max_stored_answers,
         "statuses": statuses,
         "pass1": {"requests": total_requests, "labelled_nodes": done["nodes"], "seconds": round(pass1_s, 1),
                   "commands": monitored, "commandstats_total": stats_total,
@@ -280,6 +283,24 @@ def run(args) -> dict:
                   "aof_bytes_per_node": round((after["aof_current_size"] - before["aof_current_size"]) / n_nodes)},
         "memory_per_robot": memory,
     }
+
+
+def plan(res: dict, service_nodes_per_core: float, shard_memory_gib: float, cpu_headroom: float) -> list[dict]:
+    """Fleets of 10,000 to 1,000,000 robots at one node every 2 s, from this run's per-node figures."""
+    p2, mem = res["pass2"], res["memory_per_robot"]
+    rows = []
+    for robots in (10_000, 100_000, 1_000_000):
+        nodes_s = robots / 2
+        memory = robots * mem["bytes_at_max_map"]
+        by_cpu = math.ceil(nodes_s / (p2["nodes_per_s_per_primary_core"] * cpu_headroom))
+        by_memory = math.ceil(memory / (shard_memory_gib * 2**30))
+        rows.append({"robots": robots, "nodes_per_s": nodes_s,
+                     "service_cores": math.ceil(nodes_s / service_nodes_per_core),
+                     "shards_by_cpu": by_cpu, "shards_by_memory": by_memory, "shards": max(3, by_cpu, by_memory),
+                     "memory_gib": round(memory / 2**30, 1),
+                     "aof_mb_s": round(nodes_s * p2["aof_bytes_per_node"] / 1e6, 1),
+                     "network_mb_s": round(nodes_s * (p2["net_in_bytes_per_node"] + p2["net_out_bytes_per_node"]) / 1e6, 1)})
+    return rows
 
 
 def report(res: dict) -> str:
@@ -301,6 +322,18 @@ def report(res: dict) -> str:
               f"{p2['net_out_bytes_per_node']} B per node, append-only file {p2['aof_bytes_per_node']} B per node",
               f"memory of one robot: {mem['state_bytes']} B state + {mem['bytes_per_map_node']} B per map node "
               f"({mem['map_nodes']} nodes now) = {mem['bytes_at_max_map']} B at {mem['max_map_nodes']} nodes"]
+    if "plan" in res:
+        a = res["plan_inputs"]
+        lines += [f"plan: one node every 2 s per robot; {a['service_nodes_per_core']} nodes/s per service core; a shard "
+                  f"(primary + replica) run at {a['cpu_headroom']:.0%} of the primary core above and holding "
+                  f"{a['shard_memory_gib']} GiB; max_stored_answers {res['max_stored_answers']}",
+                  "| robots | nodes/s | service cores | shards (by CPU / by memory) | Redis nodes | memory GiB "
+                  "(primaries) | AOF MB/s (primaries) | store network MB/s |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for r in res["plan"]:
+            lines.append(f"| {r['robots']:,} | {r['nodes_per_s']:,.0f} | {r['service_cores']:,} | {r['shards']:,} "
+                         f"({r['shards_by_cpu']:,} / {r['shards_by_memory']:,}) | {2 * r['shards']:,} | "
+                         f"{r['memory_gib']:,} | {r['aof_mb_s']:,} | {r['network_mb_s']:,} |")
     return "\n".join(lines)
 
 
@@ -311,9 +344,20 @@ def main() -> int:
     ap.add_argument("--nodes", type=int, default=25, help="nodes per robot")
     ap.add_argument("--bundle", default=str(REPO / "models/default"))
     ap.add_argument("--max-map-nodes", type=int, default=5000, help="the service's --max-map-nodes (memory projection)")
+    ap.add_argument("--max-stored-answers", type=int, default=64, help="the service's --max-stored-answers")
+    ap.add_argument("--plan", action="store_true", help="add the capacity plan for 10,000 to 1,000,000 robots")
+    ap.add_argument("--service-nodes-per-core", type=float, default=49.6,
+                    help="labelled nodes/s one service core serves (default: BENCHMARKS.md's bench/scaling.py "
+                         "peak on Redis, 99.1 nodes/s with 2 workers on the 2-core machine)")
+    ap.add_argument("--shard-memory-gib", type=float, default=24.0, help="session memory one primary holds")
+    ap.add_argument("--cpu-headroom", type=float, default=0.5, help="share of a primary's core the plan uses")
     ap.add_argument("--json", action="store_true", help="print the result as JSON alone")
     args = ap.parse_args()
     res = run(args)
+    if args.plan:
+        res["plan_inputs"] = {"service_nodes_per_core": args.service_nodes_per_core,
+                              "shard_memory_gib": args.shard_memory_gib, "cpu_headroom": args.cpu_headroom}
+        res["plan"] = plan(res, args.service_nodes_per_core, args.shard_memory_gib, args.cpu_headroom)
     print(json.dumps(res, indent=1) if args.json else report(res))
     return 0
 

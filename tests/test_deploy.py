@@ -134,6 +134,44 @@ def test_kubernetes_and_compose_share_the_settings():
     assert sts["spec"]["replicas"] == 1 and sts["spec"]["volumeClaimTemplates"][0]["metadata"]["name"] == "data"
 
 
+def test_the_redis_cluster_variant_validates_and_points_the_service_at_its_nodes():
+    """deploy/kubernetes/cluster/: 6 Redis nodes with the single Redis's persistence and memory policy,
+    a Job that joins exactly those pods as 3 primaries with a replica each, and a kustomization that
+    swaps the service's store for a rediscluster:// URL of those pods (which the settings accept)."""
+    from scenepolicy.service.settings import Settings
+    from scenepolicy.service.store.cluster_store import cluster_nodes
+
+    kv = _kv()
+    docs = [d for d in yaml.safe_load_all((K8S / "cluster" / "redis-cluster.yaml").read_text()) if d]
+    assert sorted(d["kind"] for d in docs) == ["Job", "Service", "StatefulSet"]
+    for doc in docs:
+        kv.validate(doc, K8S_VERSION, strict=True)
+    sts = next(d for d in docs if d["kind"] == "StatefulSet")
+    svc = next(d for d in docs if d["kind"] == "Service")
+    job = next(d for d in docs if d["kind"] == "Job")
+    assert sts["spec"]["replicas"] == 6 and sts["spec"]["serviceName"] == svc["metadata"]["name"]
+    line = " ".join(sts["spec"]["template"]["spec"]["containers"][0]["args"])
+    for flag in ("--cluster-enabled yes", "--appendonly yes", "--appendfsync everysec", "--maxmemory-policy noeviction"):
+        assert flag in line, flag
+    domain = f"{svc['metadata']['name']}.{svc['metadata']['namespace']}.svc"
+    pods = {f"{sts['metadata']['name']}-{i}.{domain}" for i in range(6)}
+    create = " ".join(job["spec"]["template"]["spec"]["containers"][0]["args"]).replace("$N", domain)
+    assert {w.rsplit(":", 1)[0] for w in create.split() if w.endswith(":6379")} == pods
+    assert "--cluster-replicas 1" in create
+    kust = yaml.safe_load((K8S / "cluster" / "kustomization.yaml").read_text())
+    for res in kust["resources"]:
+        assert (K8S / "cluster" / res).is_file(), res
+    assert "../redis.yaml" not in kust["resources"]
+    patch = yaml.safe_load(kust["patches"][0]["patch"])[0]
+    env = k8s("Deployment", "scenepolicy")["spec"]["template"]["spec"]["containers"][0]["env"]
+    index = int(patch["path"].rsplit("/", 1)[1])
+    assert env[index]["name"] == patch["value"]["name"] == "SCENEPOLICY_STORE"
+    url = patch["value"]["value"]
+    nodes, _ = cluster_nodes(url)
+    assert nodes and {h for h, _ in nodes} <= pods and {p for _, p in nodes} == {6379}
+    assert Settings(store=url).store == url
+
+
 # ---- compose + HAProxy ----------------------------------------------------------------------------
 
 def test_compose_mounts_keys_and_bundle_and_persists_redis():

@@ -1,5 +1,5 @@
-# Redis for the scenepolicy sessions: one instance (the service's Lua scripts touch several keys,
-# so not Redis Cluster), append-only file on a persistent volume, as in deploy/compose.yaml.
+# Redis for the scenepolicy sessions: one instance, append-only file on a persistent volume, as in
+# deploy/compose.yaml. For a fleet one Redis cannot carry, cluster/ holds a 6-node Redis Cluster.
 # A managed Redis (one primary with persistence, or Sentinel) works instead: skip this file and
 # point SCENEPOLICY_STORE in scenepolicy.yaml at it (rediss:// for TLS).
 # The image is deploy/redis's (Debian's redis-server): push it to the cluster's registry under

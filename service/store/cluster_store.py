@@ -8,8 +8,9 @@ What differs from one Redis (``redis_store``):
   robot's scripts runs on one slot, on the shard that holds it; robots spread over the shards.
 - The epoch (lost-data detection) is one key per slot (``epoch:{tag}``, the tag chosen to hash to
   that slot): a shard that restarts empty is detected for the robots on it alone.
-- A save waits (``WAIT 1``, at most ``REPLICA_WAIT_MS``) until the shard's replica has it before the
-  node is answered, so a primary that dies loses no acknowledged node when its replica takes over;
+- A save waits (``WAIT 1``, at most ``REPLICA_WAIT_MS`` and half the socket timeout) until the
+  shard's replica has it before the node is answered (a failed wait answers 503, and the retry is
+  answered from the stored answer), so a primary that dies loses no acknowledged node when its replica takes over;
   the append-only file (``appendfsync everysec``) covers a process crash of a whole shard, and a
   host crash of both at once loses at most its last second. A shard whose replica does not confirm
   in time is logged and its saves answered without waiting for ``UNREPLICATED_BACKOFF_S`` (then a
@@ -33,6 +34,7 @@ from __future__ import annotations
 
 import binascii
 import logging
+import threading
 import time
 import urllib.parse
 
@@ -49,6 +51,7 @@ REPLICA_WAIT_MS = 500
 UNREPLICATED_BACKOFF_S = 5.0
 
 _slot_tags: list[str] = []
+_slot_tags_guard = threading.Lock()
 
 
 def is_cluster_url(url: str) -> bool:
@@ -79,13 +82,14 @@ def key_slot(text: str) -> int:
 
 def slot_tag(slot: int) -> str:
     """A short hash tag that falls in ``slot`` (computed once for all slots, about 0.2 s)."""
-    if not _slot_tags:
-        tags: dict[int, str] = {}
-        i = 0
-        while len(tags) < SLOTS:
-            tags.setdefault(key_slot(str(i)), str(i))
-            i += 1
-        _slot_tags.extend(tags[s] for s in range(SLOTS))
+    with _slot_tags_guard:  # requests of several threads may ask first
+        if not _slot_tags:
+            tags: dict[int, str] = {}
+            i = 0
+            while len(tags) < SLOTS:
+                tags.setdefault(key_slot(str(i)), str(i))
+                i += 1
+            _slot_tags.extend(tags[s] for s in range(SLOTS))
     return _slot_tags[slot]
 
 
@@ -161,11 +165,12 @@ class RedisClusterStore(RedisStore):
         where = (node.host, node.port)
         if time.monotonic() < self._unreplicated_until.get(where, 0.0):
             return
-        copies = int(self.client.execute_command("WAIT", 1, REPLICA_WAIT_MS, target_nodes=node))
+        wait_ms = max(10, min(REPLICA_WAIT_MS, int(self.socket_timeout_s * 500)))  # well inside the socket timeout
+        copies = int(self.client.execute_command("WAIT", 1, wait_ms, target_nodes=node))
         if copies < 1:  # its replica is gone or far behind: no waits for a while, rather than one per save
             self._unreplicated_until[where] = time.monotonic() + UNREPLICATED_BACKOFF_S
             log.warning("redis cluster node %s:%s: no replica confirmed a save within %d ms; for %.0f s its saves are "
-                        "answered on its own append-only file alone", node.host, node.port, REPLICA_WAIT_MS,
+                        "answered on its own append-only file alone", node.host, node.port, wait_ms,
                         UNREPLICATED_BACKOFF_S)
 
     def _after_delete(self, txn: Txn) -> None:

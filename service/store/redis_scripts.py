@@ -17,7 +17,10 @@ expiries only need clocks that agree within seconds, against a TTL of an hour.
 # small write that Redis at maxmemory still refuses, as it should).
 READ = """
 -- ARGV: token ('' reads without the lock), lease ms, with records ('1'), with the older layout ('1')
-if ARGV[1] ~= '' and not redis.call('SET', KEYS[1], ARGV[1], 'NX', 'PX', ARGV[2]) then return {0} end
+if ARGV[1] ~= '' and not redis.call('SET', KEYS[1], ARGV[1], 'NX', 'PX', ARGV[2]) then
+  -- held by the caller already: the client library re-sent this script after a lost reply
+  if redis.call('GET', KEYS[1]) ~= ARGV[1] then return {0} end
+end
 local h = redis.call('HGETALL', KEYS[2])
 local seen, legacy, records = '', {}, {}
 if #h == 0 then

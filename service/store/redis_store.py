@@ -76,6 +76,7 @@ class RedisStore(BaseStore):
         self.url_shown = url.split("@")[-1]
         self.p = prefix
         self.lease_ms = max(100, int(lock_lease_s * 1000))
+        self.socket_timeout_s = socket_timeout_s
         self.client = self._connect(url, socket_timeout_s, retries)
         self._save_script = self.client.register_script(redis_scripts.SAVE)
         self._prune_script = self.client.register_script(redis_scripts.PRUNE)
@@ -266,7 +267,8 @@ class RedisStore(BaseStore):
         if status in (-2, -3):
             raise self._full(per_key=status == -3)
         txn.released = True
-        self._after_save(txn, k, new)
+        with self._guarded():  # a failure here answers 503: the retry is answered from the stored answer
+            self._after_save(txn, k, new)
 
     def _delete(self, txn: Txn, ended: bool = True) -> bool:
         tomb_ms = max(1, int((self.ttl_s + self.tombstone_s) * 1000))
