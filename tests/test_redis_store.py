@@ -23,3 +23,15 @@ def test_a_save_run_twice_appends_each_node_once(redis_server, shared_bundle):
         assert store._records("robot-1") == records + [b'{"node": {"node_id": "c"}}']
     finally:
         store.close()
+
+
+def test_a_lock_taken_twice_by_one_request_is_still_its_lock(redis_server, shared_bundle):
+    """The lock is taken by a script that redis-py re-sends after a lost reply; its first run may
+    have taken the lock, and the re-sent run must not see the robot as busy (its own token)."""
+    store = make_store(Settings(bundle=shared_bundle, store=redis_server.url, store_prefix="resent-lock:"))
+    try:
+        assert store._read("robot-1", "token-a") is not None
+        assert store._read("robot-1", "token-a") is not None  # the same script again
+        assert store._read("robot-1", "token-b") is None  # another request still waits
+    finally:
+        store.close()
