@@ -5,13 +5,16 @@ joined by ``redis-cli --cluster create --cluster-replicas 1``), behind a real ``
 no CROSSSLOT error, the caps enforced, a shard that lost its data detected for its robots alone,
 and a primary killed (SIGKILL) mid-load: its replica takes over, requests in flight answer 503
 ``store_unavailable``, then the robots are served again, with 0 acknowledged nodes lost (a save
-waits for the replica's copy before the node is answered).
+waits for the replica's copy before the node is answered). Also: cluster store URLs parsed, a wrong
+one or an unreachable cluster at start refused in one line.
 
 ``make cluster-test`` runs this file alone."""
 
 from __future__ import annotations
 
 import shutil
+import subprocess
+import sys
 import threading
 import time
 
@@ -25,7 +28,7 @@ from sample_images import candidates
 from scenepolicy.clients.local_cluster import LocalCluster
 from scenepolicy.service.settings import Settings
 from scenepolicy.service.store import make_store
-from scenepolicy.service.store.cluster_store import key_slot
+from scenepolicy.service.store.cluster_store import cluster_nodes, key_slot
 
 IMAGES = candidates(n_noise=6)
 PNG = {"Content-Type": "image/png"}
@@ -48,6 +51,28 @@ def send_node(c: httpx.Client, robot: str, n: int, session_id: str | None = None
     if session_id:
         params["session_id"] = session_id
     return c.post(f"/v1/robots/{robot}/nodes", params=params, content=IMAGES[n % len(IMAGES)], headers=PNG)
+
+
+def test_store_urls_name_the_cluster_nodes_or_the_part_that_is_wrong(tmp_path):
+    url = "redisclusters://user:p%40ss@10.0.0.1:7000,[::1]:7001"
+    assert cluster_nodes(url) == ([("10.0.0.1", 7000), ("::1", 7001)], {"ssl": True, "username": "user", "password": "p@ss"})
+    assert Settings(store="rediscluster://a:1,b:2").store == "rediscluster://a:1,b:2"
+    with pytest.raises(ValueError, match="'b' is not HOST:PORT"):
+        Settings(store="rediscluster://a:1,b")
+    with pytest.raises(ValueError, match="rediscluster://HOST:PORT"):
+        Settings(store="cluster://a:1")
+    # the command line: one line naming the flag, exit 2, no traceback
+    r = subprocess.run([sys.executable, "-m", "scenepolicy.cli", "serve", "--bundle", str(tmp_path), "--store",
+                        "rediscluster://a:1,b"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "not HOST:PORT" in r.stderr, r.stderr
+
+
+def test_a_cluster_unreachable_at_start_is_one_line_and_exit_2(shared_bundle):
+    r = subprocess.run([sys.executable, "-m", "scenepolicy.cli", "serve", "--bundle", str(shared_bundle), "--port", "0",
+                        "--store", "rediscluster://127.0.0.1:1"], capture_output=True, text=True, timeout=120)
+    last = r.stderr.strip().splitlines()[-1]
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert last.startswith("scenepolicy serve: cannot reach the Redis Cluster at rediscluster://127.0.0.1:1"), last
 
 
 def test_robots_spread_over_every_shard_with_maps_complete_and_in_order(cluster, serve, shared_bundle):
