@@ -48,8 +48,8 @@ from scenepolicy.errors import UserError  # noqa: E402
 JPEG = {"Content-Type": "image/jpeg"}
 KINDS = ("first node", "node", "view", "map")
 MARK = "store-cost-mark"
-# commands of the bench and of Redis's own bookkeeping, not the service's
-NOT_THE_SERVICE = {"info", "config", "echo", "monitor", "cluster", "command", "ping", "memory", "scan", "client", "type"}
+# commands of the bench and of Redis's own bookkeeping (REPLCONF: replicas acknowledging), not the service's
+NOT_THE_SERVICE = {"info", "config", "echo", "monitor", "cluster", "command", "ping", "memory", "scan", "client", "type", "replconf"}
 
 
 class Monitor(threading.Thread):

@@ -124,12 +124,15 @@ class LocalCluster:
 
     def nodes(self) -> list[dict]:
         """CLUSTER NODES as seen by a live node: port, role, slot ranges, whether it is failed."""
+        text = ""
         for port in self.ports:
             if self.procs.get(port) is None or self.procs[port].poll() is not None:
                 continue
             text = self.command(port, "cluster", "nodes")
             if text.strip():
                 break
+        if not text.strip():
+            raise LookupError("no node of the local cluster answers CLUSTER NODES")
         rows = []
         for line in text.strip().splitlines():
             f = line.split()
@@ -164,7 +167,7 @@ class LocalCluster:
                 port = self.primary_of_slot(slot)
                 if port != old_port and "cluster_state:ok" in self.command(port, "cluster", "info"):
                     return port
-            except (LookupError, subprocess.TimeoutExpired, UnboundLocalError):
+            except (LookupError, subprocess.TimeoutExpired):
                 pass
             time.sleep(0.1)
         raise RuntimeError(f"no replica took over slot {slot} within {timeout:.0f} s")
