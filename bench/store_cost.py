@@ -191,6 +191,8 @@ def robot_memory(clients, robot: str, max_map_nodes: int) -> dict:
 
 
 def run(args) -> dict:
+    if not (Path(args.bundle) / "manifest.json").is_file():
+        raise UserError(f"no bundle at {args.bundle} (no manifest.json): pass --bundle, or run make models")
     images = photos()
     work = Path(tempfile.mkdtemp(prefix="store-cost-"))
     store = Redises(args.store, work / "redis")
