@@ -79,8 +79,16 @@ class LocalCluster:
         return out.stdout
 
     def start(self, timeout: float = 30.0) -> "LocalCluster":
+        """Every node started and joined, or every node stopped again and RuntimeError."""
         if redis_binary() is None or redis_cli_binary() is None:
             raise RuntimeError("redis-server and redis-cli are not installed (apt-get install redis-server)")
+        try:
+            return self._start(timeout)
+        except BaseException:
+            self.stop()
+            raise
+
+    def _start(self, timeout: float) -> "LocalCluster":
         for port in self.ports:
             self._start_node(port)
         for port in self.ports:
@@ -89,12 +97,10 @@ class LocalCluster:
                                   "--cluster-replicas", "1", "--cluster-yes"], capture_output=True, text=True,
                                  timeout=timeout)
         if created.returncode != 0:
-            self.stop()
             raise RuntimeError(f"redis-cli --cluster create failed: {created.stdout[-400:]} {created.stderr[-400:]}")
         deadline = time.monotonic() + timeout
         while not all("cluster_state:ok" in self.command(p, "cluster", "info") for p in self.ports):
             if time.monotonic() > deadline:
-                self.stop()
                 raise RuntimeError("the local cluster did not reach cluster_state:ok")
             time.sleep(0.1)
         self._wait_replicas_in_sync(deadline)
