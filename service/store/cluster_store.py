@@ -105,7 +105,9 @@ class RedisClusterStore(RedisStore):
     @staticmethod
     def _unavailable_errors(redis) -> tuple:
         e = redis.exceptions
-        return (e.ConnectionError, e.TimeoutError, e.BusyLoadingError, e.ClusterDownError, e.TryAgainError,
+        # ClusterError: the client gave up following MOVED/ASK during a failover (a CROSSSLOT error is
+        # not one of these: it is a defect and stays a 500)
+        return (e.ConnectionError, e.TimeoutError, e.BusyLoadingError, e.ClusterError, e.TryAgainError,
                 e.SlotNotCoveredError, e.RedisClusterUnreachableError, e.ReadOnlyError)
 
     def _connect(self, url: str, socket_timeout_s: float, retries: int):
