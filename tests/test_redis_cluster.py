@@ -24,7 +24,7 @@ import redis as redis_lib
 
 import requires
 from conftest import REDIS_HOW, need_redis_binary
-from sample_images import candidates
+from scenepolicy.clients.sample_images import candidates
 from scenepolicy.clients.local_cluster import LocalCluster
 from scenepolicy.service.settings import Settings
 from scenepolicy.service.store import make_store
