@@ -40,7 +40,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from bench_main import run_main  # noqa: E402
+from bench_main import json_only, run_main  # noqa: E402
 from default_homes import add_home_arguments, bench_homes, shown  # noqa: E402
 from scenepolicy.errors import UserError  # noqa: E402
 
@@ -127,19 +127,8 @@ def decision_mix(bundle, homes_dir: Path, cache: Path, n_paths: int) -> dict:
             "price": list(pol.default_price), "frames": [(h, n.initial) for h, per in zip(homes, res) for p in per for n in p]}
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--bundle", default="models/default")
-    add_home_arguments(ap, cache=True)
-    ap.add_argument("--paths", type=int, default=60, help="seeded paths per home for the decision mix (default 60)")
-    ap.add_argument("--frames", type=int, default=40, help="real frames per stage timing (default 40)")
-    ap.add_argument("--threads", type=int, default=1, help="intra-op threads of every session (default 1)")
-    ap.add_argument("--faithful-runs-per-node", type=float, default=0.887 * 0.40,
-                    help="classifier runs per node of the paper-faithful pipeline (default: the paper's 0.887 x 0.40)")
-    ap.add_argument("--out", default="runs/bench/node_cost.json")
-    ap.add_argument("--json", action="store_true")
-    args = ap.parse_args()
-
+def measure(args) -> dict:
+    """Every stage timed, the decision mix walked, the per-node costs; the report is also written to ``args.out``."""
     from scenepolicy import gated_state as G
     from scenepolicy.bundle import load_bundle
     from scenepolicy.preprocess import InputSpec, IMAGENET_MEAN, IMAGENET_STD, read_array
@@ -215,10 +204,29 @@ def main() -> int:
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=1) + "\n")
+    return report
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--bundle", default="models/default")
+    add_home_arguments(ap, cache=True)
+    ap.add_argument("--paths", type=int, default=60, help="seeded paths per home for the decision mix (default 60)")
+    ap.add_argument("--frames", type=int, default=40, help="real frames per stage timing (default 40)")
+    ap.add_argument("--threads", type=int, default=1, help="intra-op threads of every session (default 1)")
+    ap.add_argument("--faithful-runs-per-node", type=float, default=0.887 * 0.40,
+                    help="classifier runs per node of the paper-faithful pipeline (default: the paper's 0.887 x 0.40)")
+    ap.add_argument("--out", default="runs/bench/node_cost.json")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    with json_only(args.json):
+        report = measure(args)
     if args.json:
         print(json.dumps(report, indent=1))
         return 0
-    print(f"node cost on {homes.name}, {t} thread(s), load average {os.getloadavg()[0]:.2f}:")
+    compute = {k: report[f"{k}_ms_per_node"] for k in ("srm", "default", "faithful")}
+    total, runs, stages = report["with_decode_ms_per_node"], report["runs_per_node"], report["stages_ms"]
+    print(f"node cost on {report['homes']}, {report['threads']} thread(s), load average {report['machine']['load_average'][0]:.2f}:")
     print("| pipeline | compute ms/node | with decode | classifier runs/node |\n|---|---|---|---|")
     print(f"| SRM | {compute['srm']:.2f} | {total['srm']:.2f} | 1.00 |")
     print(f"| paper-faithful (2 x ResNet-18 + ResNet-18, fp32) | {compute['faithful']:.2f} | {total['faithful']:.2f} | {args.faithful_runs_per_node:.2f} |")

@@ -3,7 +3,10 @@
     python bench/run_all.py [--out runs/bench]
 
 Steps: node cost by stage, the micro-batching bound, the service's scaling grid (JSON and PNG
-under ``--out``), then the open-loop fleet point on the memory and the Redis store. Each script
+under ``--out``), the closed-loop point with the limits beside it (the compute and HTTP limits, the
+server's CPU per node and its profile: ``serving_limits.json`` and ``server_flame.svg``), then the
+open-loop fleet point on the memory store (with its limits, latency by kind and stage and profile)
+and on the Redis store. Each script
 starts the servers it needs (a redis-server for the Redis store); without redis-server the Redis
 step is left out and one line says so. A step that fails stops the run with its exit status.
 """
@@ -20,6 +23,7 @@ from scenepolicy.clients.local_server import redis_binary
 
 BENCH = Path(__file__).resolve().parent
 FLEET = ["--robots", "16", "--rate", "2", "--seconds", "30"]
+CLOSED_LOOP = ["--robots", "16", "--seconds", "30"]
 
 
 def steps(out: Path) -> list[tuple[str, list[str]]]:
@@ -28,8 +32,11 @@ def steps(out: Path) -> list[tuple[str, list[str]]]:
         ("node cost", ["node_cost.py", "--out", str(out / "node_cost.json")]),
         ("micro-batching", ["micro_batching.py", "--out", str(out / "micro_batching.json")]),
         ("scaling", ["scaling.py", "--out", str(out)]),
-        ("fleet, memory store", ["service_load.py", *FLEET, "--store", "memory"]),
-        ("fleet, redis store", ["service_load.py", *FLEET, "--store", "redis"]),
+        ("serving limits, closed loop", ["service_load.py", *CLOSED_LOOP, "--flame-graph", str(out / "server_flame.svg"),
+                                         "--out", str(out / "serving_limits.json")]),
+        ("fleet, memory store", ["service_load.py", *FLEET, "--store", "memory", "--flame-graph",
+                                 str(out / "server_flame_open_loop.svg"), "--out", str(out / "fleet_memory.json")]),
+        ("fleet, redis store", ["service_load.py", *FLEET, "--store", "redis", "--no-limits", "--out", str(out / "fleet_redis.json")]),
     ]
 
 

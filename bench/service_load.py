@@ -33,8 +33,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from bench_main import run_main  # noqa: E402
+from bench_main import json_only, run_main  # noqa: E402
 from default_homes import add_home_arguments, bench_homes, shown  # noqa: E402
+from latency_breakdown import Samples  # noqa: E402
+from serving_limits import LoadWindow, add_limit_arguments, measure_limits, print_limits  # noqa: E402
 from scenepolicy.clients.local_server import RedisServer, ServerProcess, redis_binary  # noqa: E402
 from scenepolicy.errors import UserError  # noqa: E402
 
@@ -59,7 +61,8 @@ def rss_mb(pid: int) -> float:
     return total
 
 
-def start_server(bundle: str, store: str, workers: int, log_dir: Path, max_sessions: int) -> tuple[ServerProcess, RedisServer | None]:
+def start_server(bundle: str, store: str, workers: int, log_dir: Path, max_sessions: int,
+                 extra: tuple[str, ...] = ()) -> tuple[ServerProcess, RedisServer | None]:
     """The server (and, for ``--store redis``, a redis-server beside it), ready."""
     redis = None
     url = "memory"
@@ -69,7 +72,7 @@ def start_server(bundle: str, store: str, workers: int, log_dir: Path, max_sessi
         redis = RedisServer(tempfile.mkdtemp(prefix="bench-redis-")).start()
         url = redis.url
     server = ServerProcess(bundle, log_dir, store=url, omp_threads=None, ready_timeout=120,
-                           args=("--workers", str(workers), "--max-sessions", str(max_sessions), "--log-level", "warning"))
+                           args=("--workers", str(workers), "--max-sessions", str(max_sessions), "--log-level", "warning", *extra))
     try:
         server.start()
     except RuntimeError as e:
@@ -93,8 +96,11 @@ class Stats:
         self.errors: dict[str, int] = {}
         self.nodes = 0
         self.lag: list[float] = []
+        self.samples = Samples()  # the answers' stages, for the breakdown by kind and stage
 
-    def add(self, kind: str, ms: float, status: int, code: str | None) -> None:
+    def add(self, kind: str, ms: float, status: int, code: str | None, answer: dict | None = None) -> None:
+        if status == 200 and answer is not None:
+            self.samples.add(kind, ms, answer)
         with self.lock:
             if status == 200:
                 self.lat[kind].append(ms)
@@ -132,7 +138,7 @@ def robot(url: str, rid: str, home, path, rate: float, t_end: float, t0: float, 
             a = time.perf_counter()
             r = c.post("/v1/node", data=data, files={"image": ("f.jpg", image(p, k), "image/jpeg")})
             body = r.json()
-            stats.add("node", (time.perf_counter() - a) * 1000, r.status_code, body.get("error") if r.status_code != 200 else None)
+            stats.add("node", (time.perf_counter() - a) * 1000, r.status_code, body.get("error") if r.status_code != 200 else None, body)
             heading = k
             for _ in range(8):
                 if r.status_code != 200 or body.get("status") != "awaiting_view":
@@ -141,7 +147,7 @@ def robot(url: str, rid: str, home, path, rate: float, t_end: float, t0: float, 
                 a = time.perf_counter()
                 r = c.post(f"/v1/node/n{n}/view", data={"robot_id": rid}, files={"image": ("v.jpg", image(p, heading), "image/jpeg")})
                 body = r.json()
-                stats.add("view", (time.perf_counter() - a) * 1000, r.status_code, body.get("error") if r.status_code != 200 else None)
+                stats.add("view", (time.perf_counter() - a) * 1000, r.status_code, body.get("error") if r.status_code != 200 else None, body)
             if r.status_code == 200 and body.get("status") == "done":
                 with stats.lock:
                     stats.nodes += 1
@@ -188,7 +194,8 @@ def run(args, homes_dir: Path) -> dict:
     homes = load_homes(homes_dir)
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
-    server, redis = start_server(args.bundle, args.store, args.workers, log_dir, args.idle_sessions + args.robots + 100)
+    server, redis = start_server(args.bundle, args.store, args.workers, log_dir, args.idle_sessions + args.robots + 100,
+                                 ("--bench-endpoints",) if args.limits else ())
     try:
         rss_start = rss_mb(server.proc.pid)
         idle_s = None
@@ -197,12 +204,15 @@ def run(args, homes_dir: Path) -> dict:
         rss_idle = rss_mb(server.proc.pid)
         stats = Stats()
         peak = [rss_idle]
+        window = LoadWindow(server.proc.pid, args, log_dir).start()  # the server's CPU (and profile) from here
         t0 = time.monotonic()
         t_end = t0 + args.seconds
         threads = []
+        walkers = []  # (robot id, home, path) of every robot, for the limits measured on the same frames
         for r in range(args.robots):
             h = homes[r % len(homes)]
             path = generate_paths(h, 1, home_seed(100 + r, h.name), 12, 12)[0]
+            walkers.append((f"robot-{r}", h, path))
             # robots' schedules are spread over one period, as a fleet's are (not all at once)
             threads.append(threading.Thread(target=robot, args=(server.url, f"robot-{r}", h, path, args.rate, t_end, t0, stats,
                                                                 args.max_nodes, r / args.robots)))
@@ -212,6 +222,8 @@ def run(args, homes_dir: Path) -> dict:
             peak.append(rss_mb(server.proc.pid))
             time.sleep(0.5)
         wall = time.monotonic() - t0
+        window.stop()
+        limits = measure_limits(args, server, window, walkers, stats.nodes, stats.samples, stats.nodes / wall)
     finally:
         stop_server(server, redis)
     every = stats.lat["node"] + stats.lat["view"]
@@ -225,7 +237,7 @@ def run(args, homes_dir: Path) -> dict:
         "schedule_lag_p99_ms": pct(stats.lag, 99), "late_nodes": len(stats.lag),
         "rss_mb": max(peak), "rss_start_mb": rss_start, "idle_sessions": args.idle_sessions, "idle_setup_s": idle_s,
         "rss_per_idle_session_kb": (rss_idle - rss_start) * 1024 / args.idle_sessions if args.idle_sessions else None,
-        "bundle": args.bundle, "homes": shown(homes_dir), "cpu_count": os.cpu_count(),
+        "bundle": args.bundle, "homes": shown(homes_dir), "cpu_count": os.cpu_count(), **limits,
     }
 
 
@@ -241,18 +253,25 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--idle-sessions", type=int, default=0, help="sessions created (one node each) before the run")
     ap.add_argument("--log-dir", default="runs/bench/logs")
     ap.add_argument("--json", action="store_true")
+    add_limit_arguments(ap)
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_arguments(ap)
+    ap.set_defaults(limits=True)  # this script measures the limits unless told not to; bench/scaling.py's points do not
     args = ap.parse_args()
-    rep = run(args, bench_homes(args.homes, "bench/service_load.py").folder)
+    with json_only(args.json):
+        rep = run(args, bench_homes(args.homes, "bench/service_load.py").folder)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(rep, indent=1) + "\n")
     if args.json:
         print(json.dumps(rep, indent=1))
         return 0
     print(f"{rep['mode']}, {rep['robots']} robots, {rep['store']} store, {rep['workers']} worker(s): {rep['nodes_per_s']:.1f} nodes/s, "
           f"p50 {ms(rep['p50_ms'])} ms, p99 {ms(rep['p99_ms'])} ms, errors {rep['errors']}, peak RSS {rep['rss_mb']:.0f} MB")
+    print_limits(rep)
     return 0
 
 

@@ -18,7 +18,7 @@ from scenepolicy.service import handlers, openapi
 from scenepolicy.service.core import ServiceCore
 from scenepolicy.service.deps import api_key
 from scenepolicy.service.middleware import BodyLimitMiddleware, ConnectionCloseMiddleware, MetricsMiddleware
-from scenepolicy.service.routes import docs, health, labels, maps, nodes
+from scenepolicy.service.routes import bench_echo, docs, health, labels, maps, nodes
 from scenepolicy.service.runtime import Runtime
 from scenepolicy.service.settings import Settings
 from scenepolicy.service.store import BaseStore
@@ -62,4 +62,5 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
         app.include_router(router, dependencies=[Security(api_key)])
     app.include_router(health.router)
     app.include_router(docs.router)
+    bench_echo.install(app, settings.bench_endpoints)
     return app

@@ -61,6 +61,8 @@ class Settings(BaseSettings):
     allow_evicting_redis: bool = Field(
         False, description="start even when Redis's maxmemory-policy is not noeviction: an evicting Redis drops "
                            "session keys, and the robots it hits get session_lost")
+    bench_endpoints: bool = Field(False, description="mount /v1/bench/...: the frame routes' parsing with a fixed answer and no model "
+                                                     "work, for measuring the HTTP limit (bench/service_load.py); off in production")
     log_level: str = Field("info", description="debug, info, warning or error")
 
     @field_validator("api_keys")

@@ -82,11 +82,36 @@ def test_micro_batching_prints_its_json_alone(tmp_path):
         assert all(r["frames_per_s"] > 0 and r["ms_per_call"] > 0 for r in rows.values())
 
 
-def test_service_load_prints_its_json_alone(tiny_homes, tmp_path):
+def test_service_load_prints_its_json_alone_with_the_limits_beside_it(tiny_homes, tmp_path):
+    flame = tmp_path / "flame.svg"
     rep = json_out(bench("service_load.py", "--homes", str(tiny_homes), "--robots", "2", "--seconds", "2",
-                         "--log-dir", str(tmp_path / "logs"), "--json"))
+                         "--log-dir", str(tmp_path / "logs"), "--flame-graph", str(flame), "--out", str(tmp_path / "rep.json"),
+                         "--json"))
+    assert rep == json.loads((tmp_path / "rep.json").read_text())
     assert rep["mode"] == "closed loop" and rep["store"] == "memory" and rep["errors"] == 0
     assert rep["nodes"] > 0 and rep["p99_ms"] >= rep["p50_ms"] > 0 and set(rep["per_kind"]) == {"node", "view"}
+    for key in ("nodes_per_s", "server_cpu_ms_per_node", "compute_ms_per_node", "compute_limit_nodes_per_s", "http_limit_nodes_per_s",
+                "served_over_compute_limit", "served_over_http_limit", "server_cpu_over_compute"):
+        assert rep[key] > 0, key
+    compute, http = rep["limits"]["compute"], rep["limits"]["http"]
+    assert compute["slots"] == max(1, os.cpu_count() or 1) and compute["nodes"] > 0 and http["errors"] == 0, http["first_error"]
+    assert http["requests"] == compute["requests"] and http["nodes"] == compute["nodes"]
+    kinds = rep["by_kind_stage"]
+    assert {"first_node", "all"} <= set(kinds) <= {"first_node", "continuing_node", "view", "all"}
+    assert kinds["all"]["n"] == rep["requests"]
+    assert {"decode", "outside_app", "in_app_other"} <= set(kinds["all"]["parts_ms"])
+    if rep["profile"] is None:  # py-spy is optional: one line says why there is none
+        assert "py-spy" in rep["profile_problem"]
+    else:
+        prof = rep["profile"]
+        assert prof["samples"] > 0 and 0 < len(prof["top_self"]) <= 10 and abs(sum(prof["by_stage"].values()) - 1) < 0.01
+        assert flame.read_text().startswith("<svg") and prof["flame_graph"] == str(flame)
+
+
+def test_service_load_without_limits_leaves_them_out(tiny_homes, tmp_path):
+    rep = json_out(bench("service_load.py", "--homes", str(tiny_homes), "--robots", "1", "--seconds", "1", "--no-limits",
+                         "--log-dir", str(tmp_path / "logs"), "--json"))
+    assert rep["nodes"] > 0 and rep["server_cpu_ms_per_node"] > 0 and rep["compute_limit_nodes_per_s"] is None
 
 
 def test_scaling_writes_its_tables_on_a_redis_store(tiny_homes, tmp_path):
