@@ -30,11 +30,12 @@ STAGES = (
     ("multipart + field parsing", ("multipart", "formparsers", "service/parsing.py")),
     ("logging", ("logging/",)),
     ("metrics", ("prometheus_client", "service/metrics.py")),
-    ("JSON + responses", ("json/", "responses.py", "encoders.py")),
+    ("inference slots (fair share)", ("service/fairshare.py",)),
+    ("JSON + responses", ("json/", "JSONResponse.render", "jsonable_encoder")),
     ("node logic (engine)", ("service/engine.py", "service/lookaround.py", "gated_state.py", "labelling.py")),
 )
 LAYERS = (
-    ("HTTP (uvicorn, h11)", ("h11", "uvicorn", "httptools", "service/protocol.py")),
+    ("HTTP (uvicorn, h11, sockets)", ("h11", "uvicorn", "httptools", "service/protocol.py", "_SelectorSocketTransport")),
     ("routing + middleware", ("starlette", "fastapi", "service/middleware.py", "service/deps.py", "service/auth.py", "routes/")),
     ("event loop + thread hand-offs", ("asyncio", "anyio", "threading.py", "concurrent/futures", "selectors.py", "queue.py")),
 )
@@ -43,8 +44,8 @@ OTHER = "other"
 # apart as waiting, not as CPU
 WAITS = ("select (selectors.py)", "Condition.wait (threading.py)", "Event.wait (threading.py)", "Queue.get (queue.py)",
          "sleep (", "Lock.acquire", "poll (")
-COLOURS = ("#e0603a", "#e8a33d", "#8fbf4d", "#4dbf9f", "#4d9fbf", "#6d6dd6", "#b26dd6", "#d66da8", "#a0a0a0",
-           "#c0b070", "#70b0c0")
+COLOURS = ("#e0603a", "#e8a33d", "#8fbf4d", "#4dbf9f", "#4d9fbf", "#6d6dd6", "#b26dd6", "#d6c36d", "#d66da8",
+           "#a0a0a0", "#c0b070", "#70b0c0")
 FRAME_RE = re.compile(r"^(?P<fn>.*) \((?P<file>.*?)(?::\d+)?\)$")
 NOT_INSTALLED = "py-spy is not installed (.venv/bin/pip install py-spy): no profile of the server"
 
