@@ -161,6 +161,8 @@ class Profile:
         stacks = read_collapsed(self.raw)
         summary = summarise(stacks)
         summary["collapsed_stacks"] = str(self.raw)
-        if flame_svg is not None:
-            summary["flame_graph"] = str(write_svg(stacks, flame_svg, title, colour_of=colour))
+        if flame_svg is not None:  # the busy samples: where the CPU goes
+            busy = {frames: n for frames, n in stacks.items() if not waiting(frames[-1])}
+            summary["flame_graph"] = str(write_svg(busy, flame_svg, f"{title} ({summary['samples']} busy samples)",
+                                                   colour_of=colour))
         return summary
