@@ -207,6 +207,7 @@ class LoadWindow:
         self.summary: dict | None = None
 
     def start(self) -> "LoadWindow":
+        self.load_average = os.getloadavg()[0]  # other work on the machine, said beside the figures
         if self.profile is not None:
             self.profile.start()
         self.cpu0 = process_cpu_s(self.pid)
@@ -235,7 +236,7 @@ def measure_limits(args, server, window: LoadWindow, walkers, served_nodes: int,
     from scenepolicy.service.runtime import default_concurrency
 
     n = max(served_nodes, 1)
-    out = {"server_cpu_s": window.cpu_s, "server_cpu_ms_per_node": 1000 * window.cpu_s / n,
+    out = {"load_average_at_start": window.load_average, "server_cpu_s": window.cpu_s, "server_cpu_ms_per_node": 1000 * window.cpu_s / n,
            "by_kind_stage": latency_breakdown.summarise(samples.rows),
            "compute_ms_per_node": None, "compute_limit_nodes_per_s": None, "http_limit_nodes_per_s": None}
     if not args.limits:
@@ -261,7 +262,7 @@ def print_limits(rep: dict) -> None:
     import latency_breakdown
 
     print(f"server CPU {rep['server_cpu_ms_per_node']:.1f} ms per labelled node ({rep['server_cpu_s']:.1f} s over the load "
-          f"window for {rep['nodes']} nodes)")
+          f"window for {rep['nodes']} nodes; load average {rep['load_average_at_start']:.2f} at its start)")
     if rep.get("compute_limit_nodes_per_s"):
         c, h = rep["limits"]["compute"], rep["limits"]["http"]
         print(f"compute limit (decode + models in-process, {c['slots']} slots, {c['nodes']} nodes): "
