@@ -54,8 +54,8 @@ demo: $(STAMP)
 models: $(STAMP)
 	bash scripts/make_models.sh
 
-# speed figures of BENCHMARKS.md: node cost by stage, then the service under load (about 20 min),
-# each step's time and the total (bench/run_all.py). BENCH_OUT=docs/bench rewrites the published
+# speed figures of BENCHMARKS.md: node cost by stage, then the service under load and the limits beside
+# it (29 min in a fresh clone on the shared 2-core machine), each step's time and the total (bench/run_all.py). BENCH_OUT=docs/bench rewrites the published
 # figures' files; by default they go to runs/bench.
 BENCH_OUT ?= runs/bench
 bench: $(STAMP)
