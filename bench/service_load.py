@@ -14,6 +14,13 @@ reported). Reports labelled nodes/s, latency
 p50/p95/p99 per request kind, errors by status, and the server's peak RSS (sampled from /proc).
 Without ``--homes``: the pipeline's test homes after ``make models``, else one generated test home
 (bench/default_homes.py says which, in one stderr line). ``--json`` prints the report as JSON alone.
+
+Beside the load (``bench/serving_limits.py``; ``--no-limits`` leaves it out): the server's CPU per
+labelled node over the load window, a py-spy profile of it then (its flame graph to
+``--flame-graph``), the compute limit (decode + models in-process) and the HTTP limit (the same
+requests against the no-model routes of ``--bench-endpoints``) on the same frames and decisions,
+the served rate as a ratio of each, and the latency by request kind and stage
+(``bench/latency_breakdown.py``).
 """
 
 from __future__ import annotations
