@@ -7,7 +7,7 @@ from __future__ import annotations
 import httpx
 import pytest
 
-from sample_images import candidates
+from scenepolicy.clients.sample_images import candidates
 from scenepolicy.service.routes.bench_echo import FIXED_BODY
 
 IMAGE = candidates(n_noise=1)[0]
