@@ -13,7 +13,7 @@ import time
 from PIL import Image
 
 from scenepolicy.service.auth import Auth, load_keys_file
-from scenepolicy.service.engine import Engine, NodeRequest, ViewRequest, sha256
+from scenepolicy.service.engine import Engine, NodeRequest, Stopwatch, ViewRequest, sha256
 from scenepolicy.service.fairshare import FairSlots
 from scenepolicy.service.images import decode
 from scenepolicy.service.memory import bound_large_allocations
@@ -63,18 +63,21 @@ class ServiceCore:
                  self.store.name, settings.ttl_s, settings.max_sessions, "on" if self.auth.enabled else "off", n)
 
     # ---- node requests -----------------------------------------------------------------------------
-    def _decode(self, data: bytes, who: tuple[str, str] = (ANONYMOUS, "")):
+    def _decode(self, data: bytes, who: tuple[str, str] = (ANONYMOUS, ""), clock: Stopwatch | None = None):
         """Decode and resize/crop to the network's input, at most ``max_concurrent_decode`` at once,
         before the robot's lock and the inference slot are taken (the engine's own crop of a
         crop-sized image is a copy)."""
-        t0 = time.perf_counter()
+        clock = clock or Stopwatch()
         rt = self.runtime
-        with self._decoding.slot(who):
+        with self._decoding.slot(who) as waited:
+            clock.add("queued", waited)
+            t0 = time.perf_counter()
             img = decode(data, self.settings.max_width, self.settings.max_height, draft_to=(rt.spec.width, rt.spec.height))
             crop = Image.fromarray(rt.crop(img), "RGB")
             if rt.kind == "gated":  # the gate reads the frame at its own size, resized from the original as in training
                 crop.info["gate_crop"] = rt.gate_crop(img)
-        return crop, (time.perf_counter() - t0) * 1000
+            clock.add("decode", time.perf_counter() - t0)
+        return crop, clock
 
     @staticmethod
     def _fingerprint(data: bytes, pose: Pose | None, new_path: bool) -> str:
@@ -117,16 +120,18 @@ class ServiceCore:
         self.store.check_capacity(robot_id, owner)
         return session.new_session(txn, robot_id, time.time()), True
 
-    def _save(self, txn, state, sid: str, owner: str) -> None:
+    def _save(self, txn, state, sid: str, owner: str, clock: Stopwatch) -> None:
         ts = time.perf_counter()
         cut = len(state.nodes) - self.settings.max_map_nodes
         if cut > 0:
             state.dropped += cut
         blob, records, ids = session.pack(state)
         txn.save(blob, records, ids, session_id=sid, owner=owner)
-        self.metrics.stage_seconds.labels("store").observe(time.perf_counter() - ts)
+        # the answer (stored with the state, repeated to a retry) was fixed before this write: its
+        # `store` stage is the session's read; the metrics' store stage has the write too
+        clock.written_ms = (time.perf_counter() - ts) * 1000
 
-    def _done(self, answer: dict, replayed: bool, events: list[str], t0: float) -> tuple[dict, bool]:
+    def _done(self, answer: dict, replayed: bool, events: list[str], clock: Stopwatch | None = None) -> tuple[dict, bool]:
         if replayed:
             self.metrics.replays.inc()
             return answer, True
@@ -135,7 +140,7 @@ class ServiceCore:
                 self.metrics.classifier_runs.inc()
             else:
                 self.metrics.decisions.labels(e).inc()
-        self.metrics.observe_stages(answer["timings_ms"])
+        self.metrics.observe_stages({**answer["timings_ms"], "store": answer["timings_ms"]["store"] + clock.written_ms})
         return answer, False
 
     @staticmethod
@@ -150,30 +155,33 @@ class ServiceCore:
              new_path: bool = False, abandon_pending: bool = False, session_id: str | None = None,
              owner: str = ANONYMOUS, prices: tuple[float | None, float | None] = (None, None)) -> tuple[dict, bool]:
         """A new node's initial image: (answer, replayed)."""
-        t0 = time.perf_counter()
-        img, t_dec = self._decode(data, (owner, robot_id))
+        clock = Stopwatch()
+        img, _ = self._decode(data, (owner, robot_id), clock)
         sha = self._fingerprint(data, pose, new_path)
+        ts = time.perf_counter()
         with self.store.transaction(robot_id) as txn:
             state, created = self._load(txn, robot_id, new_path=new_path, create=True, session_id=session_id, owner=owner)
+            clock.add("store", time.perf_counter() - ts)
             sid = secrets.token_hex(8) if created or not txn.session_id else txn.session_id
             if node_id is not None:  # a retry of an initial image whose view is done: the node's final answer
                 stored = state.answers.get(node_id, {})
                 if stored.get("initial", {}).get("sha") == sha and "view" in stored:
-                    return self._done(self._stamp(dict(stored["view"]["response"]), sid, False), True, [], t0)
+                    return self._done(self._stamp(dict(stored["view"]["response"]), sid, False), True, [])
             if any(v is not None for v in prices) and self.runtime.kind == "gated":  # the robot's sticky setting
                 run, turn = state.price or self.runtime.default_price
                 state.price = (prices[0] if prices[0] is not None else run, prices[1] if prices[1] is not None else turn)
             req = NodeRequest(image=img, sha=sha, node_id=node_id, pose=pose, new_path=new_path,
-                              abandon_pending=abandon_pending, now=time.time(), decode_ms=t_dec, started=t0)
-            with self._inference.slot((owner, robot_id)):
+                              abandon_pending=abandon_pending, now=time.time(), clock=clock)
+            with self._inference.slot((owner, robot_id)) as waited:
+                clock.add("queued", waited)
                 answer, replayed, events = self.engine.start(state, req)
             if replayed:
                 answer = dict(answer)
             self._stamp(answer, sid, created)
             if not replayed:
-                self._save(txn, state, sid, owner)
+                self._save(txn, state, sid, owner, clock)
         log.info("robot %s node %s: %s%s", robot_id, answer["node_id"], answer["decision"], " (replay)" if replayed else "")
-        return self._done(answer, replayed, events, t0)
+        return self._done(answer, replayed, events, clock)
 
     @staticmethod
     def _check_view_target(txn, state, node_id: str, sha: str) -> None:
@@ -196,23 +204,26 @@ class ServiceCore:
     def view(self, robot_id: str, node_id: str, data: bytes, session_id: str | None = None,
              owner: str = ANONYMOUS) -> tuple[dict, bool]:
         """The post-rotation view of the robot's pending node: (answer, replayed)."""
-        t0 = time.perf_counter()
-        img, t_dec = self._decode(data, (owner, robot_id))
+        clock = Stopwatch()
+        img, _ = self._decode(data, (owner, robot_id), clock)
         sha = sha256(data)
+        ts = time.perf_counter()
         with self.store.transaction(robot_id) as txn:
             state, _ = self._load(txn, robot_id, session_id=session_id)
+            clock.add("store", time.perf_counter() - ts)
             sid = txn.session_id or secrets.token_hex(8)
             self._check_view_target(txn, state, node_id, sha)
-            with self._inference.slot((owner, robot_id)):
-                req = ViewRequest(node_id=node_id, image=img, sha=sha, now=time.time(), decode_ms=t_dec, started=t0)
+            with self._inference.slot((owner, robot_id)) as waited:
+                clock.add("queued", waited)
+                req = ViewRequest(node_id=node_id, image=img, sha=sha, now=time.time(), clock=clock)
                 answer, replayed, events = self.engine.view(state, req)
             if replayed:
                 answer = dict(answer)
             self._stamp(answer, sid, False)
             if not replayed:
-                self._save(txn, state, sid, txn.owner or ANONYMOUS)
+                self._save(txn, state, sid, txn.owner or ANONYMOUS, clock)
         log.info("robot %s node %s: view labelled %s%s", robot_id, node_id, answer.get("label"), " (replay)" if replayed else "")
-        return self._done(answer, replayed, events, t0)
+        return self._done(answer, replayed, events, clock)
 
     # ---- reading and ending sessions ---------------------------------------------------------------
     def map(self, robot_id: str) -> dict:

@@ -42,12 +42,21 @@ def sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-class Stopwatch:
-    """Milliseconds per stage of one request: the answer's ``timings_ms``."""
+STAGES = ("queued", "decode", "gate", "classifier", "policy", "store")
 
-    def __init__(self, decode_ms: float = 0.0, started: float | None = None):
-        self.ms = {"decode": decode_ms, "policy": 0.0, "classifier": 0.0}
+
+class Stopwatch:
+    """Milliseconds per stage of one request: the answer's ``timings_ms``, every stage of ``STAGES``
+    (0.0 where it did not run) and ``total``. ``queued`` is the time spent waiting for a decode or
+    inference slot."""
+
+    def __init__(self, started: float | None = None):
+        self.ms = dict.fromkeys(STAGES, 0.0)
+        self.written_ms = 0.0  # the session's write, after the answer is fixed (the metrics count it as store)
         self.started = time.perf_counter() if started is None else started
+
+    def add(self, name: str, seconds: float) -> None:
+        self.ms[name] += seconds * 1000
 
     @contextlib.contextmanager
     def stage(self, name: str) -> Iterator[None]:
@@ -74,8 +83,7 @@ class NodeRequest:
     new_path: bool = False
     abandon_pending: bool = False
     now: float = field(default_factory=time.time)
-    decode_ms: float = 0.0
-    started: float | None = None  # perf_counter() when the request arrived
+    clock: Stopwatch = field(default_factory=Stopwatch)  # started when the request arrived; decode and queue time in it
 
 
 @dataclass(frozen=True)
@@ -86,8 +94,7 @@ class ViewRequest:
     image: Image.Image
     sha: str
     now: float = field(default_factory=time.time)
-    decode_ms: float = 0.0
-    started: float | None = None
+    clock: Stopwatch = field(default_factory=Stopwatch)
 
 
 class Step(NamedTuple):
@@ -119,7 +126,7 @@ class Engine:
         if stored is not None:
             return Step(stored, True, [])
         events: list[str] = []
-        clock = Stopwatch(req.decode_ms, req.started)
+        clock = req.clock
         abandoned = self._settle_pending(state, req, clock, events)
         first = state.prev is None or req.new_path
         node = self._new_node(state, req, first)
@@ -141,7 +148,7 @@ class Engine:
             return Step(stored["response"], True, [])
         if not awaited:
             self._refuse_view(state, req.node_id)
-        clock = Stopwatch(req.decode_ms, req.started)
+        clock = req.clock
         events: list[str] = []
         if p.gated:
             fields = self.lookaround.view(state, req.image, req.now, events, clock)

@@ -63,7 +63,9 @@ class FairSlots:
         self.robots.take(owner[1])
 
     @contextlib.contextmanager
-    def slot(self, owner: Owner) -> Iterator[None]:
+    def slot(self, owner: Owner) -> Iterator[float]:
+        """Holds one slot; yields the seconds spent waiting for it (the answer's ``queued`` stage)."""
+        asked = time.monotonic()
         with self.guard:
             if self.free > 0 and not self.waiting:
                 self.free -= 1
@@ -76,7 +78,7 @@ class FairSlots:
             granted.wait()  # the releaser took the slot for this waiter
         t0 = time.monotonic()
         try:
-            yield
+            yield t0 - asked
         finally:
             now = time.monotonic()
             with self.guard:

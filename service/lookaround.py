@@ -67,7 +67,8 @@ class LookAroundSteps:
                  clock) -> dict:
         """Decide until the node is done or a turn is needed; returns the answer's fields."""
         while True:
-            action, q = self._q(look, price)
+            with clock.stage("policy"):
+                action, q = self._q(look, price)
             if action == G.ACCEPT:
                 return self._accept(state, node, look, now, q)
             turn = (int(G.ANGLE_HOPS[action]) - look.offset) * VIEW_STEP
@@ -127,8 +128,9 @@ class LookAroundSteps:
     def start(self, state: SessionState, node: NodeDraft, img, first: bool, now: float, events: list[str], clock) -> dict:
         """A new node's frame (``node`` built by the Engine). Returns the answer's fields."""
         rt = self.rt
-        with clock.stage("policy"):
+        with clock.stage("gate"):
             gf, gp = rt.gate(img)
+        with clock.stage("policy"):
             prev = None if first else state.prev
             n = len(rt.labels)
             prior = uniform(n) if prev is None else transition(np.asarray(prev.belief, np.float64), rt.rule.stay_prob)

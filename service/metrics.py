@@ -31,7 +31,7 @@ class Metrics:
         self.decisions = Counter("scenepolicy_decisions", "node decisions by kind (inherit, recognize, rotate, abandoned)",
                                  ["decision"], registry=r)
         self.classifier_runs = Counter("scenepolicy_classifier_runs", "classifier runs", registry=r)
-        self.stage_seconds = Histogram("scenepolicy_stage_seconds", "latency of a stage (decode, policy, classifier, store)",
+        self.stage_seconds = Histogram("scenepolicy_stage_seconds", "latency of a stage (queued, decode, gate, classifier, policy, store)",
                                        ["stage"], buckets=STAGE_BUCKETS, registry=r)
         self.errors = Counter("scenepolicy_errors", "error answers by code", ["code"], registry=r)
         self.evictions = Counter("scenepolicy_session_evictions", "sessions expired after the idle TTL", registry=r)

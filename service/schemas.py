@@ -229,9 +229,14 @@ class NodeForm(NodeQuery):
 
 
 class Timings(BaseModel):
+    """Milliseconds per stage of one request inside the service, 0.0 where a stage did not run."""
+
+    queued: float = Field(0.0, description="waiting for a decode or inference slot, ms")
     decode: float = Field(0.0, description="image decode + preprocessing, ms")
-    policy: float = Field(0.0, description="policy features and Q values, ms")
+    gate: float = Field(0.0, description="the gate's features and scene probabilities (gated bundles), ms")
     classifier: float = Field(0.0, description="classifier runs, ms")
+    policy: float = Field(0.0, description="policy features and Q values, ms")
+    store: float = Field(0.0, description="reading the robot's session from the store, ms (its write follows the answer)")
     total: float = Field(0.0, description="whole request inside the service, ms")
 
 

@@ -115,7 +115,9 @@ def test_inherit_branch(client, walks):
     assert m["edges"] == [{"source": "a", "target": "b", "path": 0}]
     for k in ("robot_id", "node_id", "timings_ms", "bundle"):
         assert k in j
-    assert set(j["timings_ms"]) == {"decode", "policy", "classifier", "total"}
+    assert set(j["timings_ms"]) == {"queued", "decode", "gate", "classifier", "policy", "store", "total"}
+    t = j["timings_ms"]
+    assert t["store"] > 0 and t["gate"] == 0.0 and t["total"] >= sum(v for k, v in t.items() if k != "total")
 
 
 def test_rotate_view_pending_abandon_and_idempotency(client, walks):
