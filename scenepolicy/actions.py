@@ -16,11 +16,6 @@ VIEW_STEP_DEG: int = 30
 DEFAULT_LABELS: tuple[str, ...] = ("bathroom", "bedroom", "dining_room", "kitchen", "living_room")
 
 
-def angle_of(action: int) -> int | None:
-    """Yaw change of an action in degrees, None for ``inherit``."""
-    return ANGLES[action]
-
-
 def view_hops(action: int, step_deg: int = VIEW_STEP_DEG) -> int:
     """Number of clockwise view hops an action moves (negative = counter-clockwise)."""
     angle = ANGLES[action]

@@ -5,6 +5,11 @@ every other robot's small frame by the whole queue. Here a freed slot goes to th
 API key, then whose robot, holds the fewest slots now and has used the least slot time lately
 (seconds held, halved every ``half_life_s``); arrival order breaks ties. A robot that sends small
 frames waits at most for the slots in progress, whatever another client has queued.
+
+Within a key's share, a robot waiting mid-turn (the rotated view of a node it has started) goes
+before new nodes: its answer is what the robot stands still for, and each such request follows
+one of the robot's own nodes, so the share among keys still holds, and among robots too (a robot
+has at most one node awaiting a view).
 """
 
 from __future__ import annotations
@@ -50,12 +55,12 @@ class FairSlots:
         self.free = n
         self.guard = threading.Lock()
         self.keys, self.robots = _Usage(half_life_s), _Usage(half_life_s)
-        self.waiting: list[tuple[int, Owner, threading.Event]] = []
+        self.waiting: list[tuple[int, Owner, bool, threading.Event]] = []
         self.order = itertools.count()
 
-    def _rank(self, waiter: tuple[int, Owner, threading.Event], now: float):
-        seq, (key, robot), _ = waiter
-        return (self.keys.held.get(key, 0), self.keys.recent(key, now), self.robots.held.get(robot, 0),
+    def _rank(self, waiter: tuple[int, Owner, bool, threading.Event], now: float):
+        seq, (key, robot), mid_turn, _ = waiter
+        return (self.keys.held.get(key, 0), self.keys.recent(key, now), not mid_turn, self.robots.held.get(robot, 0),
                 self.robots.recent(robot, now), seq)
 
     def _take(self, owner: Owner) -> None:  # under guard
@@ -63,8 +68,9 @@ class FairSlots:
         self.robots.take(owner[1])
 
     @contextlib.contextmanager
-    def slot(self, owner: Owner) -> Iterator[float]:
-        """Holds one slot; yields the seconds spent waiting for it (the answer's ``queued`` stage)."""
+    def slot(self, owner: Owner, mid_turn: bool = False) -> Iterator[float]:
+        """Holds one slot; yields the seconds spent waiting for it (the answer's ``queued`` stage).
+        ``mid_turn``: a robot's rotated view, served before new nodes within its key's share."""
         asked = time.monotonic()
         with self.guard:
             if self.free > 0 and not self.waiting:
@@ -73,7 +79,7 @@ class FairSlots:
                 granted = None
             else:
                 granted = threading.Event()
-                self.waiting.append((next(self.order), owner, granted))
+                self.waiting.append((next(self.order), owner, mid_turn, granted))
         if granted is not None:
             granted.wait()  # the releaser took the slot for this waiter
         t0 = time.monotonic()
@@ -88,6 +94,6 @@ class FairSlots:
                     best = min(self.waiting, key=lambda w: self._rank(w, now))
                     self.waiting.remove(best)
                     self._take(best[1])
-                    best[2].set()
+                    best[3].set()
                 else:
                     self.free += 1

@@ -132,11 +132,13 @@ class Runtime:
 
     def normalise(self, crop: np.ndarray, spec: InputSpec | None = None) -> np.ndarray:
         """uint8 (H, W, 3) -> float32 (3, H, W), the same arithmetic as scenepolicy.preprocess.to_array
-        (with the classifier's spec unless another is given)."""
+        (with the classifier's spec unless another is given): one float32 copy, already in channel
+        order, then the subtraction and the division in place."""
         spec = spec or self.spec
-        arr = np.asarray(crop, dtype=np.float32)
-        arr = (arr - np.asarray(spec.mean, np.float32)) / np.asarray(spec.std, np.float32)
-        return np.ascontiguousarray(arr.transpose(2, 0, 1))
+        arr = np.asarray(crop).transpose(2, 0, 1).astype(np.float32, order="C")
+        arr -= np.asarray(spec.mean, np.float32)[:, None, None]
+        arr /= np.asarray(spec.std, np.float32)[:, None, None]
+        return arr
 
     def features(self, x: np.ndarray) -> np.ndarray:
         return self._run("backbone", "features", {"image": x[None]})[0]
@@ -150,11 +152,9 @@ class Runtime:
         """The frame resized and centre-cropped to the gate's input, uint8 (h, w, 3)."""
         return np.asarray(resize_crop(img, self.gate_spec.height, self.gate_spec.width), dtype=np.uint8)
 
-    def gate(self, img: Image.Image) -> tuple[np.ndarray, np.ndarray]:
-        """The gate on one frame: (features, scene probabilities). The frame is read at the gate's
-        size: the crop the service made from the original at decoding, else one made here."""
-        crop = img.info.get("gate_crop")
-        x = self.normalise(self.gate_crop(img) if crop is None else crop, self.gate_spec)
+    def gate(self, crop: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The gate on one frame at the gate's size (``gate_crop``): (features, scene probabilities)."""
+        x = self.normalise(crop, self.gate_spec)
         f = self._run("gate_backbone", "features", {"image": x[None]})[0]
         return f, self._run("gate_head", "probs", {"features": f[None]})[0]
 
@@ -188,7 +188,7 @@ class Runtime:
             if self.kind == "gated":
                 from scenepolicy import gated_state as G
 
-                _, gp = self.gate(Image.new("RGB", (self.spec.width, self.spec.height), (127, 127, 127)))
+                _, gp = self.gate(np.full((self.gate_spec.height, self.gate_spec.width, 3), 127, np.uint8))
                 q = self.lookaround_q(G.placeholder_state(gp, self.default_price, self.state_parts))
             else:
                 pf = self.policy_features(x, f)

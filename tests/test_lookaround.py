@@ -340,13 +340,14 @@ def test_service_gate_reads_the_frame_as_training_does(gated_bundle, tmp_path):
     training and the evaluation read), not a resize of the classifier's crop."""
     from scenepolicy.preprocess import read_array
     from scenepolicy.service.core import ServiceCore
+    from scenepolicy.service.frames import Frame
     from scenepolicy.training.gated_eval import BundleGate
 
     f = tmp_path / "frame.jpg"
     f.write_bytes(jpeg(11, size=60))  # under twice the input size: no draft decoding
     core = ServiceCore(Settings(bundle=gated_bundle))
-    img, _ = core._decode(f.read_bytes())
-    served, _ = core.runtime.gate(img)
+    frame = Frame.decode(core.runtime, f.read_bytes(), 4096, 4096)
+    served, _ = core.runtime.gate(frame.gate)
     gate = BundleGate(load_bundle(gated_bundle))
     offline = gate.features(read_array(f, gate.spec)[None])[0]
     np.testing.assert_allclose(served, offline, atol=1e-5)

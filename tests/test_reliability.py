@@ -101,9 +101,9 @@ def test_sixteen_large_sixteen_bit_images_at_once_stay_bounded(shared_bundle):
 
 
 def test_decodes_run_at_most_max_concurrent_decode_at_once(shared_bundle, monkeypatch):
-    import scenepolicy.service.core as core_mod
+    import scenepolicy.service.frames as frames_mod
 
-    real, lock, now, most = core_mod.decode, threading.Lock(), [0], [0]
+    real, lock, now, most = frames_mod.decode, threading.Lock(), [0], [0]
 
     def counting(*a, **k):
         with lock:
@@ -116,7 +116,7 @@ def test_decodes_run_at_most_max_concurrent_decode_at_once(shared_bundle, monkey
             with lock:
                 now[0] -= 1
 
-    monkeypatch.setattr(core_mod, "decode", counting)
+    monkeypatch.setattr(frames_mod, "decode", counting)
     with app_client(shared_bundle, max_concurrent_decode=2) as c:
         with ThreadPoolExecutor(8) as ex:
             rs = list(ex.map(lambda i: post(c, f"dec-{i}", IMAGES[i % len(IMAGES)]), range(8)))
@@ -299,28 +299,29 @@ def test_bytes_written_per_node_do_not_grow_with_the_map(redis_server, shared_bu
     assert state_bytes < 64 * 1024 and r.llen("grow:m:grow") == len(m["nodes"])
 
 
-@pytest.mark.parametrize("store", ["memory", "redis"])
-def test_trimmed_map_equals_the_engines_own_trimming(store, shared_bundle, request):
-    """The store keeps the last max_map_nodes nodes; the answer equals a session kept whole by the engine."""
-    from scenepolicy.service.engine import Engine, NodeRequest, SessionState, sha256
-    from scenepolicy.service.images import decode
+def _trimmed(whole: dict, keep: int) -> dict:
+    """A whole map cut to its last ``keep`` nodes, with the edges between the nodes kept."""
+    nodes = whole["nodes"][-keep:]
+    ids = {n["node_id"] for n in nodes}
+    return {**whole, "nodes": nodes, "edges": [e for e in whole["edges"] if e["source"] in ids and e["target"] in ids],
+            "dropped_nodes": whole["dropped_nodes"] + len(whole["nodes"]) - len(nodes)}
 
+
+@pytest.mark.parametrize("store", ["memory", "redis"])
+def test_trimmed_map_equals_a_whole_map_trimmed(store, shared_bundle, request):
+    """The store keeps the last max_map_nodes nodes; the answer equals a session kept whole, trimmed."""
     extra = {}
     if store == "redis":
         extra = dict(store=request.getfixturevalue("redis_server").url, store_prefix=f"trim{time.monotonic_ns()}:")
-    with app_client(shared_bundle, max_map_nodes=10, **extra) as c:
-        rt = c.app.state.core.runtime
-        ref_engine = Engine(rt, 10, 64)
-        ref = SessionState(robot_id="trim", created_at=0.0, updated_at=0.0)
+    with app_client(shared_bundle, max_map_nodes=10, **extra) as c, app_client(shared_bundle) as whole:
         for i in range(25):
             img = IMAGES[i % len(IMAGES)]
-            new = i % 9 == 0
-            r = post(c, "trim", img, node_id=f"t{i}", abandon_pending="true", new_path=str(new).lower())
-            assert r.status_code == 200
-            ref_engine.start(ref, NodeRequest(image=decode(img), sha=sha256(img), node_id=f"t{i}", new_path=new,
-                                              abandon_pending=True, now=0.0))
+            new = str(i % 9 == 0).lower()
+            for client in (c, whole):
+                r = post(client, "trim", img, node_id=f"t{i}", abandon_pending="true", new_path=new)
+                assert r.status_code == 200
         m = c.get("/v1/robots/trim/map").json()
-    want = ref_engine.map_of(ref)
+        want = _trimmed(whole.get("/v1/robots/trim/map").json(), 10)
     assert [n["node_id"] for n in m["nodes"]] == [n["node_id"] for n in want["nodes"]]
     assert [n["label"] for n in m["nodes"]] == [n["label"] for n in want["nodes"]]
     assert m["edges"] == want["edges"] and len(m["nodes"]) == 10
@@ -401,19 +402,17 @@ def test_waiters_for_a_busy_robot_are_capped(shared_bundle):
 
 def test_sessions_of_the_older_redis_layout_are_read_and_converted(redis_server, shared_bundle):
     """A state written whole (map inside) under s:<robot> by the previous version goes on."""
-    from scenepolicy.service.engine import Engine, NodeRequest, SessionState, sha256
-    from scenepolicy.service.images import decode
+    from scenepolicy.service import session
 
     r = redis_lib.Redis.from_url(redis_server.url)
-    with app_client(shared_bundle, store=redis_server.url, store_prefix="legacy:") as c:
-        eng = Engine(c.app.state.core.runtime, 5000, 64)
-        old = SessionState(robot_id="old", created_at=1.0, updated_at=1.0)
+    with app_client(shared_bundle, store=redis_server.url, store_prefix="legacy:") as c, app_client(shared_bundle) as writer:
         for i in range(4):
-            eng.start(old, NodeRequest(image=decode(IMAGES[i]), sha=sha256(IMAGES[i]), node_id=f"o{i}", abandon_pending=True,
-                                       now=2.0))
+            assert post(writer, "old", IMAGES[i], node_id=f"o{i}", abandon_pending="true").status_code == 200
+        snap = writer.app.state.core.store.snapshot("old")
+        old = session.full_state(snap.blob, snap.records)  # the state with its whole map inside: the older layout
         r.set("legacy:s:old", old.to_bytes(), px=60_000)
         m = c.get("/v1/robots/old/map").json()
-        want = eng.map_of(old)
+        want = c.app.state.core.map_of(old)
         assert [n["node_id"] for n in m["nodes"]] == [n["node_id"] for n in want["nodes"]] and m["edges"] == want["edges"]
         nxt = post(c, "old", IMAGES[5], node_id="o4", abandon_pending="true")
         assert nxt.status_code == 200 and nxt.json()["index"] == 5 and nxt.json()["first_node"] is False

@@ -502,7 +502,7 @@ def test_the_stores_round_trip_the_typed_state(store, kind, request, two_input_b
         for rec in snap.records:
             assert MapRecord.model_validate_json(rec).model_dump_json(exclude_unset=True).encode() == rec
         api_map = c.get(f"/v1/robots/{robot}/map").json()
-        mine = json.loads(json.dumps(c.app.state.core.engine.map_of(session.full_state(snap.blob, snap.records))))
+        mine = json.loads(json.dumps(c.app.state.core.map_of(session.full_state(snap.blob, snap.records))))
         shown = [{k: n[k] for k in api} for n, api in zip(mine.pop("nodes"), api_map["nodes"])]  # the API shows fewer fields
         assert shown == api_map.pop("nodes") and len(shown) >= 5
         assert mine == {k: v for k, v in api_map.items() if k != "session_id"}

@@ -1,0 +1,72 @@
+"""The decode and inference slots (service/fairshare.py): who gets a freed slot."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from scenepolicy.service.fairshare import FairSlots
+
+
+def _served_order(slots: FairSlots, waiters: list[tuple[tuple[str, str], bool]]) -> list[int]:
+    """Holds the only slot, queues ``waiters`` (owner, mid_turn) in that order, then frees it: the
+    order in which they got it."""
+    order: list[int] = []
+    lock = threading.Lock()
+
+    def wait(i: int, owner, mid_turn: bool) -> None:
+        with slots.slot(owner, mid_turn=mid_turn):
+            with lock:
+                order.append(i)
+
+    with slots.slot(("holder", "holder")) as waited:
+        assert waited < 0.5  # a free slot is taken at once
+        threads = []
+        for i, (owner, mid_turn) in enumerate(waiters):
+            t = threading.Thread(target=wait, args=(i, owner, mid_turn))
+            t.start()
+            threads.append(t)
+            while len(slots.waiting) < i + 1:  # queued in this order
+                time.sleep(0.001)
+    for t in threads:
+        t.join(5)
+    return order
+
+
+def test_a_robot_mid_turn_goes_before_new_nodes():
+    key = "fleet"
+    order = _served_order(FairSlots(1), [((key, "a"), False), ((key, "b"), False), ((key, "c"), True)])
+    assert order[0] == 2, order
+
+
+def test_the_share_among_keys_holds_before_a_turn():
+    """A key that holds slot time recently waits behind another key's new node, even mid-turn."""
+    slots = FairSlots(1)
+    with slots.slot(("busy", "r0")):
+        time.sleep(0.05)  # the key "busy" has used slot time lately
+    order = _served_order(slots, [(("busy", "r1"), True), (("quiet", "q1"), False)])
+    assert order == [1, 0], order
+
+
+def test_the_share_among_robots_holds_among_new_nodes():
+    slots = FairSlots(1)
+    with slots.slot(("k", "greedy")):
+        time.sleep(0.05)
+    order = _served_order(slots, [(("k", "greedy"), False), (("k", "other"), False)])
+    assert order == [1, 0], order
+
+
+def test_the_wait_is_measured():
+    slots = FairSlots(1)
+    got: list[float] = []
+
+    def later() -> None:
+        with slots.slot(("k", "b")) as waited:
+            got.append(waited)
+
+    with slots.slot(("k", "a")):
+        t = threading.Thread(target=later)
+        t.start()
+        time.sleep(0.1)
+    t.join(5)
+    assert got and got[0] >= 0.09, got
