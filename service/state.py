@@ -8,7 +8,8 @@ memory, the pending node, the recent answers and the counters); the map is ``nod
 were set (``exclude_unset``): a key is present in the JSON exactly when the engine set it, as in
 the dicts of the state's first layout (version 1), so states written by earlier versions load
 unchanged and this version writes the same JSON. The stored answers are typed dicts (the
-service's own answers, many per state: no validation on each request). ``to_bytes`` /
+service's own answers, many per state: no validation on each request; kept as their JSON text until
+one is read, ``service.stored_answers``). ``to_bytes`` /
 ``from_bytes`` round-trip (tests/test_service_contract.py checks it on states written by the
 previous version and through both stores).
 """
@@ -17,7 +18,6 @@ from __future__ import annotations
 
 import base64
 import json
-from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal, TypedDict, Union
 
@@ -25,6 +25,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, TypeAdapter
 
 from scenepolicy.service.schemas import Pose
+from scenepolicy.service.stored_answers import StoredAnswers, split_record
 
 STATE_VERSION = 1
 
@@ -207,25 +208,33 @@ class SessionState:
     nodes: list[NodeRecord] = field(default_factory=list)
     edges: list[Edge] = field(default_factory=list)
     dropped: int = 0
-    answers: "OrderedDict[str, AnswerEntry]" = field(default_factory=OrderedDict)  # node id -> its answers, oldest first
+    answers: StoredAnswers = field(default_factory=StoredAnswers)  # node id -> its answers (AnswerEntry), oldest first
     price: tuple[float, float] | None = None  # gated bundles: (per classifier run, per 30 degrees), set by the robot
 
-    def to_dict(self) -> dict[str, Any]:
-        return {
+    def to_dict(self, answers: bool = True) -> dict[str, Any]:
+        d = {
             "robot_id": self.robot_id, "created_at": self.created_at, "updated_at": self.updated_at,
             "node_count": self.node_count, "path": self.path,
             "prev": None if self.prev is None else self.prev.dump(),
             "pending": None if self.pending is None else self.pending.dump(),
             "nodes": [n.dump() for n in self.nodes], "edges": [e.dump() for e in self.edges],
-            "dropped": self.dropped, "answers": [[k, v] for k, v in self.answers.items()],
+            "dropped": self.dropped, "answers": [[k, v] for k, v in self.answers.items()] if answers else None,
             "price": None if self.price is None else list(self.price),
         }
+        if not answers:
+            del d["answers"]
+        return d
 
     def to_bytes(self) -> bytes:
-        return json.dumps({**self.to_dict(), "v": STATE_VERSION}, separators=(",", ":")).encode()
+        """The same JSON as ``json.dumps({**self.to_dict(), "v": STATE_VERSION})`` without spaces; the
+        stored answers are spliced in as their text (``service.stored_answers``)."""
+        d = self.to_dict(answers=False)
+        head = json.dumps({k: d[k] for k in d if k != "price"}, separators=(",", ":")).encode()
+        tail = json.dumps({"price": d["price"], "v": STATE_VERSION}, separators=(",", ":")).encode()
+        return head[:-1] + b',"answers":' + self.answers.text() + b"," + tail[1:]
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "SessionState":
+    def from_dict(cls, d: dict[str, Any], answers: StoredAnswers | None = None) -> "SessionState":
         return cls(
             robot_id=d["robot_id"], created_at=d["created_at"], updated_at=d["updated_at"],
             node_count=d.get("node_count", 0), path=d.get("path", 0),
@@ -234,13 +243,16 @@ class SessionState:
             nodes=[NodeRecord.model_validate(n) for n in d.get("nodes", ())],
             edges=[Edge.model_validate(e) for e in d.get("edges", ())],
             dropped=d.get("dropped", 0),
-            answers=OrderedDict((k, v) for k, v in d.get("answers", ())),
+            answers=answers if answers is not None else StoredAnswers((k, v) for k, v in d.get("answers", ())),
             price=None if d.get("price") is None else tuple(d["price"]),
         )
 
     @classmethod
     def from_bytes(cls, blob: bytes) -> "SessionState":
-        return cls.from_dict(json.loads(blob))
+        split = split_record(blob)
+        if split is None:  # a record of another layout: parsed whole
+            return cls.from_dict(json.loads(blob))
+        return cls.from_dict(*split)
 
     def node_ids(self) -> set[str]:
         ids = {n.node_id for n in self.nodes}
