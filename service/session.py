@@ -2,13 +2,13 @@
 recent answers, counters) in one record whose size does not depend on the map, and the map as
 appended node records.
 
-``StoredSession`` is the engine's ``SessionState`` (``service.state``) with ``nodes`` replaced by
-``StoredMap``: the engine appends to it and asks for its length and ids as before, but the nodes
+``StoredSession`` is the node step's ``SessionState`` (``service.state``) with ``nodes`` replaced by
+``StoredMap``: the node step appends to it and asks for its length and ids as before, but the nodes
 already stored stay in the store (their ids are looked up there one at a time); only the nodes a
 request adds are written, each as one ``MapRecord`` ``{"node": ..., "edge": ...}`` (the edge from
 the previous node of its path, or null). Trimming past ``max_map_nodes`` happens in the store
-(oldest records first), and a read drops the edges whose source was trimmed: the same map the
-engine's own trimming gives.
+(oldest records first), and a read drops the edges whose source was trimmed: the whole map cut to
+its last ``max_map_nodes`` nodes (tests/test_reliability.py holds the two equal).
 """
 
 from __future__ import annotations

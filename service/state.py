@@ -1,11 +1,11 @@
-"""A robot's session state, typed: what the engine reads and writes per node, and how the stores
+"""A robot's session state, typed: what the node step (``service.node_step``) reads and writes per node, and how the stores
 serialise it.
 
 ``SessionState`` is the state record (one per robot, bounded: it holds the previous node's
 memory, the pending node, the recent answers and the counters); the map is ``nodes`` (one
 ``NodeRecord`` per labelled node) and ``edges``, which the stores keep as appended records
 (``service.session``). The records are pydantic models serialised with only the fields that
-were set (``exclude_unset``): a key is present in the JSON exactly when the engine set it, as in
+were set (``exclude_unset``): a key is present in the JSON exactly when the node step set it, as in
 the dicts of the state's first layout (version 1), so states written by earlier versions load
 unchanged and this version writes the same JSON. The stored answers are typed dicts (the
 service's own answers, many per state: no validation on each request; kept as their JSON text until
@@ -34,7 +34,7 @@ View = Literal["initial", "rotated", "none", "initial_abandoned"]
 
 
 class Record(BaseModel):
-    """A stored record: unknown keys are ignored, assignments are not validated (the engine writes
+    """A stored record: unknown keys are ignored, assignments are not validated (the node step writes
     these in its hot path), and dumps leave out the fields never set."""
 
     model_config = ConfigDict(extra="ignore")
