@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from scenepolicy import gated_state as G
-from scenepolicy.actions import ACTIONS, ROTATE_0, VIEW_STEP_DEG
+from scenepolicy.actions import ACTIONS, VIEW_STEP_DEG
 from scenepolicy.labelling import fuse, transition, uniform
 from scenepolicy.service.frames import Frame
 from scenepolicy.service.policy import Choice, Labelled, Next, Policy

@@ -1,5 +1,5 @@
-"""A robot's session state, typed: what the node step (``service.node_step``) reads and writes per node, and how the stores
-serialise it.
+"""A robot's session state, typed: what the node step (``service.node_step``) reads and writes per
+node, and how the stores serialise it.
 
 ``SessionState`` is the state record (one per robot, bounded: it holds the previous node's
 memory, the pending node, the recent answers and the counters); the map is ``nodes`` (one
