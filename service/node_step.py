@@ -133,7 +133,7 @@ class NodeStep:
                 state.price = (prices[0] if prices[0] is not None else run, prices[1] if prices[1] is not None else turn)
             with self.inference.slot(who) as waited:
                 clock.add("queued", waited)
-                answer, events = self._arrive(state, frame, sha, node_id, pose, new_path, abandon_pending, time.time(), clock)
+                answer, events = self.arrive(state, frame, sha, node_id, pose, new_path, abandon_pending, time.time(), clock)
             self._save(txn, state, self._stamp(answer, sid, created), owner, clock)
         log.info("robot %s node %s: %s", robot_id, answer["node_id"], answer["decision"])
         return self._done(answer, False, events, clock)
@@ -155,7 +155,7 @@ class NodeStep:
                 return self._done(self._stamp(dict(stored), sid, False), True, [], clock)
             with self.inference.slot(who, mid_turn=True) as waited:
                 clock.add("queued", waited)
-                answer, events = self._see(state, frame, sha, time.time(), clock)
+                answer, events = self.see(state, frame, sha, time.time(), clock)
             self._save(txn, state, self._stamp(answer, sid, False), txn.owner or ANONYMOUS, clock)
         log.info("robot %s node %s: view labelled %s", robot_id, node_id, answer.get("label"))
         return self._done(answer, False, events, clock)
@@ -231,7 +231,9 @@ class NodeStep:
         raise ApiError("unknown_node", detail)
 
     # ---- 3. gate, decide, classify, fuse -----------------------------------------------------------
-    def _arrive(self, state: SessionState, frame: Frame, sha: str, node_id: str | None, pose: Pose | None,
+    # ``arrive`` and ``see`` act on a session held by the caller, without store or slots: what the
+    # requests above run in their slot, and what the serving benchmark's compute limit runs alone
+    def arrive(self, state: SessionState, frame: Frame, sha: str, node_id: str | None, pose: Pose | None,
                 new_path: bool, abandon_pending: bool, now: float, clock: Stopwatch) -> Step:
         events: list[str] = []
         abandoned = self._settle_pending(state, abandon_pending, now, clock, events)
@@ -243,7 +245,7 @@ class NodeStep:
         events.append(answer["decision"])
         return Step(self._close(state, node.node_id, "initial", sha, answer, now, clock), events)
 
-    def _see(self, state: SessionState, frame: Frame, sha: str, now: float, clock: Stopwatch) -> Step:
+    def see(self, state: SessionState, frame: Frame, sha: str, now: float, clock: Stopwatch) -> Step:
         p = state.pending
         look = self.policy.resume(p)
         self.policy.fuse(look, self._classify(frame, clock), ACTIONS.index(p.action))
