@@ -25,14 +25,14 @@ from flamegraph import write_svg
 # frame that matches one (the server's framework code runs under every request)
 STAGES = (
     ("models (onnxruntime)", ("onnxruntime",)),
-    ("decode + crop", ("PIL/", "service/images.py", "preprocess.py", "normalise (", "crop (")),
-    ("session state + store", ("service/session.py", "service/state.py", "service/store.py", "service/memory.py")),
+    ("decode + crop", ("PIL/", "service/images.py", "service/frames.py", "preprocess.py", "normalise (", "crop (")),
+    ("session state + store", ("service/session.py", "service/state.py", "service/stored_answers.py", "service/store", "service/memory.py")),
     ("multipart + field parsing", ("multipart", "formparsers", "service/parsing.py")),
     ("logging", ("logging/",)),
     ("metrics", ("prometheus_client", "service/metrics.py")),
     ("inference slots (fair share)", ("service/fairshare.py",)),
     ("JSON + responses", ("json/", "JSONResponse.render", "jsonable_encoder")),
-    ("node logic (engine)", ("service/engine.py", "service/lookaround.py", "gated_state.py", "labelling.py")),
+    ("node logic (engine)", ("service/node_step.py", "service/policy.py", "service/dqn_policy.py", "service/lookaround.py", "gated_state.py", "labelling.py")),
 )
 LAYERS = (
     ("HTTP (uvicorn, h11, sockets)", ("h11", "uvicorn", "httptools", "service/protocol.py", "_SelectorSocketTransport")),

@@ -86,25 +86,24 @@ class Script:
 
 
 def _in_process(core, states: dict, req: Request) -> dict:
-    """One request through the service's decode and engine, no HTTP and no store."""
-    from scenepolicy.service.engine import NodeRequest, ViewRequest, sha256
+    """One request through the service's decode and node step, no HTTP and no store."""
+    from scenepolicy.service.frames import Frame
+    from scenepolicy.service.node_step import Stopwatch, fingerprint, sha256
     from scenepolicy.service.parsing import node_params
     from scenepolicy.service.state import SessionState
 
-    t0 = time.perf_counter()
     rid = req.fields["robot_id"]
     state = states.get(rid)
     if state is None:
         state = states[rid] = SessionState(robot_id=rid, created_at=time.time(), updated_at=time.time())
-    img, decode_ms = core._decode(req.image)
+    clock = Stopwatch()
+    with clock.stage("decode"):
+        frame = Frame.decode(core.runtime, req.image, core.settings.max_width, core.settings.max_height)
     if req.kind == "node":
         p = node_params(req.fields)
-        step = core.engine.start(state, NodeRequest(image=img, sha=sha256(req.image), node_id=p.node_id, pose=p.pose,
-                                                    new_path=p.new_path, now=time.time(), decode_ms=decode_ms, started=t0))
-    else:
-        step = core.engine.view(state, ViewRequest(node_id=req.node_id, image=img, sha=sha256(req.image), now=time.time(),
-                                                   decode_ms=decode_ms, started=t0))
-    return step[0]
+        sha = fingerprint(req.image, p.pose, p.new_path)
+        return core.steps.arrive(state, frame, sha, p.node_id, p.pose, p.new_path, False, time.time(), clock).answer
+    return core.steps.see(state, frame, sha256(req.image), time.time(), clock).answer
 
 
 def compute_limit(bundle: str, walks: dict[str, object], slots: int) -> tuple[dict, Script]:
