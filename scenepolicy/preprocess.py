@@ -63,7 +63,8 @@ MAX_RESIZE_AMPLIFICATION = 4.0
 
 
 def resize_crop(img: Image.Image, height: int, width: int) -> Image.Image:
-    img = img.convert("RGB")
+    if img.mode != "RGB":  # convert() copies even an RGB image: a whole frame per input size served
+        img = img.convert("RGB")
     if img.size == (width, height):
         return img
     w, h = img.size

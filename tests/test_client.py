@@ -479,3 +479,12 @@ def test_distribution_depends_on_httpx_and_pydantic_only():
     assert core == ["httpx", "pydantic"], reqs
     pyproject = Path(sc.__file__).resolve().parents[1] / "pyproject.toml"
     assert tomllib.loads(pyproject.read_text())["project"]["dependencies"] == ["httpx>=0.25", "pydantic>=2.5"]
+
+
+def test_the_sdk_types_every_stage_the_service_times():
+    """The SDK's ``Timings`` declares each stage of the service's answer schema, so a script reads
+    ``answer.timings_ms.queued`` typed rather than as an untyped extra."""
+    from scenepolicy.service.schemas import Timings as ServiceTimings
+    from scenepolicy_client.models import Timings
+
+    assert list(Timings.model_fields) == list(ServiceTimings.model_fields)

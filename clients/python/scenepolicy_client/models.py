@@ -36,9 +36,12 @@ PoseLike = Union[Pose, Sequence[float], Mapping[str, float], None]
 class Timings(_Model):
     """Server-side time of one request per stage, milliseconds (0 where a stage did not run)."""
 
+    queued: float = 0.0  # waiting for a decode or inference slot
     decode: float = 0.0
-    policy: float = 0.0
+    gate: float = 0.0
     classifier: float = 0.0
+    policy: float = 0.0
+    store: float = 0.0  # reading the robot's session
     total: float = 0.0
 
 
