@@ -287,6 +287,20 @@ def run(args) -> dict:
     }
 
 
+SERVING_LIMITS = REPO / "docs" / "bench" / "serving_limits.json"
+
+
+def measured_nodes_per_core(path: Path = SERVING_LIMITS) -> float:
+    """Labelled nodes/s per service core: 1000 over the server's CPU ms per labelled node that
+    ``bench/service_load.py --out`` measured over its load window (closed loop, 16 robots)."""
+    try:
+        ms = float(json.loads(path.read_text())["server_cpu_ms_per_node"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise UserError(f"{path}: no server_cpu_ms_per_node ({e}); run bench/service_load.py --out {path} "
+                        "or pass --service-nodes-per-core") from None
+    return round(1000.0 / ms, 1)
+
+
 def plan(res: dict, service_nodes_per_core: float, shard_memory_gib: float, cpu_headroom: float) -> list[dict]:
     """Fleets of 10,000 to 1,000,000 robots at one node every 2 s, from this run's per-node figures."""
     p2, mem = res["pass2"], res["memory_per_robot"]
@@ -348,13 +362,15 @@ def main() -> int:
     ap.add_argument("--max-map-nodes", type=int, default=5000, help="the service's --max-map-nodes (memory projection)")
     ap.add_argument("--max-stored-answers", type=int, default=64, help="the service's --max-stored-answers")
     ap.add_argument("--plan", action="store_true", help="add the capacity plan for 10,000 to 1,000,000 robots")
-    ap.add_argument("--service-nodes-per-core", type=float, default=49.6,
-                    help="labelled nodes/s one service core serves (default: BENCHMARKS.md's bench/scaling.py "
-                         "peak on Redis, 99.1 nodes/s with 2 workers on the 2-core machine)")
+    ap.add_argument("--service-nodes-per-core", type=float, default=None,
+                    help="labelled nodes/s one service core serves (default: 1000 over the server's CPU ms per "
+                         f"labelled node in {SERVING_LIMITS.relative_to(REPO)}, which bench/service_load.py writes)")
     ap.add_argument("--shard-memory-gib", type=float, default=24.0, help="session memory one primary holds")
     ap.add_argument("--cpu-headroom", type=float, default=0.5, help="share of a primary's core the plan uses")
     ap.add_argument("--json", action="store_true", help="print the result as JSON alone")
     args = ap.parse_args()
+    if args.plan and args.service_nodes_per_core is None:
+        args.service_nodes_per_core = measured_nodes_per_core()
     res = run(args)
     if args.plan:
         res["plan_inputs"] = {"service_nodes_per_core": args.service_nodes_per_core,
