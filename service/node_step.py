@@ -71,7 +71,7 @@ class Stopwatch:
         try:
             yield
         finally:
-            self.ms[name] += (time.perf_counter() - t0) * 1000
+            self.add(name, time.perf_counter() - t0)
 
     def timings(self) -> dict[str, float]:
         out = {k: round(v, 3) for k, v in self.ms.items()}
@@ -91,11 +91,11 @@ def sha256(data: bytes) -> str:
 def fingerprint(data: bytes, pose: Pose | None, new_path: bool) -> str:
     """What a retry must repeat to be answered from the stored answer: the image bytes, and the
     pose and new_path when given (a changed pose or new_path is another request: node_exists)."""
-    if pose is None and not new_path:
-        return sha256(data)
-    extra = json.dumps({"pose": None if pose is None else pose.model_dump(), "new_path": bool(new_path)},
-                       sort_keys=True).encode()
-    return sha256(data + b"\0" + extra)
+    h = hashlib.sha256(data)
+    if pose is not None or new_path:  # hashed after the image, as if appended (no copy of the image)
+        h.update(b"\0" + json.dumps({"pose": None if pose is None else pose.model_dump(), "new_path": bool(new_path)},
+                                     sort_keys=True).encode())
+    return h.hexdigest()
 
 
 def damaged(robot_id: str, damage: str) -> str:
