@@ -35,6 +35,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", default=None, help="bundle name (default: the classifier bundle's)")
     p.add_argument("--version", required=True,
                    help="bundle version, Semantic Versioning (e.g. 2.1.0): what the service reports; raise it for every rebuild")
+    p.add_argument("--label-free-policy", default=None,
+                   help="a second policy checkpoint whose state has no part per label (train gated --state label_free), "
+                        "kept beside --policy as graph lookaround_head_label_free: what `scenepolicy retarget` serves "
+                        "with other labels")
     p.add_argument("--n-parity", type=int, default=256, help="policy states checked against torch (default 256)")
     p.add_argument("--max-runs-per-node", type=float, default=None,
                    help="pick the default run price from the checkpoint's validation frontier: the most accurate price "
@@ -63,13 +67,37 @@ def _parity(net, onnx_path: Path, n_labels: int, parts: tuple[str, ...], n: int,
             "argmax_agreement": float((q_t.argmax(1) == q_o.argmax(1)).mean())}
 
 
+def _policy(path: str, labels) -> tuple:
+    """(net, checkpoint, state parts) of a gated policy checkpoint that this build can serve with ``labels``:
+    a label-aware policy only with the labels it was trained on, a label-free one with any."""
+    from scenepolicy import gated_state as G
+    from scenepolicy.training.gated.train_gated import load_gated_policy
+
+    net, ck = load_gated_policy(path)
+    names = tuple(str(n) for n, _ in ck["state_layout"])
+    free = G.label_free(names)
+    if not free and list(ck["labels"]) != list(labels):
+        raise UserError(f"{path}: policy labels {ck['labels']} differ from the classifier bundle's {list(labels)} "
+                        "(a label-aware policy serves only its own labels; a label-free one, train gated --state label_free, any)")
+    parts = G.known_layout(ck["state_layout"], len(labels) if not free else len(ck["labels"]))
+    if parts is None or ck["state_dim"] != G.state_dim(len(labels), parts):
+        raise UserError(f"{path}: state layout {ck['state_layout']} is not one this build assembles "
+                        f"({G.state_layout(len(labels))}): retrain it")
+    return net, ck, parts
+
+
+def _policy_record(ck: dict) -> dict:
+    return {"seed": ck.get("seed"), "step": ck.get("step"), "config": ck["config"], "val": ck.get("val"),
+            "val_frontier": ck.get("val_frontier"), "training_homes": ck.get("training_homes"),
+            "validation_homes": ck.get("validation_homes"), "labels": ck.get("labels")}
+
+
 def run(args: argparse.Namespace) -> int:
     from scenepolicy import gated_state as G
     from scenepolicy.bundle import check_version, load_bundle
     from scenepolicy.export import provenance as P
     from scenepolicy.export.bundle_builder import _prepare_out_dir, _swap_in
     from scenepolicy.training.onnx_graphs import export_lookaround_head
-    from scenepolicy.training.gated.train_gated import load_gated_policy
 
     check_version(args.version)
     src = load_bundle(args.classifier_bundle)
@@ -79,13 +107,13 @@ def run(args: argparse.Namespace) -> int:
     if not gate_info_path.is_file():
         raise UserError(f"{gate_dir}: no gate.json (write the gate with `scenepolicy train gate --out {gate_dir}`)")
     gate_info = json.loads(gate_info_path.read_text())
-    net, ck = load_gated_policy(args.policy)
-    if list(ck["labels"]) != list(src.labels):
-        raise UserError(f"{args.policy}: policy labels {ck['labels']} differ from the classifier bundle's {list(src.labels)}")
-    parts = G.known_layout(ck["state_layout"], len(src.labels))
-    if parts is None or ck["state_dim"] != G.state_dim(len(src.labels), parts):
-        raise UserError(f"{args.policy}: state layout {ck['state_layout']} is not one this build assembles "
-                        f"({G.state_layout(len(src.labels))}): retrain it")
+    net, ck, parts = _policy(args.policy, src.labels)
+    alt = None
+    if getattr(args, "label_free_policy", None):
+        alt = _policy(args.label_free_policy, src.labels)
+        if not G.label_free(alt[2]):
+            raise UserError(f"--label-free-policy {args.label_free_policy}: its state has a part per label "
+                            f"({[n for n in alt[2] if n not in G.LABEL_FREE_PARTS]}); train it with --state label_free")
     price = [float(v) for v in ck["default_price"]]
     if args.max_runs_per_node is not None:
         from scenepolicy.training.gated.train_gated import pick_default_price
@@ -109,11 +137,24 @@ def run(args: argparse.Namespace) -> int:
         graphs = {role: {"file": src.graph(role).file, "precision": src.graph(role).precision}
                   for role in ("backbone", "classifier_head")}
         graphs.update({role: {"file": f, "precision": "fp32"} for role, f in GRAPH_FILES.items()})
+        alt_policy = alt_parity = None
+        if alt is not None:
+            a_net, a_ck, a_parts = alt
+            export_lookaround_head(a_net, a_ck["state_dim"], tmp / "lookaround_head_label_free.onnx")
+            alt_parity = _parity(a_net, tmp / "lookaround_head_label_free.onnx", len(src.labels), a_parts, args.n_parity)
+            if alt_parity["max_abs_diff"] > 1e-3 or alt_parity["argmax_agreement"] < 0.99:
+                raise UserError(f"{args.label_free_policy}: the exported policy head disagrees with torch ({alt_parity}); not writing {out}")
+            graphs["lookaround_head_label_free"] = {"file": "lookaround_head_label_free.onnx", "precision": "fp32"}
+            a_price = [float(v) for v in a_ck["default_price"]]
+            alt_policy = {"name": "label_free", "state_dim": a_ck["state_dim"], "state_layout": [list(x) for x in a_ck["state_layout"]],
+                          "default_price": {"run": a_price[0], "turn": a_price[1]}}
         manifest = {
             "name": args.name or src.name, "version": args.version, "labels": list(src.labels),
             "input": src.manifest.input.model_dump(), "gate": {"input": gate_info["input"]},
-            "policy": {"kind": "gated", "state_dim": ck["state_dim"], "state_layout": [list(x) for x in ck["state_layout"]],
-                       "max_views": G.MAX_VIEWS, "default_price": {"run": price[0], "turn": price[1]}},
+            "policy": {"kind": "gated", "name": "label_free" if G.label_free(parts) else "label_aware",
+                       "state_dim": ck["state_dim"], "state_layout": [list(x) for x in ck["state_layout"]],
+                       "max_views": G.MAX_VIEWS, "default_price": {"run": price[0], "turn": price[1]},
+                       **({"label_free": alt_policy} if alt_policy else {})},
             "labelling": {"kind": "bayes", "stay_prob": float(ck["config"]["stay_prob"])},
             "precision": src.precision, "graphs": graphs,
         }
@@ -121,9 +162,8 @@ def run(args: argparse.Namespace) -> int:
         training = P.relative(P.jsonable({
             "classifier": src_training.get("classifier"),
             "gate": gate_info,
-            "policy": {"seed": ck.get("seed"), "step": ck.get("step"), "config": ck["config"], "val": ck.get("val"),
-                       "val_frontier": ck.get("val_frontier"), "training_homes": ck.get("training_homes"),
-                       "validation_homes": ck.get("validation_homes")},
+            "policy": _policy_record(ck),
+            **({"label_free_policy": _policy_record(alt[1])} if alt else {}),
         }))
         networks, data = P.describe(manifest, training)
         src_parity = src_prov.get("parity") or {}
@@ -142,8 +182,10 @@ def run(args: argparse.Namespace) -> int:
                        "gate_backbone": {"copied_from": "the gate folder (scenepolicy train gate)"},
                        "gate_head": {"copied_from": "the gate folder (scenepolicy train gate)"},
                        "lookaround_head": {k: v for k, v in (("exporter", head.exporter),
-                                                             ("fallback_reason", head.fallback_reason)) if v}},
-            "parity": {"passed": bool(src_parity.get("passed")), "classifier": src_parity, "lookaround_head": parity},
+                                                             ("fallback_reason", head.fallback_reason)) if v},
+                       **({"lookaround_head_label_free": {"checkpoint": args.label_free_policy}} if alt else {})},
+            "parity": {"passed": bool(src_parity.get("passed")), "classifier": src_parity, "lookaround_head": parity,
+                       **({"lookaround_head_label_free": alt_parity} if alt_parity else {})},
             "quantization": src_prov.get("quantization"),
             "training": training,
             "exported_with": P.tool_versions(),

@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("scenepolicy.training.evaluate", "evaluate methods on homes (`eval classifier` scores a classifier on photos)"),
     "import": ("scenepolicy.training.import_cli", "import external checkpoints (places365)"),
     "export": ("scenepolicy.export.cli", "export trained models to an ONNX bundle"),
+    "retarget": ("scenepolicy.export.retarget", "a bundle for your own labels from a folder of class photos (policy kept)"),
     "bundle": ("scenepolicy.bundle.cli", "print the manifest's JSON Schema, or check a bundle folder"),
     "serve": ("scenepolicy.service.cli", "run the HTTP service"),
     "replay": ("scenepolicy.clients.replay", "replay paths of AVD-format homes through a live server"),

@@ -41,10 +41,24 @@ DEFAULT_PRICE = (0.25, 0.02)  # (per classifier run, per 30 degrees turned): the
 # (``policy.state_layout``); every layout below stays servable, so older bundles keep working.
 LAYOUT_PARTS = ("prior", "belief", "belief_max_entropy", "gate_cur", "gate_prev", "gate_similarity", "run_similarity",
                 "views_taken", "angles_taken", "first_node", "nodes_since_run", "pose", "price")
-KNOWN_LAYOUTS = (LAYOUT_PARTS, tuple(p for p in LAYOUT_PARTS if p != "run_similarity"))
+# The label-free layout: no part depends on how many labels there are or how they are ordered
+# (sorted top-k probabilities, agreement between the gate and the belief, entropies, changes), so
+# one policy serves any label set. Ties count as a set: "the belief's top label" is every label
+# within TIE_EPS of the maximum (a uniform belief has all of them), so relabelling permutes nothing.
+LABEL_FREE_PARTS = ("belief_top", "belief_max_entropy", "prior_summary", "gate_top", "gate_agreement", "gate_similarity",
+                    "run_similarity", "views_taken", "angles_taken", "first_node", "nodes_since_run", "pose", "price")
+KNOWN_LAYOUTS = (LAYOUT_PARTS, tuple(p for p in LAYOUT_PARTS if p != "run_similarity"), LABEL_FREE_PARTS)
+TOP_K = 3  # sorted top-k probabilities; padded with zeros below k labels
+TIE_EPS = 1e-6
 _LABEL_WIDE = ("prior", "belief", "gate_cur", "gate_prev")  # one value per label
 _WIDTHS = {"belief_max_entropy": 2, "gate_similarity": 1, "run_similarity": 1, "views_taken": MAX_VIEWS,
-           "angles_taken": len(ANGLE_HOPS), "first_node": 1, "nodes_since_run": 1, "pose": len(POSE_PARTS), "price": 2}
+           "angles_taken": len(ANGLE_HOPS), "first_node": 1, "nodes_since_run": 1, "pose": len(POSE_PARTS), "price": 2,
+           "belief_top": TOP_K, "gate_top": TOP_K, "prior_summary": 4, "gate_agreement": 7}
+
+
+def label_free(parts) -> bool:
+    """True when no part of ``parts`` has one value per label (the policy serves any label set)."""
+    return not any(name in _LABEL_WIDE for name in parts)
 
 
 def state_layout(n_labels: int, parts=LAYOUT_PARTS) -> list[tuple[str, int]]:
@@ -83,6 +97,41 @@ def pose_features(step_m, turn_deg, since_run_m, since_run_turn_deg, present) ->
     return out * present[:, None]
 
 
+def _top_k(p: np.ndarray) -> np.ndarray:
+    top = -np.sort(-p, axis=1)[:, :TOP_K]
+    return np.pad(top, ((0, 0), (0, TOP_K - top.shape[1]))) if top.shape[1] < TOP_K else top
+
+
+def _top_set(p: np.ndarray) -> np.ndarray:
+    """``[B, C]`` bool: the labels within ``TIE_EPS`` of each row's maximum."""
+    return p >= p.max(axis=1, keepdims=True) - TIE_EPS
+
+
+def _norm_entropy(p: np.ndarray) -> np.ndarray:
+    return -(p * np.log(np.clip(p, 1e-12, None))).sum(1) / np.log(max(p.shape[1], 2))
+
+
+def _mean_on(values: np.ndarray, where: np.ndarray) -> np.ndarray:
+    return (values * where).sum(1) / where.sum(1)
+
+
+def _label_free_parts(prior, b, gate_cur, gate_prev) -> dict[str, np.ndarray]:
+    """The label-free parts from the label-wide inputs (see ``LABEL_FREE_PARTS``)."""
+    prior = np.asarray(prior, np.float64)
+    prior = prior / prior.sum(axis=1, keepdims=True)
+    g, gp = np.asarray(gate_cur, np.float64), np.asarray(gate_prev, np.float64)
+    b_top, g_top, gp_top, p_top = _top_set(b), _top_set(g), _top_set(gp), _top_set(prior)
+    overlap = lambda a, c: (a & c).any(1).astype(np.float64)  # noqa: E731 - the top labels share one
+    return {
+        "belief_top": _top_k(b),
+        "prior_summary": np.stack([prior.max(1), _mean_on(prior, b_top), overlap(p_top, b_top),
+                                   0.5 * np.abs(prior - b).sum(1)], 1),
+        "gate_top": _top_k(g),
+        "gate_agreement": np.stack([_mean_on(g, b_top), _mean_on(gp, b_top), _mean_on(b, g_top), overlap(g_top, b_top),
+                                    overlap(g_top, gp_top), 0.5 * np.abs(g - gp).sum(1), _norm_entropy(g)], 1),
+    }
+
+
 def state_vector(prior, belief, gate_cur, gate_prev, gate_similarity, n_views, taken, first, since_run, pose, price,
                  run_similarity=None, parts=LAYOUT_PARTS) -> np.ndarray:
     """The policy's input, ``[B, state_dim(C, parts)]`` float32 (see the module docstring).
@@ -103,6 +152,8 @@ def state_vector(prior, belief, gate_cur, gate_prev, gate_similarity, n_views, t
         "views_taken": onehot, "angles_taken": _rows(taken), "first_node": _rows(first),
         "nodes_since_run": np.clip(_rows(since_run) / SINCE_RUN_NODES, 0, 1), "pose": _rows(pose), "price": _rows(price, 2),
     }
+    if label_free(parts):
+        values.update(_label_free_parts(_rows(prior, b.shape[1]), b, _rows(gate_cur, b.shape[1]), _rows(gate_prev, b.shape[1])))
     return np.concatenate([values[name] for name in parts], axis=1).astype(np.float32)
 
 
@@ -125,10 +176,45 @@ def state_row(prior, belief, gate_cur, gate_prev, gate_similarity: float, n_view
         "views_taken": onehot, "angles_taken": [float(t) for t in taken], "first_node": (float(first),),
         "nodes_since_run": (min(max(float(since_run) / SINCE_RUN_NODES, 0.0), 1.0),), "pose": pose, "price": price,
     }
+    if label_free(parts):
+        values.update(_label_free_row(prior, b, gate_cur, gate_prev))
     row: list[float] = []
     for name in parts:
         row.extend(values[name])
     return np.array([row], np.float32)
+
+
+def _row_top_k(p: list[float]) -> list[float]:
+    top = sorted(p, reverse=True)[:TOP_K]
+    return top + [0.0] * (TOP_K - len(top))
+
+
+def _row_top_set(p: list[float]) -> list[bool]:
+    m = max(p) - TIE_EPS
+    return [v >= m for v in p]
+
+
+def _row_mean_on(values: list[float], where: list[bool]) -> float:
+    picked = [v for v, w in zip(values, where) if w]
+    return sum(picked) / len(picked)
+
+
+def _label_free_row(prior, b: list[float], gate_cur, gate_prev) -> dict[str, list[float]]:
+    """``_label_free_parts`` for one robot in plain Python (the same numbers)."""
+    pr = [float(v) for v in prior]
+    total = sum(pr)
+    pr = [v / total for v in pr]
+    g, gp = [float(v) for v in gate_cur], [float(v) for v in gate_prev]
+    b_top, g_top, gp_top, p_top = _row_top_set(b), _row_top_set(g), _row_top_set(gp), _row_top_set(pr)
+    overlap = lambda x, y: float(any(u and v for u, v in zip(x, y)))  # noqa: E731
+    ent = -sum(v * math.log(max(v, 1e-12)) for v in g) / math.log(max(len(g), 2))
+    return {
+        "belief_top": _row_top_k(b),
+        "prior_summary": [max(pr), _row_mean_on(pr, b_top), overlap(p_top, b_top), 0.5 * sum(abs(x - y) for x, y in zip(pr, b))],
+        "gate_top": _row_top_k(g),
+        "gate_agreement": [_row_mean_on(g, b_top), _row_mean_on(gp, b_top), _row_mean_on(b, g_top), overlap(g_top, b_top),
+                           overlap(g_top, gp_top), 0.5 * sum(abs(x - y) for x, y in zip(g, gp)), ent],
+    }
 
 
 def greedy_one(q, n_views: int, taken, first: bool) -> int:

@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 import scipy.io
 
-from scenepolicy.actions import DEFAULT_LABELS
 from scenepolicy.sim.home import VIEWS, HomeModel
 from scenepolicy.sim.render import Camera
 
@@ -115,7 +114,7 @@ def write_home(out_root: Path, scene: int, home: HomeModel, jpegs: list[bytes], 
     (root / "image_structs.mat").write_bytes(bytes(raw))
 
     _dump(root / "scene_labels.json", {
-        "labels": list(DEFAULT_LABELS),
+        "labels": list(home.labels),
         "points": {str(p + 1): home.label(p) for p in range(n)},
     })
 

@@ -42,6 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--spacing", type=float, default=0.4, help="scan grid spacing in metres (default 0.4)")
     g.add_argument("--rooms", type=_rooms, default=(3, 8), help="rooms per home: N or MIN-MAX (default 3-8)")
     g.add_argument("--points", type=_rooms_points, default=None, help="wanted scan points per home MIN-MAX at 0.4 m spacing (default 150-300)")
+    g.add_argument("--label-map", default=None, metavar="TYPE=LABEL,...|FILE.json",
+                   help="room types to build and the label each carries, e.g. bathroom=bathroom,kitchen=kitchen,office=work "
+                        "(types may share a label; a type left out is not built; a type other than the five scene types gets "
+                        "generic furniture); photos then come from --photos DIR/<label>/. Default: the five scene types")
 
     c = sub.add_parser("contact-sheet", help="picture of one scan point's 12 views, or a showcase")
     c.add_argument("home", type=Path, nargs="+", help="a generated home folder (Home_XXX_1); --showcase takes several")
@@ -80,15 +84,14 @@ def _rooms_points(text: str) -> tuple[int, int]:
     return lo, hi
 
 
-def _check_photo_tree(folder: Path) -> None:
+def _check_photo_tree(folder: Path, labels: tuple[str, ...]) -> None:
     from scenepolicy.sim.home import list_photos
-    from scenepolicy.sim.plan import SCENE_TYPES
 
-    found = list_photos(folder, SCENE_TYPES)
+    found = list_photos(folder, labels)
     empty = [k for k, v in found.items() if not v]
     if empty:
         raise UserError(f"--photos {folder}: no photos (jpg/png) in sub-folder(s) {', '.join(empty)}; "
-                        f"it needs one sub-folder per scene type: {', '.join(SCENE_TYPES)}")
+                        f"it needs one sub-folder per label: {', '.join(labels)}")
 
 
 def _gen_config(args: argparse.Namespace):
@@ -104,12 +107,17 @@ def _gen_config(args: argparse.Namespace):
         args.photo_panels = _fraction_or_range(args.photo_panels)
     density_range = args.photo_panels if isinstance(args.photo_panels, tuple) else None
     density = density_range[1] if density_range else args.photo_panels
+    from scenepolicy.sim.label_map import DEFAULT_MAP, parse_label_map
+
+    label_map = DEFAULT_MAP if getattr(args, "label_map", None) is None else parse_label_map(args.label_map)
+    if args.split and not label_map.is_default:
+        raise UserError("--split default builds the five scene types: leave out --label-map, or use --homes N")
     if args.photos is not None:
         if not args.photos.is_dir():
             raise UserError(f"--photos {args.photos}: folder not found (give a folder with one sub-folder per scene type; "
                             f"with --split, one holding train/ and val/ such folders); no places5 photos yet: {HOW_TO_GET}")
         for folder in (sorted(set(split_photo_dirs(args.photos).values())) if args.split else [args.photos]):
-            _check_photo_tree(folder)
+            _check_photo_tree(folder, label_map.labels)
     elif density > 0:
         raise UserError("--photo-panels needs --photos DIR (a folder with one sub-folder of photos per scene type)")
     if not 32 <= args.size <= 1024:
@@ -124,7 +132,7 @@ def _gen_config(args: argparse.Namespace):
     # with --split each part gets its own photo folder (generate_split); the root is not a class tree
     photos = str(args.photos) if args.photos and not args.split else None
     home = HomeConfig(spacing=args.spacing, rooms=args.rooms, photo_panels=density, photo_panels_range=density_range,
-                      photos=photos, **kw)
+                      photos=photos, label_map=None if label_map.is_default else label_map.pairs, **kw)
     return GenConfig(home=home, camera=Camera(width=args.size, height=args.size), workers=args.workers)
 
 

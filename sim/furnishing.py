@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from scenepolicy.sim.furniture import (basin, bath_or_shower, bed_with_nightstands, dining_set, kitchen_run,
+from scenepolicy.sim.furniture import (basin, bath_or_shower, bed_with_nightstands, bookshelf, dining_set, kitchen_run,
                                        living_room_set, plant, table_with_chairs, toilet, wardrobe)
 from scenepolicy.sim.object_textures import ObjectMaterials
 from scenepolicy.sim.placement import PlacementError, RoomSpace
@@ -43,6 +43,14 @@ FURNISHING: dict[str, tuple[Step, ...]] = {
     "living_room": (Step(living_room_set, (("sofa",), ("tv",), ("coffee_table",), ("rug",))),),
     "dining_room": (Step(dining_set, (("dining_table",), ("chair",), ("sideboard",))),),
 }
+# a room type with no rules of its own (an office, a lab, a shop): a table with chairs and a
+# bookshelf, nothing required, so any room shape furnishes
+def work_table(rng, mats: ObjectMaterials, space: RoomSpace, objs: list[Obj]) -> None:
+    """A table with a chair on each long side, where one fits."""
+    table_with_chairs(rng, mats, space, objs, "table", (1.2, 0.7), 1)
+
+
+GENERIC: tuple[Step, ...] = (Step(work_table), Step(bookshelf))
 PLANT_CHANCE = 0.4  # any room type: generic clutter, so no single object gives the room away
 
 REQUIRED: dict[str, tuple[tuple[str, ...], ...]] = {
@@ -54,12 +62,12 @@ def furnish(rng: np.random.Generator, mats: ObjectMaterials, plan: Plan, room: R
     """Objects of one room; raises PlacementError when a required kind does not fit."""
     space = RoomSpace(plan, room)
     objs: list[Obj] = []
-    for step in FURNISHING[room.type]:
+    for step in FURNISHING.get(room.type, GENERIC):
         step.build(rng, mats, space, objs)
     if rng.random() < PLANT_CHANCE:
         plant(rng, mats, space, objs)
     kinds = {o.kind for o in objs}
-    for alts in REQUIRED[room.type]:
+    for alts in REQUIRED.get(room.type, ()):
         if not kinds.intersection(alts):
             raise PlacementError("/".join(alts))
     return objs

@@ -129,6 +129,8 @@ def generate(out: Path, n_homes: int, seed: int, cfg: GenConfig, first_scene: in
             views = render_home(h, cfg.camera, cfg.workers, bar)
             extra = {"generator": {"seed": h.seed, "home_index": h.index, "photo_panels": round(panel_density(h.seed, h.index, cfg.home), 4),
                                    "photos": Path(cfg.home.photos).name if cfg.home.photos else None}}
+            if cfg.home.label_map:
+                extra["generator"]["label_map"] = dict(cfg.home.label_map)
             paths.append(write_home(out, first_scene + i, h, [v[0] for v in views], [v[1] for v in views],
                                     [v[2] for v in views], cfg.camera, extra))
     return paths

@@ -21,7 +21,7 @@ from scenepolicy.sim.furnishing import furnish
 from scenepolicy.sim.materials import Palette, make_palette
 from scenepolicy.sim.object_textures import ObjectMaterials
 from scenepolicy.sim.placement import PlacementError
-from scenepolicy.sim.plan import DOOR_MARGIN, Plan, make_plan
+from scenepolicy.sim.plan import DOOR_MARGIN, SCENE_TYPES, Plan, make_plan
 from scenepolicy.sim.primitives import Box, Obj
 from scenepolicy.sim.scene import Panel, Scene, compile_scene
 
@@ -52,7 +52,9 @@ class HomeConfig:
     photo_panels: float = 0.0  # fraction of wall faces with a photo
     # when set, each home draws its own fraction uniformly from this range (photo_panels ignored)
     photo_panels_range: tuple[float, float] | None = None
-    photos: str | None = None  # folder with one sub-folder of photos per scene type
+    photos: str | None = None  # folder with one sub-folder of photos per label
+    # room type -> label (sim.label_map); None: the five scene types, each its own label
+    label_map: tuple[tuple[str, str], ...] | None = None
     link_radius: float = 1.6  # forward moves reach at most link_radius * spacing
     link_angle: float = 20.0  # ... within this many degrees of the heading
 
@@ -70,13 +72,26 @@ class HomeModel:
     points: np.ndarray  # (N, 2) x, z
     point_room: list[int]
     links: dict[str, np.ndarray] = field(default_factory=dict)  # move -> (N, 12) target point or -1
+    label_map: tuple[tuple[str, str], ...] | None = None  # room type -> label (None: the type is the label)
 
     @property
     def n_points(self) -> int:
         return len(self.points)
 
+    def label_of_type(self, room_type: str) -> str:
+        return dict(self.label_map).get(room_type, room_type) if self.label_map else room_type
+
     def label(self, p: int) -> str:
-        return self.plan.rooms[self.point_room[p]].type
+        return self.label_of_type(self.plan.rooms[self.point_room[p]].type)
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        """The home's label set: every label of its map (absent labels included), sorted."""
+        if self.label_map:
+            return tuple(sorted({lab for _, lab in self.label_map}))
+        from scenepolicy.actions import DEFAULT_LABELS
+
+        return tuple(DEFAULT_LABELS)
 
 
 def _rng(seed: int, index: int, attempt: int, stream: int) -> np.random.Generator:
@@ -229,7 +244,8 @@ def panel_density(seed: int, index: int, cfg: HomeConfig) -> float:
 def _panels(rng: np.random.Generator, plan: Plan, cfg: HomeConfig, atlas: tx.Atlas, density: float) -> list[Panel]:
     if density <= 0:
         return []
-    photos = list_photos(cfg.photos, sorted({r.type for r in plan.rooms}))
+    label = dict(cfg.label_map or ()).get
+    photos = list_photos(cfg.photos, sorted({label(r.type, r.type) for r in plan.rooms}))
     panels = []
     for i, f in enumerate(plan.faces):
         if f.kind != "wall" or f.room < 0:
@@ -239,7 +255,8 @@ def _panels(rng: np.random.Generator, plan: Plan, cfg: HomeConfig, atlas: tx.Atl
         draw = rng.random()
         if length < 1.0 or draw >= density:
             continue
-        files = photos[plan.rooms[f.room].type]
+        room_label = label(plan.rooms[f.room].type, plan.rooms[f.room].type)
+        files = photos[room_label]
         if not files:
             continue
         path = files[int(rng.integers(len(files)))]
@@ -250,7 +267,7 @@ def _panels(rng: np.random.Generator, plan: Plan, cfg: HomeConfig, atlas: tx.Atl
         a0 = uoff + float(rng.uniform(0.15, max(0.15, length - 0.15 - width)))
         with Image.open(path) as img:
             tex = atlas.add(tx.frame_image(img))
-        panels.append(Panel(i, a0, a0 + width, yc - height / 2, yc + height / 2, tex, f"{plan.rooms[f.room].type}/{path.name}"))
+        panels.append(Panel(i, a0, a0 + width, yc - height / 2, yc + height / 2, tex, f"{room_label}/{path.name}"))
     return panels
 
 
@@ -264,11 +281,12 @@ def build_home(seed: int, index: int, cfg: HomeConfig = HomeConfig(), max_attemp
     n_rooms = int(_rng(seed, index, 0, 5).choice(counts, p=weights / weights.sum()))
     hi = max(hi, 45 * scale * n_rooms)  # an 8-room home may have a few more points
     area_scale = 1.0
+    kinds = tuple(t for t, _ in cfg.label_map) if cfg.label_map else SCENE_TYPES
     for attempt in range(max_attempts):
         r_plan = _rng(seed, index, attempt, 0)
         room_area = float(np.clip(66.0 / n_rooms, 10.0, 21.0)) * area_scale
         try:
-            plan = make_plan(r_plan, n_rooms, cfg.spacing, cfg.ceiling, room_area)
+            plan = make_plan(r_plan, n_rooms, cfg.spacing, cfg.ceiling, room_area, kinds)
         except ValueError:
             area_scale *= 1.05
             continue
@@ -304,7 +322,7 @@ def build_home(seed: int, index: int, cfg: HomeConfig = HomeConfig(), max_attemp
             continue
         panels = _panels(_rng(seed, index, attempt, 3), plan, cfg, atlas, panel_density(seed, index, cfg))
         scene = compile_scene(plan, objs, palette, room_wall, room_floor, room_ceil, panels, atlas.array(), tx.T)
-        home = HomeModel(seed, index, attempt, plan, palette, objs, panels, scene, points, rooms)
+        home = HomeModel(seed, index, attempt, plan, palette, objs, panels, scene, points, rooms, label_map=cfg.label_map)
         home.links = move_links(plan, objs, points, cfg)
         return home
     raise NoHomeError(f"no acceptable home for seed {seed}, index {index} in {max_attempts} attempts "

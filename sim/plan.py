@@ -136,8 +136,14 @@ def _shared_edge(a: Room, b: Room) -> tuple[str, float, float, float] | None:
     return None
 
 
-def room_types(rng: np.random.Generator, n: int) -> list[str]:
-    """A mix of the five scene types: all different up to five rooms, then repeats."""
+def room_types(rng: np.random.Generator, n: int, kinds: tuple[str, ...] = SCENE_TYPES) -> list[str]:
+    """A mix of the room types: all different up to len(kinds) rooms, then repeats (the five scene
+    types repeat in their own proportions; any other list uniformly)."""
+    if tuple(kinds) != SCENE_TYPES:
+        types = [kinds[i] for i in rng.permutation(len(kinds))][: min(n, len(kinds))]
+        while len(types) < n:
+            types.append(kinds[int(rng.integers(len(kinds)))])
+        return [types[i] for i in rng.permutation(n)]
     types = [SCENE_TYPES[i] for i in rng.permutation(len(SCENE_TYPES))][: min(n, 5)]
     extra = ["bedroom", "bedroom", "bathroom", "living_room", "kitchen", "dining_room"]
     while len(types) < n:
@@ -146,7 +152,7 @@ def room_types(rng: np.random.Generator, n: int) -> list[str]:
 
 
 def make_plan(rng: np.random.Generator, n_rooms: int, spacing: float = 0.4, ceiling: float = 2.5,
-              room_area: float = 14.0) -> Plan:
+              room_area: float = 14.0, kinds: tuple[str, ...] = SCENE_TYPES) -> Plan:
     """Rooms, doors and wall faces of one home (``room_area``: mean m^2 per room)."""
     min_cells = max(3, int(np.ceil(2.4 / spacing)))
     total = n_rooms * room_area * rng.uniform(0.85, 1.15)
@@ -156,7 +162,7 @@ def make_plan(rng: np.random.Generator, n_rooms: int, spacing: float = 0.4, ceil
         w_m, h_m = h_m, w_m
     wc, hc = max(min_cells, int(round(w_m / spacing))), max(min_cells, int(round(h_m / spacing)))
     rects = _split(rng, (0, 0, wc, hc), n_rooms, min_cells)
-    types = room_types(rng, n_rooms)
+    types = room_types(rng, n_rooms, kinds)
     # cell edge c -> metres on a half-grid line
     def m(c: int) -> float:
         return round(spacing * (c + 0.5), 6)

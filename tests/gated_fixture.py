@@ -119,8 +119,9 @@ def make_tiny_gated_bundle(out: Path, shared_bundle: Path, default_price=(0.25, 
     (gate / "gate.json").write_text(json.dumps({"input": src.input_spec.to_dict(), "labels": list(src.labels),
                                                 "backbone": "tiny random conv (tests)", "val_single_view": None}))
     ckpt = work / "policy.pt"
-    cfg = GatedConfig(hidden=8, run_similarity="run_similarity" in parts)
-    save_policy(ckpt, _scripted_head(n) if head is None else head, cfg, src.labels, {"default_price": list(default_price), "seed": 0})
+    cfg = GatedConfig(hidden=8, run_similarity="run_similarity" in parts, state="label_free" if G.label_free(parts) else "label_aware")
+    save_policy(ckpt, _scripted_head(n, parts) if head is None else head, cfg, src.labels,
+                {"default_price": list(default_price), "seed": 0})
     args = argparse.Namespace(classifier_bundle=str(shared_bundle), gate=str(gate), policy=str(ckpt), out=str(out),
                               name="tiny-gated", version="0.0.1", n_parity=64, max_runs_per_node=None)
     gated_bundle.run(args)

@@ -61,6 +61,8 @@ class OrtClassifier:
         self.cache_tag = "ort-" + hashlib.sha256(
             (bundle.graph("backbone").sha256 + bundle.graph("classifier_head").sha256).encode()
         ).hexdigest()[:16]
+        # the backbone's features alone: bundles that share a backbone (a retargeted head) share them
+        self.features_tag = "ort-backbone-" + bundle.graph("backbone").sha256[:16]
 
     # opened on first use: where the per-view arrays are cached the classifier never runs
     @functools.cached_property
@@ -274,6 +276,19 @@ def home_arrays_for(home: Home, classifier, policy=None, cache_dir: str | Path |
             feats, probs = array_cache.load_rows(f_path, n), array_cache.load_rows(p_path, n)
             if feats is None or probs is None:
                 feats = probs = None
+            shared_tag = getattr(classifier, "features_tag", None)
+            shared = cache_dir / f"{home.name}-{home.files_key()}-{shared_tag}.features.npy" if shared_tag else None
+            if feats is None and shared is not None:
+                feats = array_cache.load_rows(shared, n)
+                if feats is not None:  # the same backbone's features: only the head runs
+                    probs = np.full((n, len(classifier.labels)), np.nan, np.float32)
+                    ok = ~np.isnan(feats).any(1)
+                    probs[ok] = np.concatenate([classifier.head(feats[ok][i:i + 4096]) for i in range(0, int(ok.sum()), 4096)])
+                    array_cache.save(f_path, feats)
+                    array_cache.save(p_path, probs)
+                    if progress is not None:
+                        progress.update(len(home.all_views()))
+                    progress = None
     if feats is None:
         refs = home.all_views()
         feats_l, probs_l, pfeats_l = [], [], []
@@ -297,6 +312,8 @@ def home_arrays_for(home: Home, classifier, policy=None, cache_dir: str | Path |
         if f_path is not None and not own:
             array_cache.save(f_path, feats)
             array_cache.save(p_path, probs)
+            if getattr(classifier, "features_tag", None):
+                array_cache.save(cache_dir / f"{home.name}-{home.files_key()}-{classifier.features_tag}.features.npy", feats)
     elif progress is not None:
         progress.update(len(home.all_views()))
     if two:

@@ -39,9 +39,15 @@ ROLE_TENSORS = {
     "gate_backbone": (("image",), (), ("features",)),
     "gate_head": (("features",), (), ("probs",)),
     "lookaround_head": (("state",), (), ("q",)),
+    "lookaround_head_label_free": (("state",), (), ("q",)),
 }
 Role = Literal["backbone", "policy_backbone", "classifier_head", "policy_head", "policy", "gate_backbone", "gate_head",
-               "lookaround_head"]
+               "lookaround_head", "lookaround_head_label_free"]
+# a label the manifest carries: a name a robot, a file name and a ROS message can all hold; "unknown" is
+# the service's answer below a confidence threshold, so no class may be called that
+LABEL_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
+LABEL_RULE = "1-64 characters of A-Z, a-z, 0-9, '_', '.' and '-', starting with a letter or digit"
+UNKNOWN_LABEL = "unknown"
 Precision = Literal["fp32", "int8", "fp16"]
 # Semantic Versioning 2.0.0: MAJOR.MINOR.PATCH[-pre-release][+build]
 FILE_NAME, SHA256, NAME = r"^[^/\\]+$", r"^[0-9a-f]{64}$", r"^\S+$"
@@ -160,15 +166,32 @@ class Price(_Part):
     turn: float = Field(ge=0.0, description="reward given up per 30 degrees turned")
 
 
+class LabelFreePolicy(_Part):
+    """``lookaround_head_label_free``: a look-around policy whose state has no part per label
+    (``scenepolicy.gated_state.LABEL_FREE_PARTS``), kept beside a label-aware one so that
+    ``scenepolicy retarget`` can serve it with any label set."""
+
+    name: Literal["label_free"] = "label_free"
+    state_dim: int = Field(gt=0, description="length of the state vector")
+    state_layout: list[tuple[str, Annotated[int, Field(gt=0)]]] = Field(
+        description="the state's parts in order: [name, width]")
+    default_price: Price = Field(description="the price a robot gets unless it sends its own")
+
+
 class GatedPolicy(_Part):
     """``lookaround_head`` on the state that ``scenepolicy.gated_state`` builds."""
 
     kind: Literal["gated"]
+    name: Literal["label_aware", "label_free"] | None = Field(
+        default=None, description="label_free: no state part depends on the labels (any label set); label_aware: "
+                                  "one value per label (absent: read from the layout)")
     state_dim: int = Field(gt=0, description="length of the state vector")
     state_layout: list[tuple[str, Annotated[int, Field(gt=0)]]] = Field(
         description="the state's parts in order: [name, width]")
     max_views: int = Field(gt=0, description="most classifier views per node")
     default_price: Price = Field(description="the price a robot gets unless it sends its own")
+    label_free: LabelFreePolicy | None = Field(
+        default=None, description="a label-free policy beside this one (graph lookaround_head_label_free)")
 
 
 Policy = Annotated[Union[SharedBackbonePolicy, TwoInputPolicy, GatedPolicy], Field(discriminator="kind")]
@@ -216,6 +239,10 @@ class Manifest(_Part):
     def _unique_labels(cls, v: list[str]) -> list[str]:
         if len(set(v)) != len(v) or not all(v):
             raise ValueError("must be unique, non-empty names")
+        bad = [x for x in v if not re.match(LABEL_PATTERN, x) or x == UNKNOWN_LABEL]
+        if bad:
+            raise ValueError(f"{short_repr(bad[0])}: a label must be {LABEL_RULE}, and not {UNKNOWN_LABEL!r} "
+                             "(the service's answer below a threshold)")
         return v
 
     @field_validator("actions")
@@ -251,6 +278,22 @@ class Manifest(_Part):
                 raise ValueError(f"policy.state_layout: this build's state (scenepolicy.gated_state, at most "
                                  f"{G.MAX_VIEWS} views) is {[list(x) for x in layout]} (or that without run_similarity); "
                                  "the bundle's policy was trained on another: retrain it or serve it with the build that made it")
+            free = G.label_free([name for name, _ in p.state_layout])
+            if p.name is not None and (p.name == "label_free") != free:
+                raise ValueError(f"policy.name: {p.name!r} but the state layout is label-{'free' if free else 'aware'}")
+            alt = p.label_free
+            if (alt is not None) != ("lookaround_head_label_free" in self.graphs):
+                raise ValueError("policy.label_free and graphs.lookaround_head_label_free: give both or neither")
+            if alt is not None:
+                if sum(w for _, w in alt.state_layout) != alt.state_dim:
+                    raise ValueError(f"policy.label_free.state_dim: {alt.state_dim} but its layout's widths add up to "
+                                     f"{sum(w for _, w in alt.state_layout)}")
+                names = G.known_layout(alt.state_layout, len(self.labels))
+                if names is None or not G.label_free(names):
+                    raise ValueError(f"policy.label_free.state_layout: not a label-free layout this build assembles "
+                                     f"({[list(x) for x in G.state_layout(len(self.labels), G.LABEL_FREE_PARTS)]})")
+        elif "lookaround_head_label_free" in self.graphs:
+            raise ValueError("graphs.lookaround_head_label_free: only a gated bundle has one")
         self._check_shapes()
         precisions = {g.precision for g in self.graphs.values()}
         if (self.precision == "fp32") != (precisions == {"fp32"}) or self.precision not in precisions:
@@ -285,6 +328,9 @@ class Manifest(_Part):
             expect("gate_backbone", "image", 3, self.gate.input.width, "gate.input.width")
             expect("gate_head", "features", 1, size("gate_backbone", "features", 1), "gate_backbone's features")
             expect("lookaround_head", "state", 1, self.policy.state_dim, "policy.state_dim")  # type: ignore[union-attr]
+            alt = getattr(self.policy, "label_free", None)
+            if alt is not None:
+                expect("lookaround_head_label_free", "state", 1, alt.state_dim, "policy.label_free.state_dim")
         expect("classifier_head", "features", 1, size("backbone", "features", 1), "backbone's features")
         policy_features = size("policy_backbone" if "policy_backbone" in g else "backbone", "features", 1)
         for t in ("f_prev", "f_cur"):
@@ -292,7 +338,7 @@ class Manifest(_Part):
         for role, t in (("classifier_head", "probs"), ("gate_head", "probs"), ("policy_head", "prev_probs"),
                         ("policy", "prev_probs")):
             expect(role, t, 1, n_labels, "the number of labels")
-        for role in ("policy_head", "policy", "lookaround_head"):
+        for role in ("policy_head", "policy", "lookaround_head", "lookaround_head_label_free"):
             expect(role, "q", 1, N_ACTIONS, "the number of actions")
         for role, tensor, axis, value, what in want:
             t = {**g[role].inputs, **g[role].outputs}[tensor]

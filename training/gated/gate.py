@@ -211,8 +211,16 @@ def run(args: argparse.Namespace) -> int:
 
 
 def load_gate(folder: str | Path, threads: int = 1) -> GateRunner:
+    """The gate of a gate folder (``gate.json`` and its two graphs) or of a gated bundle (its manifest's gate)."""
     folder = Path(folder)
     meta = folder / "gate.json"
+    if not meta.is_file() and (folder / "manifest.json").is_file():
+        from scenepolicy.bundle import load_bundle
+
+        b = load_bundle(folder)
+        if b.manifest.gate is None:
+            raise UserError(f"{folder}: this bundle has no gate (policy kind {b.policy_kind}); give a gated bundle or a gate folder")
+        return GateRunner(b.graph_path("gate_backbone"), b.graph_path("gate_head"), b.gate_spec, threads)
     if not meta.is_file():
         raise UserError(f"{folder}: no gate.json (write it with `scenepolicy train gate --out {folder}`)")
     info = json.loads(meta.read_text())

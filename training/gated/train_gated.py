@@ -78,11 +78,19 @@ class GatedConfig:
                                             "node (0.44: the gate and the head cost 0.14-0.17 of a run after a classifier run, so a node costs about 0.6 of SRM's)")
     run_similarity: bool = option(True, "give the policy the gate similarity to the last classified node's frame "
                                         "(off: the 2.0.0 bundle's state, without it)")
+    state: str = option("label_aware", "the state's layout: label_aware (one value per label: the 2.x bundles') or label_free "
+                                       "(sorted top-k, agreements, entropies: one policy for any label set)")
     threads: int = option(1, "torch CPU threads")
 
 
 def state_parts(cfg: GatedConfig) -> tuple[str, ...]:
     """The state layout the policy is trained on (``scenepolicy.gated_state``)."""
+    if cfg.state == "label_free":
+        if not cfg.run_similarity:
+            raise UserError("--state label_free reads run_similarity: drop --no-run-similarity")
+        return G.LABEL_FREE_PARTS
+    if cfg.state != "label_aware":
+        raise UserError(f"--state {cfg.state}: use label_aware or label_free")
     return G.KNOWN_LAYOUTS[0] if cfg.run_similarity else G.KNOWN_LAYOUTS[1]
 
 
