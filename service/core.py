@@ -48,9 +48,11 @@ class ServiceCore:
     # ---- the two frame requests (``service.node_step``) --------------------------------------------
     def node(self, robot_id: str, data: bytes, node_id: str | None = None, pose: Pose | None = None,
              new_path: bool = False, abandon_pending: bool = False, session_id: str | None = None,
-             owner: str = ANONYMOUS, prices: tuple[float | None, float | None] = (None, None)) -> tuple[dict, bool]:
+             owner: str = ANONYMOUS, prices: tuple[float | None, float | None] = (None, None),
+             unknown_below: float | None = None) -> tuple[dict, bool]:
         """A new node's initial image: (answer, replayed)."""
-        return self.steps.node(robot_id, data, node_id, pose, new_path, abandon_pending, session_id, owner, prices)
+        return self.steps.node(robot_id, data, node_id, pose, new_path, abandon_pending, session_id, owner, prices,
+                               unknown_below)
 
     def view(self, robot_id: str, node_id: str, data: bytes, session_id: str | None = None,
              owner: str = ANONYMOUS) -> tuple[dict, bool]:

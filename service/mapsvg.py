@@ -70,12 +70,28 @@ def _layout(nodes: list[dict]) -> tuple[dict[str, tuple[float, float]], float, f
     return pos, 2 * pad + (min(per_row, max(1, len(nodes))) - 1) * step_x, 2 * pad + (rows - 1) * step_y, None
 
 
+UNKNOWN, UNKNOWN_COLOUR = "unknown", "#9e9e9e"  # a node below the robot's unknown_below: grey, whatever the label set
+LEGEND_ALL_UP_TO = 24  # a larger label set (Places365's 365) lists only the labels the map shows
+
+
+def legend_labels(labels: list[str], nodes: list[dict]) -> list[str]:
+    """The labels the legend shows: all of a small label set, else those on the map; ``unknown`` last when a node has it."""
+    shown = {n["label"] for n in nodes}
+    out = labels if len(labels) <= LEGEND_ALL_UP_TO else [lab for lab in labels if lab in shown]
+    return out + [UNKNOWN] if UNKNOWN in shown else out
+
+
+def _top_probs(probs: Mapping[str, float], k: int = 3) -> str:
+    return ", ".join(f"{lab} {p:.2f}" for lab, p in sorted(probs.items(), key=lambda kv: -kv[1])[:k])
+
+
 def render(m: dict, truth: Mapping[str, str] | None = None) -> str:
     """The SVG text of map ``m`` (the ``GET /v1/robots/{id}/map`` answer). ``truth``: optional
     ground-truth label per node id (nodes may also carry a ``truth`` field)."""
-    labels = list(m["labels"])
-    colour = {lab: PALETTE[i % len(PALETTE)] for i, lab in enumerate(labels)}
     nodes = list(m["nodes"])
+    labels = legend_labels(list(m["labels"]), nodes)
+    colour = {lab: PALETTE[i % len(PALETTE)] for i, lab in enumerate(m["labels"])}
+    colour[UNKNOWN] = UNKNOWN_COLOUR
     truth = dict(truth or {})
     for n in nodes:
         if n.get("truth") is not None and n["node_id"] not in truth:
@@ -143,7 +159,8 @@ def render(m: dict, truth: Mapping[str, str] | None = None) -> str:
         c = colour.get(n["label"], "#000")
         angle = "" if n.get("angle_deg") is None else " %+d" % n["angle_deg"]
         tip = escape(f'{n["node_id"]}: {n["label"]} {n["score"]:.2f} ({n["decision"]}{angle})'
-                     + (f'; truth {truth[n["node_id"]]}' if n["node_id"] in truth else ""))
+                     + (f'; truth {truth[n["node_id"]]}' if n["node_id"] in truth else "")
+                     + (f"; top: {_top_probs(n.get('probs') or {})}" if n["label"] == UNKNOWN else ""))
         if n["inherited"]:
             out.append(f'<circle cx="{x:.1f}" cy="{y:.1f}" r="8" fill="white" stroke="{c}" stroke-width="4" class="inherited"><title>{tip}</title></circle>')
             out.append(f'<circle cx="{x:.1f}" cy="{y:.1f}" r="11" fill="none" stroke="#333" stroke-dasharray="3,2"/>')

@@ -43,6 +43,8 @@ from scenepolicy.service.lookaround import LookAroundPolicy
 from scenepolicy.service.policy import Next
 from scenepolicy.service.runtime import default_concurrency
 from scenepolicy.service.schemas import ApiError, Pose
+
+UNKNOWN_LABEL = "unknown"  # the label below a robot's unknown_below (scenepolicy.bundle.schema reserves it)
 from scenepolicy.service.state import AnswerEntry, Edge, NodeDraft, NodeRecord, PrevNode, SessionState, StoredAnswer
 from scenepolicy.service.store import ANONYMOUS
 
@@ -115,7 +117,8 @@ class NodeStep:
     # ---- the two requests --------------------------------------------------------------------------
     def node(self, robot_id: str, data: bytes, node_id: str | None = None, pose: Pose | None = None,
              new_path: bool = False, abandon_pending: bool = False, session_id: str | None = None,
-             owner: str = ANONYMOUS, prices: tuple[float | None, float | None] = (None, None)) -> tuple[dict, bool]:
+             owner: str = ANONYMOUS, prices: tuple[float | None, float | None] = (None, None),
+             unknown_below: float | None = None) -> tuple[dict, bool]:
         """A new node's initial image: (answer, replayed)."""
         who, clock = (owner, robot_id), Stopwatch()
         frame = self._decode(data, who, clock, mid_turn=False)
@@ -131,6 +134,8 @@ class NodeStep:
             if any(v is not None for v in prices) and self.rt.kind == "gated":  # the robot's sticky setting
                 run, turn = state.price or self.rt.default_price
                 state.price = (prices[0] if prices[0] is not None else run, prices[1] if prices[1] is not None else turn)
+            if unknown_below is not None:  # the robot's sticky threshold (0: off)
+                state.unknown_below = unknown_below
             with self.inference.slot(who) as waited:
                 clock.add("queued", waited)
                 answer, events = self.arrive(state, frame, sha, node_id, pose, new_path, abandon_pending, time.time(), clock)
@@ -270,7 +275,7 @@ class NodeStep:
             done = self._record(state, labelled, look, now)
             state.pending = None
             return self._answer(state, done, **labelled.answer, label=done.label, score=done.score, probs=done.probs,
-                                q=choice.q)
+                                q=choice.q, **({"unknown": True} if done.unknown else {}))
 
     def _classify(self, frame: Frame, clock: Stopwatch) -> np.ndarray:
         if frame.crop is not None:
@@ -321,7 +326,10 @@ class NodeStep:
         node, belief = labelled.node, labelled.belief
         k, score = label_and_score(belief)
         fields = node.model_dump(exclude={"prev_node_id"}, exclude_unset=True)
-        done = NodeRecord.model_validate({**fields, **labelled.outcome, "label": self.rt.labels[k], "score": score,
+        threshold = state.unknown_below if state.unknown_below is not None else self.settings.unknown_below
+        unknown = {"unknown": True} if threshold and score < threshold else {}  # set only when true: records stay as they were
+        done = NodeRecord.model_validate({**fields, **labelled.outcome, "label": UNKNOWN_LABEL if unknown else self.rt.labels[k],
+                                          "score": score, **unknown,
                                           "probs": {lab: float(p) for lab, p in zip(self.rt.labels, belief)},
                                           "labelled_at": now})
         state.nodes.append(done)

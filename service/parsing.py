@@ -13,7 +13,7 @@ from scenepolicy.service.schemas import ID_RE, ID_RULE, NUMBER_RE, POSE_RE, ApiE
 FLAG_TRUE = ("true", "True", "1", "yes", "on")
 FLAG_FALSE = ("false", "False", "0", "no", "off")
 # the fields a node request may carry besides `robot_id` and the image
-NODE_ONLY = ("node_id", "pose", "new_path", "abandon_pending", "price", "turn_price")
+NODE_ONLY = ("node_id", "pose", "new_path", "abandon_pending", "price", "turn_price", "unknown_below")
 
 
 def check_id(value: str | None, what: str) -> str:
@@ -54,6 +54,16 @@ def parse_price(value: str | None, name: str) -> float | None:
     return v
 
 
+def parse_threshold(value: str | None, name: str) -> float | None:
+    """A probability threshold as a plain decimal number from 0 to 1."""
+    if value is None or value == "":
+        return None
+    v = float(value) if isinstance(value, str) and len(value) <= 64 and NUMBER_RE.fullmatch(value) else math.nan
+    if not math.isfinite(v) or not 0.0 <= v <= 1.0:
+        raise ApiError("invalid_parameter", f"{name} must be a number from 0 to 1 (a probability), got {str(value)[:40]!r}")
+    return v
+
+
 def parse_session_id(value: str | None) -> str | None:
     if value in (None, ""):
         return None
@@ -73,6 +83,7 @@ class NodeParams:
     session_id: str | None = None
     price: float | None = None
     turn_price: float | None = None
+    unknown_below: float | None = None
 
 
 def node_params(fields: Mapping[str, str | None]) -> NodeParams:
@@ -86,6 +97,7 @@ def node_params(fields: Mapping[str, str | None]) -> NodeParams:
         session_id=parse_session_id(fields.get("session_id")),
         price=parse_price(fields.get("price"), "price"),
         turn_price=parse_price(fields.get("turn_price"), "turn_price"),
+        unknown_below=parse_threshold(fields.get("unknown_below"), "unknown_below"),
     )
 
 

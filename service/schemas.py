@@ -193,6 +193,10 @@ Price = Annotated[float | None, Field(
                 "setting for its next nodes; default: the bundle's")]
 TurnPrice = Annotated[float | None, Field(
     ge=0, le=10, examples=[0.02], description="gated bundles: price of turning 30 degrees; kept like price")]
+UnknownBelow = Annotated[float | None, Field(
+    ge=0, le=1, examples=[0.6],
+    description="label the node `unknown` when its score is below this (the probabilities stay in the answer and the map). "
+                "Kept as the robot's setting for its next nodes; 0 turns it off; default: the server's --unknown-below (off)")]
 ImageFile = Annotated[bytes, Field(description="JPEG or PNG (type read from the content)")]
 
 
@@ -212,6 +216,7 @@ class NodeQuery(BaseModel):
     session_id: SessionId = None
     price: Price = None
     turn_price: TurnPrice = None
+    unknown_below: UnknownBelow = None
 
 
 class ViewForm(ViewQuery):
@@ -293,8 +298,10 @@ class NodeResponse(BaseModel):
     action: str = Field(description="policy action name: rotate_-60 .. rotate_+60 or inherit")
     angle_deg: int | None = Field(description="yaw change; negative = counter-clockwise, positive = clockwise; null for inherit")
     status: Literal["done", "awaiting_view"]
-    label: str | None
+    label: str | None = Field(description="the node's label: one of the bundle's labels, or `unknown` when the score is below "
+                                          "the robot's unknown_below")
     score: float | None = Field(description="max of the node's label distribution")
+    unknown: bool = Field(False, description="true when the label is `unknown` (score below the threshold; probs still given)")
     recognized: bool = Field(description="true when the classifier ran for this node")
     first_node: bool = Field(description="first node of a path (inherit is masked)")
     probs: dict[str, float] | None = Field(description="the node's label distribution (belief)")
@@ -314,8 +321,9 @@ class MapNode(BaseModel):
     node_id: str
     index: int
     path: int
-    label: str
+    label: str = Field(description="one of the map's labels, or `unknown` (score below the robot's unknown_below)")
     score: float
+    unknown: bool = False
     probs: dict[str, float]
     decision: Literal["inherit", "recognize", "rotate"]
     angle_deg: int | None
@@ -350,6 +358,7 @@ class MapResponse(BaseModel):
 
 class LabelsResponse(BaseModel):
     labels: list[str]
+    unknown_label: str = Field("unknown", description="the label of a node whose score is below the robot's unknown_below")
     actions: list[str]
     angles_deg: list[int | None]
     angle_convention: str = "negative = counter-clockwise, positive = clockwise, seen from above"

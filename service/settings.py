@@ -50,6 +50,9 @@ class Settings(BaseSettings):
                                                           "headers, else 408, the bytes so far dropped, the connection closed")
     max_width: int = Field(4096, ge=1, description="widest image accepted, pixels")
     max_height: int = Field(4096, ge=1, description="tallest image accepted, pixels")
+    unknown_below: float = Field(0.0, ge=0.0, le=1.0, description="label a node 'unknown' when its score (the top "
+                                 "probability, calibrated in retargeted bundles) is below this; a robot's unknown_below overrides "
+                                 "it; 0 = off")
     max_map_nodes: int = Field(5000, ge=10, description="nodes kept in a robot's map (oldest dropped first)")
     max_stored_answers: int = Field(64, ge=1, description="recent answers kept per robot for idempotent retries")
     max_sessions_per_key: int = Field(0, ge=0, description="live sessions one API key may hold; 0 = max_sessions / number of keys")

@@ -90,6 +90,7 @@ class NodeRecord(Record):
     views_deg: list[int] | None = None  # gated bundles: the views classified, degrees from the arrival heading
     label: str
     score: float
+    unknown: bool = False  # the score was below the robot's unknown_below: label is "unknown"
     probs: dict[str, float]
     labelled_at: float
 
@@ -210,6 +211,7 @@ class SessionState:
     dropped: int = 0
     answers: StoredAnswers = field(default_factory=StoredAnswers)  # node id -> its answers (AnswerEntry), oldest first
     price: tuple[float, float] | None = None  # gated bundles: (per classifier run, per 30 degrees), set by the robot
+    unknown_below: float | None = None  # the robot's threshold for an "unknown" label (None: the server's)
 
     def to_dict(self, answers: bool = True) -> dict[str, Any]:
         d = {
@@ -221,6 +223,8 @@ class SessionState:
             "dropped": self.dropped, "answers": [[k, v] for k, v in self.answers.items()] if answers else None,
             "price": None if self.price is None else list(self.price),
         }
+        if self.unknown_below is not None:
+            d["unknown_below"] = self.unknown_below
         if not answers:
             del d["answers"]
         return d
@@ -230,7 +234,8 @@ class SessionState:
         stored answers are spliced in as their text (``service.stored_answers``)."""
         d = self.to_dict(answers=False)
         head = json.dumps({k: d[k] for k in d if k != "price"}, separators=(",", ":")).encode()
-        tail = json.dumps({"price": d["price"], "v": STATE_VERSION}, separators=(",", ":")).encode()
+        extra = {"unknown_below": self.unknown_below} if self.unknown_below is not None else {}  # absent: as before
+        tail = json.dumps({"price": d["price"], **extra, "v": STATE_VERSION}, separators=(",", ":")).encode()
         return head[:-1] + b',"answers":' + self.answers.text() + b"," + tail[1:]
 
     @classmethod
@@ -245,6 +250,7 @@ class SessionState:
             dropped=d.get("dropped", 0),
             answers=answers if answers is not None else StoredAnswers((k, v) for k, v in d.get("answers", ())),
             price=None if d.get("price") is None else tuple(d["price"]),
+            unknown_below=d.get("unknown_below"),
         )
 
     @classmethod

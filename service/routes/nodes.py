@@ -18,7 +18,7 @@ from scenepolicy.service.core import ServiceCore
 from scenepolicy.service.deps import NodeIdPath, RobotIdPath, authenticated, get_core
 from scenepolicy.service.multipart import FIELDS, multipart_body, raw_image_body, read_image_request, read_raw_image
 from scenepolicy.service.parsing import (NodeParams, check_id, node_params, parse_pose, parse_price, parse_session_id,
-                                         refuse_node_fields)
+                                         parse_threshold, refuse_node_fields)
 from scenepolicy.service.schemas import COMMON_ERRORS, NodeForm, NodeQuery, NodeResponse, ViewForm, ViewQuery, error_responses
 from scenepolicy.service.store import ANONYMOUS
 
@@ -56,7 +56,8 @@ def _answer(result: tuple[dict, bool]) -> JSONResponse:
 async def _node(core: ServiceCore, allowed: Grant | None, robot_id: str, p: NodeParams, data: bytes) -> JSONResponse:
     owner = getattr(allowed, "owner", ANONYMOUS)
     run = partial(core.node, robot_id, data, node_id=p.node_id, pose=p.pose, new_path=p.new_path,
-                  abandon_pending=p.abandon_pending, session_id=p.session_id, owner=owner, prices=(p.price, p.turn_price))
+                  abandon_pending=p.abandon_pending, session_id=p.session_id, owner=owner, prices=(p.price, p.turn_price),
+                  unknown_below=p.unknown_below)
     return _answer(await run_in_threadpool(run))
 
 
@@ -91,7 +92,8 @@ async def post_robot_node(request: Request, core: Core, allowed: Allowed, robot_
     p = NodeParams(node_id=query.node_id, pose=parse_pose(query.pose), new_path=query.new_path,
                    abandon_pending=query.abandon_pending, session_id=query.session_id,
                    price=parse_price(request.query_params.get("price"), "price"),
-                   turn_price=parse_price(request.query_params.get("turn_price"), "turn_price"))
+                   turn_price=parse_price(request.query_params.get("turn_price"), "turn_price"),
+                   unknown_below=parse_threshold(request.query_params.get("unknown_below"), "unknown_below"))
     return await _node(core, allowed, rid, p, data)
 
 

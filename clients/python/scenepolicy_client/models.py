@@ -92,6 +92,7 @@ class Inherit(NodeAnswer):
     score: float
     recognized: bool = False
     probs: Optional[dict[str, float]] = None
+    unknown: bool = Field(default=False, description="label is \"unknown\": the score was below the robot's unknown_below")
 
 
 class Recognized(NodeAnswer):
@@ -103,6 +104,7 @@ class Recognized(NodeAnswer):
     score: float
     recognized: bool = True
     probs: Optional[dict[str, float]] = None
+    unknown: bool = Field(default=False, description="label is \"unknown\": the score was below the robot's unknown_below")
 
 
 class RotateRequest(NodeAnswer):
@@ -141,6 +143,7 @@ class MapNode(_Model):
     path: int = 0
     label: str
     score: float
+    unknown: bool = False
     probs: dict[str, float] = Field(default_factory=dict)
     decision: str
     angle_deg: Optional[int] = None
