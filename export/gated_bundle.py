@@ -104,9 +104,20 @@ def run(args: argparse.Namespace) -> int:
     src_prov = src.read_provenance()
     gate_dir = Path(args.gate)
     gate_info_path = gate_dir / "gate.json"
-    if not gate_info_path.is_file():
+    gate_files = {"gate_backbone": gate_dir / "gate_backbone.onnx", "gate_head": gate_dir / "gate_head.onnx"}
+    if not gate_info_path.is_file() and (gate_dir / "manifest.json").is_file():  # a gated bundle's gate
+        gate_bundle = load_bundle(gate_dir)
+        if gate_bundle.manifest.gate is None:
+            raise UserError(f"--gate {gate_dir}: this bundle has no gate; give a gated bundle or a gate folder")
+        gate_info = {"input": gate_bundle.manifest.gate.input.model_dump(),
+                     "from_bundle": f"{gate_bundle.name} {gate_bundle.version}", "labels": list(gate_bundle.labels)}
+        gate_files = {role: gate_bundle.graph_path(role) for role in gate_files}
+    elif not gate_info_path.is_file():
         raise UserError(f"{gate_dir}: no gate.json (write the gate with `scenepolicy train gate --out {gate_dir}`)")
-    gate_info = json.loads(gate_info_path.read_text())
+    else:
+        gate_info = json.loads(gate_info_path.read_text())
+    if gate_info.get("labels") and list(gate_info["labels"]) != list(src.labels):
+        raise UserError(f"--gate {gate_dir}: its labels {gate_info['labels']} differ from the classifier bundle's {list(src.labels)}")
     net, ck, parts = _policy(args.policy, src.labels)
     alt = None
     if getattr(args, "label_free_policy", None):
@@ -128,8 +139,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         for role in ("backbone", "classifier_head"):
             shutil.copy2(src.graph_path(role), tmp / src.graph(role).file)
-        shutil.copy2(gate_dir / "gate_backbone.onnx", tmp / GRAPH_FILES["gate_backbone"])
-        shutil.copy2(gate_dir / "gate_head.onnx", tmp / GRAPH_FILES["gate_head"])
+        shutil.copy2(gate_files["gate_backbone"], tmp / GRAPH_FILES["gate_backbone"])
+        shutil.copy2(gate_files["gate_head"], tmp / GRAPH_FILES["gate_head"])
         head = export_lookaround_head(net, ck["state_dim"], tmp / GRAPH_FILES["lookaround_head"])
         parity = _parity(net, tmp / GRAPH_FILES["lookaround_head"], len(src.labels), parts, args.n_parity)
         if parity["max_abs_diff"] > 1e-3 or parity["argmax_agreement"] < 0.99:

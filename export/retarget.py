@@ -44,6 +44,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="gated bundle whose backbones, gate and label-free policy are kept (default: %(default)s)")
     p.add_argument("--classifier", help="a classifier checkpoint (e.g. from `scenepolicy import places365`) whose backbone "
                                         "and head replace the source bundle's; its labels must be the photo folders'")
+    p.add_argument("--policy", help="a label-free look-around policy checkpoint (`scenepolicy train gated --state label_free`) "
+                                    "to use instead of the source bundle's")
     p.add_argument("--name", help="the bundle's name (default: the --out folder's name)")
     p.add_argument("--version", default="1.0.0", help="the bundle's version (default: %(default)s)")
     p.add_argument("--holdout", type=float, default=HOLDOUT, help="photos per label held out for calibration and the "
@@ -232,6 +234,32 @@ def label_free_policy(src) -> tuple[str, dict]:
                                           "default_price": alt.default_price.model_dump()}
 
 
+def _policy_checkpoint(path: str) -> tuple:
+    """(net, manifest policy fields) of a label-free policy checkpoint."""
+    from scenepolicy import gated_state as G
+    from scenepolicy.training.gated.train_gated import load_gated_policy
+
+    net, ck = load_gated_policy(path)
+    names = tuple(str(n) for n, _ in ck["state_layout"])
+    if not G.label_free(names) or G.known_layout(ck["state_layout"], len(ck["labels"])) is None:
+        raise UserError(f"--policy {path}: its state has a part per label; retarget needs a label-free policy "
+                        "(scenepolicy train gated --state label_free)")
+    price = [float(v) for v in ck["default_price"]]
+    return net, {"state_dim": ck["state_dim"], "state_layout": [list(x) for x in ck["state_layout"]],
+                 "default_price": {"run": price[0], "turn": price[1]}}
+
+
+def _export_policy(net, state_dim: int, path: Path, ckpt: str) -> None:
+    from scenepolicy import gated_state as G
+    from scenepolicy.export.gated_bundle import _parity
+    from scenepolicy.training.onnx_graphs import export_lookaround_head
+
+    export_lookaround_head(net, state_dim, path)
+    parity = _parity(net, path, 5, G.LABEL_FREE_PARTS, 256)
+    if parity["max_abs_diff"] > 1e-3 or parity["argmax_agreement"] < 0.99:
+        raise UserError(f"--policy {ckpt}: the exported policy head disagrees with torch ({parity}); nothing written")
+
+
 def _checkpoint_backbone(args, tmp: Path, labels: tuple[str, ...], calib_paths: list[Path], held_paths: list[Path]):
     """Export ``--classifier``'s backbone (fp32, then int8 calibrated on the photos) and its head; returns
     (backbone file, backbone precision, head weight and bias or None, input spec, quantisation record)."""
@@ -299,7 +327,8 @@ def run(args: argparse.Namespace) -> int:
     if not 0.05 <= args.holdout <= 0.5:
         raise UserError(f"--holdout {args.holdout}: use a fraction from 0.05 to 0.5")
     src = load_bundle(args.source)
-    policy_role, policy = label_free_policy(src)
+    policy_ckpt = _policy_checkpoint(args.policy) if args.policy else None
+    policy_role, policy = label_free_policy(src) if policy_ckpt is None else ("checkpoint", policy_ckpt[1])
     labels, items = class_folders(args.photos, args.min_per_class)
     paths = [p for p, _ in items]
     y = np.array([c for _, c in items], np.int64)
@@ -375,7 +404,10 @@ def run(args: argparse.Namespace) -> int:
         if Path(bb_path).parent != tmp:  # --classifier's backbone was written there already, as backbone.int8.onnx
             shutil.copy2(bb_path, tmp / graphs["backbone"]["file"])
         shutil.copy2(src.graph_path("gate_backbone"), tmp / graphs["gate_backbone"]["file"])
-        shutil.copy2(src.graph_path(policy_role), tmp / "lookaround_head.onnx")
+        if policy_ckpt is None:
+            shutil.copy2(src.graph_path(policy_role), tmp / "lookaround_head.onnx")
+        else:
+            _export_policy(policy_ckpt[0], policy["state_dim"], tmp / "lookaround_head.onnx", args.policy)
         precision = "int8" if "int8" in {g["precision"] for g in graphs.values()} else "fp32"
         manifest = {
             "name": name, "version": args.version, "labels": list(labels),
@@ -389,7 +421,8 @@ def run(args: argparse.Namespace) -> int:
                     "split": {"train": int(len(tr)), "calibration": int(len(cal)), "evaluation": int(len(ev)), "seed": args.seed,
                               "holdout": args.holdout},
                     "heads": fits, "heldout_accuracy": acc, "heldout_accuracy_per_label": per_class,
-                    "source_bundle": f"{src.name} {src.version}", "policy": f"{src.name} {src.version}'s {policy_role}",
+                    "source_bundle": f"{src.name} {src.version}",
+                    "policy": f"{src.name} {src.version}'s {policy_role}" if policy_ckpt is None else f"checkpoint {args.policy}",
                     "classifier_checkpoint": args.classifier, "end_to_end_parity": chain}
         training = P.relative(P.jsonable({**(src_prov.get("training") or {}), "retarget": retarget}))
         networks, data = P.describe(manifest, training)
@@ -404,7 +437,8 @@ def run(args: argparse.Namespace) -> int:
                        "classifier_head": {"fitted_on": "the photos" if not args.classifier else "the checkpoint's head, temperature-scaled"},
                        "gate_backbone": {"copied_from": f"{src.name} {src.version}"},
                        "gate_head": {"fitted_on": "the photos"},
-                       "lookaround_head": {"copied_from": f"{src.name} {src.version} ({policy_role})"}},
+                       "lookaround_head": {"copied_from": f"{src.name} {src.version} ({policy_role})"} if policy_ckpt is None
+                       else {"exported_from": args.policy}},
             "parity": {"passed": True, "classifier_head": fits["classifier_head"]["parity"], "gate_head": fits["gate_head"]["parity"],
                        "end_to_end": chain},
             "quantization": quant if precision == "int8" else None,

@@ -461,7 +461,9 @@ def test_sessions_of_the_previous_version_go_on(robot, old_sessions, shared_bund
         with store.transaction(robot) as txn:
             txn.save(s["state"].encode(), [r.encode() for r in s["records"]], ids, session_id="old-session")
         got = c.get(f"/v1/robots/{robot}/map").json()
-        assert got == dict(s["map"], session_id="old-session")
+        expected = dict(s["map"], session_id="old-session")  # the map now says of every node whether it is unknown
+        expected["nodes"] = [dict(n, unknown=n.get("unknown", False)) for n in expected["nodes"]]
+        assert got == expected
         pending = got["pending"]["node_id"]
         v = c.post(f"/v1/node/{pending}/view", data={"robot_id": robot, "session_id": "old-session"},
                    files={"image": ("v.png", png(5))})
@@ -503,6 +505,7 @@ def test_the_stores_round_trip_the_typed_state(store, kind, request, two_input_b
             assert MapRecord.model_validate_json(rec).model_dump_json(exclude_unset=True).encode() == rec
         api_map = c.get(f"/v1/robots/{robot}/map").json()
         mine = json.loads(json.dumps(c.app.state.core.map_of(session.full_state(snap.blob, snap.records))))
-        shown = [{k: n[k] for k in api} for n, api in zip(mine.pop("nodes"), api_map["nodes"])]  # the API shows fewer fields
+        shown = [{k: n.get(k, False) if k == "unknown" else n[k] for k in api}  # the API shows fewer fields; unknown
+                 for n, api in zip(mine.pop("nodes"), api_map["nodes"])]  # is stored only when true
         assert shown == api_map.pop("nodes") and len(shown) >= 5
         assert mine == {k: v for k, v in api_map.items() if k != "session_id"}
