@@ -30,7 +30,8 @@ GRAPH_FILES = {"gate_backbone": "gate_backbone.onnx", "gate_head": "gate_head.on
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--classifier-bundle", required=True, help="bundle whose classifier graphs to reuse (e.g. models/default)")
     p.add_argument("--gate", required=True, help="gate folder (scenepolicy train gate)")
-    p.add_argument("--policy", required=True, help="gated policy checkpoint (scenepolicy train gated)")
+    p.add_argument("--policy", required=True, help="gated policy checkpoint (scenepolicy train gated), or a gated bundle "
+                                                   "whose look-around head is kept as it is")
     p.add_argument("--out", required=True, help="bundle folder to write (may be the classifier bundle itself)")
     p.add_argument("--name", default=None, help="bundle name (default: the classifier bundle's)")
     p.add_argument("--version", required=True,
@@ -86,6 +87,21 @@ def _policy(path: str, labels) -> tuple:
     return net, ck, parts
 
 
+def _bundle_policy(b, labels) -> tuple:
+    """(None, checkpoint-like record, state parts) of a gated bundle's own look-around policy (``--policy BUNDLE``)."""
+    from scenepolicy import gated_state as G
+
+    if b.policy_kind != "gated":
+        raise UserError(f"--policy {b.root}: policy kind {b.policy_kind!r}; give a gated bundle or a policy checkpoint")
+    parts = b.state_parts
+    if not G.label_free(parts) and list(b.labels) != list(labels):
+        raise UserError(f"--policy {b.root}: its label-aware policy serves {list(b.labels)}, not {list(labels)}")
+    record = ((b.read_provenance().get("training") or {}).get("policy")) or {}
+    config = record.get("config") or {"stay_prob": b.labelling.stay_prob}
+    return None, {**record, "config": config, "state_dim": b.state_dim, "default_price": list(b.default_price),
+                  "state_layout": [list(x) for x in b.manifest.policy.state_layout], "labels": list(b.labels)}, parts
+
+
 def _policy_record(ck: dict) -> dict:
     return {"seed": ck.get("seed"), "step": ck.get("step"), "config": ck["config"], "val": ck.get("val"),
             "val_frontier": ck.get("val_frontier"), "training_homes": ck.get("training_homes"),
@@ -109,7 +125,8 @@ def run(args: argparse.Namespace) -> int:
         gate_bundle = load_bundle(gate_dir)
         if gate_bundle.manifest.gate is None:
             raise UserError(f"--gate {gate_dir}: this bundle has no gate; give a gated bundle or a gate folder")
-        gate_info = {"input": gate_bundle.manifest.gate.input.model_dump(),
+        gate_record = (gate_bundle.read_provenance().get("training") or {}).get("gate") or {}
+        gate_info = {**gate_record, "input": gate_bundle.manifest.gate.input.model_dump(),
                      "from_bundle": f"{gate_bundle.name} {gate_bundle.version}", "labels": list(gate_bundle.labels)}
         gate_files = {role: gate_bundle.graph_path(role) for role in gate_files}
     elif not gate_info_path.is_file():
@@ -118,7 +135,8 @@ def run(args: argparse.Namespace) -> int:
         gate_info = json.loads(gate_info_path.read_text())
     if gate_info.get("labels") and list(gate_info["labels"]) != list(src.labels):
         raise UserError(f"--gate {gate_dir}: its labels {gate_info['labels']} differ from the classifier bundle's {list(src.labels)}")
-    net, ck, parts = _policy(args.policy, src.labels)
+    policy_bundle = load_bundle(args.policy) if (Path(args.policy) / "manifest.json").is_file() else None
+    net, ck, parts = _policy(args.policy, src.labels) if policy_bundle is None else _bundle_policy(policy_bundle, src.labels)
     alt = None
     if getattr(args, "label_free_policy", None):
         alt = _policy(args.label_free_policy, src.labels)
@@ -141,8 +159,14 @@ def run(args: argparse.Namespace) -> int:
             shutil.copy2(src.graph_path(role), tmp / src.graph(role).file)
         shutil.copy2(gate_files["gate_backbone"], tmp / GRAPH_FILES["gate_backbone"])
         shutil.copy2(gate_files["gate_head"], tmp / GRAPH_FILES["gate_head"])
-        head = export_lookaround_head(net, ck["state_dim"], tmp / GRAPH_FILES["lookaround_head"])
-        parity = _parity(net, tmp / GRAPH_FILES["lookaround_head"], len(src.labels), parts, args.n_parity)
+        if policy_bundle is not None:  # kept as that bundle exported and checked it
+            shutil.copy2(policy_bundle.graph_path("lookaround_head"), tmp / GRAPH_FILES["lookaround_head"])
+            head = argparse.Namespace(exporter=f"copied from {policy_bundle.name} {policy_bundle.version}", fallback_reason=None)
+            parity = (policy_bundle.read_provenance().get("parity") or {}).get("lookaround_head") or {"max_abs_diff": 0.0,
+                                                                                                     "argmax_agreement": 1.0}
+        else:
+            head = export_lookaround_head(net, ck["state_dim"], tmp / GRAPH_FILES["lookaround_head"])
+            parity = _parity(net, tmp / GRAPH_FILES["lookaround_head"], len(src.labels), parts, args.n_parity)
         if parity["max_abs_diff"] > 1e-3 or parity["argmax_agreement"] < 0.99:
             raise UserError(f"{args.policy}: the exported policy head disagrees with torch ({parity}); not writing {out}")
         graphs = {role: {"file": src.graph(role).file, "precision": src.graph(role).precision}

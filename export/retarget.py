@@ -71,35 +71,48 @@ def _file_key(paths: list[Path]) -> str:
 
 def photo_features(paths: list[Path], runners: dict, cache: Path, tag: str, progress: bool) -> dict[str, np.ndarray]:
     """``{name: [N, D]}`` features of every photo, for each ``name -> (spec, run)`` in ``runners``,
-    from one decode per photo; cached under ``cache`` by the files and ``tag`` (the graphs' hashes)."""
-    from PIL import Image
-
-    from scenepolicy.preprocess import to_array
+    from one decode per photo; cached per class folder under ``cache`` by its files and ``tag``
+    (the graphs' hashes), so another label set drawn from the same folders reuses them."""
     from scenepolicy.progress import progress_bar
 
     cache.mkdir(parents=True, exist_ok=True)
-    files = {name: cache / f"{_file_key(paths)}-{tag}-{name}.npy" for name in runners}
-    if all(f.is_file() for f in files.values()):
-        got = {name: np.load(f) for name, f in files.items()}
-        if all(len(v) == len(paths) for v in got.values()):
-            return got
-    out: dict[str, list[np.ndarray]] = {name: [] for name in runners}
-    batch = 32
+    groups: dict[Path, list[Path]] = {}
+    for p in paths:
+        groups.setdefault(p.parent, []).append(p)
+    parts: dict[str, list[np.ndarray]] = {name: [] for name in runners}
     with progress_bar(total=len(paths), desc="photo features", unit="photos", enabled=progress) as bar:
-        for i in range(0, len(paths), batch):
-            arrays: dict[str, list[np.ndarray]] = {name: [] for name in runners}
-            for path in paths[i:i + batch]:
-                with Image.open(path) as img:
-                    img = img.convert("RGB")
-                    for name, (spec, _) in runners.items():
-                        arrays[name].append(to_array(img, spec))
-            for name, (_, run) in runners.items():
-                out[name].append(run(np.stack(arrays[name])))
-            bar.update(len(paths[i:i + batch]))
-    result = {name: np.concatenate(v).astype(np.float32) for name, v in out.items()}
-    for name, f in files.items():
-        np.save(f, result[name])
-    return result
+        for folder, files in groups.items():
+            key = _file_key(files)
+            saved = {name: cache / f"{key}-{tag}-{name}.npy" for name in runners}
+            got = {name: np.load(f) for name, f in saved.items() if f.is_file()}
+            if len(got) != len(runners) or any(len(v) != len(files) for v in got.values()):
+                got = _features_of(files, runners, bar)
+                for name, f in saved.items():
+                    np.save(f, got[name])
+            else:
+                bar.update(len(files))
+            for name in runners:
+                parts[name].append(got[name])
+    return {name: np.concatenate(v).astype(np.float32) for name, v in parts.items()}
+
+
+def _features_of(files: list[Path], runners: dict, bar, batch: int = 32) -> dict[str, np.ndarray]:
+    from PIL import Image
+
+    from scenepolicy.preprocess import to_array
+
+    out: dict[str, list[np.ndarray]] = {name: [] for name in runners}
+    for i in range(0, len(files), batch):
+        arrays: dict[str, list[np.ndarray]] = {name: [] for name in runners}
+        for path in files[i:i + batch]:
+            with Image.open(path) as img:
+                img = img.convert("RGB")
+                for name, (spec, _) in runners.items():
+                    arrays[name].append(to_array(img, spec))
+        for name, (_, run) in runners.items():
+            out[name].append(run(np.stack(arrays[name])))
+        bar.update(len(files[i:i + batch]))
+    return {name: np.concatenate(v).astype(np.float32) for name, v in out.items()}
 
 
 # --- heads -------------------------------------------------------------------------------------

@@ -295,7 +295,7 @@ def test_default_bundle_matches_its_files_provenance_and_notice():
     files = {g.file for g in b.manifest.graphs.values()}
     on_disk = {p.name for p in DEFAULT_BUNDLE.glob("*.onnx")}
     assert files == on_disk, f"graphs in the manifest {sorted(files)} vs .onnx files present {sorted(on_disk)}"
-    assert (b.name, b.version, b.policy_kind, b.precision) == ("default", "2.3.0", "gated", "int8")
+    assert (b.name, b.version, b.policy_kind, b.precision) == ("default", "2.4.0", "gated", "int8")
     prov = b.read_provenance()
     assert prov["parity"]["passed"] is True and prov["quantization"]["agreement"]["label_agreement"] > 0.9
     assert all(s.get("git_commit") for s in prov["steps"]), "every step says which commit made it"
