@@ -305,7 +305,7 @@ def _checkpoint_backbone(args, tmp: Path, labels: tuple[str, ...], calib_paths: 
     int8 = tmp / "backbone.int8.onnx"
     feeds = calibration_feeds("backbone", calib, {"backbone": fp32}, False)
     qinfo = {"graphs": {"backbone": quantize_graph(fp32, int8, feeds, "minmax")}}
-    held = ImageSet(np.stack([read_array(p, spec) for p in held_paths]), None, [str(p) for p in held_paths])
+    held = ImageSet(np.stack([read_array(p, spec) for p in held_paths]), "held-out photos", None, tuple(str(p) for p in held_paths))
     head = tmp / "head.check.onnx"
     weight = clf.head.weight.detach().numpy().astype(np.float64) if hasattr(clf.head, "weight") else None
     bias = clf.head.bias.detach().numpy().astype(np.float64) if hasattr(clf.head, "bias") else None
@@ -363,9 +363,9 @@ def run(args: argparse.Namespace) -> int:
         gate_bb = ort_session(src.graph_path("gate_backbone"), args.threads)
         quant = src.read_provenance().get("quantization")
         if args.classifier:
-            calib_idx = tr[np.linspace(0, len(tr) - 1, min(len(tr), 64)).astype(int)]
+            calib_idx = tr[np.linspace(0, len(tr) - 1, min(len(tr), 32)).astype(int)]
             bb_file, bb_precision, fixed_head, spec, quant = _checkpoint_backbone(
-                args, tmp, labels, [paths[i] for i in calib_idx], [paths[i] for i in held[:64]])
+                args, tmp, labels, [paths[i] for i in calib_idx], [paths[i] for i in held[:32]])
             bb_path = bb_file
             bb_sha = hashlib.sha256(bb_path.read_bytes()).hexdigest()
         else:

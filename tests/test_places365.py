@@ -92,3 +92,55 @@ def test_bad_places365_inputs(official, tmp_path):
         import_places365(path, cats, mp)
     with pytest.raises(UserError, match="not found"):
         import_places365(tmp_path / "missing.pth.tar")
+
+
+def test_a_places365_import_becomes_a_served_gated_bundle(official, tmp_path, shared_bundle):
+    """`import places365 --mapping` then `retarget --classifier`: the ResNet-50 exported and int8-calibrated on
+    the photos, its head temperature-scaled, the gate head fitted, the label-free policy kept; the service
+    serves it and labels a node with the mapping's labels."""
+    from fastapi.testclient import TestClient
+
+    from gated_fixture import jittered_head, make_tiny_gated_bundle
+    from scenepolicy import gated_state as G
+    from scenepolicy.bundle import load_bundle
+    from scenepolicy.service.app import create_app
+    from scenepolicy.service.settings import Settings
+    from test_retarget import jpeg_bytes, write_photos
+
+    _, path, cats, _ = official
+    mp = tmp_path / "map.txt"
+    mp.write_text("lab: 45\noffice: 52\nshop: 203\n")
+    ckpt = tmp_path / "p365.pt"
+    assert cli_main(["import", "places365", str(path), "--categories", str(cats), "--mapping", str(mp), "--out", str(ckpt)]) == 0
+    n = len(load_bundle(shared_bundle).labels)
+    source = make_tiny_gated_bundle(tmp_path / "src", shared_bundle, head=jittered_head(n, G.LABEL_FREE_PARTS),
+                                    parts=G.LABEL_FREE_PARTS)
+    photos = write_photos(tmp_path / "photos", n=20)
+    out = tmp_path / "p365_bundle"
+    assert cli_main(["retarget", "--photos", str(photos), "--classifier", str(ckpt), "--from", str(source), "--out", str(out),
+                     "--cache", str(tmp_path / "cache"), "--report-dir", str(tmp_path / "report"), "--no-progress"]) == 0
+    b = load_bundle(out)
+    assert b.labels == ("lab", "office", "shop") and b.precision == "int8" and b.input_spec.height == 224
+    assert b.read_provenance()["quantization"]["agreement"]["features_cosine_mean"] > 0.98
+    with TestClient(create_app(Settings(bundle=out))) as c:
+        a = c.post("/v1/node", data={"robot_id": "p", "node_id": "n1"}, files={"image": ("v.jpg", jpeg_bytes(3), "image/jpeg")}).json()
+        while a["status"] == "awaiting_view":
+            a = c.post("/v1/node/n1/view", data={"robot_id": "p"}, files={"image": ("v.jpg", jpeg_bytes(4), "image/jpeg")}).json()
+        assert a["label"] in b.labels and set(a["probs"]) == set(b.labels)
+
+
+def test_retarget_refuses_a_classifier_whose_labels_are_not_the_folders(official, tmp_path, shared_bundle, capsys):
+    from gated_fixture import jittered_head, make_tiny_gated_bundle
+    from scenepolicy import gated_state as G
+    from scenepolicy.bundle import load_bundle
+    from test_retarget import write_photos
+
+    _, path, cats, _ = official
+    ckpt = tmp_path / "p365.pt"
+    assert cli_main(["import", "places365", str(path), "--categories", str(cats), "--out", str(ckpt)]) == 0
+    n = len(load_bundle(shared_bundle).labels)
+    source = make_tiny_gated_bundle(tmp_path / "src", shared_bundle, head=jittered_head(n, G.LABEL_FREE_PARTS),
+                                    parts=G.LABEL_FREE_PARTS)
+    rc = cli_main(["retarget", "--photos", str(write_photos(tmp_path / "photos", n=20)), "--classifier", str(ckpt),
+                   "--from", str(source), "--out", str(tmp_path / "out"), "--no-progress"])
+    assert rc == 2 and "differ from the photo folders'" in capsys.readouterr().err and not (tmp_path / "out").exists()

@@ -32,6 +32,14 @@ def write_photos(root: Path, labels=tuple(COLOURS), n: int = 24, seed: int = 0) 
     return root
 
 
+def jpeg_bytes(seed: int, size: int = 40) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    Image.fromarray(np.random.default_rng(seed).integers(0, 255, (size, size, 3), dtype=np.uint8)).save(buf, "JPEG")
+    return buf.getvalue()
+
+
 @pytest.fixture(scope="module")
 def label_free_bundle(tmp_path_factory, shared_bundle) -> Path:
     from gated_fixture import jittered_head, make_tiny_gated_bundle
