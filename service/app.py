@@ -18,7 +18,7 @@ from scenepolicy.service import handlers, openapi
 from scenepolicy.service.core import ServiceCore
 from scenepolicy.service.deps import api_key
 from scenepolicy.service.middleware import BodyLimitMiddleware, ConnectionCloseMiddleware, MetricsMiddleware
-from scenepolicy.service.routes import bench_echo, docs, health, labels, maps, nodes
+from scenepolicy.service.routes import bench_echo, docs, fleet, health, labels, maps, nodes
 from scenepolicy.service.runtime import Runtime
 from scenepolicy.service.settings import Settings
 from scenepolicy.service.store import BaseStore
@@ -60,6 +60,7 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
     # schema marks them optional (service.openapi) and the dependency lets every request through
     for router in (nodes.router, maps.router, labels.router):
         app.include_router(router, dependencies=[Security(api_key)])
+    fleet.install(app, core)  # /v1/robots (keyed) and the fleet page /ui
     app.include_router(health.router)
     app.include_router(docs.router)
     bench_echo.install(app, settings.bench_endpoints)

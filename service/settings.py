@@ -67,6 +67,8 @@ class Settings(BaseSettings):
                            "session keys, and the robots it hits get session_lost")
     bench_endpoints: bool = Field(False, description="mount /v1/bench/...: the frame routes' parsing with a fixed answer and no model "
                                                      "work, for measuring the HTTP limit (bench/service_load.py); off in production")
+    ui: bool = Field(True, description="serve the fleet page at /ui: the robots this key may use and their maps, live "
+                                       "(keyed like every route when keys are set)")
     log_level: str = Field("info", description="debug, info, warning or error")
 
     @field_validator("api_keys")

@@ -42,6 +42,8 @@ OPERATION_IDS = {
     ("get", "/v1/robots/{robot_id}/map.svg"): "getMapSvg",
     ("delete", "/v1/robots/{robot_id}"): "deleteRobot",
     ("get", "/v1/labels"): "getLabels",
+    ("get", "/v1/robots"): "getRobots",
+    ("get", "/v1/robots/{robot_id}/map/nodes"): "getMapNodes",
     ("get", "/healthz"): "getHealth",
     ("get", "/readyz"): "getReadiness",
     ("get", "/metrics"): "getMetrics",
@@ -414,10 +416,10 @@ def test_flags_become_settings(own_environment, tmp_path):
 # ---- layout: routers per resource, create_app assembles ----------------------------------------------
 def test_routes_live_in_their_routers(spec):
     from scenepolicy.service import app as app_module
-    from scenepolicy.service.routes import docs, health, labels, maps, nodes
+    from scenepolicy.service.routes import docs, fleet, health, labels, maps, nodes
 
     owners = {}
-    for module in (nodes, maps, labels, health, docs):
+    for module in (nodes, maps, labels, health, docs, fleet):
         for route in module.router.routes:
             for method in route.methods:
                 owners[(method.lower(), route.path)] = module.__name__.rsplit(".", 1)[-1]
@@ -425,6 +427,8 @@ def test_routes_live_in_their_routers(spec):
     assert owners[("post", "/v1/node")] == owners[("post", "/v1/robots/{robot_id}/nodes/{node_id}/view")] == "nodes"
     assert owners[("get", "/v1/robots/{robot_id}/map")] == owners[("delete", "/v1/robots/{robot_id}")] == "maps"
     assert {owners[("get", p)] for p in ("/healthz", "/readyz", "/metrics")} == {"health"}
+    assert owners[("get", "/v1/robots")] == owners[("get", "/v1/robots/{robot_id}/map/nodes")] == "fleet"
+    assert [r.path for r in fleet.ui_router.routes] == ["/ui"]  # not in the schema (an HTML page)
     assert {p for (_, p), o in owners.items() if o == "docs"} == {"/docs", "/redoc", "/docs/assets/{name}"}
     assert "@app." not in Path(app_module.__file__).read_text()  # create_app only assembles
 

@@ -149,6 +149,10 @@ class BaseStore:
     def _lock_remaining_s(self, robot_id: str) -> float:
         return 1.0
 
+    def robot_ids(self) -> list[str]:
+        """The robots with a live session, sorted (the fleet listing, ``service.routes.fleet``)."""
+        raise NotImplementedError
+
     def problem(self) -> str | None:
         """Why the store cannot take sessions now (/readyz's detail); None when it can."""
         raise NotImplementedError

@@ -222,6 +222,17 @@ class RedisClusterStore(RedisStore):
     def count(self) -> int:
         return self._live_count()
 
+    def robot_ids(self) -> list[str]:
+        """The robots listed live in the buckets (a listing outlasts its session by up to half a TTL:
+        a reader finds no session for those), sorted."""
+        now = now_ms()
+        with self._guarded():
+            pipe = self.client.pipeline(transaction=False)
+            for i in range(LIVE_BUCKETS):
+                pipe.zrangebyscore(f"{self.p}live:{{b{i}}}", f"({now}", "+inf")
+            replies = pipe.execute()
+        return sorted({m.decode() for members in replies for m in members})
+
     def _probe(self) -> None:
         from redis.cluster import RedisCluster
 

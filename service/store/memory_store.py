@@ -163,6 +163,12 @@ class MemoryStore(BaseStore):
             if self._owners.get(owner, 0) >= self.max_sessions_per_key:
                 raise self._full(per_key=True)
 
+    def robot_ids(self) -> list[str]:
+        """The robots with a live session, sorted."""
+        with self._guard:
+            self._purge(time.monotonic())
+            return sorted(self._data)
+
     def count(self) -> int:
         with self._guard:
             self._purge(time.monotonic())

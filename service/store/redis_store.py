@@ -323,6 +323,12 @@ class RedisStore(BaseStore):
     def count(self) -> int:
         return self._prune()[0]
 
+    def robot_ids(self) -> list[str]:
+        """The robots with a live session (the live index, expired members left out), sorted."""
+        with self._guarded():
+            ids = self.client.zrangebyscore(self.p + "live", f"({now_ms()}", "+inf")
+        return sorted(i.decode() for i in ids)
+
     def _probe(self) -> None:
         """A ping, the epoch and a small write (refused when Redis is at maxmemory with noeviction)."""
         self.client.ping()
