@@ -124,9 +124,61 @@ services:
       retries: 3
     restart: unless-stopped
 
+  # The monitoring profile (optional; `--profile monitoring` or COMPOSE_PROFILES=monitoring): Prometheus
+  # scrapes every api replica's /metrics, Grafana shows deploy/grafana/scenepolicy.json, both on
+  # loopback (SCENEPOLICY_PROMETHEUS_PORT 9090, SCENEPOLICY_GRAFANA_PORT 3000; Grafana's admin password
+  # SCENEPOLICY_GRAFANA_PASSWORD, default admin). Their images come from their projects' registry,
+  # pinned below (SCENEPOLICY_PROMETHEUS_IMAGE / SCENEPOLICY_GRAFANA_IMAGE for a mirror).
+  prometheus:
+    image: ${SCENEPOLICY_PROMETHEUS_IMAGE:-prom/prometheus:v2.53.2}
+    profiles: [monitoring]
+    command:
+      - --config.file=/etc/prometheus/prometheus.yml
+      - --storage.tsdb.path=/prometheus
+      - --storage.tsdb.retention.time=15d
+    volumes:
+      - ./prometheus/prometheus.yml:/etc/prometheus/prometheus.yml:ro
+      - prometheus-data:/prometheus
+    ports:
+      - 127.0.0.1:${SCENEPOLICY_PROMETHEUS_PORT:-9090}:9090
+    depends_on:
+      - api
+    healthcheck:
+      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:9090/-/ready"]
+      interval: 10s
+      timeout: 3s
+      retries: 3
+    restart: unless-stopped
+
+  grafana:
+    image: ${SCENEPOLICY_GRAFANA_IMAGE:-grafana/grafana:11.2.0}
+    profiles: [monitoring]
+    environment:
+      GF_SECURITY_ADMIN_PASSWORD: ${SCENEPOLICY_GRAFANA_PASSWORD:-admin}
+      GF_USERS_ALLOW_SIGN_UP: "false"
+      GF_ANALYTICS_REPORTING_ENABLED: "false"
+      GF_ANALYTICS_CHECK_FOR_UPDATES: "false"
+      GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH: /etc/grafana/dashboards/scenepolicy.json
+    volumes:
+      - ./grafana/provisioning:/etc/grafana/provisioning:ro
+      - ./grafana/scenepolicy.json:/etc/grafana/dashboards/scenepolicy.json:ro
+      - grafana-data:/var/lib/grafana
+    ports:
+      - 127.0.0.1:${SCENEPOLICY_GRAFANA_PORT:-3000}:3000
+    depends_on:
+      - prometheus
+    healthcheck:
+      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:3000/api/health"]
+      interval: 10s
+      timeout: 3s
+      retries: 3
+    restart: unless-stopped
+
 secrets:
   scenepolicy_keys:
     file: ${SCENEPOLICY_KEYS_FILE_HOST:-./keys.json}
 
 volumes:
   redis-data:
+  prometheus-data:
+  grafana-data:

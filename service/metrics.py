@@ -9,10 +9,31 @@ from __future__ import annotations
 import math
 
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client.core import CounterMetricFamily
 
 STAGE_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.02, 0.04, 0.08, 0.16, 0.32, 0.64, 1.28, 2.56, 5.0)
 # the label values of a request's method: a closed set, whatever method strings clients send
 METHODS = frozenset({"GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS"})
+
+
+# why the connection guards (``service.protocol``) closed a connection -> the metric's reason label
+CLOSE_REASONS = {"idle": "idle", "header timeout": "header_timeout", "body timeout": "body_timeout",
+                 "idle, over the connection cap": "evicted_over_cap", "refused, over the connection cap": "refused_over_cap"}
+
+
+class ConnectionsClosed:
+    """``scenepolicy_connections_closed_total{reason}``: the protocol's closings of this process, every
+    reason always present (0 until one happens)."""
+
+    def collect(self):
+        from scenepolicy.service.protocol import CLOSINGS
+
+        c = CounterMetricFamily("scenepolicy_connections_closed", "connections the server closed, by reason (idle, "
+                                "header_timeout, body_timeout; evicted_over_cap and refused_over_cap at max_connections)",
+                                labels=["reason"])
+        for why, reason in CLOSE_REASONS.items():
+            c.add_metric([reason], CLOSINGS.totals.get(why, 0))
+        yield c
 
 
 def method_label(method: str) -> str:
@@ -40,6 +61,7 @@ class Metrics:
         self.replays = Counter("scenepolicy_idempotent_replays", "repeated requests answered from the stored answer", registry=r)
         self.active_sessions = Gauge("scenepolicy_active_sessions", "live sessions in the store", registry=r)
         self.ready = Gauge("scenepolicy_ready", "1 when the bundle is loaded and warmed up", registry=r)
+        r.register(ConnectionsClosed())
         self._count_fn = None
 
     def watch_sessions(self, count_fn) -> None:

@@ -103,10 +103,12 @@ class _Closings:
     def __init__(self, period_s: float = 10.0):
         self.period_s = period_s
         self.counts: Counter[str] = Counter()
+        self.totals: Counter[str] = Counter()  # since the process started: the metrics' counter
         self.last = time.monotonic()
 
     def add(self, why: str) -> None:
         self.counts[why] += 1
+        self.totals[why] += 1
         now = time.monotonic()
         if now - self.last >= self.period_s:
             log.warning("connections closed in the last %.0f s: %s", now - self.last,

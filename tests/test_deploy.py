@@ -269,3 +269,42 @@ def test_redis_refuses_writes_when_full_rather_than_evicting_sessions():
         assert args[args.index("--maxmemory-policy") + 1] == "noeviction" and "--maxmemory" in args
     limit_gi = int(container["resources"]["limits"]["memory"].removesuffix("Gi"))
     assert int(k8s_args[k8s_args.index("--maxmemory") + 1].removesuffix("mb")) < 1024 * limit_gi
+
+
+# ---- the monitoring profile: Prometheus + Grafana with the service's dashboard ----------------------
+
+def test_monitoring_profile_is_optional_and_provisions_the_dashboard():
+    c = compose()
+    services = c["services"]
+    for name in ("redis", "api", "lb"):  # the fleet itself starts without the profile
+        assert "profiles" not in services[name], name
+    prom, graf = services["prometheus"], services["grafana"]
+    assert prom["profiles"] == graf["profiles"] == ["monitoring"]
+    for s in (prom, graf):
+        assert s["restart"] == "unless-stopped" and s["healthcheck"]["test"]
+        assert all(p.startswith("127.0.0.1:") for p in s["ports"]), s["ports"]  # loopback only
+        for v in s["volumes"]:
+            host = v.split(":")[0]
+            if host.startswith("."):
+                assert (DEPLOY / host).exists(), f"{v}: {host} missing"
+            else:
+                assert host in c["volumes"], v
+    # Prometheus scrapes every api replica on the port the service listens on
+    cfg = yaml.safe_load((DEPLOY / "prometheus" / "prometheus.yml").read_text())
+    assert "./prometheus/prometheus.yml:/etc/prometheus/prometheus.yml:ro" in prom["volumes"]
+    assert "--config.file=/etc/prometheus/prometheus.yml" in prom["command"]
+    job = next(j for j in cfg["scrape_configs"] if j["job_name"] == "scenepolicy")
+    sd = job["dns_sd_configs"][0]
+    assert job["metrics_path"] == "/metrics" and sd["names"] == ["api"]
+    assert str(sd["port"]) == services["api"]["environment"]["SCENEPOLICY_PORT"]
+    # Grafana: the data source is the profile's Prometheus; the provider reads the folder the dashboard is mounted in
+    ds = yaml.safe_load((DEPLOY / "grafana" / "provisioning" / "datasources" / "prometheus.yaml").read_text())["datasources"]
+    assert [d["url"] for d in ds] == ["http://prometheus:9090"] and ds[0]["isDefault"]
+    assert any(p.endswith(":9090") for p in prom["ports"])
+    provider = yaml.safe_load((DEPLOY / "grafana" / "provisioning" / "dashboards" / "scenepolicy.yaml").read_text())["providers"][0]
+    mounts = {v.split(":")[0]: v.split(":")[1] for v in graf["volumes"]}
+    assert mounts["./grafana/provisioning"] == "/etc/grafana/provisioning"
+    dash_at = mounts["./grafana/scenepolicy.json"]
+    assert str(Path(dash_at).parent) == provider["options"]["path"]
+    assert graf["environment"]["GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH"] == dash_at
+    assert json.loads((DEPLOY / "grafana" / "scenepolicy.json").read_text())["panels"]
