@@ -6,15 +6,21 @@
 2. Start the service on models/default (a real uvicorn process on a free loopback port, through
    scenepolicy.clients.local_server like the tests).
 3. Replay paths through it with two robots in parallel, through the client SDK, and print
-   accuracy, recognition rate, decisions and latency per stage.
-4. Save a contact sheet of one scan point and the home's path statistics beside the output.
+   accuracy, recognition rate, decisions and latency per stage. The fleet page's address is printed
+   first: open it to see the two maps build (``GET /ui``).
+4. Keep serving for ``DEMO_HOLD_S`` seconds (default 10) with the robots' maps, or until Ctrl-C with
+   ``DEMO_HOLD=1``.
+5. Save a contact sheet of one scan point and the home's path statistics beside the output.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from scenepolicy.clients.local_server import ServerProcess
@@ -29,6 +35,22 @@ DEMO_SEED = 90417  # not used by the default split or by any test
 def sh(*args: str) -> None:
     print("$", " ".join(args), flush=True)
     subprocess.run(args, check=True)
+
+
+def hold(url: str) -> None:
+    """Keep the server up so the page can still be looked at: DEMO_HOLD=1 until Ctrl-C, else DEMO_HOLD_S seconds."""
+    forever = os.environ.get("DEMO_HOLD", "").lower() in ("1", "true", "yes")
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # `kill` ends the hold like Ctrl-C: the server stops too
+    seconds = float(os.environ.get("DEMO_HOLD_S", "10"))
+    print(f"demo: serving the fleet page {url}/ui " + ("until Ctrl-C" if forever else f"for {seconds:g} s more "
+          "(DEMO_HOLD=1: until Ctrl-C)"), flush=True)
+    try:
+        if forever:
+            while True:
+                time.sleep(3600)
+        time.sleep(seconds)
+    except KeyboardInterrupt:
+        pass
 
 
 def main() -> int:
@@ -74,8 +96,10 @@ def main() -> int:
         print(f"demo: {e}", file=sys.stderr)
         return 1
     try:
+        print(f"demo: the fleet page, live while the robots walk: {server.url}/ui", flush=True)
         sh(scenepolicy, "replay", "--server", server.url, "--data", str(homes), "--paths", str(args.paths),
-           "--robots", str(args.robots))
+           "--robots", str(args.robots), "--keep-sessions")
+        hold(server.url)
     finally:
         server.stop()
     print(f"demo: pictures in {out}")
