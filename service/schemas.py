@@ -61,6 +61,8 @@ ERRORS: dict[str, tuple[int, str]] = {
     "robot_busy": (503, "another request of this robot held its lock too long; retry"),
     "store_unavailable": (503, "the session store (Redis) cannot be reached; retry"),
     "not_ready": (503, "the service is still loading or warming up its models"),
+    "fleet_busy": (503, "the fleet reads (GET /v1/robots, .../map/nodes) used their share of the server (fleet_read_share) "
+                   "and others already wait; retry after Retry-After seconds"),
     "too_many_connections": (503, "every connection the server keeps (max_connections) is busy with a request; retry"),
     "internal_error": (500, "unexpected server error (logged)"),
 }

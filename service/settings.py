@@ -69,6 +69,8 @@ class Settings(BaseSettings):
                                                      "work, for measuring the HTTP limit (bench/service_load.py); off in production")
     ui: bool = Field(True, description="serve the fleet page at /ui: the robots this key may use and their maps, live "
                                        "(keyed like every route when keys are set)")
+    fleet_read_share: float = Field(0.25, gt=0, le=1, description="share of a process's time the fleet reads (GET /v1/robots, "
+                                                                 ".../map/nodes: the fleet page's polls) may take; past it they wait")
     log_level: str = Field("info", description="debug, info, warning or error")
 
     @field_validator("api_keys")

@@ -275,3 +275,28 @@ def test_page_in_chromium_follows_two_walking_robots(keyed, fleet_home):
     assert map_only.stat().st_size > 5_000 and png_size(map_only) == (902, 602)  # the 900x600 map and its border
     shot = np.asarray(Image.open(whole).convert("RGB"))
     assert len(np.unique(shot.reshape(-1, 3), axis=0)) > 50  # a drawn page, not a blank one
+
+
+def test_fleet_reads_past_their_share_wait_then_get_fleet_busy(shared_bundle, serve):
+    """With a tiny share, one listing debits seconds of the reads' clock: the next ones wait on the
+    event loop, and past 64 waiting the next gets 503 fleet_busy with Retry-After at once, while
+    the frame routes answer as before."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    s = serve(shared_bundle, args=("--fleet-read-share", "0.0001"))
+    assert post_node(s, "paced-1", {}, 3).status_code == 200
+    assert httpx.get(s.url + "/v1/robots").status_code == 200  # within the burst
+
+    def get(_):
+        try:
+            return httpx.get(s.url + "/v1/robots", timeout=4)
+        except httpx.TimeoutException:
+            return None  # waiting its turn
+
+    with ThreadPoolExecutor(80) as pool:
+        answers = list(pool.map(get, range(80)))
+    busy = [r for r in answers if r is not None and r.status_code == 503]
+    assert busy and all(r.json()["error"] == "fleet_busy" and int(r.headers["retry-after"]) >= 1 for r in busy)
+    assert all(r is None or r.status_code in (200, 503) for r in answers)
+    assert post_node(s, "paced-2", {}, 4).status_code == 200  # robots are not paced
+    assert httpx.get(s.url + "/healthz").status_code == 200

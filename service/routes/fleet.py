@@ -7,7 +7,9 @@ Bounded so that many robots or big maps cannot stall the service:
 
 - a page holds at most ``MAX_ROBOTS_PAGE`` robots or ``MAX_NODES_PAGE`` nodes;
 - the work runs in threads of its own (``READ_THREADS`` at once per process; more requests wait on
-  the event loop), never in the threads that answer robots' frames;
+  the event loop), never in the threads that answer robots' frames, and takes at most
+  ``fleet_read_share`` of the process's time (``Pacer``: past it reads wait their turn, and past 64
+  waiting they get 503 ``fleet_busy``);
 - a robot's summary is kept per process and brought up to date from the map records added since
   it was made (read newest first, up to the first one it counted), so a listing re-reads only what
   changed; a node page finds its first node by bisection on the node index.
@@ -30,6 +32,7 @@ import hashlib
 import json
 import math
 import threading
+import time
 from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -113,9 +116,9 @@ class MapNodesPage(BaseModel):
     updated_at: float
 
 
-ROBOTS_ERRORS = error_responses(*COMMON_ERRORS, "invalid_parameter")
+ROBOTS_ERRORS = error_responses(*COMMON_ERRORS, "invalid_parameter", "fleet_busy")
 NODES_ERRORS = error_responses(*COMMON_ERRORS, "invalid_parameter", "invalid_robot_id", "unknown_robot",
-                               "session_expired", "session_lost")
+                               "session_expired", "session_lost", "fleet_busy")
 
 
 # ---- the reads ----------------------------------------------------------------------------------------
@@ -285,8 +288,41 @@ def _fleet(request: Request) -> Fleet:
     return request.app.state.fleet
 
 
+class Pacer:
+    """Keeps the fleet reads to ``share`` of the process's time: each read's duration is debited
+    (``duration / share``) from a clock that starts ``BURST_S`` ahead of now; a read that finds the
+    clock ahead waits on the event loop (costing no thread) until it catches up. At most
+    ``max_waiting`` wait; the next gets 503 ``fleet_busy`` at once."""
+
+    BURST_S = 0.5
+
+    def __init__(self, share: float, max_waiting: int = 64):
+        self.share, self.max_waiting = share, max_waiting
+        self.free_at = 0.0
+        self.waiting = 0
+
+    async def run(self, limiter, fn, *args):
+        wait = self.free_at - self.BURST_S - time.monotonic()
+        if wait > 0:
+            if self.waiting >= self.max_waiting:
+                raise ApiError("fleet_busy", f"{self.waiting} fleet reads already wait for their share of the server; retry",
+                               headers={"Retry-After": str(max(1, math.ceil(wait)))})
+            self.waiting += 1
+            try:
+                while (wait := self.free_at - self.BURST_S - time.monotonic()) > 0:
+                    await anyio.sleep(wait)
+            finally:
+                self.waiting -= 1
+        t0 = time.monotonic()
+        try:
+            return await anyio.to_thread.run_sync(fn, *args, limiter=limiter)
+        finally:
+            self.free_at = max(self.free_at, t0) + (time.monotonic() - t0) / self.share
+
+
 async def _in_threads(request: Request, fn, *args):
-    return await anyio.to_thread.run_sync(fn, *args, limiter=request.app.state.fleet_limiter)
+    state = request.app.state
+    return await state.fleet_pacer.run(state.fleet_limiter, fn, *args)
 
 
 @router.get("/v1/robots", operation_id="getRobots", response_model=RobotsPage, responses=ROBOTS_ERRORS,
@@ -342,6 +378,7 @@ def install(app: FastAPI, core: ServiceCore) -> None:
     """The fleet routes (keyed), and the page unless the settings leave it out."""
     app.state.fleet = Fleet(core)
     app.state.fleet_limiter = anyio.CapacityLimiter(READ_THREADS)
+    app.state.fleet_pacer = Pacer(core.settings.fleet_read_share)
     app.include_router(router, dependencies=[Security(api_key)])
     if core.settings.ui:
         app.include_router(ui_router)

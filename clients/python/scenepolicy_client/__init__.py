@@ -34,6 +34,7 @@ from scenepolicy_client.errors import (  # noqa: E402
     ClientError,
     Conflict,
     DeadlineExceeded,
+    FleetBusy,
     Forbidden,
     ImageCorrupt,
     ImageTooLarge,
@@ -112,5 +113,5 @@ __all__ = [
     "NotFound", "UnknownRobot", "UnknownNode", "MethodNotAllowed",
     "Conflict", "ViewPending", "NodeExists", "NodeAlreadyLabelled", "SessionExpired", "SessionLost",
     "InternalError", "ServiceUnavailable", "SessionLimit", "RobotBusy", "StoreUnavailable", "NotReady",
-    "RequestTimeout", "TooManyConnections",
+    "RequestTimeout", "TooManyConnections", "FleetBusy",
 ]

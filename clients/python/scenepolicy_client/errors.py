@@ -282,6 +282,12 @@ class TooManyConnections(ServiceUnavailable):
     code = "too_many_connections"
 
 
+class FleetBusy(ServiceUnavailable):
+    """503: the fleet reads (``GET /v1/robots``, ``.../map/nodes``) used their share of the service."""
+
+    code = "fleet_busy"
+
+
 # The service's error codes (service/schemas.py ERRORS), each to the one class named after it.
 ERRORS: dict[str, type[ScenePolicyError]] = {
     cls.code: cls
@@ -290,7 +296,7 @@ ERRORS: dict[str, type[ScenePolicyError]] = {
         UnsupportedMediaType, UnsupportedImageType, BodyTooLarge, ImageTooLarge, Unauthorized, Forbidden,
         UnknownRobot, UnknownNode, NotFound, MethodNotAllowed, ViewPending, NodeExists, NodeAlreadyLabelled,
         SessionExpired, SessionLost, SessionLimit, RobotBusy, StoreUnavailable, NotReady, InternalError,
-        RequestTimeout, TooManyConnections,
+        RequestTimeout, TooManyConnections, FleetBusy,
     )
 }
 
@@ -319,5 +325,5 @@ __all__ = [
     "NotFound", "UnknownRobot", "UnknownNode", "MethodNotAllowed",
     "Conflict", "ViewPending", "NodeExists", "NodeAlreadyLabelled", "SessionExpired", "SessionLost",
     "InternalError", "ServiceUnavailable", "SessionLimit", "RobotBusy", "StoreUnavailable", "NotReady",
-    "RequestTimeout", "TooManyConnections",
+    "RequestTimeout", "TooManyConnections", "FleetBusy",
 ]
