@@ -300,3 +300,30 @@ def test_fleet_reads_past_their_share_wait_then_get_fleet_busy(shared_bundle, se
     assert all(r is None or r.status_code in (200, 503) for r in answers)
     assert post_node(s, "paced-2", {}, 4).status_code == 200  # robots are not paced
     assert httpx.get(s.url + "/healthz").status_code == 200
+
+
+@pytest.mark.parametrize("kind", ["redis", "cluster"])
+def test_robots_are_listed_from_every_store(kind, shared_bundle, serve, redis_server, tmp_path):
+    """The listing reads each store's live index: one Redis (``live``) and Redis Cluster (its buckets);
+    an ended session leaves it."""
+    if kind == "redis":
+        redis_server.flush()
+        s = serve(shared_bundle, store=redis_server.url)
+        listed = lambda: [r["robot_id"] for r in httpx.get(s.url + "/v1/robots").json()["robots"]]  # noqa: E731
+        return _listing_follows_sessions(s, listed)
+    from scenepolicy.clients.local_cluster import LocalCluster
+
+    with LocalCluster(tmp_path / "cluster") as c:
+        s = serve(shared_bundle, store=c.url)
+        listed = lambda: [r["robot_id"] for r in httpx.get(s.url + "/v1/robots").json()["robots"]]  # noqa: E731
+        _listing_follows_sessions(s, listed)
+
+
+def _listing_follows_sessions(s, listed) -> None:
+    for i, rid in enumerate(("store-b", "store-a", "store-c")):
+        assert post_node(s, rid, {}, 10 + i).status_code == 200
+    assert listed() == ["store-a", "store-b", "store-c"]
+    assert httpx.delete(s.url + "/v1/robots/store-b").status_code == 200
+    assert listed() == ["store-a", "store-c"]
+    page = httpx.get(s.url + "/v1/robots/store-a/map/nodes").json()
+    assert len(page["nodes"]) == page["nodes_in_map"] and page["nodes_in_map"] + (page["pending"] is not None) == 1
