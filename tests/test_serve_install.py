@@ -86,3 +86,5 @@ def test_serve_extra_installs_the_service_without_torch(shared_bundle, tmp_path,
                             files={"image": ("view.png", png(0), "image/png")}).json()
         assert answer["robot_id"] == "robot-1" and answer["node_id"] and answer["decision"] in ("inherit", "rotate")
         assert answer["bundle"]["name"] == "tiny"
+        page = httpx.get(server.url + "/ui")  # the fleet page's files are package data
+        assert page.status_code == 200 and "scenepolicy fleet" in page.text and "<!--SCRIPT-->" not in page.text
