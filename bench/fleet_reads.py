@@ -24,6 +24,7 @@ import io
 import json
 import os
 import platform
+import signal
 import statistics
 import sys
 import threading
@@ -100,6 +101,7 @@ def main() -> int:
     ap.add_argument("--out", default=str(REPO / "runs" / "bench" / "fleet_reads.json"))
     ap.add_argument("--json", action="store_true", help="print the JSON alone")
     args = ap.parse_args()
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # a `kill` stops the server too
     bundle = Path(args.bundle)
     if not (bundle / "manifest.json").is_file():
         raise UserError(f"no model bundle at {bundle} (make models, or --bundle)")

@@ -327,3 +327,30 @@ def _listing_follows_sessions(s, listed) -> None:
     assert listed() == ["store-a", "store-c"]
     page = httpx.get(s.url + "/v1/robots/store-a/map/nodes").json()
     assert len(page["nodes"]) == page["nodes_in_map"] and page["nodes_in_map"] + (page["pending"] is not None) == 1
+
+
+def test_a_listing_counts_a_bounded_number_of_records(shared_bundle, monkeypatch):
+    """Each listing parses at most RECORDS_PER_READ map records: a big map's summary says
+    complete: false until later listings have counted it all, then equals the map (in process,
+    FastAPI's TestClient, the budget lowered to 4)."""
+    from fastapi.testclient import TestClient
+
+    from scenepolicy.service.app import create_app
+    from scenepolicy.service.routes import fleet
+    from scenepolicy.service.settings import Settings
+
+    monkeypatch.setattr(fleet, "RECORDS_PER_READ", 4)
+    with TestClient(create_app(Settings(bundle=shared_bundle))) as c:
+        for i in range(11):
+            r = c.post("/v1/robots/count-1/nodes", content=png(100 + i), params={"abandon_pending": "true"},
+                       headers={"content-type": "image/png"})
+            assert r.status_code == 200, r.text
+        m = c.get("/v1/robots/count-1/map").json()
+        seen = []
+        for _ in range(10):
+            s = c.get("/v1/robots").json()["robots"][0]
+            seen.append(sum(s["decisions"].values()))
+            if s["complete"]:
+                break
+        assert seen[0] == 4 and seen[1] == 8 and s["complete"] and len(seen) == -(-len(m["nodes"]) // 4)
+        assert s["decisions"] == {d: sum(n["decision"] == d for n in m["nodes"]) for d in ("inherit", "recognize", "rotate")}

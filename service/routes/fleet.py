@@ -11,8 +11,9 @@ Bounded so that many robots or big maps cannot stall the service:
   ``fleet_read_share`` of the process's time (``Pacer``: past it reads wait their turn, and past 64
   waiting they get 503 ``fleet_busy``);
 - a robot's summary is kept per process and brought up to date from the map records added since
-  it was made (read newest first, up to the first one it counted), so a listing re-reads only what
-  changed; a node page finds its first node by bisection on the node index.
+  it was made (the first found by bisection on the node index), at most ``RECORDS_PER_READ`` per
+  listing (a summary still counting says ``complete: false``; the next listing goes on), so a
+  listing re-reads only what changed; a node page finds its first node the same way.
 
 The summary counts the labels and decisions of the session's nodes (past ``max_map_nodes``, the
 nodes the map dropped before this process first listed the robot are not in it) and the answer
@@ -52,6 +53,7 @@ from scenepolicy.service.stored_answers import split_record
 
 MAX_ROBOTS_PAGE = 200
 MAX_NODES_PAGE = 2000
+RECORDS_PER_READ = 20_000  # map records one listing parses at most to bring its summaries up to date
 READ_THREADS = 2
 SUMMARY_CACHE = 20_000  # robots' summaries kept per process (least recently listed dropped first)
 STATIC = Path(__file__).resolve().parent.parent / "static"
@@ -84,12 +86,14 @@ class RobotSummary(BaseModel):
     decisions: dict[str, int] = Field(description="nodes per decision: inherit, recognize, rotate")
     unknown: int = Field(description="nodes labelled unknown (below the robot's confidence threshold)")
     answer_ms: AnswerTimes
+    complete: bool = Field(description="false while the counts are still being brought up to date (a big map "
+                                       "listed for the first time): a later listing goes on")
 
     model_config = {"json_schema_extra": {"examples": [{
         "robot_id": "robot-1", "session_id": "5f0c2a9e1b7d4c3a", "nodes": 42, "node_count": 43, "dropped_nodes": 0,
         "paths": 3, "created_at": 1766660400.0, "last_seen": 1766660461.5, "pending": "n43",
         "labels": {"kitchen": 20, "living_room": 22}, "decisions": {"inherit": 30, "recognize": 3, "rotate": 9},
-        "unknown": 0, "answer_ms": {"p50": 11.2, "p99": 40.8, "n": 51}}]}}
+        "unknown": 0, "answer_ms": {"p50": 11.2, "p99": 40.8, "n": 51}, "complete": True}]}}
 
 
 class RobotsPage(BaseModel):
@@ -146,6 +150,19 @@ def _index(record: bytes) -> int:
     return int(json.loads(record)["node"]["index"])
 
 
+def _first_after(records: list[bytes], index: int) -> int:
+    """The position of the first record whose node index is above ``index`` (indices grow along the
+    records), by bisection."""
+    lo, hi = 0, len(records)
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if _index(records[mid]) <= index:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
 @dataclass
 class _Tally:
     session_id: str | None
@@ -177,14 +194,16 @@ class Fleet:
         edges = {e["target"]: e for e in d.get("edges", ())}
         return [json.dumps({"node": n, "edge": edges.get(n["node_id"])}).encode() for n in d.get("nodes", ())]
 
-    def summary(self, robot_id: str) -> dict | None:
-        """The robot's summary; None when it has no readable session (ended, expired, damaged)."""
+    def summary(self, robot_id: str, budget: int = 10**9) -> tuple[dict | None, int]:
+        """The robot's summary (None when it has no readable session: ended, expired, damaged) and
+        how many map records it parsed: at most ``budget`` besides a bisection's few (the summary
+        says ``complete: false`` until a later read has counted the rest)."""
         try:
             snap = self._snapshot(robot_id)
         except ApiError:
-            return None
+            return None, 0
         if snap.blob is None:
-            return None
+            return None, 0
         fields, answers = _state_fields(snap.blob)
         records = self._legacy_records(snap) if snap.legacy else snap.records
         with self._guard:
@@ -194,19 +213,18 @@ class Fleet:
             self._tallies[robot_id] = tally
             while len(self._tallies) > SUMMARY_CACHE:
                 self._tallies.popitem(last=False)
-        if tally.summary is not None and tally.updated_at == fields["updated_at"]:
-            return tally.summary
-        new = []
-        for rec in reversed(records):  # newest first, down to the last node counted
-            r = json.loads(rec)["node"]
-            if r["index"] <= tally.last_index:
-                break
-            new.append(r)
-        for n in reversed(new):
+        if tally.summary is not None and tally.updated_at == fields["updated_at"] and tally.summary["complete"]:
+            return tally.summary, 0
+        start = _first_after(records, tally.last_index)  # the oldest record not counted yet
+        used = max(1, len(records).bit_length())
+        for rec in records[start:start + max(0, budget)]:
+            n = json.loads(rec)["node"]
             tally.labels[n["label"]] += 1
             tally.decisions[n["decision"]] += 1
             tally.unknown += _is_unknown(n)
             tally.last_index = max(tally.last_index, n["index"])
+            used += 1
+        complete = start + max(0, budget) >= len(records)
         totals = []
         for _, entry in answers.items():
             for kind in ("initial", "view"):
@@ -221,9 +239,10 @@ class Fleet:
             "pending": pending["node_id"] if pending else None, "labels": dict(tally.labels),
             "decisions": {d: tally.decisions.get(d, 0) for d in DECISIONS}, "unknown": tally.unknown,
             "answer_ms": {"p50": _percentile(totals, 0.5), "p99": _percentile(totals, 0.99), "n": len(totals)},
+            "complete": complete,
         }
         tally.updated_at = fields["updated_at"]
-        return tally.summary
+        return tally.summary, used
 
     def robots(self, grant: Grant | None, after: str | None, limit: int) -> dict:
         ids = self.core.store.robot_ids()
@@ -237,9 +256,10 @@ class Fleet:
                 mine.append(rid)
             ids = mine
         start = 0 if after is None else bisect.bisect_right(ids, after)
-        out, i = [], start
+        out, i, budget = [], start, RECORDS_PER_READ
         while i < len(ids) and len(out) < limit:
-            s = self.summary(ids[i])
+            s, used = self.summary(ids[i], budget)
+            budget -= used
             if s is not None:
                 out.append(s)
             i += 1
@@ -254,13 +274,7 @@ class Fleet:
             raise ApiError("unknown_robot", f"no session for robot {robot_id}")
         fields, answers = _state_fields(snap.blob)
         records = self._legacy_records(snap) if snap.legacy else snap.records
-        lo, hi = 0, len(records)
-        while lo < hi:  # the first record with an index above `after` (indices grow along the records)
-            mid = (lo + hi) // 2
-            if _index(records[mid]) <= after:
-                lo = mid + 1
-            else:
-                hi = mid
+        lo = _first_after(records, after)
         page = [json.loads(r) for r in records[lo:lo + limit]]
         nodes, edges = [], []
         for r in page:

@@ -83,6 +83,7 @@
         lab.appendChild(chip); lab.appendChild(document.createTextNode(name + " " + n));
       }
       if (r.unknown) lab.appendChild(document.createTextNode("  (" + r.unknown + " unknown)"));
+      if (!r.complete) lab.appendChild(document.createTextNode("  counting..."));
       const dec = td(tr, "");
       const total = Object.values(r.decisions).reduce((a, b) => a + b, 0) || 1;
       const bar = document.createElement("span"); bar.className = "bar";
