@@ -194,7 +194,7 @@ def chromium():
 
 def test_page_in_chromium_follows_two_walking_robots(keyed, fleet_home):
     pw, exe = chromium()
-    for rid, h in (("replay-0", A), ("replay-1", A), ("other-1", B)):
+    for rid, h in (("replay-0", A), ("replay-1", A), ("replay-u", A), ("other-1", B)):
         httpx.delete(f"{keyed.url}/v1/robots/{rid}", headers=h)
     assert post_node(keyed, "other-1", B, 2).status_code == 200  # a robot of another key
     SHOTS.mkdir(parents=True, exist_ok=True)
@@ -260,6 +260,23 @@ def test_page_in_chromium_follows_two_walking_robots(keyed, fleet_home):
                 page.select_option("#path", "0")
                 page.wait_for_function(f"() => ({count}) > 0 && ({count}) < {everything}")  # path 0 alone
                 page.select_option("#path", "")
+
+                # a robot whose nodes are all below its unknown threshold: marked unknown on the map
+                for i in range(4):
+                    r = httpx.post(f"{keyed.url}/v1/robots/replay-u/nodes", content=png(50 + i),
+                                   params={"new_path": str(i == 0).lower(), "abandon_pending": "true", "unknown_below": "0.99"},
+                                   headers={**A, "content-type": "image/png"}, timeout=30)
+                    assert r.status_code == 200, r.text
+                mu = httpx.get(keyed.url + "/v1/robots/replay-u/map", headers=A).json()
+                assert mu["nodes"] and all(n["label"] == "unknown" for n in mu["nodes"])
+                page.wait_for_selector('#robots tr[data-robot="replay-u"]', timeout=30_000)
+                page.click('#robots tr[data-robot="replay-u"]')
+                page.wait_for_function(f"() => ({count}) == {len(mu['nodes'])}", timeout=30_000)
+                assert page.eval_on_selector_all("#map circle.node.unknown", "cs => cs.length") == len(mu["nodes"])
+                assert page.eval_on_selector_all("#map text.unknown-mark", "ts => ts.length") == len(mu["nodes"])
+                assert "unknown" in page.inner_text('#robots tr[data-robot="replay-u"]')
+                page.click('#robots tr[data-robot="replay-0"]')
+                page.wait_for_function(f"() => ({count}) == {len(m['nodes'])}", timeout=30_000)
 
                 whole, map_only = SHOTS / "fleet.png", SHOTS / "fleet_map.png"
                 page.mouse.move(0, 0)

@@ -279,6 +279,7 @@ class Fleet:
         nodes, edges = [], []
         for r in page:
             n = r["node"]
+            n.setdefault("unknown", False)  # as the map shows it (records carry it only when true)
             if n["node_id"] in answers:
                 entry = answers.get(n["node_id"]) or {}
                 n["timings_ms"] = {k: entry[k]["response"].get("timings_ms") for k in ("initial", "view") if k in entry}
