@@ -203,7 +203,7 @@ def main() -> int:
             def viewer(stop: threading.Event) -> None:
                 with httpx.Client(base_url=server.url, timeout=60) as cv:
                     while not stop.is_set():
-                        for path, params in (("/v1/robots", {"limit": 200}), (f"/v1/robots/{BIG}/map/nodes", {"after_index": last_index - 50})):
+                        for path, params in (("/v1/robots", {"limit": 200}), (f"/v1/robots/{BIG}/map/nodes", {"after_index": max(-1, last_index - 50)})):
                             r = cv.get(path, params=params)
                             with lock:
                                 reads["n"] += 1

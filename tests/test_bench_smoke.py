@@ -73,6 +73,18 @@ def test_node_cost_prints_its_json_alone(tiny_homes, tmp_path):
     assert rep["srm_ms_per_node"] > 0 and rep["nodes_in_mix"] > 0 and 0 <= rep["runs_per_node"] <= 1 + 1e-9
 
 
+def test_fleet_reads_prints_its_json_alone(tmp_path):
+    out = tmp_path / "fleet_reads.json"
+    rep = json_out(bench("fleet_reads.py", "--nodes", "30", "--robots", "4", "--viewers", "2", "--seconds", "1",
+                         "--out", str(out), "--json"))
+    assert rep == json.loads(out.read_text())
+    assert rep["big_map"]["nodes_in_map"] == 30 and rep["listing"]["robots"] == 5
+    assert rep["big_map"]["map_nodes_first_load"]["nodes"] == 30 and rep["big_map"]["map_nodes_tail_poll"]["bytes"] < 1000
+    for k in ("walker_alone", "walker_with_viewers", "healthz_alone", "healthz_with_viewers"):
+        assert rep["stall"][k]["n"] > 0 and rep["stall"][k]["p50_ms"] > 0
+    assert rep["machine"]["cpu_count"] and rep["stall"]["viewer_errors"] == 0
+
+
 def test_micro_batching_prints_its_json_alone(tmp_path):
     rep = json_out(bench("micro_batching.py", "--seconds", "0.2", "--rounds", "1", "--workers", "1", "--batches", "1,2",
                          "--out", str(tmp_path / "mb.json"), "--json"))
