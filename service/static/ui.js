@@ -243,7 +243,7 @@
       const chip = document.createElement("span"); chip.className = "chip"; chip.style.background = colour(lab);
       lg.appendChild(chip); lg.appendChild(document.createTextNode(lab));
     }
-    lg.appendChild(document.createTextNode("   dark outline: classifier ran; dashed ring: uncertain; ?: unknown; red arrow: turn"));
+    lg.appendChild(document.createTextNode("  |  dark outline: classifier ran; dashed ring: uncertain; ?: unknown; red arrow: turn"));
   }
 
   function tip(ev, n) {
