@@ -130,3 +130,46 @@ def test_a_label_aware_policy_alone_cannot_be_retargeted(tmp_path, gated_bundle,
     photos = write_photos(tmp_path / "photos")
     rc = main(["retarget", "--photos", str(photos), "--out", str(tmp_path / "out"), "--from", str(gated_bundle), "--no-progress"])
     assert rc == 2 and "no label-free policy beside it" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("n_labels", [2, 365])
+def test_one_policy_serves_two_to_365_labels(n_labels, tmp_path, label_free_bundle):
+    from fastapi.testclient import TestClient
+
+    from scenepolicy.service.app import create_app
+    from scenepolicy.service.settings import Settings
+
+    labels = tuple(f"room_{i:03d}" for i in range(n_labels))
+    photos = write_photos(tmp_path / "photos", labels, n=3 if n_labels > 2 else 20)
+    out = tmp_path / "b"
+    assert main(["retarget", "--photos", str(photos), "--out", str(out), "--from", str(label_free_bundle), "--min-per-class",
+                 "3", "--cache", str(tmp_path / "cache"), "--report-dir", str(tmp_path / "r"), "--no-progress"]) == 0
+    b = load_bundle(out)
+    assert len(b.labels) == n_labels and b.state_dim == load_bundle(label_free_bundle).state_dim
+    with TestClient(create_app(Settings(bundle=out))) as c:
+        for i in range(3):
+            a = c.post("/v1/node", data={"robot_id": "r", "node_id": f"n{i}"}, files={"image": ("v.jpg", jpeg_bytes(i), "image/jpeg")}).json()
+            k = 0
+            while a["status"] == "awaiting_view":
+                k += 1
+                a = c.post(f"/v1/node/n{i}/view", data={"robot_id": "r"},
+                           files={"image": ("v.jpg", jpeg_bytes(50 + 10 * i + k), "image/jpeg")}).json()
+            assert a["label"] in b.labels and len(a["probs"]) == n_labels
+        assert c.get("/v1/robots/r/map.svg").status_code == 200
+
+
+def test_the_shipped_bundle_retargets_with_its_label_free_policy(tmp_path):
+    """models/default keeps a label-free policy beside its label-aware one: retarget serves it."""
+    from scenepolicy.bundle import load_bundle as load
+
+    root = Path(__file__).resolve().parents[1]
+    src = load(root / "models" / "default")
+    assert src.manifest.policy.name == "label_aware" and src.manifest.policy.label_free is not None
+    out = tmp_path / "office"
+    assert main(["retarget", "--photos", str(write_photos(tmp_path / "photos", n=20)), "--out", str(out), "--from",
+                 str(root / "models" / "default"), "--cache", str(tmp_path / "cache"), "--report-dir", str(tmp_path / "r"),
+                 "--no-progress"]) == 0
+    b = load(out)
+    assert b.labels == tuple(COLOURS) and b.manifest.policy.name == "label_free"
+    assert _sha(b.graph_path("lookaround_head")) == _sha(src.graph_path("lookaround_head_label_free"))
+    assert b.precision == "int8" and _sha(b.graph_path("backbone")) == _sha(src.graph_path("backbone"))
