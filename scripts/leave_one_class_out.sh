@@ -7,7 +7,7 @@
 # tables in docs/results/loco/.
 #   CLASSES   the classes left out, comma-separated (default bathroom,dining_room)
 #   HOMES     training homes per policy (default 4), VAL_HOMES validation homes (default 2)
-#   SEEDS     look-around policy seeds (default 1)
+#   LOCO_SEEDS  look-around policy seeds (default 1)
 #   TEST      five-class test homes (default data/gated/test_d10, make_gated.sh's)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -16,7 +16,7 @@ source scripts/pipeline_env.sh
 CLASSES=${CLASSES:-bathroom,dining_room}
 HOMES=${HOMES:-4}
 VAL_HOMES=${VAL_HOMES:-2}
-SEEDS=${SEEDS:-1}
+LOCO_SEEDS=${LOCO_SEEDS:-1}
 TEST=${TEST:-data/gated/test_d10}
 ALL=(bathroom bedroom dining_room kitchen living_room)
 LOCO=data/loco
@@ -32,7 +32,7 @@ step "l1 five-class homes and the from-scratch policy"
 [ -d "$TEST" ] || $SP sim generate --homes 5 --seed 20263 --first-scene 8 --photos "$PLACES/val" --photo-panels 1.0 --out "$TEST"
 $PY scripts/bundle_arrays.py "$BUNDLE" "$ARRAYS" data/gated/train data/gated/val "$TEST" --gate "$BUNDLE"
 [ -f "$RUNS/scratch/summary.json" ] || $SP train gated --data data/gated/train --val data/gated/val --bundle "$BUNDLE" --gate "$BUNDLE" \
-  --cache "$ARRAYS" --seeds "$SEEDS" --state label_free --out "$RUNS/scratch"
+  --cache "$ARRAYS" --seeds "$LOCO_SEEDS" --state label_free --out "$RUNS/scratch"
 
 step "l2 the five-class retarget (the heads every row shares)"
 [ -d "$RUNS/five" ] || $SP retarget --photos "$PLACES/train" --from "$BUNDLE" --policy "$RUNS/scratch/best.pt" --out "$RUNS/five" \
@@ -52,7 +52,7 @@ for X in "${LEFT[@]}"; do
     --out "$RUNS/no_$X/heads4" --report-dir "$RUNS/no_$X/heads4_report" --no-progress
   $PY scripts/bundle_arrays.py "$RUNS/no_$X/heads4" "$ARRAYS" "$D/train" "$D/val" --gate "$RUNS/no_$X/heads4"
   [ -f "$RUNS/no_$X/policy/summary.json" ] || $SP train gated --data "$D/train" --val "$D/val" --bundle "$RUNS/no_$X/heads4" \
-    --gate "$RUNS/no_$X/heads4" --cache "$ARRAYS" --seeds "$SEEDS" --state label_free --out "$RUNS/no_$X/policy"
+    --gate "$RUNS/no_$X/heads4" --cache "$ARRAYS" --seeds "$LOCO_SEEDS" --state label_free --out "$RUNS/no_$X/policy"
   [ -d "$RUNS/no_$X/bundle4" ] || $SP export gated --classifier-bundle "$RUNS/no_$X/heads4" --gate "$RUNS/no_$X/heads4" \
     --policy "$RUNS/no_$X/policy/best.pt" --out "$RUNS/no_$X/bundle4" --name "no-$X" --version 1.0.0
   # the proof's step: the four-class bundle, policy and all, retargeted to the five classes
