@@ -218,7 +218,8 @@ def plot_confusion(m: np.ndarray, labels: tuple[str, ...], title: str, png: Path
                 if m[i, j]:
                     ax.text(j, i, str(m[i, j]), ha="center", va="center", fontsize=7,
                             color="white" if rows[i, j] > 0.5 else "black")
-    ax.set(xlabel="predicted", ylabel="true", title=title)
+    ax.set(xlabel="predicted", ylabel="true")
+    ax.set_title(title, fontsize=10, wrap=True)
     fig.tight_layout()
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=100)
@@ -407,7 +408,7 @@ def run(args: argparse.Namespace) -> int:
         per_class = {lab: float((pred[yh == i] == i).mean()) for i, lab in enumerate(labels)}
         m = confusion(yh, pred, len(labels))
         acc = float((pred == yh).mean())
-        plot_confusion(m, labels, f"{name}: held-out photos, accuracy {acc:.3f} (n={len(yh)})", report_dir / "confusion.png")
+        plot_confusion(m, labels, f"{name}: held-out photos\naccuracy {acc:.3f} (n={len(yh)})", report_dir / "confusion.png")
 
         graphs = {"backbone": {"file": "backbone.int8.onnx" if bb_precision == "int8" else "backbone.onnx", "precision": bb_precision},
                   "classifier_head": {"file": "classifier_head.onnx", "precision": "fp32"},
