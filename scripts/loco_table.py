@@ -28,8 +28,13 @@ def main() -> int:
     ap.add_argument("runs", type=Path)
     ap.add_argument("--classes", required=True)
     ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--scratch", default="eval_scratch_photo_heads",
+                    help="the from-scratch run the targets compare with: a label-free policy trained on five-class homes "
+                         "with the same photo-fitted heads the left-out policies trained with")
+    ap.add_argument("--also", default="eval_scratch", help="another from-scratch run shown beside it (trained on the "
+                                                          "bundle's own heads); empty: none")
     args = ap.parse_args()
-    scratch = json.loads((args.runs / "eval_scratch" / "results.json").read_text())
+    scratch = json.loads((args.runs / args.scratch / "results.json").read_text())
     ms = scratch["methods"]
     srm_mct = ms["srm"]["mct"]["ms_per_node"]
     nodes = sum(h["nodes"] for h in scratch["homes"])
@@ -39,6 +44,10 @@ def main() -> int:
              "| method | acc | re | runs/node | mct ms | mct / SRM |", "|---|---|---|---|---|---|"]
     lines += [_row(ms[k]["name"], ms[k], srm_mct) for k in ROWS if k in ms]
     lines.append(_row("label-free policy trained on all five classes (from scratch)", ms["ours"], srm_mct))
+    if args.also and (args.runs / args.also / "results.json").is_file():
+        other = json.loads((args.runs / args.also / "results.json").read_text())["methods"]
+        lines.append(_row("the same, trained on the five-class homes with the bundle's own heads", other["ours"],
+                          other["srm"]["mct"]["ms_per_node"]))
     checks, summary = [], {"scratch": ms["ours"]["avg"], "srm_bayes": ms["srm-bayes"]["avg"], "left_out": {}}
     for x in [c for c in args.classes.split(",") if c]:
         rep = json.loads((args.runs / f"eval_no_{x}" / "results.json").read_text())
