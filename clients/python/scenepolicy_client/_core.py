@@ -277,13 +277,18 @@ class Core:
         return (f"image.{ext}", data, ctype)
 
     def node_request(self, robot_id: str, image: ImageLike, node_id: str | None, pose: PoseLike, new_path: bool,
-                     abandon_pending: bool, price: float | None = None, turn_price: float | None = None) -> Request:
+                     abandon_pending: bool, price: float | None = None, turn_price: float | None = None,
+                     unknown_below: float | None = None) -> Request:
         data = {"robot_id": robot_id, "node_id": node_id or new_node_id()}
         for name, value in (("price", price), ("turn_price", turn_price)):
             if value is not None:
                 if not 0.0 <= float(value) <= 10.0:
                     raise ValueError(f"{name} must be from 0 to 10, got {value!r}")
                 data[name] = repr(float(value))
+        if unknown_below is not None:
+            if not 0.0 <= float(unknown_below) <= 1.0:
+                raise ValueError(f"unknown_below must be from 0 to 1, got {unknown_below!r}")
+            data["unknown_below"] = repr(float(unknown_below))
         p = pose_field(pose)
         if p is not None:
             data["pose"] = p

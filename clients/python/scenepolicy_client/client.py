@@ -132,9 +132,11 @@ class BaseClient:
     # --- each method's request and answer ---
 
     def _node_call(self, robot_id: str, image: ImageLike, node_id: str | None, pose: PoseLike, new_path: bool,
-                   abandon_pending: bool, price: float | None, turn_price: float | None) -> Call[NodeResult]:
+                   abandon_pending: bool, price: float | None, turn_price: float | None,
+                   unknown_below: float | None = None) -> Call[NodeResult]:
         pose = self.convention.pose_to_service(pose)
-        req = self._core.node_request(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price)
+        req = self._core.node_request(robot_id, image, node_id, pose, new_path, abandon_pending, price, turn_price,
+                                      unknown_below)
         return Call(req, parse_answer)
 
     def _view_call(self, robot_id: str, node_id: str, image: ImageLike) -> Call[Recognized | RotateRequest]:
@@ -167,14 +169,14 @@ class BaseClient:
 
     def _label_steps(self, robot_id: str, node_id: str | None, pose: PoseLike, new_path: bool, turn_back: bool,
                      abandon_pending: bool, price: float | None, turn_price: float | None,
-                     deadline: float | None) -> Generator[_Step, Any, Labelled]:
+                     deadline: float | None, unknown_below: float | None = None) -> Generator[_Step, Any, Labelled]:
         """``label_node``: yields what to do (capture, rotate, send a call) and is sent its result."""
         node_id = node_id or new_node_id()
         dl = _node_deadline(self._core, robot_id, node_id, deadline)
         image = yield _Capture()
         _check(dl, "capture()")
         answer = yield _Send(self._node_call(robot_id, image, node_id, pose, new_path, abandon_pending, price,
-                                             turn_price), dl)
+                                             turn_price, unknown_below), dl)
         turned = 0
         for _ in range(MAX_VIEWS_PER_NODE):
             if not isinstance(answer, RotateRequest):
@@ -272,7 +274,8 @@ class Client(BaseClient):
 
     def node(self, robot_id: str, image: ImageLike, node_id: str | None = None, pose: PoseLike = None,
              new_path: bool = False, *, abandon_pending: bool = False, price: float | None = None,
-             turn_price: float | None = None, deadline: float | None = None) -> NodeResult:
+             turn_price: float | None = None, unknown_below: float | None = None,
+             deadline: float | None = None) -> NodeResult:
         """Send a new node's initial image. Returns :class:`Inherit` or :class:`Recognized` (done),
         or :class:`RotateRequest` (turn by ``.angle_deg`` and send :meth:`view`).
 
@@ -286,11 +289,14 @@ class Client(BaseClient):
         this robot, in the policy's reward units (a correct label is worth 1). Higher prices mean
         fewer runs and turns; the service keeps them as the robot's setting for its next nodes.
 
+        ``unknown_below`` (0 to 1): the confidence under which the service labels the node
+        ``"unknown"`` (the answer's ``unknown`` is true; ``probs`` still holds every label).
+
         ``deadline``: seconds this call may take in all (default: the client's); past it
         :class:`DeadlineExceeded`. Every method takes it.
         """
         return self._call(self._node_call(robot_id, image, node_id, pose, new_path, abandon_pending, price,
-                                          turn_price), deadline)
+                                          turn_price, unknown_below), deadline)
 
     def view(self, robot_id: str, node_id: str, image: ImageLike, *,
              deadline: float | None = None) -> Recognized | RotateRequest:
@@ -342,7 +348,8 @@ class Client(BaseClient):
     def label_node(self, robot_id: str, capture: Capture, rotate: Rotate, *,
                    node_id: str | None = None, pose: PoseLike = None, new_path: bool = False,
                    turn_back: bool = False, abandon_pending: bool = False, price: float | None = None,
-                   turn_price: float | None = None, deadline: float | None = None) -> Labelled:
+                   turn_price: float | None = None, unknown_below: float | None = None,
+                   deadline: float | None = None) -> Labelled:
         """Label the node the robot stands at: the whole exchange of one node.
 
         ``capture()`` returns an image (anything :meth:`node` takes); ``rotate(angle)`` turns
@@ -359,7 +366,7 @@ class Client(BaseClient):
         service still awaits the node's view). The turn back, once the label is in, is not cut.
         """
         steps = self._label_steps(robot_id, node_id, pose, new_path, turn_back, abandon_pending, price, turn_price,
-                                  deadline)
+                                  deadline, unknown_below)
         done: object = None
         while True:
             try:
@@ -479,10 +486,11 @@ class AsyncClient(BaseClient):
 
     async def node(self, robot_id: str, image: ImageLike, node_id: str | None = None, pose: PoseLike = None,
                    new_path: bool = False, *, abandon_pending: bool = False, price: float | None = None,
-                   turn_price: float | None = None, deadline: float | None = None) -> NodeResult:
+                   turn_price: float | None = None, unknown_below: float | None = None,
+             deadline: float | None = None) -> NodeResult:
         """See :meth:`Client.node`."""
         return await self._call(self._node_call(robot_id, image, node_id, pose, new_path, abandon_pending, price,
-                                                turn_price), deadline)
+                                                turn_price, unknown_below), deadline)
 
     async def view(self, robot_id: str, node_id: str, image: ImageLike, *,
                    deadline: float | None = None) -> Recognized | RotateRequest:
@@ -530,11 +538,12 @@ class AsyncClient(BaseClient):
     async def label_node(self, robot_id: str, capture: AsyncCapture, rotate: Rotate, *,
                          node_id: str | None = None, pose: PoseLike = None, new_path: bool = False,
                          turn_back: bool = False, abandon_pending: bool = False, price: float | None = None,
-                         turn_price: float | None = None, deadline: float | None = None) -> Labelled:
+                         turn_price: float | None = None, unknown_below: float | None = None,
+                   deadline: float | None = None) -> Labelled:
         """See :meth:`Client.label_node`; ``capture`` and ``rotate`` may be plain functions or
         coroutine functions."""
         steps = self._label_steps(robot_id, node_id, pose, new_path, turn_back, abandon_pending, price, turn_price,
-                                  deadline)
+                                  deadline, unknown_below)
         done: object = None
         while True:
             try:
