@@ -19,9 +19,10 @@ from PIL import Image
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "clients" / "ros2"))
 
-from scenepolicy_ros2.bridge import (Bridge, BridgeConfig, BridgeError, CallbackTurner, LatestFrame,  # noqa: E402
-                                     SpinTurner, frame_bytes, label_message, load_callback, parse_trigger,
-                                     quaternion_to_yaw, spin_time_allowance)
+from scenepolicy_ros2.bridge import (RAW_ENCODINGS, UNKNOWN, Bridge, BridgeConfig, BridgeError,  # noqa: E402
+                                     CallbackTurner, LatestFrame, OnceLog, SpinTurner, check_raw, classification,
+                                     frame_bytes, label_info, label_message, load_callback, parse_trigger,
+                                     quaternion_to_yaw, raw_to_jpeg, spin_time_allowance)
 from scenepolicy_client import Client, Recognized  # noqa: E402
 from sdk_walks import path_of, walk  # noqa: E402
 
@@ -258,5 +259,237 @@ def test_label_message_fields():
     msg = json.loads(label_message(r, "r", (1.0, 2.0, 0.5), 123.0))
     assert msg == {"robot_id": "r", "node_id": "n1", "label": "kitchen", "score": 0.8,
                    "probs": {"kitchen": 0.8, "bedroom": 0.2}, "decision": "rotate", "angle_deg": 30,
-                   "turn_rad": pytest.approx(-math.pi / 6), "recognized": True,
+                   "turn_rad": pytest.approx(-math.pi / 6), "recognized": True, "unknown": False,
                    "pose": {"x": 1.0, "y": 2.0, "yaw": 0.5}, "stamp": 123.0}
+
+
+# ----------------------------------------------------------------------------- the trigger's frame
+
+def test_a_trigger_labels_a_frame_received_after_it(server, home):
+    """A robot publishes its new view and the trigger together; the trigger may arrive first.
+    The bridge must wait for that frame, not label the one from before the trigger. Which frame
+    the service got shows in the turn it asks for: the tiny bundle turns one way or the other
+    depending on the image."""
+    views = home.all_views()
+    with Client(server.url) as c:
+        first = {v: c.node(f"ref-trig-{i}", home.image_path(v), new_path=True) for i, v in enumerate(views[:24])}
+    old = next(v for v, a in first.items() if a.decision == "rotate" and a.angle_deg < 0)
+    new = next(v for v, a in first.items() if a.decision == "rotate" and a.angle_deg > 0)
+    frames, turns = LatestFrame(), []
+    bridge = Bridge(BridgeConfig(service_url=server.url, robot_id="ros-trig", settle_s=0.0, frame_timeout_s=2.0,
+                                 turn_back=False),
+                    frames, CallbackTurner(turns.append), lambda topic, fields: None, log=print)
+    frames.put("jpeg", home.image_path(old).read_bytes())        # the view before the robot moved
+    stop = threading.Event()
+
+    def camera():                                                  # the new view, 50 ms after the trigger
+        time.sleep(0.05)
+        while not stop.is_set():
+            frames.put("jpeg", home.image_path(new).read_bytes())
+            time.sleep(0.01)
+
+    cam = threading.Thread(target=camera)
+    cam.start()
+    try:
+        text = bridge.on_trigger("t0")                             # the trigger arrives now
+    finally:
+        stop.set()
+        cam.join()
+    assert text is not None
+    # REP 103: the service's +angle (clockwise) is a negative turn
+    assert turns == [pytest.approx(-math.radians(first[new].angle_deg))], (turns, first[old].angle_deg)
+
+
+def test_a_trigger_without_a_newer_frame_says_so(server, home):
+    frames, logs = LatestFrame(), []
+    frames.put("jpeg", home.image_path(home.all_views()[0]).read_bytes())
+    bridge = Bridge(BridgeConfig(service_url=server.url, robot_id="ros-trig2", frame_timeout_s=0.2, settle_s=0.0),
+                    frames, CallbackTurner(lambda rad: None), lambda topic, fields: None, log=logs.append)
+    t0 = time.monotonic()
+    assert bridge.trigger() == (False, bridge.status.last_error)
+    assert 0.2 <= time.monotonic() - t0 < 5.0
+    assert logs and "no camera frame newer than the trigger within 0.2 s" in logs[-1]
+
+
+# ----------------------------------------------------------------------------- raw images
+
+def _pattern(width=6, height=4):
+    """An RGB test picture: red left half, blue right half, a green bottom third."""
+    px = []
+    for y in range(height):
+        for x in range(width):
+            px.append((0, 255, 0) if y >= height * 2 // 3 else (255, 0, 0) if x < width // 2 else (0, 0, 255))
+    return px
+
+
+def _raw(encoding, px, width, height, pad=0):
+    rows = []
+    for y in range(height):
+        row = bytearray()
+        for r, g, b in px[y * width:(y + 1) * width]:
+            row += {"rgb8": bytes((r, g, b)), "bgr8": bytes((b, g, r)), "rgba8": bytes((r, g, b, 255)),
+                    "bgra8": bytes((b, g, r, 255)), "mono8": bytes((round(0.299 * r + 0.587 * g + 0.114 * b),))}[encoding]
+        rows.append(bytes(row) + b"\x7f" * pad)
+    return b"".join(rows)
+
+
+@pytest.mark.parametrize("encoding", sorted(RAW_ENCODINGS))
+@pytest.mark.parametrize("pad", [0, 3])
+def test_raw_images_become_the_same_picture_as_jpeg(encoding, pad):
+    width, height = 64, 48
+    px = _pattern(width, height)
+    channels = RAW_ENCODINGS[encoding][0]
+    data = _raw(encoding, px, width, height, pad)
+    jpg = raw_to_jpeg(encoding, width, height, width * channels + pad, data, quality=95)
+    assert jpg[:3] == b"\xff\xd8\xff"
+    img = Image.open(io.BytesIO(jpg)).convert("RGB")
+    assert img.size == (width, height)
+    for (x, y), (r, g, b) in {(5, 5): (255, 0, 0), (58, 5): (0, 0, 255), (30, 42): (0, 255, 0)}.items():
+        want = (r, g, b) if encoding != "mono8" else (round(0.299 * r + 0.587 * g + 0.114 * b),) * 3
+        assert all(abs(a - w) <= 12 for a, w in zip(img.getpixel((x, y)), want)), (encoding, (x, y), img.getpixel((x, y)))
+
+
+@pytest.mark.parametrize("fields, match", [
+    (("16UC1", 4, 2, 8, 16), "encoding '16UC1' is not supported: publish one of"),
+    (("yuv422", 4, 2, 8, 16), "encoding 'yuv422' is not supported"),
+    (("rgb8", 4, 2, 11, 22), "step 11 is shorter than a row of 4 rgb8 pixels"),
+    (("bgr8", 4, 2, 12, 20), "data of 20 bytes does not match step x height = 12 x 2 = 24"),
+    (("mono8", 0, 2, 0, 0), "0x2 pixels is empty"),
+])
+def test_raw_images_that_cannot_be_read_are_refused_with_a_message(fields, match):
+    with pytest.raises(BridgeError, match=match):
+        check_raw(*fields)
+    frames = LatestFrame()
+    encoding, width, height, step, size = fields
+    with pytest.raises(BridgeError, match=match):
+        frames.put_raw(encoding, width, height, step, b"\0" * size)
+    assert frames.latest() is None
+
+
+def test_a_raw_frame_is_encoded_once_and_only_when_used():
+    frames, width, height = LatestFrame(), 64, 48
+    data = _raw("rgb8", _pattern(width, height), width, height)
+    for _ in range(5):
+        frames.put_raw("rgb8", width, height, width * 3, data)
+    frame = frames.latest()
+    assert frame._data is None                          # not encoded on arrival
+    first = frame.data
+    assert first[:3] == b"\xff\xd8\xff" and frame.data is first   # encoded once, then kept
+    assert frames.wait_newer(frame.received - 1.0, 0.1) is first
+
+
+def test_problems_are_logged_once():
+    logs = []
+    once = OnceLog(logs.append)
+    for _ in range(50):
+        once("image encoding 'yuv422' is not supported")
+    once("image step 11 is too short")
+    assert logs == ["image encoding 'yuv422' is not supported", "image step 11 is too short"]
+
+
+def test_raw_parameters_are_checked():
+    with pytest.raises(BridgeError, match="image_transport='theora': use 'compressed'"):
+        BridgeConfig(image_transport="theora").check()
+    with pytest.raises(BridgeError, match="jpeg_quality=0"):
+        BridgeConfig(jpeg_quality=0).check()
+    with pytest.raises(BridgeError, match="unknown_below=1.5"):
+        BridgeConfig(unknown_below=1.5).check()
+
+
+def test_a_node_from_raw_frames_is_labelled_like_its_jpeg(server, home):
+    """A raw rgb8 camera through the bridge gets the label the service gives the frame's JPEG."""
+    view = home.all_views()[0]
+    img = Image.open(home.image_path(view)).convert("RGB").resize((64, 48))
+    raw = img.tobytes()
+    frames = LatestFrame()
+    with Client(server.url, convention="rep103") as c:
+        ref = c.label_node("ref-raw", lambda: raw_to_jpeg("rgb8", 64, 48, 64 * 3, raw), lambda rad: None,
+                           new_path=True)
+    stop = threading.Event()
+
+    def camera():
+        while not stop.is_set():
+            frames.put_raw("rgb8", 64, 48, 64 * 3, raw)
+            time.sleep(0.01)
+
+    cam = threading.Thread(target=camera)
+    cam.start()
+    try:
+        bridge = Bridge(BridgeConfig(service_url=server.url, robot_id="ros-raw", image_transport="raw",
+                                     settle_s=0.0), frames, CallbackTurner(lambda rad: None), lambda t, f: None)
+        time.sleep(0.05)
+        got = json.loads(bridge.on_trigger("r0"))
+    finally:
+        stop.set()
+        cam.join()
+    assert got["label"] == ref.label and got["probs"] == pytest.approx(ref.probs)
+
+
+# ----------------------------------------------------------------------------- unknown
+
+def _answer(**kw):
+    base = {"robot_id": "r", "node_id": "n1", "index": 1, "path": 0, "decision": "recognize", "angle_deg": 0,
+            "status": "done", "label": "kitchen", "score": 0.8, "recognized": True, "first_node": True,
+            "probs": {"kitchen": 0.8, "bedroom": 0.15, "bathroom": 0.05}}
+    return Recognized.model_validate({**base, **kw})
+
+
+def test_an_unknown_node_carries_unknown_first_then_every_label():
+    r = _answer(label=UNKNOWN, unknown=True, score=0.4, probs={"kitchen": 0.4, "bedroom": 0.35, "bathroom": 0.25})
+    hdr = {"stamp": {"sec": 1, "nanosec": 2}, "frame_id": "base_link"}
+    msg = classification(r, hdr)
+    assert msg["results"] == [{"class_id": "unknown", "score": 0.4}, {"class_id": "kitchen", "score": 0.4},
+                              {"class_id": "bedroom", "score": 0.35}, {"class_id": "bathroom", "score": 0.25}]
+    details = json.loads(label_message(r, "r", None, 1.0))
+    assert details["unknown"] is True and details["label"] == "unknown"
+    assert details["probs"] == {"kitchen": 0.4, "bedroom": 0.35, "bathroom": 0.25}
+    known = classification(_answer(), hdr)
+    assert [h["class_id"] for h in known["results"]] == ["kitchen", "bedroom", "bathroom"]
+    assert json.loads(label_message(_answer(), "r", None, 1.0))["unknown"] is False
+
+
+def test_the_class_map_lists_the_bundle_labels_then_unknown():
+    hdr = {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": "base_link"}
+    info = label_info(["bathroom", "bedroom", "kitchen", "lab"], hdr, 0.5)
+    assert info["class_map"] == [{"class_id": 0, "class_name": "bathroom"}, {"class_id": 1, "class_name": "bedroom"},
+                                 {"class_id": 2, "class_name": "kitchen"}, {"class_id": 3, "class_name": "lab"},
+                                 {"class_id": 4, "class_name": "unknown"}]
+    assert info["threshold"] == 0.5
+    # a bundle that has a label of that name already keeps its own id for it
+    assert [m["class_name"] for m in label_info(["a", "unknown"], hdr)["class_map"]] == ["a", "unknown"]
+
+
+def test_unknown_below_is_sent_with_each_node(server, home):
+    from scenepolicy_client._core import Core
+
+    core = Core(server.url)
+    image = home.image_path(home.all_views()[0]).read_bytes()
+    req = core.node_request("r", image, "n1", None, True, True, unknown_below=0.35)
+    assert req.data["unknown_below"] == "0.35"
+    assert "unknown_below" not in core.node_request("r", image, "n1", None, True, True).data
+    with pytest.raises(ValueError, match="unknown_below must be from 0 to 1"):
+        core.node_request("r", image, "n1", None, True, True, unknown_below=2.0)
+    # the bridge forwards its parameter; 0 (the default) sends nothing
+    sent, frames = [], LatestFrame()
+    bridge = Bridge(BridgeConfig(service_url=server.url, robot_id="ros-unk", unknown_below=0.35, settle_s=0.0),
+                    frames, CallbackTurner(lambda rad: None), lambda t, f: sent.append(t))
+    requests = []
+    bridge.client._http.event_hooks["request"].append(requests.append)
+    stop = threading.Event()
+
+    def camera():
+        while not stop.is_set():
+            frames.put("jpeg", image)
+            time.sleep(0.01)
+
+    cam = threading.Thread(target=camera)
+    cam.start()
+    try:
+        time.sleep(0.05)
+        bridge.on_trigger("u0")
+    finally:
+        stop.set()
+        cam.join()
+    node_posts = [r for r in requests if r.url.path == "/v1/node"]
+    # what was sent (a service without unknown labels refuses the field: the node is then not labelled)
+    assert node_posts and all(b'name="unknown_below"\r\n\r\n0.35\r\n' in r.read() for r in node_posts)

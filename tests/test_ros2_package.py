@@ -18,6 +18,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+import requires
+
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "clients" / "ros2"
 sys.path.insert(0, str(PKG))
@@ -70,6 +72,15 @@ def test_the_install_carries_the_ament_marker_manifest_launch_and_parameters(ins
     assert site, "the Python package is not installed"
 
 
+def test_package_xml_is_read_by_catkin_pkg():
+    """colcon-ros and ament read the manifest with catkin_pkg, which checks it (e-mail, licence, ...)."""
+    catkin_pkg_package = requires.module("catkin_pkg.package", "pip install -e '.[dev]'")
+    pkg = catkin_pkg_package.parse_package(str(PKG / "package.xml"))
+    pkg.validate()
+    assert pkg.name == "scenepolicy_ros2" and pkg.get_build_type() == "ament_python"
+    assert {d.name for d in pkg.exec_depends} >= {"rclpy", "vision_msgs", "nav2_msgs", "python3-pil"}
+
+
 def test_package_xml_declares_what_the_node_imports():
     root = ET.parse(PKG / "package.xml").getroot()
     assert root.get("format") == "3" and root.findtext("name") == "scenepolicy_ros2"
@@ -83,7 +94,7 @@ def test_package_xml_declares_what_the_node_imports():
                 imported.add(node.module.split(".")[0])
             elif isinstance(node, ast.Import):
                 imported.update(a.name.split(".")[0] for a in node.names)
-    local = {"scenepolicy_ros2", "__future__", "dataclasses", "queue", "threading", "os"}
+    local = {"scenepolicy_ros2"} | set(sys.stdlib_module_names)
     assert imported - local <= deps, sorted(imported - local - deps)
     ver = PKG.joinpath("setup.py").read_text()
     assert f'version="{root.findtext("version")}"' in ver
@@ -160,7 +171,7 @@ def test_classification_has_the_header_of_the_node_clock_and_the_label_first():
 def test_label_info_maps_class_indices_to_names():
     msg = label_info(LABELS, header((1, 0), "base_link"))
     assert msg["class_map"] == [{"class_id": 0, "class_name": "bathroom"}, {"class_id": 1, "class_name": "bedroom"},
-                                {"class_id": 2, "class_name": "kitchen"}]
+                                {"class_id": 2, "class_name": "kitchen"}, {"class_id": 3, "class_name": "unknown"}]
     assert msg["threshold"] == 0.0
     assert LATCHED == {"reliability": "RELIABLE", "durability": "TRANSIENT_LOCAL", "history": "KEEP_LAST", "depth": 1}
 

@@ -8,6 +8,8 @@ scenepolicy:
     api_key_env: "SCENEPOLICY_API_KEY"
     api_key_file: ""
     image_topic: "camera/image_raw/compressed"
+    image_transport: "compressed"     # "raw" for a sensor_msgs/Image topic (e.g. camera/image_raw)
+    jpeg_quality: 90                  # raw frames are encoded to JPEG once, at this quality, before upload
     image_qos: "sensor_data"          # best effort, as cameras publish; "reliable" for a reliable-only publisher
     image_qos_depth: 5
     trigger_topic: "scenepolicy/label_node"
@@ -31,3 +33,4 @@ scenepolicy:
     settle_s: 0.2
     request_timeout_s: 10.0
     retries: 3
+    unknown_below: 0.0                # label a node "unknown" when the service's confidence is under this (0 = off)

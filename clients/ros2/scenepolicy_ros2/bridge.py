@@ -1,8 +1,9 @@
 """Everything the ROS 2 node does, without ROS: plain Python on the SDK (``scenepolicy_client``),
 so the tests run it where rclpy is not installable. ``node.py`` only wires it to rclpy.
 
-Flow of one map node (``Bridge.label_node``): take the newest camera frame
-(``sensor_msgs/CompressedImage``, JPEG or PNG), send it; when the service asks to rotate, turn
+Flow of one map node (``Bridge.label_node``): take the first camera frame received after the
+trigger (``sensor_msgs/CompressedImage``, JPEG or PNG, or a raw ``sensor_msgs/Image`` encoded to
+JPEG once), send it; when the service asks to rotate, turn
 in place through a :class:`Turner` (a Nav2 ``Spin`` action, or a configured callback), wait for a
 frame captured *after* the turn, send it; optionally turn back; publish the label.
 Angles follow REP 103 (radians, counter-clockwise positive); the SDK's ``convention="rep103"``
@@ -18,6 +19,7 @@ they follow ``use_sim_time``.
 from __future__ import annotations
 
 import importlib
+import io
 import json
 import math
 import os
@@ -32,7 +34,8 @@ from scenepolicy_client import REP103, Client, ScenePolicyError, TransportError
 __all__ = ["BridgeConfig", "BridgeError", "parse_trigger", "Frame", "LatestFrame", "Turner", "SpinTurner", "CallbackTurner",
            "Bridge", "quaternion_to_yaw", "frame_bytes", "load_callback", "label_message", "spin_time_allowance",
            "resolve_api_key", "qos_settings", "header", "classification", "label_info", "label_colour", "map_markers",
-           "pose_from_transform", "PoseSource", "ServiceStatus", "LATCHED"]
+           "pose_from_transform", "PoseSource", "ServiceStatus", "LATCHED", "UNKNOWN", "is_unknown", "RAW_ENCODINGS",
+           "check_raw", "raw_to_jpeg", "OnceLog"]
 
 
 class BridgeError(RuntimeError):
@@ -49,6 +52,8 @@ class BridgeConfig:
     api_key_env: str = "SCENEPOLICY_API_KEY"  # environment variable holding the key ("" = none)
     api_key_file: str = ""                    # or a file holding it (wins over the variable)
     image_topic: str = "camera/image_raw/compressed"
+    image_transport: str = "compressed"       # "compressed" (sensor_msgs/CompressedImage) or "raw" (sensor_msgs/Image)
+    jpeg_quality: int = 90                    # raw frames are encoded to JPEG at this quality before upload
     image_qos: str = "sensor_data"            # "sensor_data" (best effort, what cameras publish) or "reliable"
     image_qos_depth: int = 5
     trigger_topic: str = "scenepolicy/label_node"
@@ -72,6 +77,7 @@ class BridgeConfig:
     settle_s: float = 0.2                     # after a turn, frames older than this are not used
     request_timeout_s: float = 10.0
     retries: int = 3
+    unknown_below: float = 0.0                # label a node "unknown" under this confidence (0 = off)
 
     def check(self) -> "BridgeConfig":
         if self.turn not in ("spin", "callback"):
@@ -86,6 +92,13 @@ class BridgeConfig:
             raise BridgeError(f"parameter image_qos={self.image_qos!r}: use one of {', '.join(QOS_PRESETS)}")
         if self.image_qos_depth < 1:
             raise BridgeError(f"parameter image_qos_depth={self.image_qos_depth}: must be >= 1")
+        if self.image_transport not in ("compressed", "raw"):
+            raise BridgeError(f"parameter image_transport={self.image_transport!r}: use 'compressed' "
+                              "(sensor_msgs/CompressedImage) or 'raw' (sensor_msgs/Image)")
+        if not 1 <= self.jpeg_quality <= 95:
+            raise BridgeError(f"parameter jpeg_quality={self.jpeg_quality}: must be from 1 to 95")
+        if not 0.0 <= self.unknown_below < 1.0:
+            raise BridgeError(f"parameter unknown_below={self.unknown_below}: must be from 0 (off) to below 1")
         return self
 
 
@@ -126,19 +139,33 @@ def header(now: tuple[int, int], frame_id: str) -> dict[str, Any]:
     return {"stamp": {"sec": int(sec), "nanosec": int(nanosec)}, "frame_id": frame_id}
 
 
+def is_unknown(result: Any) -> bool:
+    """Whether the service labelled the node ``unknown`` (its confidence under ``unknown_below``)."""
+    return bool(getattr(result, "unknown", False)) or result.label == UNKNOWN
+
+
 def classification(result: Any, hdr: dict[str, Any]) -> dict[str, Any]:
     """``vision_msgs/Classification``: the label as the first hypothesis (``class_id``, score),
-    then the other classes of ``probs`` by falling probability."""
+    then the other classes of ``probs`` by falling probability. A node labelled ``unknown``
+    has ``unknown`` first (the answer's score), then every label of the bundle."""
+    label = UNKNOWN if is_unknown(result) else result.label
     probs = dict(result.probs or {})
-    others = sorted((name for name in probs if name != result.label), key=lambda name: -probs[name])
-    return {"header": hdr, "results": [{"class_id": result.label, "score": float(result.score)}] +
+    others = sorted((name for name in probs if name != label), key=lambda name: -probs[name])
+    return {"header": hdr, "results": [{"class_id": label, "score": float(result.score)}] +
             [{"class_id": name, "score": float(probs[name])} for name in others]}
 
 
-def label_info(labels: list[str], hdr: dict[str, Any]) -> dict[str, Any]:
-    """``vision_msgs/LabelInfo``: the class map (index in the classifier's order -> name)."""
-    return {"header": hdr, "class_map": [{"class_id": i, "class_name": name} for i, name in enumerate(labels)],
-            "threshold": 0.0}
+# the label of a node the service was not confident enough about (parameter unknown_below); in the
+# class map its id is the one after the bundle's labels
+UNKNOWN = "unknown"
+
+
+def label_info(labels: list[str], hdr: dict[str, Any], threshold: float = 0.0) -> dict[str, Any]:
+    """``vision_msgs/LabelInfo``: the class map (index in the classifier's order -> name), then
+    ``unknown`` with the next id (``len(labels)``); ``threshold`` is ``unknown_below``."""
+    names = list(labels) + ([] if UNKNOWN in labels else [UNKNOWN])
+    return {"header": hdr, "class_map": [{"class_id": i, "class_name": name} for i, name in enumerate(names)],
+            "threshold": float(threshold)}
 
 
 # colour of a label: by its index in the class map (RViz shows nodes of one label in one colour)
@@ -248,6 +275,55 @@ def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+# sensor_msgs/Image encodings read without cv_bridge: bytes per pixel and Pillow's raw mode
+RAW_ENCODINGS = {"rgb8": (3, "RGB", "RGB"), "bgr8": (3, "RGB", "BGR"), "mono8": (1, "L", "L"),
+                 "rgba8": (4, "RGBA", "RGBA"), "bgra8": (4, "RGBA", "BGRA")}
+
+
+def check_raw(encoding: str, width: int, height: int, step: int, size: int) -> None:
+    """Raise BridgeError unless a ``sensor_msgs/Image`` of these fields can be read (the
+    encoding is one of RAW_ENCODINGS; ``step`` holds a row; ``size`` = ``step * height``)."""
+    if encoding not in RAW_ENCODINGS:
+        raise BridgeError(f"image encoding {encoding!r} is not supported: publish one of {', '.join(RAW_ENCODINGS)} "
+                          "(or set image_transport:=compressed for a JPEG/PNG topic)")
+    channels = RAW_ENCODINGS[encoding][0]
+    if width <= 0 or height <= 0:
+        raise BridgeError(f"image of {width}x{height} pixels is empty")
+    if step < width * channels:
+        raise BridgeError(f"image step {step} is shorter than a row of {width} {encoding} pixels "
+                          f"({width * channels} bytes)")
+    if size != step * height:
+        raise BridgeError(f"image data of {size} bytes does not match step x height = {step} x {height} "
+                          f"= {step * height} bytes")
+
+
+def raw_to_jpeg(encoding: str, width: int, height: int, step: int, data: bytes | bytearray | memoryview,
+                quality: int = 90) -> bytes:
+    """A ``sensor_msgs/Image`` (8-bit encodings of RAW_ENCODINGS) as JPEG bytes (Pillow; alpha dropped)."""
+    from PIL import Image
+
+    check_raw(encoding, width, height, step, len(data))
+    _, mode, rawmode = RAW_ENCODINGS[encoding]
+    img = Image.frombuffer(mode, (width, height), bytes(data), "raw", rawmode, step, 1)
+    if img.mode == "RGBA":
+        img = img.convert("RGB")
+    out = io.BytesIO()
+    img.save(out, format="JPEG", quality=quality)
+    return out.getvalue()
+
+
+class OnceLog:
+    """Logs each distinct message once (a bad camera stream would repeat it at every frame)."""
+
+    def __init__(self, log: Callable[[str], None]):
+        self.log, self.seen = log, set()
+
+    def __call__(self, message: str) -> None:
+        if message not in self.seen:
+            self.seen.add(message)
+            self.log(message)
+
+
 def frame_bytes(fmt: str, data: bytes | bytearray | list) -> bytes:
     """The encoded image of a ``sensor_msgs/CompressedImage`` (``format`` e.g. ``jpeg`` or
     ``bgr8; jpeg compressed bgr8``), checked by content: JPEG or PNG, what the service reads."""
@@ -260,10 +336,20 @@ def frame_bytes(fmt: str, data: bytes | bytearray | list) -> bytes:
                       "publish the camera through image_transport's 'compressed' plugin (jpeg or png)")
 
 
-@dataclass(frozen=True)
 class Frame:
-    data: bytes
-    received: float            # time.monotonic() when the message arrived
+    """One camera frame: its image bytes (JPEG or PNG) and when it arrived (``time.monotonic()``).
+    A raw frame is encoded on first use, once, so frames the bridge never sends cost no encode."""
+
+    def __init__(self, data: bytes | None, received: float, encode: Callable[[], bytes] | None = None):
+        self._data, self._encode, self.received = data, encode, received
+        self._lock = threading.Lock()
+
+    @property
+    def data(self) -> bytes:
+        with self._lock:
+            if self._data is None:
+                self._data, self._encode = self._encode(), None
+            return self._data
 
 
 class LatestFrame:
@@ -275,7 +361,17 @@ class LatestFrame:
         self._clock = clock
 
     def put(self, fmt: str, data: bytes) -> None:
-        frame = Frame(frame_bytes(fmt, data), self._clock())
+        """A ``sensor_msgs/CompressedImage`` (``format``, ``data``)."""
+        self._keep(Frame(frame_bytes(fmt, data), self._clock()))
+
+    def put_raw(self, encoding: str, width: int, height: int, step: int, data: bytes | bytearray | memoryview,
+                quality: int = 90) -> None:
+        """A ``sensor_msgs/Image``: checked now (BridgeError), encoded to JPEG when first used."""
+        check_raw(encoding, width, height, step, len(data))
+        raw = bytes(data)
+        self._keep(Frame(None, self._clock(), lambda: raw_to_jpeg(encoding, width, height, step, raw, quality)))
+
+    def _keep(self, frame: Frame) -> None:
         with self._cond:
             self._frame = frame
             self._cond.notify_all()
@@ -284,7 +380,7 @@ class LatestFrame:
         with self._cond:
             return self._frame
 
-    def wait_newer(self, after: float, timeout: float) -> bytes:
+    def wait_newer(self, after: float, timeout: float, what: str = "the turn") -> bytes:
         """The first frame received after ``after`` (monotonic seconds), waiting up to ``timeout`` s."""
         deadline = self._clock() + timeout
         with self._cond:
@@ -292,10 +388,11 @@ class LatestFrame:
                 left = deadline - self._clock()
                 if left <= 0:
                     seen = "no frame yet" if self._frame is None else f"the newest is {after - self._frame.received:.2f} s too old"
-                    raise BridgeError(f"no camera frame newer than the turn within {timeout:g} s ({seen}): "
+                    raise BridgeError(f"no camera frame newer than {what} within {timeout:g} s ({seen}): "
                                       "check the image topic, or raise frame_timeout_s")
                 self._cond.wait(left)
-            return self._frame.data
+            frame = self._frame
+        return frame.data                      # a raw frame's encode, outside the lock the camera needs
 
 
 class Turner:
@@ -384,7 +481,7 @@ def label_message(result: Any, robot_id: str, pose: tuple[float, float, float] |
         "robot_id": robot_id, "node_id": result.node_id, "label": result.label, "score": result.score,
         "probs": dict(result.probs or {}), "decision": result.decision, "angle_deg": result.angle_deg,
         "turn_rad": None if result.angle_deg is None else REP103.turn(result.angle_deg),
-        "recognized": result.recognized,
+        "recognized": result.recognized, "unknown": is_unknown(result),
         "pose": None if pose is None else {"x": pose[0], "y": pose[1], "yaw": pose[2]},
         "stamp": stamp,
     }, sort_keys=True)
@@ -439,7 +536,8 @@ class Bridge:
             ready = self.client.ready().ready
             if ready and self.labels is None:
                 self.labels = self.client.labels()
-                self.publish("label_info", label_info(self.labels, header(self.now(), self.config.label_frame_id)))
+                self.publish("label_info", label_info(self.labels, header(self.now(), self.config.label_frame_id),
+                                                      self.config.unknown_below))
         except ScenePolicyError as e:
             self._failed("service check failed", e)
             return False
@@ -451,44 +549,51 @@ class Bridge:
             self.status.last_error = ""
         return ready
 
-    def on_trigger(self, text: str) -> str | None:
+    def on_trigger(self, text: str, received: float | None = None) -> str | None:
+        """A trigger message; ``received``: when it arrived (``clock()``; default now)."""
         try:
             node_id, new_path = parse_trigger(text)
         except BridgeError as e:
             self.log(f"scenepolicy: {e}")
             return None
-        return self.label_node(node_id, new_path)
+        return self.label_node(node_id, new_path, received=received)
 
-    def trigger(self) -> tuple[bool, str]:
+    def trigger(self, received: float | None = None) -> tuple[bool, str]:
         """The ``std_srvs/Trigger`` service: label the node the robot stands at; ``(success, message)``."""
-        text = self.label_node()
+        text = self.label_node(received=received)
         if text is None:
             return False, self.status.last_error or "node not labelled"
         got = json.loads(text)
         return True, f"node {got['node_id']}: {got['label']} ({got['score']:.2f})"
 
-    def label_node(self, node_id: str | None = None, new_path: bool = False) -> str | None:
+    def label_node(self, node_id: str | None = None, new_path: bool = False,
+                   received: float | None = None) -> str | None:
         """Label the node the robot stands at; returns the node's JSON (as on ``details``), or
         None after a failure (logged in one line; the service's session is unchanged by a failed
         exchange). Publishes the classification, the details and the updated map.
+        The initial view is the first frame received after the trigger (``received``, ``clock()``
+        seconds; default now), waiting up to ``frame_timeout_s``: a robot publishes its new view
+        and the trigger together, and the trigger may overtake the image on the way.
         The first node the bridge labels starts a new path. A node left waiting for its view
         (a turn that failed) is labelled from its initial image when the next one comes
         (``abandon_pending``), so one failed turn does not stall the map."""
+        received = self.clock() if received is None else received
         with self._lock:                              # one node at a time per robot
-            first = self.frames.latest()
-            if first is None:
+            if self.frames.latest() is None:
                 self.status.last_error = f"no camera frame on {self.config.image_topic} yet"
                 self.log(f"scenepolicy: {self.status.last_error}: node not labelled")
                 return None
-            # the initial view is the newest frame; after a turn, only a frame that arrived at
-            # least settle_s after the turn ended (no motion blur, no view from mid-turn)
-            not_before = [first.received - 1e-9]
+            # the initial view: a frame received after the trigger; after a turn, only a frame that
+            # arrived at least settle_s after the turn ended (no motion blur, no view from mid-turn)
+            not_before = [received]
+            waits = ["the trigger"]
             robot_s = [0.0]                            # time spent turning and waiting for frames
 
             def capture() -> bytes:
                 t0 = time.monotonic()
                 try:
-                    return self.frames.wait_newer(not_before[0], self.config.frame_timeout_s + self.config.settle_s)
+                    return self.frames.wait_newer(not_before[0], self.config.frame_timeout_s + self.config.settle_s,
+                                                  what=waits[0])
                 finally:
                     robot_s[0] += time.monotonic() - t0
 
@@ -500,13 +605,15 @@ class Bridge:
                 finally:
                     robot_s[0] += time.monotonic() - t0
                 not_before[0] = self.clock() + self.config.settle_s
+                waits[0] = "the turn"
 
             pose = self.pose()
             t0 = time.monotonic()
             try:
                 result = self.client.label_node(self.config.robot_id, capture, rotate, node_id=node_id, pose=pose,
                                                 new_path=new_path or not self._labelled_any,
-                                                turn_back=self.config.turn_back, abandon_pending=True)
+                                                turn_back=self.config.turn_back, abandon_pending=True,
+                                                unknown_below=self.config.unknown_below or None)
             except (BridgeError, ScenePolicyError) as e:
                 self._failed(f"node {node_id or '(new)'} not labelled", e)
                 return None
@@ -528,7 +635,8 @@ class Bridge:
         try:
             if self.labels is None:
                 self.labels = self.client.labels()
-                self.publish("label_info", label_info(self.labels, header(now, self.config.label_frame_id)))
+                self.publish("label_info", label_info(self.labels, header(now, self.config.label_frame_id),
+                                                      self.config.unknown_below))
             node_map = self.client.map(self.config.robot_id)
         except ScenePolicyError as e:
             self._failed("map not updated", e)

@@ -1,7 +1,7 @@
 """The rclpy shell of the bridge: ROS parameters, subscriptions, publishers, the Trigger service,
 TF, diagnostics and the Nav2 Spin action client. All logic and every message's contents are in
-``bridge.py`` (tested without ROS); this file only wires them to rclpy. It has not run in this
-repository's CI (rclpy is not installable on the project's development machines).
+``bridge.py`` (tested without ROS); this file only wires them to rclpy. ``make ros2-test`` runs it
+under real rclpy, built with colcon and started by its launch file (tests/test_ros2_live.py).
 
     ros2 launch scenepolicy_ros2 scenepolicy.launch.py params_file:=my_robot.yaml
     ros2 run scenepolicy_ros2 scenepolicy_node --ros-args --params-file my_robot.yaml
@@ -9,9 +9,13 @@ repository's CI (rclpy is not installable on the project's development machines)
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import queue
+import signal
+import sys
 import threading
+import time
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -21,23 +25,27 @@ from nav_msgs.msg import Odometry
 from rclpy.action import ActionClient
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.duration import Duration
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from rosidl_runtime_py.set_message import set_message_fields
-from sensor_msgs.msg import CompressedImage
+from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from tf2_ros import Buffer, TransformException, TransformListener
 from vision_msgs.msg import Classification, LabelInfo
 from visualization_msgs.msg import MarkerArray
 
-from scenepolicy_ros2.bridge import (LATCHED, Bridge, BridgeConfig, BridgeError, CallbackTurner, LatestFrame, PoseSource,
-                                     SpinTurner, load_callback, pose_from_transform, qos_settings, quaternion_to_yaw)
+from scenepolicy_ros2.bridge import (LATCHED, Bridge, BridgeConfig, BridgeError, CallbackTurner, LatestFrame, OnceLog,
+                                     PoseSource, SpinTurner, load_callback, pose_from_transform, qos_settings,
+                                     quaternion_to_yaw)
 
 _SUCCEEDED = 4  # action_msgs/GoalStatus.STATUS_SUCCEEDED
 _PROBE = object()  # a work item: ask the service /readyz (diagnostics)
+_STOP = object()   # a work item: the node is shutting down
+# the diagnostic_updater task; the updater names its status "<node name>: <task>" ("scenepolicy: service")
+DIAGNOSTIC_TASK = "service"
 
 
 def _qos(policies: dict) -> QoSProfile:
@@ -55,8 +63,12 @@ class ScenePolicyNode(Node):
         group = ReentrantCallbackGroup()
         self.frames = LatestFrame()
         self._odom = None
-        self.create_subscription(CompressedImage, cfg.image_topic, self._on_image,
-                                 _qos(qos_settings(cfg.image_qos, cfg.image_qos_depth)), callback_group=group)
+        self._image_problem = OnceLog(self.get_logger().warning)   # a bad stream repeats it at every frame
+        image_qos = _qos(qos_settings(cfg.image_qos, cfg.image_qos_depth))
+        if cfg.image_transport == "raw":
+            self.create_subscription(Image, cfg.image_topic, self._on_raw_image, image_qos, callback_group=group)
+        else:
+            self.create_subscription(CompressedImage, cfg.image_topic, self._on_image, image_qos, callback_group=group)
         if cfg.odom_topic:
             self.create_subscription(Odometry, cfg.odom_topic, self._on_odom, 10, callback_group=group)
         self.create_subscription(String, cfg.trigger_topic, self._on_trigger, 10, callback_group=group)
@@ -81,17 +93,30 @@ class ScenePolicyNode(Node):
                              now=lambda: self.get_clock().now().seconds_nanoseconds())
         self.diagnostics = Updater(self)
         self.diagnostics.setHardwareID(cfg.service_url)
-        self.diagnostics.add("scenepolicy service", self._diagnose)
+        self.diagnostics.add(DIAGNOSTIC_TASK, self._diagnose)
         self._work: queue.Queue = queue.Queue()
         self._work.put(_PROBE)                                       # class map + reachability at start
         self.create_timer(cfg.health_period_s, lambda: self._work.put(_PROBE), callback_group=group)
-        threading.Thread(target=self._worker, daemon=True).start()   # HTTP and turns block: not in callbacks
+        # HTTP and turns block: not in callbacks
+        self._worker_thread = threading.Thread(target=self._worker, daemon=True)
+        self._worker_thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Let the worker finish its item and end (it may be waiting on the service or a turn)."""
+        self._work.put(_STOP)
+        self._worker_thread.join(timeout)
 
     def _on_image(self, msg: CompressedImage) -> None:
         try:
             self.frames.put(msg.format, msg.data)
         except BridgeError as e:
-            self.get_logger().warning(str(e), throttle_duration_sec=10.0)
+            self._image_problem(f"scenepolicy: {e}")
+
+    def _on_raw_image(self, msg: Image) -> None:
+        try:
+            self.frames.put_raw(msg.encoding, msg.width, msg.height, msg.step, msg.data, self.config.jpeg_quality)
+        except BridgeError as e:
+            self._image_problem(f"scenepolicy: {e}")
 
     def _on_odom(self, msg: Odometry) -> None:
         p, q = msg.pose.pose.position, msg.pose.pose.orientation
@@ -106,19 +131,21 @@ class ScenePolicyNode(Node):
         return pose_from_transform(t.transform.translation, t.transform.rotation)
 
     def _on_trigger(self, msg: String) -> None:
-        self._work.put(msg.data)
+        self._work.put((msg.data, time.monotonic()))    # when it arrived: label a frame received after it
 
     def _on_trigger_service(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        response.success, response.message = self.bridge.trigger()
+        response.success, response.message = self.bridge.trigger(received=time.monotonic())
         return response
 
     def _worker(self) -> None:
         while rclpy.ok():
             item = self._work.get()
+            if item is _STOP:
+                return
             if item is _PROBE:
                 self.bridge.probe()
             else:
-                self.bridge.on_trigger(item)
+                self.bridge.on_trigger(*item)
 
     def _publish(self, topic: str, fields: dict) -> None:
         kind, publisher = self.publishers_by_topic[topic]
@@ -154,21 +181,45 @@ class ScenePolicyNode(Node):
         return status == _SUCCEEDED, f"status {status}"
 
 
+def _end_with_parent() -> None:
+    """Linux: have the kernel send this process SIGTERM when the one that started it ends.
+    launch, stopped by SIGTERM, cancels itself without stopping what it started; with this the
+    node ends with it instead of running on as an orphan."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))   # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def main(args=None) -> None:
+    _end_with_parent()
     rclpy.init(args=args)
+    node = executor = None
+    code = 0
     try:
         node = ScenePolicyNode()
-    except BridgeError as e:
-        print(f"scenepolicy_node: {e}")
-        rclpy.shutdown()
-        raise SystemExit(2) from None
-    executor = MultiThreadedExecutor()
-    executor.add_node(node)
-    try:
+        executor = MultiThreadedExecutor()
+        executor.add_node(node)
         executor.spin()
+    except BridgeError as e:
+        print(f"scenepolicy_node: {e}", file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        # Ctrl-C (SIGINT) or SIGTERM: a normal way to stop a node, not an error; a second Ctrl-C
+        # while shutting down is ignored so that the shutdown finishes
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     finally:
-        node.destroy_node()
-        rclpy.shutdown()
+        # the order matters: an rclpy shut down under a spinning executor can abort the process
+        if executor is not None:
+            executor.shutdown(timeout_sec=2.0)
+        if node is not None:
+            node.stop()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if code:
+        raise SystemExit(code)
 
 
 if __name__ == "__main__":
