@@ -11,7 +11,7 @@ export OMP_NUM_THREADS ?= 2
 
 IMAGE ?= scenepolicy
 
-.PHONY: demo test soak venv data places5 models serve bench clean image image-test image-test-arm64 fleet-test cluster-test reproduce
+.PHONY: demo test soak venv data places5 models serve bench clean image image-test image-test-arm64 fleet-test cluster-test reproduce ros2-test
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -93,5 +93,12 @@ fleet-test: $(STAMP)
 cluster-test: $(STAMP)
 	$(BIN)/python -m pytest -q tests/test_redis_cluster.py
 
+# The ROS 2 node run for real: built by colcon, started by its launch file under launch's
+# LaunchService against a real server and a simulated robot (scripts/ros2_test.sh, tests/ros2_live.py).
+# Uses the ROS 2 installation it finds (AMENT_PREFIX_PATH, /opt/ros/<distro>), else builds .venv-ros once
+# from ../shared/ros2 or $$ROS2_SRC (about 5 min on 2 cores; reused while its sources are unchanged).
+ros2-test: $(STAMP)
+	bash scripts/ros2_test.sh
+
 clean:
-	rm -rf $(VENV) .pytest_cache
+	rm -rf $(VENV) .venv-ros .pytest_cache

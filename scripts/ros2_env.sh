@@ -51,7 +51,7 @@ else
   else
     for tool in cmake g++ make; do command -v $tool >/dev/null || { say "$tool not found (apt-get install -y cmake g++ make)"; exit 2; }; done
     say "building $V from $SRC (about 5-7 minutes on 2 cores)"
-    bash "$SRC/build-env.sh" "$V"
+    bash "$SRC/build-env.sh" "$V" >&2
   fi
   echo "$base_key" > "$V/.stamp-ros"
   say "$V: ROS 2 part ready in $(( $(date +%s) - t0 )) s"

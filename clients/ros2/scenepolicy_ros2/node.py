@@ -100,6 +100,8 @@ class ScenePolicyNode(Node):
         # HTTP and turns block: not in callbacks
         self._worker_thread = threading.Thread(target=self._worker, daemon=True)
         self._worker_thread.start()
+        self.get_logger().info(f"scenepolicy: labelling frames from {cfg.image_topic} ({cfg.image_transport}) "
+                               f"for robot {cfg.robot_id} at {cfg.service_url}")
 
     def stop(self, timeout: float = 2.0) -> None:
         """Let the worker finish its item and end (it may be waiting on the service or a turn)."""
@@ -197,7 +199,7 @@ def main(args=None) -> None:
     _end_with_parent()
     rclpy.init(args=args)
     node = executor = None
-    code = 0
+    code, reason = 0, "spin ended"
     try:
         node = ScenePolicyNode()
         executor = MultiThreadedExecutor()
@@ -206,11 +208,14 @@ def main(args=None) -> None:
     except BridgeError as e:
         print(f"scenepolicy_node: {e}", file=sys.stderr)
         code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except (KeyboardInterrupt, ExternalShutdownException) as e:
         # Ctrl-C (SIGINT) or SIGTERM: a normal way to stop a node, not an error; a second Ctrl-C
         # while shutting down is ignored so that the shutdown finishes
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        reason = "ctrl-c" if isinstance(e, KeyboardInterrupt) else "shutdown requested"
     finally:
+        if node is not None:
+            node.get_logger().info(f"scenepolicy: shutting down ({reason})")
         # the order matters: an rclpy shut down under a spinning executor can abort the process
         if executor is not None:
             executor.shutdown(timeout_sec=2.0)
