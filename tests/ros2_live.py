@@ -50,7 +50,6 @@ from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 from ros2_sim_robot import Scene, SimRobot  # noqa: E402
 from scenepolicy_client import REP103, Client  # noqa: E402
-from scenepolicy_ros2.bridge import raw_to_jpeg  # noqa: E402  (the colcon install's)
 
 API_KEY = "ros2-live-test-key-0123456789"
 CLOCK_START = 1000.0            # the robot's simulated clock starts here (s): node stamps must follow it
@@ -111,6 +110,17 @@ def install() -> Path:
     path = Path(_env("SCENEPOLICY_ROS2_INSTALL"))
     assert (path / "scenepolicy_ros2" / "lib" / "scenepolicy_ros2" / "scenepolicy_node").is_file(), path
     return path
+
+
+def test_colcon_installs_an_ament_package(install):
+    """colcon-ros read package.xml (else it builds a plain Python package that the ament index,
+    and so launch and `ros2 run`, cannot find)."""
+    from ament_index_python.packages import get_package_prefix, get_package_share_directory
+
+    assert get_package_prefix("scenepolicy_ros2") == str(install / "scenepolicy_ros2")
+    share = Path(get_package_share_directory("scenepolicy_ros2"))
+    assert (share / "launch" / "scenepolicy.launch.py").is_file() and (share / "package.xml").is_file()
+    assert (install / "scenepolicy_ros2" / "share" / "scenepolicy_ros2" / "package.dsv").is_file()
 
 
 @pytest.fixture(scope="module")
@@ -234,7 +244,14 @@ class Launched:
         self.proc = subprocess.Popen([sys.executable, str(ROOT / "tests" / "ros2_launch.py"), "scenepolicy_ros2",
                                       "scenepolicy.launch.py", f"params_file:={self.params_file}", "use_sim_time:=true"],
                                      env=environ, stdout=self.log, stderr=subprocess.STDOUT)
-        self.node_pid = _wait(lambda: _children(self.proc.pid), 30, "launch to start scenepolicy_node")[0]
+        try:
+            self.node_pid = _wait(lambda: _children(self.proc.pid) or self.proc.poll() is not None, 30,
+                                  "launch to start scenepolicy_node")
+            assert self.proc.poll() is None, f"launch ended ({self.proc.returncode}):\n{self.output()[-3000:]}"
+            self.node_pid = _children(self.proc.pid)[0]
+        except BaseException:
+            self.kill()
+            raise
 
     def output(self) -> str:
         return Path(self.log.name).read_text(errors="replace")
@@ -249,8 +266,8 @@ class Launched:
 
     def kill(self) -> None:
         """Whatever is still running, each by its own pid."""
-        for pid in (self.node_pid, self.proc.pid):
-            if _state(pid) is not None:
+        for pid in (getattr(self, "node_pid", None), self.proc.pid):
+            if isinstance(pid, int) and _state(pid) is not None:
                 os.kill(pid, signal.SIGKILL)
         self.proc.wait(10)
         self.log.close()
@@ -284,6 +301,8 @@ def _reference_walk(server, scene: Scene, nodes: list[int]) -> list[dict]:
     """What the service answers for the walk, asked directly with the SDK (REP 103, as the node
     does): per node the answer and the turns it asked for, with frames encoded as the node
     encodes a raw frame."""
+    from scenepolicy_ros2.bridge import raw_to_jpeg      # the colcon install's
+
     out = []
     with Client(server.url, api_key=API_KEY, convention=REP103) as c:
         for t, i in enumerate(nodes):
