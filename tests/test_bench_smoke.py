@@ -150,3 +150,14 @@ def test_missing_photos_name_make_places5(tmp_path):
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("bench/service_load.py: no places5 photos at ") and "make places5" in last
+
+
+def test_raw_frame_encode_prints_ms_per_frame_per_encoding(tmp_path):
+    proc = bench("raw_frame_encode.py", "--width", "64", "--height", "48", "--runs", "3")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = proc.stdout.splitlines()
+    assert lines[0].startswith("raw_frame_encode.py: 64x48 from ")
+    assert [line.split()[0] for line in lines[1:]] == ["rgb8", "bgr8", "mono8", "rgba8", "bgra8"]
+    assert all(" ms per frame " in line and "KiB JPEG" in line for line in lines[1:])
+    missing = bench("raw_frame_encode.py", "--image", str(tmp_path / "none.jpg"))
+    assert missing.returncode == 2 and missing.stderr.strip() == f"bench/raw_frame_encode.py: --image {tmp_path / 'none.jpg'}: no such file"
