@@ -5,8 +5,9 @@
 #   bash scripts/image_base.sh [amd64|arm64]      # prints the image tag (scenepolicy-base:bookworm-ARCH)
 #
 # Made with debootstrap (minbase + python3, python3-venv, ca-certificates) and `docker import`, and
-# cached twice: as the docker tag, and as a tarball under runs/cache/image-base/ (git-ignored), which
-# re-imports in seconds after the docker store was wiped. IMAGE_BASE_FRESH=1 drops both first.
+# cached twice: as the docker tag, and as a tarball under runs/cache/image-base/ (git-ignored), or
+# $IMAGE_BASE_CACHE (.ci/run keeps it outside the clone, so a fresh clone on the same machine reuses
+# it), which re-imports in seconds after the docker store was wiped. IMAGE_BASE_FRESH=1 drops both first.
 # A foreign architecture (arm64 on an amd64 host) needs qemu-user-static + binfmt-support: the
 # second debootstrap stage runs the target's binaries under emulation.
 # The mirror is the first one in this machine's apt sources (debootstrap's default when none is found).
@@ -19,7 +20,7 @@ ARCH=${1:-$(dpkg --print-architecture)}
 SUITE=bookworm
 PACKAGES=python3,python3-venv,ca-certificates
 TAG=scenepolicy-base:$SUITE-$ARCH
-CACHE=runs/cache/image-base
+CACHE=${IMAGE_BASE_CACHE:-runs/cache/image-base}
 TARBALL=$CACHE/$SUITE-$ARCH.tar
 die() { echo "image_base.sh: $*" >&2; exit 1; }
 # docker import of a root filesystem tarball as TAG for linux/ARCH. A daemon that ignores
