@@ -551,3 +551,56 @@ def test_the_node_alone_exits_0_on_a_signal(ros, server, workdir, install, sig):
             proc.kill()
             proc.wait(10)
         log.close()
+
+
+def _alone(install: Path, workdir: Path, name: str, params: dict, *ros_args: str) -> tuple[subprocess.Popen, Path]:
+    """The installed executable, as `ros2 run scenepolicy_ros2 scenepolicy_node` starts it."""
+    params_file = workdir / f"{name}.yaml"
+    params_file.write_text(json.dumps({"scenepolicy": {"ros__parameters": params}}))
+    exe = install / "scenepolicy_ros2" / "lib" / "scenepolicy_ros2" / "scenepolicy_node"
+    log = workdir / f"{name}.log"
+    with open(log, "w") as out:
+        proc = subprocess.Popen([str(exe), "--ros-args", "--params-file", str(params_file), *ros_args], stdout=out,
+                                stderr=subprocess.STDOUT, env={**os.environ, "SCENEPOLICY_API_KEY": API_KEY})
+    return proc, log
+
+
+@pytest.mark.parametrize("args, said", [
+    (("-p", "image_transport:=theora"), "scenepolicy_node: parameter image_transport='theora': use 'compressed'"),
+    (("-p", "image_qos_depth:=deep"), "scenepolicy_node: Trying to set parameter 'image_qos_depth' to 'deep' of type "
+                                      "'STRING', expecting type 'INTEGER'"),
+    (("-p", "turn:=callback"), "scenepolicy_node: parameter turn=callback needs turn_callback="),
+], ids=["bad-value", "bad-type", "missing-callback"])
+def test_a_bad_parameter_is_one_line_and_exit_2(server, workdir, install, args, said):
+    proc, log = _alone(install, workdir, "bad-param", _params(server), *args)
+    try:
+        rc = proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    out = log.read_text()
+    assert rc == 2 and said in out and "Traceback" not in out, out[-2000:]
+
+
+def test_an_unreadable_raw_stream_is_logged_once_and_the_node_goes_on(ros, server, workdir, install):
+    robot, observer = ros
+    robot.go_to(0)
+    proc, log = _alone(install, workdir, "depth", _params(server, robot_id="ros-live-4", image_topic="camera/depth/image_raw"))
+    try:
+        observer.wait_started(time.time())
+        _wait(lambda: "encoding '16UC1' is not supported" in log.read_text(), 15, "the node to say the encoding is not read")
+        time.sleep(1.5)                                   # 15 more frames of it
+        assert observer.trigger_client.wait_for_service(timeout_sec=10.0)
+        future = observer.trigger_client.call_async(Trigger.Request())
+        _wait(future.done, 20, "the Trigger service's answer")
+        assert not future.result().success
+        assert future.result().message == "no camera frame on camera/depth/image_raw yet"
+        out = log.read_text()
+        assert out.count("is not supported") == 1 and "publish one of rgb8, bgr8, mono8, rgba8, bgra8" in out
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(20) == 0 and "Traceback" not in log.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)

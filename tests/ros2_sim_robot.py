@@ -4,7 +4,8 @@ home (tests/ros2_scene.py) and
 
 - publishes its camera with sensor-data QoS (best effort) at ``fps``: the view it faces as raw
   ``sensor_msgs/Image`` (``camera/image_raw``, rgb8) and as JPEG ``sensor_msgs/CompressedImage``
-  (``camera/image_raw/compressed``), stamped from its simulated clock;
+  (``camera/image_raw/compressed``), stamped from its simulated clock, and a depth camera
+  (``camera/depth/image_raw``, 16UC1: an encoding the node does not read);
 - runs a Nav2-style ``nav2_msgs/action/Spin`` server (``spin``): a goal turns the robot by
   ``target_yaw`` (REP 103: radians, counter-clockwise positive) in 30-degree views after
   ``turn_s``; while it turns the camera still shows the view it started from, so a frame taken
@@ -92,6 +93,8 @@ class SimRobot(Node):
         group = ReentrantCallbackGroup()
         self.raw_pub = self.create_publisher(Image, "camera/image_raw", qos_profile_sensor_data)
         self.jpeg_pub = self.create_publisher(CompressedImage, "camera/image_raw/compressed", qos_profile_sensor_data)
+        # a depth camera: 16-bit frames, an encoding the scenepolicy node does not read
+        self.depth_pub = self.create_publisher(Image, "camera/depth/image_raw", qos_profile_sensor_data)
         self.clock_pub = self.create_publisher(Clock, "/clock", 10)
         self.odom_pub = self.create_publisher(Odometry, "odom", 10)
         self.tf = TransformBroadcaster(self)
@@ -146,8 +149,12 @@ class SimRobot(Node):
         raw.header.stamp, raw.header.frame_id = stamp, "camera"
         jpeg = CompressedImage(format="jpeg", data=self.scene.jpeg(image))
         jpeg.header.stamp, jpeg.header.frame_id = stamp, "camera"
+        depth = Image(width=width, height=height, encoding="16UC1", is_bigendian=0, step=width * 2,
+                      data=bytes(width * height * 2))
+        depth.header.stamp, depth.header.frame_id = stamp, "camera"
         self.raw_pub.publish(raw)
         self.jpeg_pub.publish(jpeg)
+        self.depth_pub.publish(depth)
         self.frames_sent += 1
 
     def _tick_pose(self) -> None:

@@ -9,6 +9,7 @@ import ast
 import dataclasses
 import math
 import os
+import shutil
 import subprocess
 import sys
 import types
@@ -307,3 +308,24 @@ def test_probe_of_a_service_that_is_not_there_is_an_error():
     assert not bridge.probe() and not sent
     level, message, values = bridge.status.diagnostic("u")
     assert level == "ERROR" and message.startswith("service unreachable: service check failed") and values["reachable"] == "no"
+
+
+# ----------------------------------------------------------------------------- the live test's environment
+
+def test_the_ros2_environment_is_git_ignored():
+    git = requires.tool(shutil.which("git"), "git", "apt-get install git")
+    if not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout")
+    r = subprocess.run([git, "check-ignore", "-q", ".venv-ros/bin/python"], cwd=ROOT)
+    assert r.returncode == 0, ".venv-ros is not git-ignored"
+
+
+def test_ros2_env_without_sources_says_what_to_do(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "AMENT_PREFIX_PATH"}
+    env["ROS2_SRC"] = str(tmp_path / "none")
+    if any(Path("/opt/ros").glob("*/setup.bash")):
+        pytest.skip("this machine has a ROS 2 installation in /opt/ros, which the script would use")
+    r = subprocess.run(["bash", str(ROOT / "scripts" / "ros2_env.sh")], env=env, capture_output=True, text=True)
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.strip() == (f"ros2_env.sh: no ROS 2 installation (AMENT_PREFIX_PATH unset, no /opt/ros/<distro>) "
+                                f"and no {tmp_path / 'none'}/build-env.sh: source a ROS 2 setup.bash or set ROS2_SRC")

@@ -1,7 +1,7 @@
 """The rclpy shell of the bridge: ROS parameters, subscriptions, publishers, the Trigger service,
 TF, diagnostics and the Nav2 Spin action client. All logic and every message's contents are in
 ``bridge.py`` (tested without ROS); this file only wires them to rclpy. ``make ros2-test`` runs it
-under real rclpy, built with colcon and started by its launch file (tests/test_ros2_live.py).
+under real rclpy, built with colcon and started by its launch file (tests/ros2_live.py).
 
     ros2 launch scenepolicy_ros2 scenepolicy.launch.py params_file:=my_robot.yaml
     ros2 run scenepolicy_ros2 scenepolicy_node --ros-args --params-file my_robot.yaml
@@ -25,6 +25,7 @@ from nav_msgs.msg import Odometry
 from rclpy.action import ActionClient
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.duration import Duration
+from rclpy.exceptions import NameValidationException, ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -206,6 +207,12 @@ def main(args=None) -> None:
         executor.add_node(node)
         executor.spin()
     except BridgeError as e:
+        print(f"scenepolicy_node: {e}", file=sys.stderr)
+        code = 2
+    except ParameterException as e:                   # a parameter of the wrong type
+        print(f"scenepolicy_node: {e} (config/scenepolicy.yaml lists every parameter with its type)", file=sys.stderr)
+        code = 2
+    except NameValidationException as e:              # a topic or service name ROS refuses
         print(f"scenepolicy_node: {e}", file=sys.stderr)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException) as e:
