@@ -29,12 +29,16 @@ if [ -n "$ros_setup" ]; then
   fi
   say "using the ROS 2 installation in the environment (AMENT_PREFIX_PATH=$AMENT_PREFIX_PATH)"
   base_key="ros: $ros_setup ${AMENT_PREFIX_PATH:-}"
+  sources_key=$base_key
 else
   SRC=${ROS2_SRC:-$ROOT/../shared/ros2}
   [ -f "$SRC/build-env.sh" ] || { say "no ROS 2 installation (AMENT_PREFIX_PATH unset, no /opt/ros/<distro>) and no $SRC/build-env.sh: source a ROS 2 setup.bash or set ROS2_SRC"; exit 2; }
   SRC=$(cd "$SRC" && pwd)
-  base_key=$(cd "$SRC" && find -L . -type f -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)
+  sources_key=$(cd "$SRC" && find -L . -type f -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)
 fi
+# the ROS 2 part is keyed on its sources and on this script, less the EXTRA line (changing what goes
+# on top reinstalls that alone)
+base_key=$({ echo "$sources_key"; grep -v '^EXTRA=' "$0"; } | sha256sum | cut -d' ' -f1)
 # two stamps: the ROS 2 part (minutes to build) and what goes on top (seconds)
 extra_key=$({ echo "${EXTRA[*]}"; sha256sum "$ROOT/clients/python/pyproject.toml"; } | sha256sum | cut -d' ' -f1)
 
