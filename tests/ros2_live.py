@@ -18,7 +18,9 @@ Every process is started here and stopped by its own pid.
 
 from __future__ import annotations
 
+import ctypes
 import importlib.util
+import itertools
 import json
 import math
 import os
@@ -36,11 +38,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 100)))
+# this process adopts what its children leave behind (PR_SET_CHILD_SUBREAPER = 36): a node whose
+# launch died is reparented here, so its exit status can be read
+ctypes.CDLL(None, use_errno=True).prctl(36, 1)
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
-from rclpy.executors import MultiThreadedExecutor  # noqa: E402
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
@@ -53,6 +58,7 @@ from scenepolicy_client import REP103, Client  # noqa: E402
 
 API_KEY = "ros2-live-test-key-0123456789"
 CLOCK_START = 1000.0            # the robot's simulated clock starts here (s): node stamps must follow it
+_LATE = itertools.count()
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
@@ -178,13 +184,25 @@ class Observer(Node):
             self.diagnostics.extend(s for s in msg.status if s.name.startswith("scenepolicy"))
 
     def latched(self, kind, topic: str, timeout: float = 10.0, accept=lambda msg: True):
-        """A subscriber that joins now: the message of a latched topic (the first ``accept`` takes)."""
+        """A subscriber that joins now: the message of a latched topic (the first ``accept`` takes).
+        It lives on a node of its own, spun here: creating and destroying entities of a node that
+        another thread's executor is spinning can hang rclpy."""
+        late = rclpy.create_node(f"ros2_live_late_{next(_LATE)}")
+        executor = SingleThreadedExecutor()
+        executor.add_node(late)
         got = []
-        sub = self.create_subscription(kind, topic, got.append, LATCHED)
+        late.create_subscription(kind, topic, got.append, LATCHED)
+        deadline = time.monotonic() + timeout
         try:
-            return _wait(lambda: next((m for m in list(got) if accept(m)), None), timeout, f"the latched {topic}")
+            while time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+                found = next((m for m in got if accept(m)), None)
+                if found is not None:
+                    return found
+            raise AssertionError(f"timed out after {timeout:g} s waiting for the latched {topic}")
         finally:
-            self.destroy_subscription(sub)
+            executor.shutdown()
+            late.destroy_node()
 
     def wait_connected(self, robot: SimRobot, topic: str, timeout: float = 30.0) -> None:
         """Until discovery has matched both ends (a message sent before that is lost)."""
@@ -214,7 +232,7 @@ def ros(scene):
     rclpy.init()
     robot, observer = SimRobot(scene, clock_start=CLOCK_START), Observer()
     executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(robot)
+    robot.attach(executor)
     executor.add_node(observer)
     thread = threading.Thread(target=executor.spin, daemon=True)
     thread.start()
@@ -222,6 +240,7 @@ def ros(scene):
     # stop the executor and join its thread before rclpy shuts down (else the process may abort)
     executor.shutdown(timeout_sec=5.0)
     thread.join(10.0)
+    robot.stop_spin_server()
     robot.destroy_node()
     observer.destroy_node()
     rclpy.try_shutdown()
@@ -434,6 +453,14 @@ def test_diagnostics_follow_the_spin_server_and_the_service(ros, node, server, s
     assert ok.message == "service reachable" and {v.key: v.value for v in ok.values}["reachable"] == "yes"
     # the Spin server goes away: a node the service wants turned is not labelled (WARN) ...
     robot.stop_spin_server()
+    try:
+        _without_spin_server(robot, observer, server, scene)
+    finally:
+        if robot.spin_node is None:
+            robot.start_spin_server()
+
+
+def _without_spin_server(robot, observer, server, scene):
     failed_at = None
     for i in range(11, len(scene.nodes)):
         robot.go_to(i)
@@ -441,18 +468,18 @@ def test_diagnostics_follow_the_spin_server_and_the_service(ros, node, server, s
         _wait(lambda: robot.frames_sent > sent, 5, "a frame of the new view")
         n_details = len(observer.details)
         observer.trigger_pub.publish(String(data=json.dumps({"node_id": f"w{i}"})))
-        try:
-            _wait(lambda: len(observer.details) > n_details or
-                  ((s := observer.last_diagnostic()) and s.level == DiagnosticStatus.WARN and f"w{i}" in s.message),
-                  30, f"node w{i} labelled or refused")
-        except AssertionError:
-            raise
+        _wait(lambda: len(observer.details) > n_details or
+              ((s := observer.last_diagnostic()) and s.level == DiagnosticStatus.WARN and f"w{i}" in s.message),
+              30, f"node w{i} labelled or refused")
         if len(observer.details) == n_details:
             failed_at = i
             break
     assert failed_at is not None, "no node of the walk asked for a turn while the Spin server was away"
     warn = _wait(lambda: (s := observer.last_diagnostic()) and s.level == DiagnosticStatus.WARN and s, 10, "WARN")
-    assert "no action server 'spin'" in warn.message and f"node w{failed_at} not labelled" in warn.message
+    # the server gone from the graph ("no action server 'spin'"), or still in the node's discovery
+    # cache but not answering ("goal not accepted")
+    assert warn.message.startswith(f"node w{failed_at} not labelled: Nav2 Spin by ") and \
+        ("(no action server 'spin')" in warn.message or "(goal not accepted)" in warn.message), warn.message
     # ... and with it back, the next node is labelled and the refused one kept from its first view
     robot.start_spin_server()
     nxt = (failed_at + 1) % len(scene.nodes)
@@ -478,10 +505,18 @@ def test_ctrl_c_to_launch_stops_the_node_cleanly(node):
     assert _state(node.node_pid) is None
 
 
-def _node_log(workdir: Path, pid: int) -> str:
-    """The node's own rcl log file (ROS_LOG_DIR/<executable>_<pid>_<time>.log)."""
-    files = list((workdir / "ros-logs").glob(f"*_{pid}_*.log"))
-    return "".join(f.read_text(errors="replace") for f in files)
+def _reap(pid: int, timeout: float, what: str) -> int:
+    """Wait for an adopted process (see PR_SET_CHILD_SUBREAPER above) and return its exit code."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            done, status = os.waitpid(pid, os.WNOHANG)
+        except ChildProcessError:
+            raise AssertionError(f"{what}: process {pid} is not a child of the test (not adopted)") from None
+        if done == pid:
+            return os.waitstatus_to_exitcode(status)
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
 
 
 def test_api_key_from_a_file_and_poses_from_odometry(ros, server, workdir, scene):
@@ -518,9 +553,9 @@ def test_api_key_from_a_file_and_poses_from_odometry(ros, server, workdir, scene
         node_pid = run.node_pid
         run.proc.send_signal(signal.SIGTERM)
         run.proc.wait(30)
-        _wait(lambda: _state(node_pid) is None, 15, "the node to end after launch")
-        log = _node_log(workdir, node_pid)
-        assert "scenepolicy: shutting down" in log and "Traceback" not in log + run.output(), log[-2000:]
+        # the node, orphaned, is this process's child now (subreaper): it must end, and cleanly
+        rc = _reap(node_pid, 15, "the node to end after launch")
+        assert rc == 0 and "Traceback" not in run.output(), (rc, run.output()[-2000:])
     finally:
         robot.publish_tf = True
         run.kill()

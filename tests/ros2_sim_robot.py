@@ -98,8 +98,8 @@ class SimRobot(Node):
         self.clock_pub = self.create_publisher(Clock, "/clock", 10)
         self.odom_pub = self.create_publisher(Odometry, "odom", 10)
         self.tf = TransformBroadcaster(self)
-        self.spin_server: ActionServer | None = None
-        self.start_spin_server()
+        self.executor_ = None                 # where the Spin server's node is spun (attach())
+        self.spin_node: Node | None = None
         self.create_timer(0.02, self._tick_clock, callback_group=group)
         self.create_timer(1.0 / fps, self._tick_camera, callback_group=group)
         self.create_timer(0.05, self._tick_pose, callback_group=group)
@@ -180,17 +180,27 @@ class SimRobot(Node):
 
     # --- the Spin action server ---
 
+    def attach(self, executor) -> None:
+        """Spin this robot, and its Spin server, in ``executor``."""
+        self.executor_ = executor
+        executor.add_node(self)
+        self.start_spin_server()
+
     def start_spin_server(self) -> None:
-        self.spin_server = ActionServer(self, Spin, "spin", execute_callback=self._spin,
-                                        goal_callback=lambda goal: GoalResponse.ACCEPT,
-                                        cancel_callback=lambda handle: CancelResponse.ACCEPT,
-                                        callback_group=ReentrantCallbackGroup())
+        """The Spin server runs on a node of its own, as Nav2's behavior_server does: it comes and
+        goes by adding and removing that node (entities of a node being spun are left alone)."""
+        self.spin_node = Node("sim_behavior_server")
+        self.spin_server = ActionServer(self.spin_node, Spin, "spin", execute_callback=self._spin,
+                     goal_callback=lambda goal: GoalResponse.ACCEPT, cancel_callback=lambda handle: CancelResponse.ACCEPT,
+                     callback_group=ReentrantCallbackGroup())
+        self.executor_.add_node(self.spin_node)
 
     def stop_spin_server(self) -> None:
         """Nav2's behavior_server gone: no Spin server on the graph."""
-        if self.spin_server is not None:
-            self.spin_server.destroy()
-            self.spin_server = None
+        if self.spin_node is not None:
+            self.executor_.remove_node(self.spin_node)
+            self.spin_node.destroy_node()
+            self.spin_node = None
 
     def _spin(self, handle) -> Spin.Result:
         yaw = float(handle.request.target_yaw)
