@@ -132,7 +132,7 @@ def test_colcon_installs_an_ament_package(install):
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("ros2-live")
-    os.environ["ROS_LOG_DIR"] = str(d / "ros-logs")     # the node's own log files, read by the shutdown tests
+    os.environ["ROS_LOG_DIR"] = str(d / "ros-logs")     # the ROS log files of this run stay in its folder
     return d
 
 
