@@ -78,6 +78,14 @@ def _local_server():
     return module
 
 
+def _as_from_a_shell() -> None:
+    """In a child before it runs: SIGINT back to its default (a CI runner may start the test with
+    SIGINT ignored, which children inherit; a terminal's Ctrl-C finds the default), and killed
+    when the test process ends (PR_SET_PDEATHSIG), so nothing outlives the test."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))
+
+
 def _state(pid: int) -> str | None:
     """A process's state letter, or None when it is gone (a zombie counts as ended)."""
     try:
@@ -262,7 +270,7 @@ class Launched:
         self.log = open(workdir / f"{name}.log", "w+")
         self.proc = subprocess.Popen([sys.executable, str(ROOT / "tests" / "ros2_launch.py"), "scenepolicy_ros2",
                                       "scenepolicy.launch.py", f"params_file:={self.params_file}", "use_sim_time:=true"],
-                                     env=environ, stdout=self.log, stderr=subprocess.STDOUT)
+                                     env=environ, stdout=self.log, stderr=subprocess.STDOUT, preexec_fn=_as_from_a_shell)
         try:
             self.node_pid = _wait(lambda: _children(self.proc.pid) or self.proc.poll() is not None, 30,
                                   "launch to start scenepolicy_node")
@@ -571,7 +579,7 @@ def test_the_node_alone_exits_0_on_a_signal(ros, server, workdir, install, sig):
     log = open(workdir / f"alone-{sig.name}.log", "w+")
     started = time.time()                                # the node's clock: wall time here (no use_sim_time)
     proc = subprocess.Popen([str(exe), "--ros-args", "--params-file", str(params)], stdout=log, stderr=subprocess.STDOUT,
-                            env={**os.environ, "SCENEPOLICY_API_KEY": API_KEY})
+                            env={**os.environ, "SCENEPOLICY_API_KEY": API_KEY}, preexec_fn=_as_from_a_shell)
     try:
         observer.wait_started(started)
         time.sleep(0.5)
@@ -596,7 +604,8 @@ def _alone(install: Path, workdir: Path, name: str, params: dict, *ros_args: str
     log = workdir / f"{name}.log"
     with open(log, "w") as out:
         proc = subprocess.Popen([str(exe), "--ros-args", "--params-file", str(params_file), *ros_args], stdout=out,
-                                stderr=subprocess.STDOUT, env={**os.environ, "SCENEPOLICY_API_KEY": API_KEY})
+                                stderr=subprocess.STDOUT, env={**os.environ, "SCENEPOLICY_API_KEY": API_KEY},
+                                preexec_fn=_as_from_a_shell)
     return proc, log
 
 

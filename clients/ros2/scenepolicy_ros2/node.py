@@ -9,8 +9,8 @@ under real rclpy, built with colcon and started by its launch file (tests/ros2_l
 
 from __future__ import annotations
 
-import ctypes
 import dataclasses
+import os
 import queue
 import signal
 import sys
@@ -184,21 +184,33 @@ class ScenePolicyNode(Node):
         return status == _SUCCEEDED, f"status {status}"
 
 
-def _end_with_parent() -> None:
-    """Linux: have the kernel send this process SIGTERM when the one that started it ends.
-    launch, stopped by SIGTERM, cancels itself without stopping what it started; with this the
-    node ends with it instead of running on as an orphan."""
-    if not sys.platform.startswith("linux"):
+def _end_with_parent(interval_s: float = 0.5) -> None:
+    """End the node, once and cleanly, when the process that started it ends. launch, stopped by
+    SIGTERM, exits at once without stopping what it started; without this the node would run on
+    as an orphan. The parent is watched (its pid changes when this process is reparented) rather
+    than asking the kernel for a signal on its death (PR_SET_PDEATHSIG): that one comes again for
+    each thread of a multi-threaded parent as it goes, and one after rclpy has removed its signal
+    handlers kills the node by SIGTERM."""
+    parent = os.getppid()
+    if parent <= 1:                          # started by init (a container's entry point): nothing to follow
         return
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))   # 1 = PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(interval_s)
+        try:                                  # its output may have gone with it
+            print(f"scenepolicy_node: the process that started it (pid {parent}) ended: shutting down",
+                  file=sys.stderr, flush=True)
+        except (OSError, ValueError):
+            pass
+        os.kill(os.getpid(), signal.SIGTERM)   # the same way out as a SIGTERM from outside
+
+    threading.Thread(target=watch, name="scenepolicy-parent-watch", daemon=True).start()
 
 
 def main(args=None) -> None:
-    _end_with_parent()
     rclpy.init(args=args)
+    _end_with_parent()                       # after rclpy.init: its SIGTERM handler is in place
     node = executor = None
     code, reason = 0, "spin ended"
     try:
