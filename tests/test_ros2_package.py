@@ -9,6 +9,7 @@ import ast
 import dataclasses
 import math
 import os
+import shutil
 import subprocess
 import sys
 import types
@@ -17,6 +18,8 @@ from pathlib import Path
 
 import pytest
 import yaml
+
+import requires
 
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "clients" / "ros2"
@@ -70,6 +73,15 @@ def test_the_install_carries_the_ament_marker_manifest_launch_and_parameters(ins
     assert site, "the Python package is not installed"
 
 
+def test_package_xml_is_read_by_catkin_pkg():
+    """colcon-ros and ament read the manifest with catkin_pkg, which checks it (e-mail, licence, ...)."""
+    catkin_pkg_package = requires.module("catkin_pkg.package", "pip install -e '.[dev]'")
+    pkg = catkin_pkg_package.parse_package(str(PKG / "package.xml"))
+    pkg.validate()
+    assert pkg.name == "scenepolicy_ros2" and pkg.get_build_type() == "ament_python"
+    assert {d.name for d in pkg.exec_depends} >= {"rclpy", "vision_msgs", "nav2_msgs", "python3-pil"}
+
+
 def test_package_xml_declares_what_the_node_imports():
     root = ET.parse(PKG / "package.xml").getroot()
     assert root.get("format") == "3" and root.findtext("name") == "scenepolicy_ros2"
@@ -83,7 +95,7 @@ def test_package_xml_declares_what_the_node_imports():
                 imported.add(node.module.split(".")[0])
             elif isinstance(node, ast.Import):
                 imported.update(a.name.split(".")[0] for a in node.names)
-    local = {"scenepolicy_ros2", "__future__", "dataclasses", "queue", "threading", "os"}
+    local = {"scenepolicy_ros2"} | set(sys.stdlib_module_names)
     assert imported - local <= deps, sorted(imported - local - deps)
     ver = PKG.joinpath("setup.py").read_text()
     assert f'version="{root.findtext("version")}"' in ver
@@ -160,7 +172,7 @@ def test_classification_has_the_header_of_the_node_clock_and_the_label_first():
 def test_label_info_maps_class_indices_to_names():
     msg = label_info(LABELS, header((1, 0), "base_link"))
     assert msg["class_map"] == [{"class_id": 0, "class_name": "bathroom"}, {"class_id": 1, "class_name": "bedroom"},
-                                {"class_id": 2, "class_name": "kitchen"}]
+                                {"class_id": 2, "class_name": "kitchen"}, {"class_id": 3, "class_name": "unknown"}]
     assert msg["threshold"] == 0.0
     assert LATCHED == {"reliability": "RELIABLE", "durability": "TRANSIENT_LOCAL", "history": "KEEP_LAST", "depth": 1}
 
@@ -296,3 +308,24 @@ def test_probe_of_a_service_that_is_not_there_is_an_error():
     assert not bridge.probe() and not sent
     level, message, values = bridge.status.diagnostic("u")
     assert level == "ERROR" and message.startswith("service unreachable: service check failed") and values["reachable"] == "no"
+
+
+# ----------------------------------------------------------------------------- the live test's environment
+
+def test_the_ros2_environment_is_git_ignored():
+    git = requires.tool(shutil.which("git"), "git", "apt-get install git")
+    if not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout")
+    r = subprocess.run([git, "check-ignore", "-q", ".venv-ros/bin/python"], cwd=ROOT)
+    assert r.returncode == 0, ".venv-ros is not git-ignored"
+
+
+def test_ros2_env_without_sources_says_what_to_do(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "AMENT_PREFIX_PATH"}
+    env["ROS2_SRC"] = str(tmp_path / "none")
+    if any(Path("/opt/ros").glob("*/setup.bash")):
+        pytest.skip("this machine has a ROS 2 installation in /opt/ros, which the script would use")
+    r = subprocess.run(["bash", str(ROOT / "scripts" / "ros2_env.sh")], env=env, capture_output=True, text=True)
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.strip() == (f"ros2_env.sh: no ROS 2 installation (AMENT_PREFIX_PATH unset, no /opt/ros/<distro>) "
+                                f"and no {tmp_path / 'none'}/build-env.sh: source a ROS 2 setup.bash or set ROS2_SRC")
