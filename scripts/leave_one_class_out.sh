@@ -34,9 +34,15 @@ $PY scripts/bundle_arrays.py "$BUNDLE" "$ARRAYS" data/gated/train data/gated/val
 [ -f "$RUNS/scratch/summary.json" ] || $SP train gated --data data/gated/train --val data/gated/val --bundle "$BUNDLE" --gate "$BUNDLE" \
   --cache "$ARRAYS" --seeds "$LOCO_SEEDS" --state label_free --out "$RUNS/scratch"
 
-step "l2 the five-class retarget (the heads every row shares)"
+step "l2 the five-class retarget (the heads every row shares), and the from-scratch policy on them"
 [ -d "$RUNS/five" ] || $SP retarget --photos "$PLACES/train" --from "$BUNDLE" --policy "$RUNS/scratch/best.pt" --out "$RUNS/five" \
   --report-dir "$RUNS/five_report" --no-progress
+# like for like with the left-out policies below: trained on the photo-fitted heads, not the bundle's own
+$PY scripts/bundle_arrays.py "$RUNS/five" "$ARRAYS" data/gated/train data/gated/val --gate "$RUNS/five"
+[ -f "$RUNS/scratch_photo_heads/summary.json" ] || $SP train gated --data data/gated/train --val data/gated/val --bundle "$RUNS/five" \
+  --gate "$RUNS/five" --cache "$ARRAYS" --seeds "$LOCO_SEEDS" --state label_free --out "$RUNS/scratch_photo_heads"
+[ -d "$RUNS/five_scratch_photo_heads" ] || $SP export gated --classifier-bundle "$RUNS/five" --gate "$RUNS/five" \
+  --policy "$RUNS/scratch_photo_heads/best.pt" --out "$RUNS/five_scratch_photo_heads" --version 1.0.0
 
 IFS=, read -ra LEFT <<< "$CLASSES"
 for X in "${LEFT[@]}"; do
@@ -63,8 +69,15 @@ done
 step "l4 evaluation on the five-class test homes"
 EVAL=(--data "$TEST" --tune-on data/gated/val --cache "$ARRAYS" --methods srm,srm-bayes,srm-bayes-k2,ours --quiet)
 $SP eval "${EVAL[@]}" --bundle "$RUNS/five" --out "$RUNS/eval_scratch"
+$SP eval "${EVAL[@]}" --bundle "$RUNS/five_scratch_photo_heads" --out "$RUNS/eval_scratch_photo_heads"
 for X in "${LEFT[@]}"; do
   $SP eval "${EVAL[@]}" --bundle "$RUNS/no_$X/bundle5" --out "$RUNS/eval_no_$X"
 done
 $PY scripts/loco_table.py "$RUNS" --classes "$CLASSES" --out "$OUT"
+
+step "l5 the label-free policy on the bundle's own heads, beside its label-aware one"
+[ -d "$RUNS/default_label_free" ] || $SP export gated --classifier-bundle "$BUNDLE" --gate "$BUNDLE" --policy "$RUNS/scratch/best.pt" \
+  --out "$RUNS/default_label_free" --name default-label-free --version 2.4.0
+$SP eval "${EVAL[@]}" --bundle "$RUNS/default_label_free" --out "$RUNS/eval_default_label_free"
+$SP eval "${EVAL[@]}" --bundle "$BUNDLE" --out "$RUNS/eval_default"
 step "done"
