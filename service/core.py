@@ -16,6 +16,7 @@ from scenepolicy.service.settings import Settings
 from scenepolicy.service import session
 from scenepolicy.service.state import SessionState
 from scenepolicy.service.store import ANONYMOUS, BaseStore, make_store
+from scenepolicy.service.store.base import Txn
 
 log = logging.getLogger("scenepolicy.service")
 
@@ -41,6 +42,7 @@ class ServiceCore:
         self.steps = NodeStep(self.runtime, self.store, settings, self.metrics)
         n = self.steps.inference_slots
         self.metrics.watch_sessions(self.store.count)
+        self.metrics.watch_slots({"decode": self.steps.decoding, "inference": self.steps.inference})
         self.metrics.ready.set(1)
         log.info("store %s (ttl %.0f s, max %d sessions); auth %s; %d inference calls at once",
                  self.store.name, settings.ttl_s, settings.max_sessions, "on" if self.auth.enabled else "off", n)
@@ -54,8 +56,40 @@ class ServiceCore:
 
     def view(self, robot_id: str, node_id: str, data: bytes, session_id: str | None = None,
              owner: str = ANONYMOUS) -> tuple[dict, bool]:
-        """The post-rotation view of the robot's pending node: (answer, replayed)."""
+        """The post-rotation view of the robot's pending node: (answer, replayed). A view that its
+        robot's session would refuse is refused before its image is decoded."""
+        self.check_view_target(robot_id, node_id, session_id)
         return self.steps.view(robot_id, node_id, data, session_id, owner)
+
+    def check_view_target(self, robot_id: str, node_id: str, session_id: str | None = None) -> None:
+        """Refuses, from the robot's state record read without its lock, a view for a robot with no
+        session or for a node that awaits no view and has no stored view answer (a retry). What this
+        lets through is decided again under the lock (``NodeStep._load``), so a race only costs a decode."""
+        snap = self.store.state_snapshot(robot_id)
+        if snap.damage is not None or snap.legacy:
+            return
+        if snap.blob is None:
+            if snap.expired:
+                raise ApiError("session_expired", f"the session of robot {robot_id} expired after {self.settings.ttl_s:.0f} s "
+                               "idle; send the next node with new_path=true to start a new session, or DELETE the robot")
+            if session_id:
+                return  # session_lost, with its cause, under the lock
+            raise ApiError("unknown_robot", f"no session for robot {robot_id}")
+        if session_id and snap.session_id and session_id != snap.session_id:
+            return
+        state = SessionState.from_bytes(snap.blob)
+        p = state.pending
+        if (p is not None and p.node_id == node_id) or state.answers.get(node_id, {}).get("view") is not None:
+            return
+        if node_id in state.answers:
+            raise ApiError("node_already_labelled", f"node {node_id} is already labelled; it awaits no view")
+        txn = Txn(self.store, robot_id)
+        if txn.has_node(node_id):
+            raise ApiError("node_already_labelled", f"node {node_id} is already labelled; it awaits no view")
+        detail = f"robot {robot_id} has no node {node_id}"
+        if p is not None:
+            detail += f" awaiting a view (node {p.node_id} does)"
+        raise ApiError("unknown_node", detail)
 
     # ---- reading and ending sessions ---------------------------------------------------------------
     def map(self, robot_id: str) -> dict:

@@ -10,11 +10,17 @@ Within a key's share, a robot waiting mid-turn (the rotated view of a node it ha
 before new nodes: its answer is what the robot stands still for, and each such request follows
 one of the robot's own nodes, so the share among keys still holds, and among robots too (a robot
 has at most one node awaiting a view).
+
+A request whose client went away (``Abandon``, set by the route's disconnect watch and read here
+through a context variable, which the thread pool carries into the worker thread) leaves the
+queue at once and never takes a slot: a decode sent and hung up costs nothing. ``granted`` and
+``abandoned`` count both, for the metrics.
 """
 
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import itertools
 import math
 import threading
@@ -22,6 +28,41 @@ import time
 from typing import Iterator
 
 Owner = tuple[str, str]  # (API key's owner id, robot id)
+
+
+class Abandon:
+    """Set once the request's client has gone: the callbacks registered by waiting slots run then."""
+
+    def __init__(self):
+        self.gone = False
+        self._guard = threading.Lock()
+        self._callbacks: list = []
+
+    def set(self) -> None:
+        with self._guard:
+            self.gone = True
+            callbacks, self._callbacks = self._callbacks, []
+        for cb in callbacks:
+            cb()
+
+    def on_set(self, cb) -> None:
+        with self._guard:
+            if not self.gone:
+                self._callbacks.append(cb)
+                return
+        cb()
+
+    def forget(self, cb) -> None:
+        with self._guard:
+            if cb in self._callbacks:
+                self._callbacks.remove(cb)
+
+
+ABANDON: contextvars.ContextVar[Abandon | None] = contextvars.ContextVar("scenepolicy_abandon", default=None)
+
+
+class ClientGone(Exception):
+    """The request's client went away while it waited for a slot."""
 
 
 class _Usage:
@@ -50,38 +91,70 @@ class _Usage:
             self.seconds = {k: v for k, v in self.seconds.items() if k in self.held or self.recent(k, now) > 1e-3}
 
 
+class _Waiter:
+    __slots__ = ("seq", "owner", "mid_turn", "event", "granted")
+
+    def __init__(self, seq: int, owner: Owner, mid_turn: bool):
+        self.seq, self.owner, self.mid_turn = seq, owner, mid_turn
+        self.event = threading.Event()
+        self.granted = False
+
+
 class FairSlots:
     def __init__(self, n: int, half_life_s: float = 10.0):
-        self.free = n
+        self.n = self.free = n
         self.guard = threading.Lock()
         self.keys, self.robots = _Usage(half_life_s), _Usage(half_life_s)
-        self.waiting: list[tuple[int, Owner, bool, threading.Event]] = []
+        self.waiting: list[_Waiter] = []
         self.order = itertools.count()
+        self.granted = 0  # slots taken, in all
+        self.abandoned = 0  # waiters that left the queue because their client went away
 
-    def _rank(self, waiter: tuple[int, Owner, bool, threading.Event], now: float):
-        seq, (key, robot), mid_turn, _ = waiter
-        return (self.keys.held.get(key, 0), self.keys.recent(key, now), not mid_turn, self.robots.held.get(robot, 0),
-                self.robots.recent(robot, now), seq)
+    def _rank(self, w: _Waiter, now: float):
+        key, robot = w.owner
+        return (self.keys.held.get(key, 0), self.keys.recent(key, now), not w.mid_turn, self.robots.held.get(robot, 0),
+                self.robots.recent(robot, now), w.seq)
 
     def _take(self, owner: Owner) -> None:  # under guard
+        self.granted += 1
         self.keys.take(owner[0])
         self.robots.take(owner[1])
+
+    def _withdraw(self, w: _Waiter) -> None:
+        with self.guard:
+            if w.granted or w not in self.waiting:
+                return
+            self.waiting.remove(w)
+            self.abandoned += 1
+        w.event.set()
 
     @contextlib.contextmanager
     def slot(self, owner: Owner, mid_turn: bool = False) -> Iterator[float]:
         """Holds one slot; yields the seconds spent waiting for it (the answer's ``queued`` stage).
-        ``mid_turn``: a robot's rotated view, served before new nodes within its key's share."""
+        ``mid_turn``: a robot's rotated view, served before new nodes within its key's share.
+        Raises ``ClientGone`` (before taking a slot) when the request's client has gone."""
         asked = time.monotonic()
+        abandon = ABANDON.get()
         with self.guard:
+            if abandon is not None and abandon.gone:
+                self.abandoned += 1
+                raise ClientGone()
             if self.free > 0 and not self.waiting:
                 self.free -= 1
                 self._take(owner)
-                granted = None
+                w = None
             else:
-                granted = threading.Event()
-                self.waiting.append((next(self.order), owner, mid_turn, granted))
-        if granted is not None:
-            granted.wait()  # the releaser took the slot for this waiter
+                w = _Waiter(next(self.order), owner, mid_turn)
+                self.waiting.append(w)
+        if w is not None:
+            withdraw = (lambda: self._withdraw(w)) if abandon is not None else None
+            if withdraw is not None:
+                abandon.on_set(withdraw)
+            w.event.wait()  # the releaser took the slot for this waiter, or its client went away
+            if withdraw is not None:
+                abandon.forget(withdraw)
+            if not w.granted:
+                raise ClientGone()
         t0 = time.monotonic()
         try:
             yield t0 - asked
@@ -91,9 +164,10 @@ class FairSlots:
                 self.keys.give_back(owner[0], now - t0, now)
                 self.robots.give_back(owner[1], now - t0, now)
                 if self.waiting:
-                    best = min(self.waiting, key=lambda w: self._rank(w, now))
+                    best = min(self.waiting, key=lambda x: self._rank(x, now))
                     self.waiting.remove(best)
-                    self._take(best[1])
-                    best[3].set()
+                    self._take(best.owner)
+                    best.granted = True
+                    best.event.set()
                 else:
                     self.free += 1

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from scenepolicy.service.images import decode
+from scenepolicy.service.images import MAX_JPEG_SCANS, decode
 
 
 class Frame:
@@ -21,9 +21,9 @@ class Frame:
         self._features = features
 
     @classmethod
-    def decode(cls, runtime, data: bytes, max_width: int, max_height: int) -> "Frame":
+    def decode(cls, runtime, data: bytes, max_width: int, max_height: int, max_scans: int = MAX_JPEG_SCANS) -> "Frame":
         spec = runtime.spec
-        img = decode(data, max_width, max_height, draft_to=(spec.width, spec.height))
+        img = decode(data, max_width, max_height, draft_to=(spec.width, spec.height), max_scans=max_scans)
         return cls(runtime, runtime.crop(img), runtime.gate_crop(img) if runtime.kind == "gated" else None)
 
     def tensor(self) -> np.ndarray:

@@ -50,6 +50,18 @@ class Metrics:
                 return math.nan
         self.active_sessions.set_function(safe)
 
+    def watch_slots(self, slots: dict) -> None:
+        """Per kind of slot (decode, inference): slots taken in all, waiters whose client went away,
+        requests waiting now."""
+        granted = Gauge("scenepolicy_slots_granted", "slots taken since start, by kind", ["slots"], registry=self.registry)
+        abandoned = Gauge("scenepolicy_slots_abandoned", "requests that left a slot's queue because their client went away",
+                          ["slots"], registry=self.registry)
+        waiting = Gauge("scenepolicy_slots_waiting", "requests waiting for a slot now", ["slots"], registry=self.registry)
+        for name, s in slots.items():
+            granted.labels(name).set_function(lambda s=s: s.granted)
+            abandoned.labels(name).set_function(lambda s=s: s.abandoned)
+            waiting.labels(name).set_function(lambda s=s: len(s.waiting))
+
     def observe_stages(self, timings_ms: dict) -> None:
         for stage, ms in timings_ms.items():
             if stage != "total" and ms:

@@ -10,6 +10,7 @@ import time
 
 from starlette.requests import ClientDisconnect
 
+from scenepolicy.service.fairshare import ClientGone
 from scenepolicy.service.metrics import Metrics, method_label
 from scenepolicy.service.schemas import ApiError
 
@@ -62,7 +63,7 @@ class ConnectionCloseMiddleware:
 
         try:
             await self.app(scope, tracking_receive, closing_send)
-        except ClientDisconnect:
+        except (ClientDisconnect, ClientGone):
             return
         except Exception as e:
             if started:

@@ -26,7 +26,6 @@ import contextlib
 import hashlib
 import json
 import logging
-import os
 import secrets
 import time
 from typing import Any, Iterator, NamedTuple
@@ -39,6 +38,7 @@ from scenepolicy.service import session
 from scenepolicy.service.dqn_policy import DqnPolicy
 from scenepolicy.service.fairshare import FairSlots
 from scenepolicy.service.frames import Frame
+from scenepolicy.service.limits import decode_slots
 from scenepolicy.service.lookaround import LookAroundPolicy
 from scenepolicy.service.policy import Next
 from scenepolicy.service.runtime import default_concurrency
@@ -110,7 +110,7 @@ class NodeStep:
         self.inference_slots = settings.max_concurrent_inference or default_concurrency(settings.threads)
         # shared fairly by API key, then robot: one client's queue of large frames never delays another's small one
         self.inference = FairSlots(self.inference_slots)
-        self.decoding = FairSlots(settings.max_concurrent_decode or max(1, os.cpu_count() or 1))
+        self.decoding = FairSlots(settings.max_concurrent_decode or decode_slots())
 
     # ---- the two requests --------------------------------------------------------------------------
     def node(self, robot_id: str, data: bytes, node_id: str | None = None, pose: Pose | None = None,
@@ -165,7 +165,7 @@ class NodeStep:
         with self.decoding.slot(who, mid_turn=mid_turn) as waited:
             clock.add("queued", waited)
             with clock.stage("decode"):
-                return Frame.decode(self.rt, data, self.settings.max_width, self.settings.max_height)
+                return Frame.decode(self.rt, data, self.settings.max_width, self.settings.max_height, self.settings.max_jpeg_scans)
 
     # ---- 2. the robot's session, retries and refusals -----------------------------------------------
     def _load(self, txn, robot_id: str, new_path: bool = False, create: bool = False, session_id: str | None = None,

@@ -10,7 +10,6 @@ reported by /readyz. A warm-up inference over every graph runs before the servic
 from __future__ import annotations
 
 import logging
-import os
 import time
 from pathlib import Path
 
@@ -225,4 +224,7 @@ class Runtime:
 
 
 def default_concurrency(threads: int) -> int:
-    return max(1, (os.cpu_count() or 1) // max(1, threads))
+    """Inference calls at once: the CPUs of the process's cgroup quota and affinity, per session's threads."""
+    from scenepolicy.service.limits import cpu_limit
+
+    return max(1, cpu_limit() // max(1, threads))

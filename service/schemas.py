@@ -44,6 +44,8 @@ ERRORS: dict[str, tuple[int, str]] = {
     "body_too_large": (413, "the request body exceeds the limit (default 8 MB)"),
     "request_timeout": (408, "the request's headers or body did not arrive in time (header_timeout_s, body_timeout_s); "
                         "the connection is closed"),
+    "image_too_complex": (422, "the image's structure is not what a camera writes: more JPEG scans than max_jpeg_scans, "
+                               "a flood of markers, chunks or metadata (refused before decoding)"),
     "image_too_large": (413, "the image exceeds the pixel limit (default 4096x4096) or is a decompression bomb"),
     "unauthorized": (401, "no API key or an unknown one (send `Authorization: Bearer <key>` or `X-API-Key`)"),
     "forbidden": (403, "the API key may not use this robot id"),
@@ -61,6 +63,10 @@ ERRORS: dict[str, tuple[int, str]] = {
     "robot_busy": (503, "another request of this robot held its lock too long; retry"),
     "store_unavailable": (503, "the session store (Redis) cannot be reached; retry"),
     "not_ready": (503, "the service is still loading or warming up its models"),
+    "bodies_over_budget": (503, "the request bodies the server holds at once fill its byte budget (max_body_bytes_in_flight); "
+                                "retry after Retry-After seconds"),
+    "store_outcome_unknown": (503, "the session store did not answer whether the node was saved; retry with the same node_id "
+                                   "(a saved node is answered from its stored answer, never twice)"),
     "too_many_connections": (503, "every connection the server keeps (max_connections) is busy with a request; retry"),
     "internal_error": (500, "unexpected server error (logged)"),
 }

@@ -27,7 +27,13 @@ class Settings(BaseSettings):
     store_prefix: str = Field("scenepolicy:", description="prefix of every Redis key")
     threads: int = Field(1, ge=1, le=256, description="ONNX Runtime intra-op threads per session (spinning off)")
     max_concurrent_inference: int = Field(0, ge=0, description="inference calls at once per process; 0 = cores // threads")
-    max_concurrent_decode: int = Field(0, ge=0, description="image decodes at once per process; 0 = cores")
+    max_concurrent_decode: int = Field(0, ge=0, description="image decodes at once per process; 0 = the CPUs of the cgroup's "
+                                                            "quota, lowered to what its memory limit holds (service/limits.py)")
+    max_jpeg_scans: int = Field(32, ge=1, le=1000, description="JPEG scans accepted (a camera's progressive JPEG has about 10); "
+                                                              "more are refused before decoding (image_too_complex)")
+    max_body_bytes_in_flight: int = Field(48 * MB, ge=1024, description="bytes of request bodies held at once by the "
+                                                                        "requests in progress (read or being read); past it "
+                                                                        "503 bodies_over_budget with Retry-After")
     providers: list[str] | None = Field(
         None, description="ONNX Runtime execution providers in order of preference; none: TensorRT, CUDA, CPU, keeping those the machine has"
     )
@@ -48,6 +54,12 @@ class Settings(BaseSettings):
                                                             "of their first byte, else 408 and the connection closes")
     body_timeout_s: float = Field(30.0, gt=0, description="a request's body must arrive within this long after its "
                                                           "headers, else 408, the bytes so far dropped, the connection closed")
+    send_timeout_s: float = Field(10.0, gt=0, description="an answer the client does not read within this long (the "
+                                                          "socket's buffers full) closes its connection")
+    public_docs: bool = Field(False, description="with API keys set, serve /docs, /redoc and /openapi.json without a key")
+    metrics_key: str | None = Field(None, description="with API keys set, a key for GET /metrics alone (a scraper's); any API "
+                                                       "key also reads it")
+    max_concurrent_svg: int = Field(1, ge=1, description="map.svg renders at once per process; more wait (cached per map version)")
     max_width: int = Field(4096, ge=1, description="widest image accepted, pixels")
     max_height: int = Field(4096, ge=1, description="tallest image accepted, pixels")
     max_map_nodes: int = Field(5000, ge=10, description="nodes kept in a robot's map (oldest dropped first)")

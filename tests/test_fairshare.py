@@ -70,3 +70,37 @@ def test_the_wait_is_measured():
         time.sleep(0.1)
     t.join(5)
     assert got and got[0] >= 0.09, got
+
+
+def test_a_waiter_whose_client_went_away_leaves_the_queue_and_takes_no_slot():
+    import contextvars
+
+    from scenepolicy.service.fairshare import ABANDON, Abandon, ClientGone
+
+    slots = FairSlots(1)
+    gone, outcome = Abandon(), []
+
+    def wait() -> None:
+        ABANDON.set(gone)
+        try:
+            with slots.slot(("k", "gone")):
+                outcome.append("slot")
+        except ClientGone:
+            outcome.append("left")
+
+    with slots.slot(("k", "holder")):
+        t = threading.Thread(target=contextvars.copy_context().run, args=(wait,))
+        t.start()
+        while not slots.waiting:
+            time.sleep(0.001)
+        gone.set()
+        t.join(5)
+        assert outcome == ["left"] and not slots.waiting  # it left while the slot was still held
+    assert (slots.granted, slots.abandoned, slots.free) == (1, 1, 1)
+    ABANDON.set(gone)  # a request already abandoned never queues
+    try:
+        with slots.slot(("k", "late")):
+            outcome.append("slot")
+    except ClientGone:
+        outcome.append("left")
+    assert outcome == ["left", "left"] and slots.granted == 1

@@ -2,10 +2,13 @@
 (``POST /v1/node``, ``POST /v1/node/{node_id}/view``) or as a raw image body with the robot in
 the path (``POST /v1/robots/{robot_id}/nodes``, ``.../nodes/{node_id}/view``). Each route
 parses and authorises, then runs the blocking work (decode, ONNX Runtime, store) in the thread
-pool, never on the event loop."""
+pool, never on the event loop. While it runs, a watch on the connection marks the request
+abandoned when its client goes away (``fairshare.Abandon``): a request still waiting for a decode
+or inference slot then leaves the queue without taking one."""
 
 from __future__ import annotations
 
+import asyncio
 from functools import partial
 from typing import Annotated
 
@@ -15,6 +18,7 @@ from fastapi.responses import JSONResponse
 
 from scenepolicy.service.auth import Grant
 from scenepolicy.service.core import ServiceCore
+from scenepolicy.service.fairshare import ABANDON, Abandon
 from scenepolicy.service.deps import NodeIdPath, RobotIdPath, authenticated, get_core
 from scenepolicy.service.multipart import FIELDS, multipart_body, raw_image_body, read_image_request, read_raw_image
 from scenepolicy.service.parsing import (NodeParams, check_id, node_params, parse_pose, parse_price, parse_session_id,
@@ -25,11 +29,13 @@ from scenepolicy.service.store import ANONYMOUS
 router = APIRouter(tags=["nodes"])
 
 IMAGE_ERRORS = ("missing_image", "image_corrupt", "unsupported_media_type", "unsupported_image_type", "body_too_large",
-                "image_too_large", "invalid_robot_id", "invalid_parameter")
+                "image_too_large", "image_too_complex", "bodies_over_budget", "invalid_robot_id", "invalid_parameter")
 NODE_ERRORS = error_responses(*COMMON_ERRORS, *IMAGE_ERRORS, "invalid_node_id", "invalid_pose", "view_pending",
-                              "node_exists", "session_expired", "session_lost", "session_limit", "robot_busy")
+                              "node_exists", "session_expired", "session_lost", "session_limit", "robot_busy",
+                              "store_outcome_unknown")
 VIEW_ERRORS = error_responses(*COMMON_ERRORS, *IMAGE_ERRORS, "invalid_node_id", "unknown_robot", "unknown_node",
-                              "node_already_labelled", "session_expired", "session_lost", "robot_busy")
+                              "node_already_labelled", "session_expired", "session_lost", "robot_busy",
+                              "store_outcome_unknown")
 
 Core = Annotated[ServiceCore, Depends(get_core)]
 Allowed = Annotated[Grant | None, Depends(authenticated)]
@@ -53,11 +59,32 @@ def _answer(result: tuple[dict, bool]) -> JSONResponse:
     return JSONResponse(answer, headers={"Idempotent-Replay": "true" if replayed else "false"})
 
 
-async def _node(core: ServiceCore, allowed: Grant | None, robot_id: str, p: NodeParams, data: bytes) -> JSONResponse:
+async def _watch(request: Request, abandon: Abandon) -> None:
+    """Waits for the client to go away (the body was read: the next message is the disconnect)."""
+    while True:
+        message = await request.receive()
+        if message["type"] == "http.disconnect":
+            abandon.set()
+            return
+
+
+async def _run(request: Request, fn):
+    """``fn`` in the thread pool, abandoned (``fairshare.ClientGone``) if the client goes away while it waits."""
+    abandon = Abandon()
+    token = ABANDON.set(abandon)
+    watch = asyncio.ensure_future(_watch(request, abandon))
+    try:
+        return await run_in_threadpool(fn)
+    finally:
+        ABANDON.reset(token)
+        watch.cancel()
+
+
+async def _node(request: Request, core: ServiceCore, allowed: Grant | None, robot_id: str, p: NodeParams, data: bytes) -> JSONResponse:
     owner = getattr(allowed, "owner", ANONYMOUS)
     run = partial(core.node, robot_id, data, node_id=p.node_id, pose=p.pose, new_path=p.new_path,
                   abandon_pending=p.abandon_pending, session_id=p.session_id, owner=owner, prices=(p.price, p.turn_price))
-    return _answer(await run_in_threadpool(run))
+    return _answer(await _run(request, run))
 
 
 def _query(request: Request, names) -> dict[str, str | None]:
@@ -76,7 +103,7 @@ async def post_node(request: Request, core: Core, allowed: Allowed):
     _robot_before_body(core, allowed, request)
     fields, data = await read_image_request(request, _query(request, FIELDS[:-1]))
     rid = _robot(core, allowed, fields.get("robot_id"))
-    return await _node(core, allowed, rid, node_params(fields), data)
+    return await _node(request, core, allowed, rid, node_params(fields), data)
 
 
 @router.post("/v1/robots/{robot_id}/nodes", operation_id="postRobotNode", response_model=NodeResponse,
@@ -92,15 +119,15 @@ async def post_robot_node(request: Request, core: Core, allowed: Allowed, robot_
                    abandon_pending=query.abandon_pending, session_id=query.session_id,
                    price=parse_price(request.query_params.get("price"), "price"),
                    turn_price=parse_price(request.query_params.get("turn_price"), "turn_price"))
-    return await _node(core, allowed, rid, p, data)
+    return await _node(request, core, allowed, rid, p, data)
 
 
-async def _view(core: ServiceCore, allowed: Grant | None, robot_id: str | None, node_id: str, session_id: str | None,
-                data: bytes) -> JSONResponse:
+async def _view(request: Request, core: ServiceCore, allowed: Grant | None, robot_id: str | None, node_id: str,
+                session_id: str | None, data: bytes) -> JSONResponse:
     rid = _robot(core, allowed, robot_id)
     nid = check_id(node_id, "node_id")
     owner = getattr(allowed, "owner", ANONYMOUS)
-    return _answer(await run_in_threadpool(core.view, rid, nid, data, parse_session_id(session_id), owner))
+    return _answer(await _run(request, partial(core.view, rid, nid, data, parse_session_id(session_id), owner)))
 
 
 @router.post("/v1/node/{node_id}/view", operation_id="postView", response_model=NodeResponse, responses=VIEW_ERRORS,
@@ -111,7 +138,7 @@ async def post_view(request: Request, core: Core, allowed: Allowed, node_id: Nod
     _robot_before_body(core, allowed, request)
     fields, data = await read_image_request(request, _query(request, ("robot_id", "session_id")))
     refuse_node_fields(fields)
-    return await _view(core, allowed, fields.get("robot_id"), node_id, fields.get("session_id"), data)
+    return await _view(request, core, allowed, fields.get("robot_id"), node_id, fields.get("session_id"), data)
 
 
 @router.post("/v1/robots/{robot_id}/nodes/{node_id}/view", operation_id="postRobotView", response_model=NodeResponse,
@@ -122,4 +149,4 @@ async def post_robot_view(request: Request, core: Core, allowed: Allowed, robot_
     """`POST /v1/node/{node_id}/view` with the image as the body and the robot in the path."""
     _robot(core, allowed, robot_id)  # before the body is read
     data = await read_raw_image(request)
-    return await _view(core, allowed, robot_id, node_id, query.session_id, data)
+    return await _view(request, core, allowed, robot_id, node_id, query.session_id, data)

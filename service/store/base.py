@@ -149,6 +149,13 @@ class BaseStore:
     def _lock_remaining_s(self, robot_id: str) -> float:
         return 1.0
 
+    def state_snapshot(self, robot_id: str) -> Snapshot:
+        """The robot's state record read without its lock and without the map (``records`` empty):
+        what a request checks before it decodes its image."""
+        s = self.snapshot(robot_id)
+        s.records = []
+        return s
+
     def problem(self) -> str | None:
         """Why the store cannot take sessions now (/readyz's detail); None when it can."""
         raise NotImplementedError

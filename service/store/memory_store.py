@@ -149,6 +149,16 @@ class MemoryStore(BaseStore):
             t = self._tombs.get(robot_id)
             return Snapshot(None, t is not None and t > now)
 
+    def state_snapshot(self, robot_id: str) -> Snapshot:
+        now = time.monotonic()
+        with self._guard:
+            self._purge(now)
+            e = self._data.get(robot_id)
+            if e is not None:
+                return Snapshot(e.blob, False, e.session_id)
+            t = self._tombs.get(robot_id)
+            return Snapshot(None, t is not None and t > now)
+
     def peek(self, robot_id: str) -> tuple[bytes | None, bool]:
         s = self.snapshot(robot_id)
         return (None if s.blob is None else s.blob + b"".join(s.records)), s.expired

@@ -300,6 +300,16 @@ class RedisStore(BaseStore):
             return Snapshot(read.legacy, False, None, [], legacy=True)
         return Snapshot(None, bool(read.seen) and read.ended_session is None, damage=damage)
 
+    def state_snapshot(self, robot_id: str) -> Snapshot:
+        with self._guarded():
+            read = self._read(robot_id)
+        h = read.state
+        if h:
+            return Snapshot(h[b"state"], False, h.get(b"sid", b"").decode() or None, damage=read.damage())
+        if read.legacy is not None:
+            return Snapshot(read.legacy, False, None, [], legacy=True)
+        return Snapshot(None, bool(read.seen) and read.ended_session is None, damage=read.damage())
+
     def peek(self, robot_id: str) -> tuple[bytes | None, bool]:
         s = self.snapshot(robot_id)
         return (None if s.blob is None else s.blob + b"".join(s.records)), s.expired
