@@ -13,11 +13,13 @@ import contextlib
 import anyio
 from fastapi import FastAPI, Security
 from fastapi.routing import APIRoute
+from starlette.formparsers import MultiPartParser
 
 from scenepolicy.service import handlers, openapi
 from scenepolicy.service.core import ServiceCore
 from scenepolicy.service.deps import api_key
-from scenepolicy.service.middleware import BodyLimitMiddleware, ConnectionCloseMiddleware, MetricsMiddleware
+from scenepolicy.service.middleware import (BodyBudgetMiddleware, BodyLimitMiddleware, ConnectionCloseMiddleware,
+                                            FramingMiddleware, MetricsMiddleware)
 from scenepolicy.service.routes import bench_echo, docs, health, labels, maps, nodes
 from scenepolicy.service.runtime import Runtime
 from scenepolicy.service.settings import Settings
@@ -53,8 +55,11 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
     handlers.install(app)
     openapi.install(app)
     app.add_middleware(ConnectionCloseMiddleware, metrics=core.metrics)  # innermost: sees the routes' own reads
-    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(BodyBudgetMiddleware, budget_bytes=settings.max_body_bytes_in_flight)
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)  # a body over the limit: 413 first
+    app.add_middleware(FramingMiddleware)
     app.add_middleware(MetricsMiddleware, metrics=core.metrics)
+    MultiPartParser.spool_max_size = settings.max_body_bytes  # an image part stays in memory, in the bodies' budget
     # every route but the ops ones takes a key, so the schema always declares the key schemes (a
     # client generated from a keyless server's schema can still send one); without keys the
     # schema marks them optional (service.openapi) and the dependency lets every request through

@@ -1,4 +1,5 @@
-"""The service's ASGI middleware: the body limit (checked before the app reads a body), the
+"""The service's ASGI middleware: the body limit (checked before the app reads a body), the byte
+budget of the bodies held at once, the framing check (Content-Length with Transfer-Encoding), the
 request metrics (every answer, the body limit's 413s and unrouted 404s included), and the
 connection's end on error paths (``Connection: close`` whenever the server closes after an answer)."""
 
@@ -126,6 +127,107 @@ class BodyLimitMiddleware:
             if e.code != "body_too_large" or started:
                 raise
             await self._refuse(send, str(e.detail))
+
+
+def _json_refusal(status: int, code: str, detail: str, extra: tuple = ()) -> tuple[dict, dict]:
+    body = json.dumps({"error": code, "detail": detail}).encode()
+    return ({"type": "http.response.start", "status": status,
+             "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()), CLOSE,
+                         *extra]},
+            {"type": "http.response.body", "body": body})
+
+
+class BodyBudgetMiddleware:
+    """Bounds the bytes of request bodies that the requests in progress hold, all together
+    (``max_body_bytes_in_flight``). A body's bytes count from their arrival until the request's
+    answer is sent (the body is held until then: read, waiting for a slot, decoded). A request whose
+    Content-Length would take the total past the budget is answered 503 ``bodies_over_budget`` with
+    Retry-After before its body is read; one whose arriving bytes would (a chunked body, or many
+    bodies admitted at once) is answered the same as soon as they arrive. Its connection is closed
+    either way. Bytes count as they arrive, not as declared, so a stalled upload holds only what it
+    sent (and for at most ``body_timeout_s``). Bodies stay in memory (multipart parts are never
+    spooled to disk), so the budget is what the memory limit must hold (docs/DEPLOY.md)."""
+
+    def __init__(self, app, budget_bytes: int, retry_after_s: int = 1):
+        self.app, self.budget, self.retry_after_s = app, budget_bytes, retry_after_s
+        self.held = 0
+        self.refused = 0
+
+    def _refusal(self, wanted: int) -> tuple[dict, dict]:
+        self.refused += 1
+        return _json_refusal(503, "bodies_over_budget", f"the server holds {self.held} bytes of request bodies; "
+                             f"{wanted} more would pass its budget of {self.budget} bytes; retry",
+                             ((b"retry-after", str(self.retry_after_s).encode()),))
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        declared = 0
+        for k, v in scope.get("headers", ()):
+            if k == b"content-length":
+                try:
+                    declared = max(0, int(v))
+                except ValueError:
+                    declared = 0
+        if declared and self.held + declared > self.budget:
+            for m in self._refusal(declared):
+                await send(m)
+            return
+        counted = 0
+        started = False
+
+        async def counting_receive():
+            nonlocal counted
+            message = await receive()
+            if message["type"] == "http.request":
+                n = len(message.get("body", b""))
+                if n:
+                    if self.held + n > self.budget:
+                        self.refused += 1
+                        raise ApiError("bodies_over_budget", f"the server holds {self.held} bytes of request bodies; "
+                                       f"{n} more would pass its budget of {self.budget} bytes; retry",
+                                       headers={"Retry-After": str(self.retry_after_s)})
+                    counted += n
+                    self.held += n
+            return message
+
+        async def tracking_send(message):
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, counting_receive, tracking_send)
+        except ApiError as e:
+            if e.code != "bodies_over_budget" or started:
+                raise
+            body = json.dumps({"error": e.code, "detail": e.detail}).encode()
+            await send({"type": "http.response.start", "status": e.status,
+                        "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+                                    CLOSE, (b"retry-after", str(self.retry_after_s).encode())]})
+            await send({"type": "http.response.body", "body": body})
+        finally:
+            self.held -= counted
+
+
+class FramingMiddleware:
+    """A request with both Content-Length and Transfer-Encoding is refused with 400 and its
+    connection closed (RFC 9112 6.1: such a message may be a request-smuggling attempt); nothing
+    after its head is read or answered."""
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] == "http":
+            names = {k for k, _ in scope.get("headers", ())}
+            if b"content-length" in names and b"transfer-encoding" in names:
+                for m in _json_refusal(400, "invalid_request", "malformed HTTP request (Content-Length together with "
+                                       "Transfer-Encoding)"):
+                    await send(m)
+                return
+        await self.app(scope, receive, send)
 
 
 class MetricsMiddleware:
