@@ -8,6 +8,7 @@ Run with ``scenepolicy serve --bundle DIR`` or ``uvicorn --factory scenepolicy.s
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 
 import anyio
@@ -15,7 +16,7 @@ from fastapi import FastAPI, Security
 from fastapi.routing import APIRoute
 from starlette.formparsers import MultiPartParser
 
-from scenepolicy.service import handlers, openapi
+from scenepolicy.service import handlers, openapi, protocol
 from scenepolicy.service.core import ServiceCore
 from scenepolicy.service.deps import api_key
 from scenepolicy.service.middleware import (BodyBudgetMiddleware, BodyLimitMiddleware, ConnectionCloseMiddleware,
@@ -41,6 +42,7 @@ def operation_id(route: APIRoute) -> str:
 
 @contextlib.asynccontextmanager
 async def _lifespan(app: FastAPI):
+    protocol.quiet_accept_errors(asyncio.get_running_loop())  # no traceback per accept that found no descriptor
     yield
     app.state.core.close()
 

@@ -145,13 +145,13 @@ def run(args: argparse.Namespace) -> int:
     from scenepolicy.service.app import create_app
 
     protocol.raise_open_files_limit()  # idle connections past the cap are closed, never refused for want of files
-    protocol.configure(settings)
+    limits = protocol.configure(settings)  # the cap and the backlog sized to the open-files limit
     http = "scenepolicy.service.protocol:JsonErrorH11Protocol"
     _exit_cleanly_on_sigterm()
     if settings.workers == 1:
         app = create_app(settings)  # a corrupt bundle stops here with its message (exit 2)
         uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level, timeout_graceful_shutdown=10,
-                    http=http)
+                    http=http, backlog=limits.backlog)
         return 0
     from scenepolicy.service.runtime import Runtime
 
@@ -160,5 +160,5 @@ def run(args: argparse.Namespace) -> int:
 
     make_store(settings).close()  # the store's start-up checks (Redis's eviction policy), once before forking
     uvicorn.run("scenepolicy.service.app:create_app", factory=True, host=settings.host, port=settings.port, workers=settings.workers,
-                log_level=settings.log_level, timeout_graceful_shutdown=10, http=http)
+                log_level=settings.log_level, timeout_graceful_shutdown=10, http=http, backlog=limits.backlog)
     return 0

@@ -137,31 +137,69 @@ def _json_refusal(status: int, code: str, detail: str, extra: tuple = ()) -> tup
             {"type": "http.response.body", "body": body})
 
 
+class _Arriving:
+    __slots__ = ("conn", "counted", "since", "done")
+
+    def __init__(self, conn):
+        self.conn, self.counted, self.since, self.done = conn, 0, time.monotonic(), False
+
+    def rate(self, now: float) -> float:
+        return self.counted / max(1e-3, now - self.since)
+
+
 class BodyBudgetMiddleware:
     """Bounds the bytes of request bodies that the requests in progress hold, all together
     (``max_body_bytes_in_flight``). A body's bytes count from their arrival until the request's
-    answer is sent (the body is held until then: read, waiting for a slot, decoded). A request whose
-    Content-Length would take the total past the budget is answered 503 ``bodies_over_budget`` with
-    Retry-After before its body is read; one whose arriving bytes would (a chunked body, or many
-    bodies admitted at once) is answered the same as soon as they arrive. Its connection is closed
-    either way. Bytes count as they arrive, not as declared, so a stalled upload holds only what it
-    sent (and for at most ``body_timeout_s``). Bodies stay in memory (multipart parts are never
-    spooled to disk), so the budget is what the memory limit must hold (docs/DEPLOY.md)."""
+    answer is sent (the body is held until then: read, waiting for a slot, decoded); they count as
+    they arrive, not as declared, so a stalled upload holds only what it sent.
+
+    When a request needs room (its Content-Length before a byte is read, or its chunks as they
+    arrive), the bodies still arriving slowest (fewest bytes per second so far) are answered 503
+    ``bodies_over_budget`` and closed to make it (``protocol.JsonErrorH11Protocol.end_slow_body``):
+    uploads that stall cannot fill the budget against robots that send whole frames. Only when the
+    budget is held by bodies that have arrived (requests at work) is the request itself answered 503
+    ``bodies_over_budget`` with Retry-After, and closed. Bodies stay in memory (multipart parts are
+    never spooled to disk), so the budget is what the memory limit must hold (docs/DEPLOY.md)."""
 
     def __init__(self, app, budget_bytes: int, retry_after_s: int = 1):
         self.app, self.budget, self.retry_after_s = app, budget_bytes, retry_after_s
         self.held = 0
         self.refused = 0
+        self.arriving: dict[int, _Arriving] = {}
 
-    def _refusal(self, wanted: int) -> tuple[dict, dict]:
+    def _detail(self, wanted: int) -> str:
+        return (f"the server holds {self.held} bytes of request bodies; {wanted} more would pass its budget of "
+                f"{self.budget} bytes; retry")
+
+    def _make_room(self, wanted: int, me: _Arriving) -> bool:
+        """Closes the slowest bodies still arriving until ``wanted`` bytes fit; whether they do."""
+        if self.held + wanted <= self.budget:
+            return True
+        now = time.monotonic()
+        for other in sorted((a for a in self.arriving.values() if a is not me and not a.done and a.conn is not None),
+                            key=lambda a: a.rate(now)):
+            if other.conn.end_slow_body("bodies_over_budget", "closed to make room: this request's body was the "
+                                        "slowest to arrive while the server's budget for bodies was full; retry",
+                                        "slowest body, over the bodies' budget", self.retry_after_s):
+                self.held -= other.counted
+                other.counted, other.done = 0, True
+                if self.held + wanted <= self.budget:
+                    return True
+        return self.held + wanted <= self.budget
+
+    async def _refuse(self, send, wanted: int) -> None:
         self.refused += 1
-        return _json_refusal(503, "bodies_over_budget", f"the server holds {self.held} bytes of request bodies; "
-                             f"{wanted} more would pass its budget of {self.budget} bytes; retry",
-                             ((b"retry-after", str(self.retry_after_s).encode()),))
+        body = json.dumps({"error": "bodies_over_budget", "detail": self._detail(wanted)}).encode()
+        await send({"type": "http.response.start", "status": 503,
+                    "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+                                CLOSE, (b"retry-after", str(self.retry_after_s).encode())]})
+        await send({"type": "http.response.body", "body": body})
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
+        from scenepolicy.service.protocol import CONNECTION
+
         declared = 0
         for k, v in scope.get("headers", ()):
             if k == b"content-length":
@@ -169,26 +207,25 @@ class BodyBudgetMiddleware:
                     declared = max(0, int(v))
                 except ValueError:
                     declared = 0
-        if declared and self.held + declared > self.budget:
-            for m in self._refusal(declared):
-                await send(m)
-            return
-        counted = 0
+        me = _Arriving(CONNECTION.get())
+        if declared and not self._make_room(declared, me):
+            return await self._refuse(send, declared)
         started = False
+        self.arriving[id(me)] = me
 
         async def counting_receive():
-            nonlocal counted
             message = await receive()
             if message["type"] == "http.request":
                 n = len(message.get("body", b""))
                 if n:
-                    if self.held + n > self.budget:
+                    if not self._make_room(n, me):
                         self.refused += 1
-                        raise ApiError("bodies_over_budget", f"the server holds {self.held} bytes of request bodies; "
-                                       f"{n} more would pass its budget of {self.budget} bytes; retry",
-                                       headers={"Retry-After": str(self.retry_after_s)})
-                    counted += n
+                        raise ApiError("bodies_over_budget", self._detail(n), headers={"Retry-After": str(self.retry_after_s)})
+                    me.counted += n
                     self.held += n
+                if not message.get("more_body", False):
+                    me.done = True
+                    self.arriving.pop(id(me), None)
             return message
 
         async def tracking_send(message):
@@ -202,13 +239,11 @@ class BodyBudgetMiddleware:
         except ApiError as e:
             if e.code != "bodies_over_budget" or started:
                 raise
-            body = json.dumps({"error": e.code, "detail": e.detail}).encode()
-            await send({"type": "http.response.start", "status": e.status,
-                        "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
-                                    CLOSE, (b"retry-after", str(self.retry_after_s).encode())]})
-            await send({"type": "http.response.body", "body": body})
+            await self._refuse(send, 0)
         finally:
-            self.held -= counted
+            self.arriving.pop(id(me), None)
+            self.held -= me.counted
+            me.counted = 0
 
 
 class FramingMiddleware:

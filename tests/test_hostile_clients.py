@@ -114,8 +114,11 @@ def test_stalled_bodies_are_answered_408_and_their_memory_freed(guarded, form):
     try:
         assert victim_node_s(guarded) < VICTIM_BOUND_S
         got = answers(socks, 5.0)
-        assert all(a.startswith(b"HTTP/1.1 408") and b"request_timeout" in a and b"connection: close" in a.lower()
+        # 408 at the body timeout, or 503 bodies_over_budget for those closed first to make room for others
+        assert all(((a.startswith(b"HTTP/1.1 408") and b"request_timeout" in a)
+                    or (a.startswith(b"HTTP/1.1 503") and b"bodies_over_budget" in a)) and b"connection: close" in a.lower()
                    for a in got), got[:2]
+        assert sum(a.startswith(b"HTTP/1.1 408") for a in got) >= 8  # 16 x 4 MB: a 48 MB budget holds about 11
         time.sleep(0.5)
         assert rss_mb(guarded.proc.pid) - rss0 < RSS_BOUND_MB
     finally:
