@@ -20,7 +20,7 @@ from scenepolicy.service import handlers, openapi, protocol
 from scenepolicy.service.core import ServiceCore
 from scenepolicy.service.deps import api_key
 from scenepolicy.service.middleware import (BodyBudgetMiddleware, BodyLimitMiddleware, ConnectionCloseMiddleware,
-                                            FramingMiddleware, MetricsMiddleware)
+                                            FramingMiddleware, MetricsMiddleware, SideRouteKeyMiddleware)
 from scenepolicy.service.routes import bench_echo, docs, health, labels, maps, nodes
 from scenepolicy.service.runtime import Runtime
 from scenepolicy.service.settings import Settings
@@ -59,6 +59,8 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
     app.add_middleware(ConnectionCloseMiddleware, metrics=core.metrics)  # innermost: sees the routes' own reads
     app.add_middleware(BodyBudgetMiddleware, budget_bytes=settings.max_body_bytes_in_flight)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)  # a body over the limit: 413 first
+    app.add_middleware(SideRouteKeyMiddleware, auth=core.auth, public_docs=settings.public_docs,
+                       metrics_key=settings.metrics_key, openapi_url=app.openapi_url)
     app.add_middleware(FramingMiddleware)
     app.add_middleware(MetricsMiddleware, metrics=core.metrics)
     MultiPartParser.spool_max_size = settings.max_body_bytes  # an image part stays in memory, in the bodies' budget

@@ -5,6 +5,7 @@ connection's end on error paths (``Connection: close`` whenever the server close
 
 from __future__ import annotations
 
+import hmac
 import json
 import logging
 import time
@@ -244,6 +245,44 @@ class BodyBudgetMiddleware:
             self.arriving.pop(id(me), None)
             self.held -= me.counted
             me.counted = 0
+
+
+class SideRouteKeyMiddleware:
+    """With API keys set, the side routes need a key too: the documentation (``/docs``, ``/redoc``,
+    their assets under ``/docs/``, ``/openapi.json``) unless ``public_docs``, and ``/metrics``,
+    which also takes ``metrics_key`` (a scraper's key that opens nothing else). A refusal is 401
+    ``unauthorized`` like every other route's. ``/healthz`` and ``/readyz`` never need a key."""
+
+    def __init__(self, app, auth, public_docs: bool = False, metrics_key: str | None = None,
+                 openapi_url: str = "/openapi.json"):
+        self.app, self.auth, self.public_docs, self.metrics_key = app, auth, public_docs, metrics_key
+        self.docs = {"/docs", "/redoc", openapi_url}
+
+    def _guarded(self, path: str) -> str | None:
+        if path == "/metrics":
+            return "metrics"
+        if not self.public_docs and (path in self.docs or path.startswith("/docs/")):
+            return "docs"
+        return None
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] == "http" and self.auth.enabled:
+            which = self._guarded(scope.get("path", ""))
+            if which is not None:
+                from starlette.datastructures import Headers
+
+                headers = Headers(scope=scope)
+                key = self.auth.key_from(headers)
+                if not (which == "metrics" and self.metrics_key and key
+                        and hmac.compare_digest(key.encode(), self.metrics_key.encode())):
+                    try:
+                        self.auth.authenticate(headers)
+                    except ApiError as e:
+                        for m in _json_refusal(e.status, e.code, str(e.detail),
+                                               tuple((k.lower().encode(), v.encode()) for k, v in e.headers.items())):
+                            await send(m)
+                        return
+        await self.app(scope, receive, send)
 
 
 class FramingMiddleware:

@@ -31,14 +31,26 @@ def _model_examples() -> dict[str, list]:
 
 KEYS_OPTIONAL = ("API keys are optional on this server, which was started without keys: a request with "
                  "or without one is answered alike. A server started with keys (`--api-key`, `--keys-file`) "
-                 "needs one on every route but /healthz, /readyz and /metrics.")
-KEYS_REQUIRED = ("Every route but /healthz, /readyz and /metrics needs an API key, as `X-API-Key: <key>` "
+                 "needs one on every route but /healthz and /readyz (/metrics also takes `--metrics-key`; the "
+                 "documentation and this schema are open with `--public-docs`).")
+KEYS_REQUIRED = ("Every route but /healthz and /readyz needs an API key (/metrics also takes the server's "
+                 "`--metrics-key`), as `X-API-Key: <key>` "
                  "or `Authorization: Bearer <key>`.")
+
+
+KEYED_OPS = ("/metrics",)  # ops routes that need a key once the server has keys (SideRouteKeyMiddleware)
 
 
 def _declare_keys(spec: dict, keys_required: bool) -> None:
     spec["info"]["description"] = f"{spec['info'].get('description', '')}\n\n{KEYS_REQUIRED if keys_required else KEYS_OPTIONAL}"
     if keys_required:
+        unauthorized = next((op["responses"]["401"] for ops in spec["paths"].values() for op in ops.values()
+                             if "401" in op.get("responses", {})), None)
+        for path in KEYED_OPS:
+            for op in spec["paths"].get(path, {}).values():
+                op["security"] = [{"ApiKey": []}, {"Bearer": []}]
+                if unauthorized is not None:
+                    op.setdefault("responses", {})["401"] = unauthorized
         return
     for scheme in spec.get("components", {}).get("securitySchemes", {}).values():
         scheme["description"] = f"{scheme.get('description', '')} (optional: this server has no keys)".lstrip()

@@ -142,9 +142,9 @@ class _AcceptErrors:
             now = time.monotonic()
             if now - self.last >= self.period_s:
                 exc = context.get("exception")
-                log.warning("accepting connections paused %d time(s) in the last %.0f s: %s (open files: raise ulimit -n "
-                            "or lower max_connections)", self.count, now - self.last if self.last else 0.0,
-                            getattr(exc, "strerror", None) or type(exc).__name__)
+                log.warning("accepting connections paused %d time(s) in the last %.0f s: out of descriptors (errno %s; "
+                            "raise ulimit -n or lower max_connections)", self.count, now - self.last if self.last else 0.0,
+                            getattr(exc, "errno", "?"))
                 self.count, self.last = 0, now
             return
         loop.default_exception_handler(context)

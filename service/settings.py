@@ -86,6 +86,13 @@ class Settings(BaseSettings):
                 raise ValueError(f"API key {k[:2]!r}... must be at least 8 characters without surrounding spaces")
         return v
 
+    @field_validator("metrics_key")
+    @classmethod
+    def _metrics_key(cls, v: str | None) -> str | None:
+        if v is not None and (len(v) < 8 or v != v.strip()):
+            raise ValueError("the metrics key must be at least 8 characters without surrounding spaces")
+        return v
+
     @field_validator("store")
     @classmethod
     def _store(cls, v: str) -> str:

@@ -5,8 +5,10 @@ with Transfer-Encoding refused and closed. Each asserts a well-behaved robot is 
 from __future__ import annotations
 
 import os
+import re
 import socket
 import time
+from pathlib import Path
 
 import httpx
 import pytest
@@ -188,3 +190,28 @@ def test_trickling_uploads_never_lock_robots_out_at_the_cap(shared_bundle, serve
     finally:
         for s in socks:
             s.close()
+
+
+def test_the_cap_fits_the_open_files_limit_and_accepts_never_log_tracebacks(shared_bundle, serve):
+    """``ulimit -n 1024`` (soft and hard) with the default cap of 1000: the server sizes its cap and
+    backlog to fit, and 3,000 idle connections at once leave no traceback; /healthz is answered."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from hostile_load import IdleFlood
+
+    program = ("prlimit", "--nofile=1024:1024", sys.executable, "-m", "scenepolicy.cli")
+    server = serve(shared_bundle, program=program)
+    limits = Path(f"/proc/{server.proc.pid}/limits").read_text()
+    assert re.search(r"Max open files\s+1024\s+1024", limits), limits
+    log = server.log_tail(200_000)
+    m = re.search(r"max_connections 1000 lowered to (\d+)", log)
+    assert m and 500 <= int(m.group(1)) < 1000, log[-2000:]
+    flood = IdleFlood(server.port, 3000, 6.0).start()
+    time.sleep(3.0)
+    codes = [httpx.get(server.url + "/healthz", timeout=5).status_code for _ in range(5)]
+    flood.join(30)
+    assert codes == [200] * 5
+    assert _open_files(server.proc.pid) < 1024
+    log = server.log_tail(2_000_000)
+    assert "Traceback" not in log and "Too many open files" not in log, log[-3000:]

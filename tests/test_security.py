@@ -31,7 +31,7 @@ def server(shared_bundle, tmp_path_factory):
 
 
 def _routes(url):
-    spec = httpx.get(url + "/openapi.json").json()
+    spec = httpx.get(url + "/openapi.json", headers={"X-API-Key": KEY}).json()
     for path, ops in spec["paths"].items():
         for method, op in ops.items():
             yield method.upper(), path, bool(op.get("security"))
@@ -45,7 +45,7 @@ def test_every_route_needs_a_key_and_the_right_robot(server):
     routes = list(_routes(server.url))
     assert len(routes) >= 11
     for method, path, secured in routes:
-        if path in ("/healthz", "/readyz", "/metrics"):
+        if path in ("/healthz", "/readyz"):
             assert not secured
             continue
         assert secured, path
@@ -117,3 +117,30 @@ def test_api_key_file(shared_bundle, tmp_path, serve):
     import os
     cmdline = open(f"/proc/{s.proc.pid}/cmdline", "rb").read() if os.path.exists(f"/proc/{s.proc.pid}/cmdline") else b""
     assert b"file-key-abcdefgh" not in cmdline
+
+
+SIDE_ROUTES = ("/docs", "/redoc", "/openapi.json", "/docs/assets/swagger-ui-bundle.js", "/metrics")
+
+
+def test_with_keys_the_documentation_and_the_metrics_need_a_key(server):
+    for path in SIDE_ROUTES:
+        r = httpx.get(server.url + path)
+        assert r.status_code == 401 and r.json()["error"] == "unauthorized", (path, r.status_code)
+        assert httpx.get(server.url + path, headers={"X-API-Key": "wrong-key-000000"}).status_code == 401
+        assert httpx.get(server.url + path, headers={"X-API-Key": KEY}).status_code == 200, path
+    for path in ("/healthz", "/readyz"):
+        assert httpx.get(server.url + path).status_code == 200
+
+
+def test_public_docs_and_a_metrics_key(shared_bundle, serve, tmp_path):
+    keys = tmp_path / "keys.json"
+    keys.write_text(json.dumps({KEY: "*"}))
+    s = serve(shared_bundle, env={"SCENEPOLICY_KEYS_FILE": str(keys)},
+              args=("--public-docs", "--metrics-key", "scraper-key-24680"))
+    for path in SIDE_ROUTES[:-1]:
+        assert httpx.get(s.url + path).status_code == 200, path
+    assert httpx.get(s.url + "/metrics").status_code == 401
+    assert httpx.get(s.url + "/metrics", headers={"Authorization": "Bearer scraper-key-24680"}).status_code == 200
+    assert httpx.get(s.url + "/metrics", headers={"X-API-Key": KEY}).status_code == 200
+    r = httpx.get(s.url + "/v1/labels", headers={"X-API-Key": "scraper-key-24680"})
+    assert r.status_code == 401  # the scraper's key opens /metrics alone

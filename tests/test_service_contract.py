@@ -292,10 +292,11 @@ def test_key_schemes_declared_and_optional_without_keys(api):
 
 def test_key_schemes_required_with_keys(shared_bundle):
     with TestClient(create_app(Settings(bundle=shared_bundle, api_keys=["contract-key-1234"]))) as c:
-        keyed = c.get("/openapi.json").json()
+        assert c.get("/openapi.json").status_code == 401  # the schema needs a key too (unless --public-docs)
+        keyed = c.get("/openapi.json", headers={"X-API-Key": "contract-key-1234"}).json()
     _check_schemes(keyed)
-    for method, path, op in operations(keyed):
-        assert op.get("security") == (None if path in OPS_ROUTES else KEY_SCHEMES), (method, path)
+    for method, path, op in operations(keyed):  # /metrics needs a key once the server has keys
+        assert op.get("security") == (None if path in ("/healthz", "/readyz") else KEY_SCHEMES), (method, path)
     assert "optional" not in keyed["info"]["description"]
     assert "optional" not in json.dumps(keyed["components"]["securitySchemes"])
 
