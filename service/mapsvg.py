@@ -25,7 +25,9 @@ from xml.sax.saxutils import escape
 
 PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
 WRONG = "#d62728"
-MAP_PX = 560.0  # the longer side of the drawn map area, in pixels
+MAP_PX = 560.0  # the longer side of the drawn map area, in pixels, for up to MAP_PX_NODES nodes
+MAP_PX_NODES = 200  # past it the area grows with the square root of the node count (as many nodes per pixel)
+NEAR_CAP = 1024  # boxes summed per overlap query: past it (one spot visited that often) the first ones
 MIN_W = 460.0  # narrowest picture (room for the legend)
 
 
@@ -36,6 +38,73 @@ def _text_w(text: str, size: float, bold: bool = True) -> float:
 
 def _overlap(a: tuple[float, float, float, float], b: tuple[float, float, float, float]) -> float:
     return max(0.0, min(a[2], b[2]) - max(a[0], b[0])) * max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+
+
+class _Boxes:
+    """Boxes in a uniform grid of ``cell`` pixels: ``overlap`` sums a box's overlap with the boxes
+    it may touch (those sharing a cell), in the order they were added, as the sum over every box
+    would (the others add exactly 0.0), so a label's placement costs the boxes near it, not all of
+    them. Many near boxes (a robot that came back to one spot) are summed with numpy: ``cumsum``
+    adds left to right as Python's ``sum`` does, so the result is the same float; past
+    ``NEAR_CAP`` of them only the first are counted, so a query's cost is bounded.""" 
+
+    def __init__(self, cell: float = 48.0):
+        self.cell = cell
+        self.boxes: list[tuple[float, float, float, float]] = []
+        self.grid: dict[tuple[int, int], list[int]] = {}
+        self._arr = None
+        self._cell_arr: dict = {}  # cell -> its indices as an array, until the cell gets another box
+        self.examined = 0  # boxes looked at by the queries, in all (a test checks it grows linearly)
+
+    def _cells(self, b: tuple[float, float, float, float]):
+        c = self.cell
+        for gx in range(math.floor(b[0] / c), math.floor(b[2] / c) + 1):
+            for gy in range(math.floor(b[1] / c), math.floor(b[3] / c) + 1):
+                yield gx, gy
+
+    def add(self, b: tuple[float, float, float, float]) -> None:
+        i = len(self.boxes)
+        self.boxes.append(b)
+        if self._arr is not None:
+            if i >= len(self._arr):  # grown by doubling: adding a box costs O(1) on average
+                import numpy as np
+
+                grown = np.empty((2 * len(self._arr), 4), np.float64)
+                grown[:i] = self._arr[:i]
+                self._arr = grown
+            self._arr[i] = b
+        for k in self._cells(b):
+            self.grid.setdefault(k, []).append(i)
+            self._cell_arr.pop(k, None)
+
+    def _indices(self, k):
+        a = self._cell_arr.get(k)
+        if a is None:
+            import numpy as np
+
+            a = self._cell_arr[k] = np.asarray(self.grid[k], np.int64)
+        return a
+
+    def overlap(self, b: tuple[float, float, float, float]) -> float:
+        cells = [k for k in self._cells(b) if k in self.grid]
+        lists = [self.grid[k] for k in cells]
+        if not lists:
+            return 0
+        n = sum(len(x) for x in lists)
+        self.examined += n
+        if n <= 12:
+            near = sorted(set().union(*lists))
+            return sum(_overlap(b, self.boxes[i]) for i in near)
+        import numpy as np
+
+        if self._arr is None:
+            self._arr = np.empty((max(64, 2 * len(self.boxes)), 4), np.float64)
+            self._arr[:len(self.boxes)] = np.asarray(self.boxes, np.float64).reshape(-1, 4)
+        idx = np.unique(np.concatenate([self._indices(k) for k in cells]))[:NEAR_CAP]
+        a = self._arr[idx]
+        w = np.maximum(0.0, np.minimum(a[:, 2], b[2]) - np.maximum(a[:, 0], b[0]))
+        h = np.maximum(0.0, np.minimum(a[:, 3], b[3]) - np.maximum(a[:, 1], b[1]))
+        return float(np.cumsum(w * h)[-1])
 
 
 def _nice_metres(target: float) -> float:
@@ -56,9 +125,11 @@ def _layout(nodes: list[dict]) -> tuple[dict[str, tuple[float, float]], float, f
         xs = [float(p["x"]) for p in poses]
         ys = [float(p["y"]) for p in poses]
         span = max(max(xs) - min(xs), max(ys) - min(ys))
-        s = min(120.0, MAP_PX / span) if span > 1e-9 else 60.0  # px per metre; never more than 120
+        side = MAP_PX * math.sqrt(max(1.0, len(nodes) / MAP_PX_NODES))
+        s = min(120.0, side / span) if span > 1e-9 else 60.0  # px per metre; never more than 120
+        x_min, y_max = min(xs), max(ys)  # once, not once per node
         for n, x, y in zip(nodes, xs, ys):  # y up in the world, down in SVG
-            pos[n["node_id"]] = (pad + (x - min(xs)) * s, pad + (max(ys) - y) * s)
+            pos[n["node_id"]] = (pad + (x - x_min) * s, pad + (y_max - y) * s)
         return pos, 2 * pad + (max(xs) - min(xs)) * s, 2 * pad + (max(ys) - min(ys)) * s, s
     per_row = max(1, min(12, int(math.ceil(math.sqrt(max(1, len(nodes)) * 1.5)))))
     step_x, step_y = 76.0, 64.0  # room for a label between nodes
@@ -68,6 +139,9 @@ def _layout(nodes: list[dict]) -> tuple[dict[str, tuple[float, float]], float, f
         pos[n["node_id"]] = (pad + c * step_x, pad + r * step_y)
     rows = (len(nodes) - 1) // per_row + 1 if nodes else 1
     return pos, 2 * pad + (min(per_row, max(1, len(nodes))) - 1) * step_x, 2 * pad + (rows - 1) * step_y, None
+
+
+WORK: dict[str, int] = {"examined": 0}  # boxes the label placement looked at, summed over renders
 
 
 def render(m: dict, truth: Mapping[str, str] | None = None) -> str:
@@ -80,7 +154,8 @@ def render(m: dict, truth: Mapping[str, str] | None = None) -> str:
     for n in nodes:
         if n.get("truth") is not None and n["node_id"] not in truth:
             truth[n["node_id"]] = n["truth"]
-    truth = {k: v for k, v in truth.items() if any(n["node_id"] == k for n in nodes)}
+    ids = {n["node_id"] for n in nodes}
+    truth = {k: v for k, v in truth.items() if k in ids}
     pending = m.get("pending")
     pos, map_w, map_h, px_per_m = _layout(nodes)
 
@@ -158,9 +233,11 @@ def render(m: dict, truth: Mapping[str, str] | None = None) -> str:
 
     # labels on the picture: at the first node of each run of one label along a path, each put
     # where it overlaps no other label and no node (else where it overlaps least)
-    obstacles = [(x - 12, y - 12, x + 12, y + 12) for x, y in pos.values()]
-    obstacles += [(pos[k][0] - 14, pos[k][1] + 14, pos[k][0] + 14, pos[k][1] + 26) for k in starts]
-    placed: list[tuple[float, float, float, float]] = []
+    obstacles, placed = _Boxes(), _Boxes()
+    for x, y in pos.values():
+        obstacles.add((x - 12, y - 12, x + 12, y + 12))
+    for k in starts:
+        obstacles.add((pos[k][0] - 14, pos[k][1] + 14, pos[k][0] + 14, pos[k][1] + 26))
     area = (x_off, title_h, x_off + map_w, title_h + map_h)
     prev: dict[object, str] = {}
     for n in nodes:
@@ -173,18 +250,23 @@ def render(m: dict, truth: Mapping[str, str] | None = None) -> str:
                                    (0, -16, "middle"), (0, 28, "middle"), (15, 4, "start"), (-15, 4, "end")):
                 x0 = x + dx - (w if anchor == "end" else w / 2 if anchor == "middle" else 0)
                 box = (x0, y + dy - h + 2, x0 + w, y + dy + 2)
-                cost = sum(_overlap(box, o) for o in placed) * 3 + sum(_overlap(box, o) for o in obstacles)
+                cost = placed.overlap(box) * 3
+                if best is not None and cost >= best[0]:  # the rest only adds: this one cannot win
+                    continue
+                cost = cost + obstacles.overlap(box)
                 cost += 1e4 * (box[0] < area[0] or box[2] > area[2] or box[1] < area[1] or box[3] > area[3])
                 if best is None or cost < best[0]:
                     best = (cost, dx, dy, anchor, box)
                 if cost == 0:
                     break
             _, dx, dy, anchor, box = best
-            placed.append(box)
+            placed.add(box)
             out.append(f'<text x="{x + dx:.1f}" y="{y + dy:.1f}" text-anchor="{anchor}" font-size="12" font-weight="bold" '
                        f'fill="{colour.get(n["label"], "#000")}" stroke="white" stroke-width="3" paint-order="stroke" '
                        f'class="label">{escape(n["label"])}</text>')
         prev[key] = n["label"]
+
+    WORK["examined"] += obstacles.examined + placed.examined
 
     # scale bar
     if px_per_m:

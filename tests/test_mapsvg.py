@@ -89,3 +89,61 @@ def test_labels_stay_inside_and_escape():
         if t.get("class") == "label":
             x = float(t.get("x"))
             assert 0 <= x <= w
+
+
+def _walk_map(n: int) -> dict:
+    """A robot's walk through a building: rows 0.7 m apart, nodes 0.7 m apart along them, labels in runs."""
+    m = _map(n=0)
+    per_row = 60
+    for i in range(n):
+        r, c = divmod(i, per_row)
+        c = c if r % 2 == 0 else per_row - 1 - c
+        lab = LABELS[(i // 7) % len(LABELS)]
+        m["nodes"].append({"node_id": f"n{i}", "index": i, "path": 0, "label": lab, "score": 0.8, "probs": {},
+                           "decision": "recognize", "angle_deg": 0, "inherited": False, "recognized": True,
+                           "view": "initial", "pose": {"x": 0.7 * c, "y": 0.7 * r, "yaw": 0.0}, "seen_at": 0.0,
+                           "labelled_at": 0.0})
+        if i:
+            m["edges"].append({"source": f"n{i - 1}", "target": f"n{i}", "path": 0})
+    return m
+
+
+def test_label_placement_work_grows_linearly_with_the_map():
+    """Each label's placement looks at the boxes near it, not at every node: four times the nodes,
+    about four times the boxes looked at (all of them each time would be sixteen)."""
+    from scenepolicy.service import mapsvg
+
+    def examined(n: int) -> int:
+        before = mapsvg.WORK["examined"]
+        svg = render(_walk_map(n))
+        assert svg.count('class="recognized"') == n
+        return mapsvg.WORK["examined"] - before
+
+    small, large = examined(500), examined(2000)
+    assert large < 5 * small, (small, large)
+
+
+def test_map_svg_is_rendered_once_per_map_version(shared_bundle):
+    from fastapi.testclient import TestClient
+
+    from scenepolicy.clients.sample_images import candidates
+    from scenepolicy.service.app import create_app
+    from scenepolicy.service.settings import Settings
+
+    image = candidates()[7]
+    with TestClient(create_app(Settings(bundle=shared_bundle))) as c:
+        def node(i):
+            r = c.post("/v1/robots/svg-robot/nodes", params={"node_id": f"s{i}", "abandon_pending": "true"},
+                       content=image, headers={"content-type": "image/png"})
+            assert r.status_code == 200, r.text
+
+        node(0)
+        first = c.get("/v1/robots/svg-robot/map.svg")
+        again = c.get("/v1/robots/svg-robot/map.svg")
+        assert first.status_code == again.status_code == 200 and first.content == again.content
+        renders = c.app.state.svg_renders
+        assert renders.renders == 1
+        node(1)
+        after = c.get("/v1/robots/svg-robot/map.svg")
+        assert renders.renders == 2 and after.content != first.content
+        assert c.get("/v1/robots/nobody/map.svg").status_code == 404
