@@ -44,8 +44,9 @@ class ServiceCore:
         self.metrics.watch_sessions(self.store.count)
         self.metrics.watch_slots({"decode": self.steps.decoding, "inference": self.steps.inference})
         self.metrics.ready.set(1)
-        log.info("store %s (ttl %.0f s, max %d sessions); auth %s; %d inference calls at once",
-                 self.store.name, settings.ttl_s, settings.max_sessions, "on" if self.auth.enabled else "off", n)
+        log.info("store %s (ttl %.0f s, max %d sessions); auth %s; %d inference calls at once; %d decodes at once",
+                 self.store.name, settings.ttl_s, settings.max_sessions, "on" if self.auth.enabled else "off", n,
+                 self.steps.decoding.n)
 
     # ---- the two frame requests (``service.node_step``) --------------------------------------------
     def node(self, robot_id: str, data: bytes, node_id: str | None = None, pose: Pose | None = None,

@@ -16,7 +16,8 @@
 # Resources from `make fleet-test` on the 2-core dev machine (README "Fleet"): one replica with
 # 16 robots sending back to back used about 1.3 cores (docker stats median 133%, max 134%) and
 # at most 141 MiB (99 MiB idle). Request one core and 256 Mi; no CPU limit (throttling only adds
-# latency), a memory limit of 512 Mi. The autoscaler adds replicas above 70% of the CPU request.
+# latency), a memory limit of 512 Mi, which the decode slots and the bodies' byte budget are sized
+# to (docs/DEPLOY.md "Memory and descriptors"). The autoscaler adds replicas above 70% of the CPU request.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
