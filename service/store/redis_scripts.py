@@ -136,3 +136,14 @@ if #KEYS >= 9 then
 end
 return redis.call('DEL', KEYS[2], KEYS[6])
 """
+
+# After a save whose reply was lost (a timeout, a dropped connection): whether it ran. The state
+# carries the token of the save that wrote it; when it does not carry the caller's, the caller's
+# lock is deleted here, so a save still on its way (sent before the connection was lost) finds the
+# lock gone and writes nothing: the answer "not saved" stays true.
+SAVED = """
+-- KEYS: lock, state; ARGV: token
+if redis.call('HGET', KEYS[2], 'tok') == ARGV[1] then return 1 end
+if redis.call('GET', KEYS[1]) == ARGV[1] then redis.call('DEL', KEYS[1]) end
+return 0
+"""

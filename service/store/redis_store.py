@@ -84,6 +84,7 @@ class RedisStore(BaseStore):
         self._renew_script = self.client.register_script(redis_scripts.RENEW)
         self._delete_script = self.client.register_script(redis_scripts.DELETE)
         self._read_script = self.client.register_script(redis_scripts.READ)
+        self._saved_script = self.client.register_script(redis_scripts.SAVED)
         self._renewer = LockRenewer(self)
         self._epochs: dict[str, bytes] = {}  # epoch key -> the value this process saw last
         self._epoch_guard = threading.Lock()
@@ -234,19 +235,28 @@ class RedisStore(BaseStore):
         k = self._keys(robot_id)
         token = secrets.token_hex(16)
         txn = Txn(self, robot_id, token)
-        with self._guarded():
-            read = self._lock_and_read(robot_id, token)
-        self._renewer.add(k.lock, token)
         try:
+            with self._guarded():
+                read = self._lock_and_read(robot_id, token)
+        except (ApiError, *self._store_errors):
+            raise  # busy (not ours), or Redis unreachable (the lease frees a lock taken before the reply was lost)
+        except Exception:  # a script error after the lock was taken (a key of the wrong type...): release it
+            self._release(k.lock, token, robot_id)
+            raise
+        try:
+            self._renewer.add(k.lock, token)
             self._fill(txn, read)
             yield txn
         finally:
             self._renewer.remove(token)
             if not txn.released:
-                try:
-                    self._unlock_script(keys=[k.lock], args=[token])
-                except self._store_errors as e:  # the lease frees it
-                    log.warning("could not release the lock of robot %s: %s", robot_id, e)
+                self._release(k.lock, token, robot_id)
+
+    def _release(self, lock: str, token: str, robot_id: str) -> None:
+        try:
+            self._unlock_script(keys=[lock], args=[token])
+        except Exception as e:  # the lease frees it
+            log.warning("could not release the lock of robot %s: %s", robot_id, e)
 
     def _save(self, txn: Txn, blob: bytes, records: list[bytes], ids: list[str], session_id: str, owner: str) -> None:
         k = self._keys(txn.robot_id, owner)
@@ -259,7 +269,10 @@ class RedisStore(BaseStore):
             args = [txn.token, blob, ttl_ms, seen_ms, now, self.max_sessions, txn.robot_id, session_id, owner,
                     self.max_sessions_per_key, self.max_map_nodes, "1" if new else "0", "1" if txn.legacy else "0",
                     listed, len(records), *records, *ids]
-            res = self._save_script(keys=k.robot(), args=args)
+            try:
+                res = self._save_script(keys=k.robot(), args=args)
+            except self._redis_errors as e:  # the script may have run: never answer a saved node 503 store_unavailable
+                res = self._after_lost_reply(txn, k, e)
         status, evicted = int(res[0]), [e.decode() for e in res[1:]]
         self._evicted(evicted)
         if status == -1:
@@ -269,6 +282,24 @@ class RedisStore(BaseStore):
         txn.released = True
         with self._guarded():  # a failure here answers 503: the retry is answered from the stored answer
             self._after_save(txn, k, new)
+
+    def _after_lost_reply(self, txn: Txn, k: RobotKeys, error: Exception) -> list:
+        """A save whose reply was lost: the save's own result when it ran (asked of Redis in one
+        script that also makes sure a save still on its way cannot run any more); 503
+        ``store_unavailable`` when it did not; 503 ``store_outcome_unknown`` when Redis does not say."""
+        try:
+            saved = int(self._saved_script(keys=[k.lock, k.state], args=[txn.token]))
+        except Exception as e:
+            log.warning("redis at %s: a save of robot %s got no reply (%s), and whether it ran is unknown (%s)",
+                        self.url_shown, txn.robot_id, type(error).__name__, type(e).__name__)
+            raise ApiError("store_outcome_unknown", f"the session store did not answer whether robot {txn.robot_id}'s "
+                           "node was saved; send the same request again (same node_id): a saved node is answered "
+                           "from its stored answer", headers={"Retry-After": "1"}) from None
+        if saved:
+            log.info("redis at %s: a save of robot %s lost its reply (%s) but ran", self.url_shown, txn.robot_id,
+                     type(error).__name__)
+            return [1]
+        raise error
 
     def _delete(self, txn: Txn, ended: bool = True) -> bool:
         tomb_ms = max(1, int((self.ttl_s + self.tombstone_s) * 1000))

@@ -147,6 +147,13 @@ class ImageTooLarge(InvalidImage):
     code = "image_too_large"
 
 
+class ImageTooComplex(InvalidImage):
+    """422: the image's structure is not what a camera writes (too many JPEG scans, a marker or
+    chunk flood); refused before it was decoded."""
+
+    code = "image_too_complex"
+
+
 class UnsupportedMediaType(ClientError):
     code = "unsupported_media_type"
 
@@ -282,6 +289,20 @@ class TooManyConnections(ServiceUnavailable):
     code = "too_many_connections"
 
 
+class BodiesOverBudget(ServiceUnavailable):
+    """503: the request bodies the service holds at once fill its byte budget; retried."""
+
+    code = "bodies_over_budget"
+
+
+class StoreOutcomeUnknown(ServiceUnavailable):
+    """503: the session store did not say whether the node was saved. Retried with the same
+    request, node id included (the client always sends one): a saved node is answered from its
+    stored answer (``Idempotent-Replay: true``), never labelled twice."""
+
+    code = "store_outcome_unknown"
+
+
 # The service's error codes (service/schemas.py ERRORS), each to the one class named after it.
 ERRORS: dict[str, type[ScenePolicyError]] = {
     cls.code: cls
@@ -290,7 +311,7 @@ ERRORS: dict[str, type[ScenePolicyError]] = {
         UnsupportedMediaType, UnsupportedImageType, BodyTooLarge, ImageTooLarge, Unauthorized, Forbidden,
         UnknownRobot, UnknownNode, NotFound, MethodNotAllowed, ViewPending, NodeExists, NodeAlreadyLabelled,
         SessionExpired, SessionLost, SessionLimit, RobotBusy, StoreUnavailable, NotReady, InternalError,
-        RequestTimeout, TooManyConnections,
+        RequestTimeout, TooManyConnections, ImageTooComplex, BodiesOverBudget, StoreOutcomeUnknown,
     )
 }
 
@@ -314,7 +335,8 @@ __all__ = [
     "ERRORS", "error_for",
     "ScenePolicyError", "ClientError", "ServerError", "TransportError", "DeadlineExceeded",
     "InvalidRequest", "InvalidRobotId", "InvalidNodeId", "InvalidPose", "InvalidParameter",
-    "InvalidImage", "MissingImage", "ImageCorrupt", "UnsupportedImageType", "ImageTooLarge",
+    "InvalidImage", "MissingImage", "ImageCorrupt", "UnsupportedImageType", "ImageTooLarge", "ImageTooComplex",
+    "BodiesOverBudget", "StoreOutcomeUnknown",
     "UnsupportedMediaType", "BodyTooLarge", "Unauthorized", "Forbidden",
     "NotFound", "UnknownRobot", "UnknownNode", "MethodNotAllowed",
     "Conflict", "ViewPending", "NodeExists", "NodeAlreadyLabelled", "SessionExpired", "SessionLost",
