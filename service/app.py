@@ -19,6 +19,7 @@ from starlette.formparsers import MultiPartParser
 from scenepolicy.service import handlers, openapi, protocol
 from scenepolicy.service.core import ServiceCore
 from scenepolicy.service.deps import api_key
+from scenepolicy.service.fairshare import FairQueue
 from scenepolicy.service.middleware import (BodyBudgetMiddleware, BodyLimitMiddleware, ConnectionCloseMiddleware,
                                             FramingMiddleware, MetricsMiddleware, SideRouteKeyMiddleware)
 from scenepolicy.service.routes import bench_echo, docs, health, labels, maps, nodes
@@ -54,6 +55,9 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
                   lifespan=_lifespan, docs_url=None, redoc_url=None, generate_unique_id_function=operation_id)
     app.state.core = core
     app.state.ops_limiter = anyio.CapacityLimiter(2)  # /readyz's own threads
+    steps = core.steps
+    app.state.frames = FairQueue(settings.max_frames_in_progress or 2 * (steps.decoding.n + steps.inference.n))
+    core.metrics.watch_slots({"frames": app.state.frames})
     handlers.install(app)
     openapi.install(app)
     app.add_middleware(ConnectionCloseMiddleware, metrics=core.metrics)  # innermost: sees the routes' own reads

@@ -11,6 +11,12 @@ before new nodes: its answer is what the robot stands still for, and each such r
 one of the robot's own nodes, so the share among keys still holds, and among robots too (a robot
 has at most one node awaiting a view).
 
+``FairQueue`` is the same order on the event loop, in front of the worker threads: a frame request
+waits there for one of ``n`` places (a coroutine, holding no thread), and only the requests with a
+place run on threads (``limiter``, of the same size), where they take the decode and inference
+slots above. So a client's queue of large frames holds no worker thread and never delays the side
+routes (metrics, maps, health), which run on the thread pool the frames no longer use.
+
 A request whose client went away (``Abandon``, set by the route's disconnect watch and read here
 through a context variable, which the thread pool carries into the worker thread) leaves the
 queue at once and never takes a slot: a decode sent and hung up costs nothing. ``granted`` and
@@ -19,6 +25,7 @@ queue at once and never takes a slot: a decode sent and hung up costs nothing. `
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import contextvars
 import itertools
@@ -171,3 +178,73 @@ class FairSlots:
                     best.event.set()
                 else:
                     self.free += 1
+
+
+class _Place:
+    __slots__ = ("seq", "owner", "mid_turn", "future", "granted")
+
+    def __init__(self, seq: int, owner: Owner, mid_turn: bool, future: asyncio.Future):
+        self.seq, self.owner, self.mid_turn, self.future, self.granted = seq, owner, mid_turn, future, False
+
+
+class FairQueue:
+    """``n`` places for frame requests, given in the order of ``FairSlots`` (key, mid-turn, robot),
+    on the event loop (single-threaded: no lock). ``acquire`` returns the seconds waited; a
+    cancelled waiter (its client went away) leaves the queue, or gives back the place it was just
+    granted. ``limiter`` runs the holders' work on threads of their own."""
+
+    def __init__(self, n: int, half_life_s: float = 10.0):
+        import anyio
+
+        self.n = self.free = n
+        self.keys, self.robots = _Usage(half_life_s), _Usage(half_life_s)
+        self.waiting: list[_Place] = []
+        self.order = itertools.count()
+        self.granted = 0
+        self.abandoned = 0
+        self.limiter = anyio.CapacityLimiter(n)
+
+    def _rank(self, w: _Place, now: float):
+        key, robot = w.owner
+        return (self.keys.held.get(key, 0), self.keys.recent(key, now), not w.mid_turn, self.robots.held.get(robot, 0),
+                self.robots.recent(robot, now), w.seq)
+
+    def _take(self, owner: Owner) -> None:
+        self.granted += 1
+        self.keys.take(owner[0])
+        self.robots.take(owner[1])
+
+    async def acquire(self, owner: Owner, mid_turn: bool = False) -> float:
+        asked = time.monotonic()
+        if self.free > 0 and not self.waiting:
+            self.free -= 1
+            self._take(owner)
+            return 0.0
+        w = _Place(next(self.order), owner, mid_turn, asyncio.get_running_loop().create_future())
+        self.waiting.append(w)
+        try:
+            await w.future
+        except asyncio.CancelledError:
+            if w.granted:
+                self.release(owner, 0.0)
+            else:
+                self.waiting.remove(w)
+                self.abandoned += 1
+            raise
+        return time.monotonic() - asked
+
+    def release(self, owner: Owner, seconds: float) -> None:
+        now = time.monotonic()
+        self.keys.give_back(owner[0], seconds, now)
+        self.robots.give_back(owner[1], seconds, now)
+        while self.waiting:
+            best = min(self.waiting, key=lambda x: self._rank(x, now))
+            self.waiting.remove(best)
+            if best.future.done():  # cancelled meanwhile
+                self.abandoned += 1
+                continue
+            self._take(best.owner)
+            best.granted = True
+            best.future.set_result(None)
+            return
+        self.free += 1

@@ -51,12 +51,16 @@ class Metrics:
         self.active_sessions.set_function(safe)
 
     def watch_slots(self, slots: dict) -> None:
-        """Per kind of slot (decode, inference): slots taken in all, waiters whose client went away,
-        requests waiting now."""
-        granted = Gauge("scenepolicy_slots_granted", "slots taken since start, by kind", ["slots"], registry=self.registry)
-        abandoned = Gauge("scenepolicy_slots_abandoned", "requests that left a slot's queue because their client went away",
-                          ["slots"], registry=self.registry)
-        waiting = Gauge("scenepolicy_slots_waiting", "requests waiting for a slot now", ["slots"], registry=self.registry)
+        """Per kind of slot (frames: the fair queue in front of the threads; decode; inference):
+        places taken in all, waiters whose client went away, requests waiting now."""
+        if not hasattr(self, "_slot_gauges"):
+            r = self.registry
+            self._slot_gauges = (
+                Gauge("scenepolicy_slots_granted", "slots taken since start, by kind", ["slots"], registry=r),
+                Gauge("scenepolicy_slots_abandoned", "requests that left a slot's queue because their client went away",
+                      ["slots"], registry=r),
+                Gauge("scenepolicy_slots_waiting", "requests waiting for a slot now", ["slots"], registry=r))
+        granted, abandoned, waiting = self._slot_gauges
         for name, s in slots.items():
             granted.labels(name).set_function(lambda s=s: s.granted)
             abandoned.labels(name).set_function(lambda s=s: s.abandoned)

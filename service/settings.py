@@ -29,6 +29,9 @@ class Settings(BaseSettings):
     max_concurrent_inference: int = Field(0, ge=0, description="inference calls at once per process; 0 = cores // threads")
     max_concurrent_decode: int = Field(0, ge=0, description="image decodes at once per process; 0 = the CPUs of the cgroup's "
                                                             "quota, lowered to what its memory limit holds (service/limits.py)")
+    max_frames_in_progress: int = Field(0, ge=0, description="frame requests running on threads at once per process; the "
+                                                             "others wait on the event loop in a fair queue (by API key, "
+                                                             "mid-turn first, robot); 0 = twice the decode and inference slots")
     max_jpeg_scans: int = Field(32, ge=1, le=1000, description="JPEG scans accepted (a camera's progressive JPEG has about 10); "
                                                               "more are refused before decoding (image_too_complex)")
     max_body_bytes_in_flight: int = Field(48 * MB, ge=1024, description="bytes of request bodies held at once by the "

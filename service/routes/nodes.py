@@ -9,17 +9,19 @@ or inference slot then leaves the queue without taking one."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import time
 from functools import partial
 from typing import Annotated
 
+import anyio
 from fastapi import APIRouter, Depends, Query, Request
-from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
 from scenepolicy.service.auth import Grant
 from scenepolicy.service.core import ServiceCore
-from scenepolicy.service.fairshare import ABANDON, Abandon
 from scenepolicy.service.deps import NodeIdPath, RobotIdPath, authenticated, get_core
+from scenepolicy.service.fairshare import ABANDON, Abandon, ClientGone, FairQueue
 from scenepolicy.service.multipart import FIELDS, multipart_body, raw_image_body, read_image_request, read_raw_image
 from scenepolicy.service.parsing import (NodeParams, check_id, node_params, parse_pose, parse_price, parse_session_id,
                                          refuse_node_fields)
@@ -68,13 +70,35 @@ async def _watch(request: Request, abandon: Abandon) -> None:
             return
 
 
-async def _run(request: Request, fn):
-    """``fn`` in the thread pool, abandoned (``fairshare.ClientGone``) if the client goes away while it waits."""
+async def _run(request: Request, fn, who: tuple[str, str], mid_turn: bool = False):
+    """``fn`` on a thread once the fair queue (``fairshare.FairQueue``) gives the request a place;
+    while it waits it holds no thread. Abandoned (``fairshare.ClientGone``) if the client goes away
+    while it waits, in the queue or for a slot on its thread. The queue's wait is added to the
+    answer's ``queued`` stage."""
+    queue: FairQueue = request.app.state.frames
     abandon = Abandon()
     token = ABANDON.set(abandon)
     watch = asyncio.ensure_future(_watch(request, abandon))
     try:
-        return await run_in_threadpool(fn)
+        place = asyncio.ensure_future(queue.acquire(who, mid_turn))
+        await asyncio.wait({place, watch}, return_when=asyncio.FIRST_COMPLETED)
+        if not place.done() or place.cancelled():
+            place.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await place
+            raise ClientGone()
+        waited = place.result()
+        t0 = time.monotonic()
+        try:
+            answer, replayed = await anyio.to_thread.run_sync(fn, limiter=queue.limiter)
+        finally:
+            queue.release(who, time.monotonic() - t0)
+        if waited and isinstance(answer.get("timings_ms"), dict):
+            answer = {**answer, "timings_ms": {**answer["timings_ms"]}}
+            t = answer["timings_ms"]
+            t["queued"] = round(t.get("queued", 0.0) + waited * 1000, 3)
+            t["total"] = round(t.get("total", 0.0) + waited * 1000, 3)
+        return answer, replayed
     finally:
         ABANDON.reset(token)
         watch.cancel()
@@ -84,7 +108,7 @@ async def _node(request: Request, core: ServiceCore, allowed: Grant | None, robo
     owner = getattr(allowed, "owner", ANONYMOUS)
     run = partial(core.node, robot_id, data, node_id=p.node_id, pose=p.pose, new_path=p.new_path,
                   abandon_pending=p.abandon_pending, session_id=p.session_id, owner=owner, prices=(p.price, p.turn_price))
-    return _answer(await _run(request, run))
+    return _answer(await _run(request, run, (owner, robot_id)))
 
 
 def _query(request: Request, names) -> dict[str, str | None]:
@@ -127,7 +151,8 @@ async def _view(request: Request, core: ServiceCore, allowed: Grant | None, robo
     rid = _robot(core, allowed, robot_id)
     nid = check_id(node_id, "node_id")
     owner = getattr(allowed, "owner", ANONYMOUS)
-    return _answer(await _run(request, partial(core.view, rid, nid, data, parse_session_id(session_id), owner)))
+    return _answer(await _run(request, partial(core.view, rid, nid, data, parse_session_id(session_id), owner),
+                              (owner, rid), mid_turn=True))
 
 
 @router.post("/v1/node/{node_id}/view", operation_id="postView", response_model=NodeResponse, responses=VIEW_ERRORS,
