@@ -228,7 +228,8 @@ class FairQueue:
             if w.granted:
                 self.release(owner, 0.0)
             else:
-                self.waiting.remove(w)
+                if w in self.waiting:  # release() drops a cancelled waiter it comes across
+                    self.waiting.remove(w)
                 self.abandoned += 1
             raise
         return time.monotonic() - asked
@@ -240,11 +241,47 @@ class FairQueue:
         while self.waiting:
             best = min(self.waiting, key=lambda x: self._rank(x, now))
             self.waiting.remove(best)
-            if best.future.done():  # cancelled meanwhile
-                self.abandoned += 1
+            if best.future.done():  # cancelled meanwhile: its coroutine counts it
                 continue
             self._take(best.owner)
             best.granted = True
             best.future.set_result(None)
             return
         self.free += 1
+
+
+FRAME_PIXELS: contextvars.ContextVar[int | None] = contextvars.ContextVar("scenepolicy_frame_pixels", default=None)
+SMALL_FRAME_PIXELS = 1920 * 1088  # up to a 1080p camera frame: decoded in milliseconds
+
+
+class DecodeSlots:
+    """``n`` decode slots, one of them (when ``n`` >= 2) kept for small frames (``FRAME_PIXELS``,
+    read from the header by the route, at most ``SMALL_FRAME_PIXELS``): a small frame takes a free
+    general slot when there is one, else waits for the kept one, so it never waits for another
+    client's 4096x4096 decodes (hundreds of milliseconds each) to end. Larger frames use the
+    general slots only. At most ``n`` decodes run at once either way."""
+
+    def __init__(self, n: int, half_life_s: float = 10.0):
+        kept = 1 if n >= 2 else 0
+        self.general, self.lane = FairSlots(n - kept, half_life_s), FairSlots(kept, half_life_s) if kept else None
+        self.n = n
+
+    @property
+    def granted(self) -> int:
+        return self.general.granted + (self.lane.granted if self.lane else 0)
+
+    @property
+    def abandoned(self) -> int:
+        return self.general.abandoned + (self.lane.abandoned if self.lane else 0)
+
+    @property
+    def waiting(self) -> list:
+        return self.general.waiting + (self.lane.waiting if self.lane else [])
+
+    def slot(self, owner: Owner, mid_turn: bool = False):
+        px = FRAME_PIXELS.get()
+        if self.lane is not None and px is not None and px <= SMALL_FRAME_PIXELS:
+            with self.general.guard:
+                general_free = self.general.free > 0 and not self.general.waiting
+            return (self.general if general_free else self.lane).slot(owner, mid_turn)
+        return self.general.slot(owner, mid_turn)

@@ -128,6 +128,31 @@ def check_png(data: bytes, max_width: int, max_height: int) -> None:
         pos += 12 + length
 
 
+def pixels(data: bytes) -> int | None:
+    """Width x height from the header (PNG's IHDR, a JPEG's first SOF), None when not found; no
+    decode, and a JPEG's markers are walked only up to its SOF."""
+    if data.startswith(PNG_MAGIC) and len(data) >= 24 and data[12:16] == b"IHDR":
+        w, h = struct.unpack_from(">II", data, 16)
+        return w * h
+    if not data.startswith(JPEG_MAGIC):
+        return None
+    pos, n = 2, len(data)
+    for _ in range(MAX_JPEG_SEGMENTS):
+        m = _MARKER.search(data, pos)
+        if m is None or pos + 2 > n:
+            return None
+        marker, pos = m.group(1)[0], m.end()
+        if marker in _STANDALONE or marker == 0xD8:
+            continue
+        if marker in (0xD9, 0xDA) or pos + 2 > n:
+            return None
+        if marker in _SOF and pos + 7 <= n:
+            h, w = struct.unpack_from(">HH", data, pos + 3)
+            return w * h
+        pos += struct.unpack_from(">H", data, pos)[0]
+    return None
+
+
 def check_structure(data: bytes, max_width: int = 4096, max_height: int = 4096, max_scans: int = MAX_JPEG_SCANS) -> str:
     """The image's format (``JPEG`` / ``PNG``), once its structure passed the checks above."""
     if not data:

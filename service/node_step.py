@@ -36,7 +36,7 @@ from scenepolicy.actions import ACTIONS, ROTATE_0
 from scenepolicy.labelling import label_and_score
 from scenepolicy.service import session
 from scenepolicy.service.dqn_policy import DqnPolicy
-from scenepolicy.service.fairshare import FairSlots
+from scenepolicy.service.fairshare import DecodeSlots, FairSlots
 from scenepolicy.service.frames import Frame
 from scenepolicy.service.limits import decode_slots
 from scenepolicy.service.lookaround import LookAroundPolicy
@@ -110,7 +110,7 @@ class NodeStep:
         self.inference_slots = settings.max_concurrent_inference or default_concurrency(settings.threads)
         # shared fairly by API key, then robot: one client's queue of large frames never delays another's small one
         self.inference = FairSlots(self.inference_slots)
-        self.decoding = FairSlots(settings.max_concurrent_decode or decode_slots())
+        self.decoding = DecodeSlots(settings.max_concurrent_decode or decode_slots())  # and a lane for small frames
 
     # ---- the two requests --------------------------------------------------------------------------
     def node(self, robot_id: str, data: bytes, node_id: str | None = None, pose: Pose | None = None,

@@ -104,3 +104,34 @@ def test_a_waiter_whose_client_went_away_leaves_the_queue_and_takes_no_slot():
     except ClientGone:
         outcome.append("left")
     assert outcome == ["left", "left"] and slots.granted == 1
+
+
+def test_the_fair_queue_gives_places_in_order_and_survives_cancelled_waiters():
+    import asyncio
+
+    from scenepolicy.service.fairshare import FairQueue
+
+    async def main():
+        q = FairQueue(1)
+        assert await q.acquire(("k", "holder")) == 0.0
+        order = []
+
+        async def wait(name, owner, mid_turn=False):
+            await q.acquire(owner, mid_turn)
+            order.append(name)
+            q.release(owner, 0.01)
+
+        a = asyncio.ensure_future(wait("a", ("fleet", "a")))
+        b = asyncio.ensure_future(wait("b", ("fleet", "b"), mid_turn=True))
+        gone = asyncio.ensure_future(wait("gone", ("other", "gone")))
+        c = asyncio.ensure_future(wait("c", ("other", "c")))
+        await asyncio.sleep(0)
+        gone.cancel()  # its client went away; the release below comes across it before it ran
+        q.release(("k", "holder"), 0.01)
+        await asyncio.gather(a, b, c)
+        assert gone.cancelled()
+        # keys alike at first: the robot mid-turn; then the key that used less lately (other), then fleet's new node
+        assert order == ["b", "c", "a"], order
+        assert (q.free, q.abandoned, len(q.waiting)) == (1, 1, 0)
+
+    asyncio.run(main())

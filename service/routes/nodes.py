@@ -21,7 +21,8 @@ from fastapi.responses import JSONResponse
 from scenepolicy.service.auth import Grant
 from scenepolicy.service.core import ServiceCore
 from scenepolicy.service.deps import NodeIdPath, RobotIdPath, authenticated, get_core
-from scenepolicy.service.fairshare import ABANDON, Abandon, ClientGone, FairQueue
+from scenepolicy.service.fairshare import ABANDON, FRAME_PIXELS, Abandon, ClientGone, FairQueue
+from scenepolicy.service.images import pixels
 from scenepolicy.service.multipart import FIELDS, multipart_body, raw_image_body, read_image_request, read_raw_image
 from scenepolicy.service.parsing import (NodeParams, check_id, node_params, parse_pose, parse_price, parse_session_id,
                                          refuse_node_fields)
@@ -70,7 +71,7 @@ async def _watch(request: Request, abandon: Abandon) -> None:
             return
 
 
-async def _run(request: Request, fn, who: tuple[str, str], mid_turn: bool = False):
+async def _run(request: Request, fn, who: tuple[str, str], data: bytes, mid_turn: bool = False):
     """``fn`` on a thread once the fair queue (``fairshare.FairQueue``) gives the request a place;
     while it waits it holds no thread. Abandoned (``fairshare.ClientGone``) if the client goes away
     while it waits, in the queue or for a slot on its thread. The queue's wait is added to the
@@ -78,6 +79,7 @@ async def _run(request: Request, fn, who: tuple[str, str], mid_turn: bool = Fals
     queue: FairQueue = request.app.state.frames
     abandon = Abandon()
     token = ABANDON.set(abandon)
+    FRAME_PIXELS.set(pixels(data))  # the decode slots' lane for small frames (fairshare.DecodeSlots)
     watch = asyncio.ensure_future(_watch(request, abandon))
     try:
         place = asyncio.ensure_future(queue.acquire(who, mid_turn))
@@ -108,7 +110,7 @@ async def _node(request: Request, core: ServiceCore, allowed: Grant | None, robo
     owner = getattr(allowed, "owner", ANONYMOUS)
     run = partial(core.node, robot_id, data, node_id=p.node_id, pose=p.pose, new_path=p.new_path,
                   abandon_pending=p.abandon_pending, session_id=p.session_id, owner=owner, prices=(p.price, p.turn_price))
-    return _answer(await _run(request, run, (owner, robot_id)))
+    return _answer(await _run(request, run, (owner, robot_id), data))
 
 
 def _query(request: Request, names) -> dict[str, str | None]:
@@ -152,7 +154,7 @@ async def _view(request: Request, core: ServiceCore, allowed: Grant | None, robo
     nid = check_id(node_id, "node_id")
     owner = getattr(allowed, "owner", ANONYMOUS)
     return _answer(await _run(request, partial(core.view, rid, nid, data, parse_session_id(session_id), owner),
-                              (owner, rid), mid_turn=True))
+                              (owner, rid), data, mid_turn=True))
 
 
 @router.post("/v1/node/{node_id}/view", operation_id="postView", response_model=NodeResponse, responses=VIEW_ERRORS,
