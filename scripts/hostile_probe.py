@@ -185,9 +185,11 @@ def main(argv=None) -> int:
         took = time.monotonic() - t0
         close_all(socks)
         n408 = sum(a.startswith(b"HTTP/1.1 408") for a in got)
+        n503 = sum(a.startswith(b"HTTP/1.1 503") and b"bodies_over_budget" in a for a in got)
         time.sleep(1.0)
         ok &= watch.report(f"{args.stalled} uploads stalled 1 byte short of 8 MB", rss0,
-                           f"{n408} answered 408 within {took:.0f} s; RSS after {rss_mb(pid):.0f} MB")
+                           f"{n408} answered 408 and {n503} 503 bodies_over_budget (closed to keep the bodies' budget) "
+                           f"within {took:.0f} s; RSS after {rss_mb(pid):.0f} MB")
         log = server.log_tail(50_000_000)
     files = log.count("Too many open files")
     print(f"server log: {len(log.encode()) / 1e6:.2f} MB, {files} lines with 'Too many open files', "
