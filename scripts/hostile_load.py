@@ -150,3 +150,53 @@ class Slowloris(threading.Thread):
         self.stop.set()
         self.join(5)
         close_all(self.socks)
+
+
+def unread_answers(port: int, n: int, path: str = "/docs/assets/swagger-ui-bundle.js") -> list[socket.socket]:
+    """``n`` connections, each pipelining four GETs of a large answer with a 4 KB receive window,
+    never reading (the server must drop them at its send timeout)."""
+    out = []
+    for _ in range(n):
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        s.settimeout(5)
+        try:
+            s.connect(("127.0.0.1", port))
+            s.sendall(f"GET {path} HTTP/1.1\r\nHost: x\r\n\r\n".encode() * 4)
+        except OSError:
+            s.close()
+            continue
+        out.append(s)
+    return out
+
+
+class Bombs(threading.Thread):
+    """Sends ``body`` (a decode bomb) as a raw node again and again, one in flight: each sent, then
+    hung up once answered or after 1 s; ``sent`` counts them."""
+
+    def __init__(self, port: int, body: bytes, robot: str = "bomber", ctype: str = "image/jpeg"):
+        super().__init__(daemon=True)
+        self.port, self.body, self.robot, self.ctype = port, body, robot, ctype
+        self.stop = threading.Event()
+        self.sent = 0
+
+    def run(self) -> None:
+        head = (f"POST /v1/robots/{self.robot}/nodes HTTP/1.1\r\nHost: x\r\nContent-Type: {self.ctype}\r\n"
+                f"Content-Length: {len(self.body)}\r\n\r\n").encode()
+        while not self.stop.is_set():
+            try:
+                with socket.create_connection(("127.0.0.1", self.port), timeout=10) as s:
+                    s.sendall(head + self.body)
+                    s.settimeout(1.0)
+                    try:
+                        s.recv(4096)
+                    except OSError:
+                        pass
+                self.sent += 1
+            except OSError:
+                time.sleep(0.1)
+
+    def end(self) -> int:
+        self.stop.set()
+        self.join(30)
+        return self.sent

@@ -4,8 +4,8 @@ Starts a redis-server (loopback, append-only persistence) and two `scenepolicy s
 sharing it, then drives ROBOTS robots through the SDK at a steady rate (each a thread: one node
 every 1/RATE s, the view when the policy rotates), alternating between the two servers. Faults on
 a schedule: SIGKILL of a server (restarted), hostile clients at the caps on a server (2,000 idle
-connections, twice its max_connections, and 24 uploads stalled 1 byte short of the 8 MB body
-limit, for 10 s), Redis hung (SIGSTOP) for a few seconds, Redis killed and restarted with its data
+connections, twice its max_connections, 24 uploads stalled 1 byte short of the 8 MB body limit,
+two 8,000-scan JPEG bombs in flight and 60 connections that never read their answers, for 10 s), Redis hung (SIGSTOP) for a few seconds, Redis killed and restarted with its data
 (AOF), and once, near the end, Redis restarted with its data wiped (a restart without persistence:
 every robot must be told session_lost, then starts a new path). After each fault every robot must
 get an answer again within RECOVER_S seconds ("survived").
@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 sys.path.insert(0, str(ROOT))
 
-from hostile_load import IdleFlood, close_all, raise_open_files, stalled_uploads  # noqa: E402
+from hostile_load import Bombs, IdleFlood, close_all, raise_open_files, stalled_uploads, unread_answers  # noqa: E402
 from scenepolicy.clients.local_server import RedisServer, ServerProcess, redis_binary  # noqa: E402
 from scenepolicy.clients.sample_images import candidates  # noqa: E402
 from scenepolicy.clients.walker import WatchedTransport, error_code, walk_node, walker_client  # noqa: E402
@@ -208,12 +208,23 @@ def main(argv=None) -> int:
     hostile_windows: list[tuple[float, float]] = []
 
     def hostile_clients():
-        """Idle connections at twice server A's max_connections and stalled uploads at the body limit, 10 s."""
+        """Idle connections at twice server A's max_connections, stalled uploads at the body limit, two
+        decode bombs in flight and answers never read, 10 s."""
+        sys.path.insert(0, str(ROOT / "tests"))
+        from image_bombs import many_scan_jpeg
+
         t0 = time.monotonic()
         flood = IdleFlood(servers[0].port, 2000, 10.0).start()
         stalled = stalled_uploads(servers[0].port, 24, 8 * 1024 * 1024, robot_prefix="soak-stall")
+        bombs = [Bombs(servers[0].port, many_scan_jpeg(8000), robot=f"soak-bomber-{i}") for i in range(2)]
+        for b in bombs:
+            b.start()
+        unread = unread_answers(servers[0].port, 60)
         time.sleep(10.0)
+        for b in bombs:
+            b.end()
         close_all(stalled)
+        close_all(unread)
         flood.join(30)
         hostile_windows.append((t0, time.monotonic() + args.recover_s))
 

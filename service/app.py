@@ -28,6 +28,8 @@ from scenepolicy.service.settings import Settings
 from scenepolicy.service.store import BaseStore
 from scenepolicy.versions import API_VERSION
 
+SMALL_FRAME_PLACES = 2  # fair-queue places kept for camera-sized frames
+
 DESCRIPTION = (
     "Labels each node of a robot's topological map with its scene type. A DQN policy decides per node: "
     "inherit the previous label, or rotate by -60/-30/0/+30/+60 degrees and classify. Angles: negative = "
@@ -57,7 +59,8 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
     app.state.ops_limiter = anyio.CapacityLimiter(2)  # /readyz's own threads
     steps = core.steps
     app.state.frames = FairQueue(settings.max_frames_in_progress or 2 * (steps.decoding.n + steps.inference.n))
-    core.metrics.watch_slots({"frames": app.state.frames})
+    app.state.small_frames = FairQueue(SMALL_FRAME_PLACES)  # kept for camera-sized frames (routes/nodes.py)
+    core.metrics.watch_slots({"frames": app.state.frames, "small_frames": app.state.small_frames})
     handlers.install(app)
     openapi.install(app)
     app.add_middleware(ConnectionCloseMiddleware, metrics=core.metrics)  # innermost: sees the routes' own reads

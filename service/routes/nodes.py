@@ -21,7 +21,7 @@ from fastapi.responses import JSONResponse
 from scenepolicy.service.auth import Grant
 from scenepolicy.service.core import ServiceCore
 from scenepolicy.service.deps import NodeIdPath, RobotIdPath, authenticated, get_core
-from scenepolicy.service.fairshare import ABANDON, FRAME_PIXELS, Abandon, ClientGone, FairQueue
+from scenepolicy.service.fairshare import ABANDON, FRAME_PIXELS, SMALL_FRAME_PIXELS, Abandon, ClientGone, FairQueue
 from scenepolicy.service.images import pixels
 from scenepolicy.service.multipart import FIELDS, multipart_body, raw_image_body, read_image_request, read_raw_image
 from scenepolicy.service.parsing import (NodeParams, check_id, node_params, parse_pose, parse_price, parse_session_id,
@@ -73,13 +73,17 @@ async def _watch(request: Request, abandon: Abandon) -> None:
 
 async def _run(request: Request, fn, who: tuple[str, str], data: bytes, mid_turn: bool = False):
     """``fn`` on a thread once the fair queue (``fairshare.FairQueue``) gives the request a place;
-    while it waits it holds no thread. Abandoned (``fairshare.ClientGone``) if the client goes away
+    while it waits it holds no thread. A frame of at most ``SMALL_FRAME_PIXELS`` (its header) takes
+    a general place when one is free, else one of the places kept for such frames. Abandoned (``fairshare.ClientGone``) if the client goes away
     while it waits, in the queue or for a slot on its thread. The queue's wait is added to the
     answer's ``queued`` stage."""
+    px = pixels(data)
+    FRAME_PIXELS.set(px)  # the decode slots' lane for small frames (fairshare.DecodeSlots)
     queue: FairQueue = request.app.state.frames
+    if px is not None and px <= SMALL_FRAME_PIXELS and (queue.free <= 0 or queue.waiting):
+        queue = request.app.state.small_frames  # places kept for camera frames: never behind 4096x4096 ones
     abandon = Abandon()
     token = ABANDON.set(abandon)
-    FRAME_PIXELS.set(pixels(data))  # the decode slots' lane for small frames (fairshare.DecodeSlots)
     watch = asyncio.ensure_future(_watch(request, abandon))
     try:
         place = asyncio.ensure_future(queue.acquire(who, mid_turn))
