@@ -8,21 +8,27 @@ Run with ``scenepolicy serve --bundle DIR`` or ``uvicorn --factory scenepolicy.s
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 
 import anyio
 from fastapi import FastAPI, Security
 from fastapi.routing import APIRoute
+from starlette.formparsers import MultiPartParser
 
-from scenepolicy.service import handlers, openapi
+from scenepolicy.service import handlers, openapi, protocol
 from scenepolicy.service.core import ServiceCore
 from scenepolicy.service.deps import api_key
-from scenepolicy.service.middleware import BodyLimitMiddleware, ConnectionCloseMiddleware, MetricsMiddleware
+from scenepolicy.service.fairshare import FairQueue
+from scenepolicy.service.middleware import (BodyBudgetMiddleware, BodyLimitMiddleware, ConnectionCloseMiddleware,
+                                            FramingMiddleware, MetricsMiddleware, SideRouteKeyMiddleware)
 from scenepolicy.service.routes import bench_echo, docs, fleet, health, labels, maps, nodes
 from scenepolicy.service.runtime import Runtime
 from scenepolicy.service.settings import Settings
 from scenepolicy.service.store import BaseStore
 from scenepolicy.versions import API_VERSION
+
+SMALL_FRAME_PLACES = 2  # fair-queue places kept for camera-sized frames
 
 DESCRIPTION = (
     "Labels each node of a robot's topological map with its scene type. A DQN policy decides per node: "
@@ -39,6 +45,7 @@ def operation_id(route: APIRoute) -> str:
 
 @contextlib.asynccontextmanager
 async def _lifespan(app: FastAPI):
+    protocol.quiet_accept_errors(asyncio.get_running_loop())  # no traceback per accept that found no descriptor
     yield
     app.state.core.close()
 
@@ -50,11 +57,20 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None,
                   lifespan=_lifespan, docs_url=None, redoc_url=None, generate_unique_id_function=operation_id)
     app.state.core = core
     app.state.ops_limiter = anyio.CapacityLimiter(2)  # /readyz's own threads
+    steps = core.steps
+    app.state.frames = FairQueue(settings.max_frames_in_progress or 2 * (steps.decoding.n + steps.inference.n))
+    app.state.small_frames = FairQueue(SMALL_FRAME_PLACES)  # kept for camera-sized frames (routes/nodes.py)
+    core.metrics.watch_slots({"frames": app.state.frames, "small_frames": app.state.small_frames})
     handlers.install(app)
     openapi.install(app)
     app.add_middleware(ConnectionCloseMiddleware, metrics=core.metrics)  # innermost: sees the routes' own reads
-    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(BodyBudgetMiddleware, budget_bytes=settings.max_body_bytes_in_flight)
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)  # a body over the limit: 413 first
+    app.add_middleware(SideRouteKeyMiddleware, auth=core.auth, public_docs=settings.public_docs,
+                       metrics_key=settings.metrics_key, openapi_url=app.openapi_url)
+    app.add_middleware(FramingMiddleware)
     app.add_middleware(MetricsMiddleware, metrics=core.metrics)
+    MultiPartParser.spool_max_size = settings.max_body_bytes  # an image part stays in memory, in the bodies' budget
     # every route but the ops ones takes a key, so the schema always declares the key schemes (a
     # client generated from a keyless server's schema can still send one); without keys the
     # schema marks them optional (service.openapi) and the dependency lets every request through

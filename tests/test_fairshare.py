@@ -70,3 +70,68 @@ def test_the_wait_is_measured():
         time.sleep(0.1)
     t.join(5)
     assert got and got[0] >= 0.09, got
+
+
+def test_a_waiter_whose_client_went_away_leaves_the_queue_and_takes_no_slot():
+    import contextvars
+
+    from scenepolicy.service.fairshare import ABANDON, Abandon, ClientGone
+
+    slots = FairSlots(1)
+    gone, outcome = Abandon(), []
+
+    def wait() -> None:
+        ABANDON.set(gone)
+        try:
+            with slots.slot(("k", "gone")):
+                outcome.append("slot")
+        except ClientGone:
+            outcome.append("left")
+
+    with slots.slot(("k", "holder")):
+        t = threading.Thread(target=contextvars.copy_context().run, args=(wait,))
+        t.start()
+        while not slots.waiting:
+            time.sleep(0.001)
+        gone.set()
+        t.join(5)
+        assert outcome == ["left"] and not slots.waiting  # it left while the slot was still held
+    assert (slots.granted, slots.abandoned, slots.free) == (1, 1, 1)
+    ABANDON.set(gone)  # a request already abandoned never queues
+    try:
+        with slots.slot(("k", "late")):
+            outcome.append("slot")
+    except ClientGone:
+        outcome.append("left")
+    assert outcome == ["left", "left"] and slots.granted == 1
+
+
+def test_the_fair_queue_gives_places_in_order_and_survives_cancelled_waiters():
+    import asyncio
+
+    from scenepolicy.service.fairshare import FairQueue
+
+    async def main():
+        q = FairQueue(1)
+        assert await q.acquire(("k", "holder")) == 0.0
+        order = []
+
+        async def wait(name, owner, mid_turn=False):
+            await q.acquire(owner, mid_turn)
+            order.append(name)
+            q.release(owner, 0.01)
+
+        a = asyncio.ensure_future(wait("a", ("fleet", "a")))
+        b = asyncio.ensure_future(wait("b", ("fleet", "b"), mid_turn=True))
+        gone = asyncio.ensure_future(wait("gone", ("other", "gone")))
+        c = asyncio.ensure_future(wait("c", ("other", "c")))
+        await asyncio.sleep(0)
+        gone.cancel()  # its client went away; the release below comes across it before it ran
+        q.release(("k", "holder"), 0.01)
+        await asyncio.gather(a, b, c)
+        assert gone.cancelled()
+        # keys alike at first: the robot mid-turn; then the key that used less lately (other), then fleet's new node
+        assert order == ["b", "c", "a"], order
+        assert (q.free, q.abandoned, len(q.waiting)) == (1, 1, 0)
+
+    asyncio.run(main())

@@ -2,20 +2,27 @@
 (``POST /v1/node``, ``POST /v1/node/{node_id}/view``) or as a raw image body with the robot in
 the path (``POST /v1/robots/{robot_id}/nodes``, ``.../nodes/{node_id}/view``). Each route
 parses and authorises, then runs the blocking work (decode, ONNX Runtime, store) in the thread
-pool, never on the event loop."""
+pool, never on the event loop. While it runs, a watch on the connection marks the request
+abandoned when its client goes away (``fairshare.Abandon``): a request still waiting for a decode
+or inference slot then leaves the queue without taking one."""
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import time
 from functools import partial
 from typing import Annotated
 
+import anyio
 from fastapi import APIRouter, Depends, Query, Request
-from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
 from scenepolicy.service.auth import Grant
 from scenepolicy.service.core import ServiceCore
 from scenepolicy.service.deps import NodeIdPath, RobotIdPath, authenticated, get_core
+from scenepolicy.service.fairshare import ABANDON, FRAME_PIXELS, SMALL_FRAME_PIXELS, Abandon, ClientGone, FairQueue
+from scenepolicy.service.images import pixels
 from scenepolicy.service.multipart import FIELDS, multipart_body, raw_image_body, read_image_request, read_raw_image
 from scenepolicy.service.parsing import (NodeParams, check_id, node_params, parse_pose, parse_price, parse_session_id,
                                          parse_threshold, refuse_node_fields)
@@ -25,11 +32,13 @@ from scenepolicy.service.store import ANONYMOUS
 router = APIRouter(tags=["nodes"])
 
 IMAGE_ERRORS = ("missing_image", "image_corrupt", "unsupported_media_type", "unsupported_image_type", "body_too_large",
-                "image_too_large", "invalid_robot_id", "invalid_parameter")
+                "image_too_large", "image_too_complex", "bodies_over_budget", "invalid_robot_id", "invalid_parameter")
 NODE_ERRORS = error_responses(*COMMON_ERRORS, *IMAGE_ERRORS, "invalid_node_id", "invalid_pose", "view_pending",
-                              "node_exists", "session_expired", "session_lost", "session_limit", "robot_busy")
+                              "node_exists", "session_expired", "session_lost", "session_limit", "robot_busy",
+                              "store_outcome_unknown")
 VIEW_ERRORS = error_responses(*COMMON_ERRORS, *IMAGE_ERRORS, "invalid_node_id", "unknown_robot", "unknown_node",
-                              "node_already_labelled", "session_expired", "session_lost", "robot_busy")
+                              "node_already_labelled", "session_expired", "session_lost", "robot_busy",
+                              "store_outcome_unknown")
 
 Core = Annotated[ServiceCore, Depends(get_core)]
 Allowed = Annotated[Grant | None, Depends(authenticated)]
@@ -53,12 +62,60 @@ def _answer(result: tuple[dict, bool]) -> JSONResponse:
     return JSONResponse(answer, headers={"Idempotent-Replay": "true" if replayed else "false"})
 
 
-async def _node(core: ServiceCore, allowed: Grant | None, robot_id: str, p: NodeParams, data: bytes) -> JSONResponse:
+async def _watch(request: Request, abandon: Abandon) -> None:
+    """Waits for the client to go away (the body was read: the next message is the disconnect)."""
+    while True:
+        message = await request.receive()
+        if message["type"] == "http.disconnect":
+            abandon.set()
+            return
+
+
+async def _run(request: Request, fn, who: tuple[str, str], data: bytes, mid_turn: bool = False):
+    """``fn`` on a thread once the fair queue (``fairshare.FairQueue``) gives the request a place;
+    while it waits it holds no thread. A frame of at most ``SMALL_FRAME_PIXELS`` (its header) takes
+    a general place when one is free, else one of the places kept for such frames. Abandoned (``fairshare.ClientGone``) if the client goes away
+    while it waits, in the queue or for a slot on its thread. The queue's wait is added to the
+    answer's ``queued`` stage."""
+    px = pixels(data)
+    FRAME_PIXELS.set(px)  # the decode slots' lane for small frames (fairshare.DecodeSlots)
+    queue: FairQueue = request.app.state.frames
+    if px is not None and px <= SMALL_FRAME_PIXELS and (queue.free <= 0 or queue.waiting):
+        queue = request.app.state.small_frames  # places kept for camera frames: never behind 4096x4096 ones
+    abandon = Abandon()
+    token = ABANDON.set(abandon)
+    watch = asyncio.ensure_future(_watch(request, abandon))
+    try:
+        place = asyncio.ensure_future(queue.acquire(who, mid_turn))
+        await asyncio.wait({place, watch}, return_when=asyncio.FIRST_COMPLETED)
+        if not place.done() or place.cancelled():
+            place.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await place
+            raise ClientGone()
+        waited = place.result()
+        t0 = time.monotonic()
+        try:
+            answer, replayed = await anyio.to_thread.run_sync(fn, limiter=queue.limiter)
+        finally:
+            queue.release(who, time.monotonic() - t0)
+        if waited and isinstance(answer.get("timings_ms"), dict):
+            answer = {**answer, "timings_ms": {**answer["timings_ms"]}}
+            t = answer["timings_ms"]
+            t["queued"] = round(t.get("queued", 0.0) + waited * 1000, 3)
+            t["total"] = round(t.get("total", 0.0) + waited * 1000, 3)
+        return answer, replayed
+    finally:
+        ABANDON.reset(token)
+        watch.cancel()
+
+
+async def _node(request: Request, core: ServiceCore, allowed: Grant | None, robot_id: str, p: NodeParams, data: bytes) -> JSONResponse:
     owner = getattr(allowed, "owner", ANONYMOUS)
     run = partial(core.node, robot_id, data, node_id=p.node_id, pose=p.pose, new_path=p.new_path,
                   abandon_pending=p.abandon_pending, session_id=p.session_id, owner=owner, prices=(p.price, p.turn_price),
                   unknown_below=p.unknown_below)
-    return _answer(await run_in_threadpool(run))
+    return _answer(await _run(request, run, (owner, robot_id), data))
 
 
 def _query(request: Request, names) -> dict[str, str | None]:
@@ -77,7 +134,7 @@ async def post_node(request: Request, core: Core, allowed: Allowed):
     _robot_before_body(core, allowed, request)
     fields, data = await read_image_request(request, _query(request, FIELDS[:-1]))
     rid = _robot(core, allowed, fields.get("robot_id"))
-    return await _node(core, allowed, rid, node_params(fields), data)
+    return await _node(request, core, allowed, rid, node_params(fields), data)
 
 
 @router.post("/v1/robots/{robot_id}/nodes", operation_id="postRobotNode", response_model=NodeResponse,
@@ -94,15 +151,16 @@ async def post_robot_node(request: Request, core: Core, allowed: Allowed, robot_
                    price=parse_price(request.query_params.get("price"), "price"),
                    turn_price=parse_price(request.query_params.get("turn_price"), "turn_price"),
                    unknown_below=parse_threshold(request.query_params.get("unknown_below"), "unknown_below"))
-    return await _node(core, allowed, rid, p, data)
+    return await _node(request, core, allowed, rid, p, data)
 
 
-async def _view(core: ServiceCore, allowed: Grant | None, robot_id: str | None, node_id: str, session_id: str | None,
-                data: bytes) -> JSONResponse:
+async def _view(request: Request, core: ServiceCore, allowed: Grant | None, robot_id: str | None, node_id: str,
+                session_id: str | None, data: bytes) -> JSONResponse:
     rid = _robot(core, allowed, robot_id)
     nid = check_id(node_id, "node_id")
     owner = getattr(allowed, "owner", ANONYMOUS)
-    return _answer(await run_in_threadpool(core.view, rid, nid, data, parse_session_id(session_id), owner))
+    return _answer(await _run(request, partial(core.view, rid, nid, data, parse_session_id(session_id), owner),
+                              (owner, rid), data, mid_turn=True))
 
 
 @router.post("/v1/node/{node_id}/view", operation_id="postView", response_model=NodeResponse, responses=VIEW_ERRORS,
@@ -113,7 +171,7 @@ async def post_view(request: Request, core: Core, allowed: Allowed, node_id: Nod
     _robot_before_body(core, allowed, request)
     fields, data = await read_image_request(request, _query(request, ("robot_id", "session_id")))
     refuse_node_fields(fields)
-    return await _view(core, allowed, fields.get("robot_id"), node_id, fields.get("session_id"), data)
+    return await _view(request, core, allowed, fields.get("robot_id"), node_id, fields.get("session_id"), data)
 
 
 @router.post("/v1/robots/{robot_id}/nodes/{node_id}/view", operation_id="postRobotView", response_model=NodeResponse,
@@ -124,4 +182,4 @@ async def post_robot_view(request: Request, core: Core, allowed: Allowed, robot_
     """`POST /v1/node/{node_id}/view` with the image as the body and the robot in the path."""
     _robot(core, allowed, robot_id)  # before the body is read
     data = await read_raw_image(request)
-    return await _view(core, allowed, robot_id, node_id, query.session_id, data)
+    return await _view(request, core, allowed, robot_id, node_id, query.session_id, data)

@@ -153,6 +153,13 @@ class BaseStore:
         """The robots with a live session, sorted (the fleet listing, ``service.routes.fleet``)."""
         raise NotImplementedError
 
+    def state_snapshot(self, robot_id: str) -> Snapshot:
+        """The robot's state record read without its lock and without the map (``records`` empty):
+        what a request checks before it decodes its image."""
+        s = self.snapshot(robot_id)
+        s.records = []
+        return s
+
     def problem(self) -> str | None:
         """Why the store cannot take sessions now (/readyz's detail); None when it can."""
         raise NotImplementedError

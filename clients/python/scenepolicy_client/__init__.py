@@ -30,6 +30,7 @@ from scenepolicy_client.client import AsyncCapture, AsyncClient, Capture, Client
 from scenepolicy_client.conventions import REP103, SERVICE, Convention, ConventionLike, get_convention  # noqa: E402
 from scenepolicy_client.errors import (  # noqa: E402
     ERRORS,
+    BodiesOverBudget,
     BodyTooLarge,
     ClientError,
     Conflict,
@@ -37,6 +38,7 @@ from scenepolicy_client.errors import (  # noqa: E402
     FleetBusy,
     Forbidden,
     ImageCorrupt,
+    ImageTooComplex,
     ImageTooLarge,
     InternalError,
     InvalidImage,
@@ -59,6 +61,7 @@ from scenepolicy_client.errors import (  # noqa: E402
     SessionExpired,
     SessionLimit,
     SessionLost,
+    StoreOutcomeUnknown,
     StoreUnavailable,
     TooManyConnections,
     TransportError,
@@ -108,7 +111,8 @@ __all__ = [
     "ScenePolicyError", "ClientError", "ServerError", "TransportError", "DeadlineExceeded",
     "ERRORS", "error_for",
     "InvalidRequest", "InvalidRobotId", "InvalidNodeId", "InvalidPose", "InvalidParameter",
-    "InvalidImage", "MissingImage", "ImageCorrupt", "UnsupportedImageType", "ImageTooLarge",
+    "InvalidImage", "MissingImage", "ImageCorrupt", "UnsupportedImageType", "ImageTooLarge", "ImageTooComplex",
+    "BodiesOverBudget", "StoreOutcomeUnknown",
     "UnsupportedMediaType", "BodyTooLarge", "Unauthorized", "Forbidden",
     "NotFound", "UnknownRobot", "UnknownNode", "MethodNotAllowed",
     "Conflict", "ViewPending", "NodeExists", "NodeAlreadyLabelled", "SessionExpired", "SessionLost",

@@ -147,6 +147,13 @@ class ImageTooLarge(InvalidImage):
     code = "image_too_large"
 
 
+class ImageTooComplex(InvalidImage):
+    """422: the image's structure is not what a camera writes (too many JPEG scans, a marker or
+    chunk flood); refused before it was decoded."""
+
+    code = "image_too_complex"
+
+
 class UnsupportedMediaType(ClientError):
     code = "unsupported_media_type"
 
@@ -288,6 +295,20 @@ class FleetBusy(ServiceUnavailable):
     code = "fleet_busy"
 
 
+class BodiesOverBudget(ServiceUnavailable):
+    """503: the request bodies the service holds at once fill its byte budget; retried."""
+
+    code = "bodies_over_budget"
+
+
+class StoreOutcomeUnknown(ServiceUnavailable):
+    """503: the session store did not say whether the node was saved. Retried with the same
+    request, node id included (the client always sends one): a saved node is answered from its
+    stored answer (``Idempotent-Replay: true``), never labelled twice."""
+
+    code = "store_outcome_unknown"
+
+
 # The service's error codes (service/schemas.py ERRORS), each to the one class named after it.
 ERRORS: dict[str, type[ScenePolicyError]] = {
     cls.code: cls
@@ -296,7 +317,7 @@ ERRORS: dict[str, type[ScenePolicyError]] = {
         UnsupportedMediaType, UnsupportedImageType, BodyTooLarge, ImageTooLarge, Unauthorized, Forbidden,
         UnknownRobot, UnknownNode, NotFound, MethodNotAllowed, ViewPending, NodeExists, NodeAlreadyLabelled,
         SessionExpired, SessionLost, SessionLimit, RobotBusy, StoreUnavailable, NotReady, InternalError,
-        RequestTimeout, TooManyConnections, FleetBusy,
+        RequestTimeout, TooManyConnections, FleetBusy, ImageTooComplex, BodiesOverBudget, StoreOutcomeUnknown,
     )
 }
 
@@ -320,7 +341,8 @@ __all__ = [
     "ERRORS", "error_for",
     "ScenePolicyError", "ClientError", "ServerError", "TransportError", "DeadlineExceeded",
     "InvalidRequest", "InvalidRobotId", "InvalidNodeId", "InvalidPose", "InvalidParameter",
-    "InvalidImage", "MissingImage", "ImageCorrupt", "UnsupportedImageType", "ImageTooLarge",
+    "InvalidImage", "MissingImage", "ImageCorrupt", "UnsupportedImageType", "ImageTooLarge", "ImageTooComplex",
+    "BodiesOverBudget", "StoreOutcomeUnknown",
     "UnsupportedMediaType", "BodyTooLarge", "Unauthorized", "Forbidden",
     "NotFound", "UnknownRobot", "UnknownNode", "MethodNotAllowed",
     "Conflict", "ViewPending", "NodeExists", "NodeAlreadyLabelled", "SessionExpired", "SessionLost",
