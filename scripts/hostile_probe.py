@@ -52,8 +52,7 @@ from hostile_load import (IdleFlood, Slowloris, answers, close_all, closed_by_se
 from scenepolicy.clients.local_server import ServerProcess  # noqa: E402
 from scenepolicy.clients.sample_images import candidates  # noqa: E402
 
-sys.path.insert(0, str(ROOT / "tests"))
-from image_bombs import com_flood, many_scan_jpeg, rgba_png  # noqa: E402
+from scenepolicy.clients.attack_frames import com_flood, large_png, many_scan_jpeg, rgba_png  # noqa: E402
 
 HEALTHZ_BOUND_S = 1.0
 P99_TARGET_MS = 100.0
@@ -420,11 +419,9 @@ def descriptors(bundle, work: Path) -> bool:
 def fair_queue(bundle, work: Path) -> bool:
     import json
 
-    from test_hostile_clients import _large_png
-
     keys = work / "keys.json"
     keys.write_text(json.dumps({"fleet-key-0123456789": "*", "other-key-9876543210": "*"}))
-    big = _large_png()
+    big = large_png()
     with ServerProcess(bundle, work / "logs-fair", env={"SCENEPOLICY_KEYS_FILE": str(keys)}) as server:
         stop = threading.Event()
 

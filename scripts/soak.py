@@ -210,8 +210,7 @@ def main(argv=None) -> int:
     def hostile_clients():
         """Idle connections at twice server A's max_connections, stalled uploads at the body limit, two
         decode bombs in flight and answers never read, 10 s."""
-        sys.path.insert(0, str(ROOT / "tests"))
-        from image_bombs import many_scan_jpeg
+        from scenepolicy.clients.attack_frames import many_scan_jpeg
 
         t0 = time.monotonic()
         flood = IdleFlood(servers[0].port, 2000, 10.0).start()

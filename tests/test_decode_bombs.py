@@ -14,7 +14,7 @@ import time
 import httpx
 import pytest
 
-from image_bombs import com_flood, many_scan_jpeg, oversized_jpeg_header, oversized_png_header
+from scenepolicy.clients.attack_frames import com_flood, many_scan_jpeg, oversized_jpeg_header, oversized_png_header
 from scenepolicy.clients.sample_images import candidates
 
 IMAGE = candidates()[7]

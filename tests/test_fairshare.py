@@ -97,12 +97,14 @@ def test_a_waiter_whose_client_went_away_leaves_the_queue_and_takes_no_slot():
         t.join(5)
         assert outcome == ["left"] and not slots.waiting  # it left while the slot was still held
     assert (slots.granted, slots.abandoned, slots.free) == (1, 1, 1)
-    ABANDON.set(gone)  # a request already abandoned never queues
+    token = ABANDON.set(gone)  # a request already abandoned never queues
     try:
         with slots.slot(("k", "late")):
             outcome.append("slot")
     except ClientGone:
         outcome.append("left")
+    finally:
+        ABANDON.reset(token)  # this thread's context is every later test's
     assert outcome == ["left", "left"] and slots.granted == 1
 
 

@@ -141,16 +141,9 @@ def test_a_flood_of_method_names_leaves_the_metrics_small(guarded):
 
 def _large_png() -> bytes:
     """A 4096x4096 PNG of about 50 KB: small to send, about half a second to decode here."""
-    import io
+    from scenepolicy.clients.attack_frames import large_png
 
-    import numpy as np
-    from PIL import Image
-
-    a = np.zeros((4096, 4096, 3), np.uint8)
-    a[::64] = 200
-    buf = io.BytesIO()
-    Image.fromarray(a).save(buf, "PNG")
-    return buf.getvalue()
+    return large_png()
 
 
 def test_a_small_frame_is_not_queued_behind_another_clients_large_ones(shared_bundle, serve):

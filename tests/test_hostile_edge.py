@@ -36,7 +36,7 @@ def test_bodies_in_flight_are_bounded_in_bytes_all_together(shared_bundle, serve
     """Budget 12 MB. Stalled uploads holding 11.7 MB: a new 4 MB upload makes room by closing the
     slowest of them (503 bodies_over_budget), and is served. Bodies that have arrived and wait for
     the one decode slot holding 10 MB: a new 4 MB upload is refused at once with Retry-After."""
-    from image_bombs import many_scan_jpeg
+    from scenepolicy.clients.attack_frames import many_scan_jpeg
 
     server = serve(shared_bundle, env={"SCENEPOLICY_MAX_BODY_BYTES_IN_FLIGHT": str(12 * MB), "SCENEPOLICY_BODY_TIMEOUT_S": "5",
                                        "SCENEPOLICY_MAX_CONCURRENT_DECODE": "1", "SCENEPOLICY_MAX_JPEG_SCANS": "1000"})

@@ -24,7 +24,7 @@ import httpx
 import pytest
 
 import requires
-from image_bombs import rgba_png, sixteen_bit_png
+from scenepolicy.clients.attack_frames import rgba_png, sixteen_bit_png
 
 ROOT = Path(__file__).resolve().parents[1]
 MANIFEST = ROOT / "deploy" / "kubernetes" / "scenepolicy.yaml"

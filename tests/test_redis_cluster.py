@@ -184,7 +184,8 @@ def test_a_primary_killed_mid_load_loses_no_acknowledged_node(cluster, serve, sh
     assert new_primary != victim and acked_before_kill > 0
     assert min(served_after.values()) >= 3, served_after  # every robot served again after the failover
     kinds = {code for _, code in errors}
-    assert ("store_unavailable" in kinds) and kinds <= {"store_unavailable", "robot_busy"}, errors
+    # store_outcome_unknown: Redis did not say whether a save ran; the same request again is answered
+    assert ("store_unavailable" in kinds) and kinds <= {"store_unavailable", "robot_busy", "store_outcome_unknown"}, errors
     assert all(status == 503 for status, _ in errors), errors
     with httpx.Client(base_url=server.url, timeout=30) as c:
         for rid in robots:

@@ -1,8 +1,8 @@
 """Images that cost far more to decode than their bytes suggest, built here from Pillow's own
 output: a progressive JPEG whose last scan is repeated (each scan is a pass over the whole image),
 a flood of empty COM markers, a JPEG or PNG whose header names dimensions over the cap, and a
-4096x4096 RGBA PNG (the decode with the largest peak). Used by tests/test_decode_bombs.py,
-tests/test_memory_limits.py and scripts/hostile_probe.py."""
+4096x4096 RGBA PNG (the decode with the largest peak), and a 4096x4096 PNG small to send and slow
+to decode. The hostile probe, the soak and the tests send them."""
 
 from __future__ import annotations
 
@@ -85,4 +85,13 @@ def rgba_png(size: int = 4096) -> bytes:
 def sixteen_bit_png(size: int = 4096) -> bytes:
     buf = io.BytesIO()
     Image.fromarray(np.full((size, size), 40000, np.uint16)).save(buf, "PNG")
+    return buf.getvalue()
+
+
+def large_png() -> bytes:
+    """A 4096x4096 PNG of about 50 KB: small to send, about half a second to decode here."""
+    a = np.zeros((4096, 4096, 3), np.uint8)
+    a[::64] = 200
+    buf = io.BytesIO()
+    Image.fromarray(a).save(buf, "PNG")
     return buf.getvalue()
