@@ -204,6 +204,10 @@ class FairQueue:
         self.abandoned = 0
         self.limiter = anyio.CapacityLimiter(n)
 
+    def of_robot(self, robot: str) -> int:
+        """Places the robot holds and requests of it waiting here."""
+        return self.robots.held.get(robot, 0) + sum(1 for w in self.waiting if w.owner[1] == robot)
+
     def _rank(self, w: _Place, now: float):
         key, robot = w.owner
         return (self.keys.held.get(key, 0), self.keys.recent(key, now), not w.mid_turn, self.robots.held.get(robot, 0),

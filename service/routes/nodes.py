@@ -26,7 +26,8 @@ from scenepolicy.service.images import pixels
 from scenepolicy.service.multipart import FIELDS, multipart_body, raw_image_body, read_image_request, read_raw_image
 from scenepolicy.service.parsing import (NodeParams, check_id, node_params, parse_pose, parse_price, parse_session_id,
                                          refuse_node_fields)
-from scenepolicy.service.schemas import COMMON_ERRORS, NodeForm, NodeQuery, NodeResponse, ViewForm, ViewQuery, error_responses
+from scenepolicy.service.schemas import (COMMON_ERRORS, ApiError, NodeForm, NodeQuery, NodeResponse, ViewForm, ViewQuery,
+                                         error_responses)
 from scenepolicy.service.store import ANONYMOUS
 
 router = APIRouter(tags=["nodes"])
@@ -80,6 +81,11 @@ async def _run(request: Request, fn, who: tuple[str, str], data: bytes, mid_turn
     px = pixels(data)
     FRAME_PIXELS.set(px)  # the decode slots' lane for small frames (fairshare.DecodeSlots)
     queue: FairQueue = request.app.state.frames
+    small: FairQueue = request.app.state.small_frames
+    cap = request.app.state.core.settings.max_lock_waiters_per_robot + 1  # its lock's holder and waiters
+    if queue.of_robot(who[1]) + small.of_robot(who[1]) >= cap:  # the store would refuse them: at once, no place held
+        raise ApiError("robot_busy", f"robot {who[1]} has {cap} requests in progress already; retry",
+                       headers={"Retry-After": "1"})
     if px is not None and px <= SMALL_FRAME_PIXELS and (queue.free <= 0 or queue.waiting):
         queue = request.app.state.small_frames  # places kept for camera frames: never behind 4096x4096 ones
     abandon = Abandon()
