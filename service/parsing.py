@@ -44,24 +44,24 @@ def parse_flag(value: str | None, name: str) -> bool:
     raise ApiError("invalid_parameter", f"{name} must be true or false, got {str(value)[:40]!r}")
 
 
-def parse_price(value: str | None, name: str) -> float | None:
-    """A price as a plain decimal number (ASCII digits, no ``_``): the one parser of every route's prices."""
+def _number(value: str | None, name: str, top: float, what: str) -> float | None:
+    """A plain decimal number (ASCII digits, no ``_``) from 0 to ``top``, or None when absent."""
     if value is None or value == "":
         return None
     v = float(value) if isinstance(value, str) and len(value) <= 64 and NUMBER_RE.fullmatch(value) else math.nan
-    if not math.isfinite(v) or not 0.0 <= v <= 10.0:
-        raise ApiError("invalid_parameter", f"{name} must be a number from 0 to 10 (reward units), got {str(value)[:40]!r}")
+    if not math.isfinite(v) or not 0.0 <= v <= top:
+        raise ApiError("invalid_parameter", f"{name} must be a number from 0 to {top:g} ({what}), got {str(value)[:40]!r}")
     return v
+
+
+def parse_price(value: str | None, name: str) -> float | None:
+    """A price: the one parser of every route's prices."""
+    return _number(value, name, 10.0, "reward units")
 
 
 def parse_threshold(value: str | None, name: str) -> float | None:
-    """A probability threshold as a plain decimal number from 0 to 1."""
-    if value is None or value == "":
-        return None
-    v = float(value) if isinstance(value, str) and len(value) <= 64 and NUMBER_RE.fullmatch(value) else math.nan
-    if not math.isfinite(v) or not 0.0 <= v <= 1.0:
-        raise ApiError("invalid_parameter", f"{name} must be a number from 0 to 1 (a probability), got {str(value)[:40]!r}")
-    return v
+    """A probability threshold (``unknown_below``)."""
+    return _number(value, name, 1.0, "a probability")
 
 
 def parse_session_id(value: str | None) -> str | None:
