@@ -84,7 +84,7 @@ async def _run(request: Request, fn, who: tuple[str, str], data: bytes, mid_turn
     small: FairQueue = request.app.state.small_frames
     cap = request.app.state.core.settings.max_lock_waiters_per_robot + 1  # its lock's holder and waiters
     if queue.of_robot(who[1]) + small.of_robot(who[1]) >= cap:  # the store would refuse them: at once, no place held
-        raise ApiError("robot_busy", f"robot {who[1]} has {cap} requests in progress already; retry",
+        raise ApiError("robot_busy", f"robot {who[1]} is busy and other requests already wait for it; retry",  # as the store says
                        headers={"Retry-After": "1"})
     if px is not None and px <= SMALL_FRAME_PIXELS and (queue.free <= 0 or queue.waiting):
         queue = request.app.state.small_frames  # places kept for camera frames: never behind 4096x4096 ones
