@@ -146,6 +146,9 @@ def _prepare_out_dir(out_dir: Path) -> None:
 
 
 def _swap_in(tmp: Path, out_dir: Path) -> None:
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(tmp, 0o777 & ~mask)  # mkdtemp made it 0700: a bundle is read by other users (a container's service user)
     old = None
     if out_dir.exists():
         old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -63,6 +64,9 @@ def test_retarget_writes_a_bundle_of_the_photo_labels_with_the_policy_kept(tmp_p
     b = load_bundle(out)
     src = load_bundle(label_free_bundle)
     assert b.labels == ("lab", "office", "shop") and src.labels != b.labels
+    mask = os.umask(0)
+    os.umask(mask)
+    assert out.stat().st_mode & 0o777 == 0o777 & ~mask  # readable by others, as a folder made by mkdir is
     assert b.manifest.policy.name == "label_free" and b.state_dim == src.state_dim
     assert _sha(b.graph_path("lookaround_head")) == _sha(src.graph_path("lookaround_head"))
     assert _sha(b.graph_path("backbone")) == _sha(src.graph_path("backbone"))
