@@ -179,7 +179,7 @@ bad=$(fig faults "'; '.join([f'{f[\"command\"]} exited {f[\"rc\"]}' for f in fau
   + [f'nodes lost: {lost}'] * bool(lost) + [f'nodes duplicated: {duplicated}'] * bool(duplicated)
   + [f'unexpected nodes: {unexpected}'] * bool(unexpected) + ['map order differs from the walk'] * (not order_ok)
   + [f'server errors other than 503: {server_errors}'] * bool(server_errors)
-  + [f'undocumented 503s: {k}' for k in statuses if k.startswith('503') and k[4:] not in ('store_unavailable', 'not_ready', 'robot_busy', 'session_limit', 'no_replica_ready')]
+  + [f'undocumented 503s: {k}' for k in statuses if k.startswith('503') and k[4:] not in ('store_unavailable', 'store_outcome_unknown', 'not_ready', 'robot_busy', 'session_limit', 'no_replica_ready')]
   + [f'4xx answers: {k} x{v}' for k, v in statuses.items() if k[0] == '4']
   + [f'sessions reported lost: {reported_lost}'] * bool(reported_lost)
   + [f'only {len(served_after_faults)} of $REPLICAS replicas served after the faults'] * (len(served_after_faults) < $REPLICAS)

@@ -27,6 +27,12 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.duration import Duration
 from rclpy.exceptions import NameValidationException, ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+
+try:  # what the executor raises when a signal shut the context down between two of its waits
+    from rclpy._rclpy_pybind11 import RCLError
+except ImportError:  # another rclpy layout: no such race to tell apart
+    class RCLError(Exception):  # type: ignore[no-redef]
+        pass
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
@@ -227,9 +233,12 @@ def main(args=None) -> None:
     except NameValidationException as e:              # a topic or service name ROS refuses
         print(f"scenepolicy_node: {e}", file=sys.stderr)
         code = 2
-    except (KeyboardInterrupt, ExternalShutdownException) as e:
+    except (KeyboardInterrupt, ExternalShutdownException, RCLError) as e:
         # Ctrl-C (SIGINT) or SIGTERM: a normal way to stop a node, not an error; a second Ctrl-C
-        # while shutting down is ignored so that the shutdown finishes
+        # while shutting down is ignored so that the shutdown finishes. An RCLError with the context
+        # still valid is a real failure; with it shut down, it is SIGTERM caught mid-wait.
+        if isinstance(e, RCLError) and rclpy.ok():
+            raise
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         reason = "ctrl-c" if isinstance(e, KeyboardInterrupt) else "shutdown requested"
     finally:
