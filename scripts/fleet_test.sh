@@ -64,7 +64,7 @@ export SCENEPOLICY_IMAGE=$IMAGE SCENEPOLICY_KEYS_FILE_HOST=$WORK/keys.json SCENE
 compose() { "${COMPOSE[@]}" -p "$PROJECT" -f deploy/compose.yaml "$@"; }
 cleanup() {
   rc=$?
-  [ -n "${stats_pid:-}" ] && kill "$stats_pid" 2>/dev/null  # a failed replay leaves the sampler running otherwise
+  if [ -n "${stats_pid:-}" ]; then kill "$stats_pid" 2>/dev/null || true; fi  # a failed replay leaves the sampler running otherwise
   if [ "$rc" -ne 0 ] && [ -n "${STACK_UP:-}" ]; then
     echo "--- last log lines of the stack (the run failed) ---" >&2
     compose logs --tail 15 >&2 2>/dev/null || true
